@@ -1,0 +1,37 @@
+# jaxsoft: two commands do all the set-up (see README).
+#   make run    install into .venv and run the main job on the shipped defaults
+#   make test   install into .venv and run the whole test suite on CPU
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+
+.PHONY: install run test bench lock clean
+
+install: $(STAMP)
+
+$(STAMP): requirements.lock pyproject.toml
+	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), "jaxsoft needs Python 3.11+ (set PYTHON=...)"'
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -r requirements.lock
+	$(PY) -m pip install --quiet --no-deps -e .
+	@touch $(STAMP)
+
+run: install
+	$(VENV)/bin/jaxsoft robots
+	$(VENV)/bin/jaxsoft check -n 1000
+
+test: install
+	JAX_PLATFORMS=cpu $(PY) -m pytest -q -n 2 --dist loadfile
+
+bench: install
+	JAX_PLATFORMS=cpu $(PY) benchmarks/run_all.py
+
+lock:
+	$(PY) -m pip freeze --exclude-editable | grep -v '^jaxsoft' > requirements.lock.new
+	(echo '# Pinned dependencies of jaxsoft (pip freeze of a working environment, Python 3.11, CPU).'; \
+	 echo '# Regenerate: make lock'; cat requirements.lock.new) > requirements.lock && rm requirements.lock.new
+
+clean:
+	rm -rf $(VENV) build *.egg-info

@@ -1,0 +1,47 @@
+"""jaxsoft: JAX-accelerated coordinated multi-arm manipulation with soft robot arms.
+
+The public API is importable from here. Submodules load lazily, so ``import jaxsoft`` is
+fast and pulls in neither JAX nor Pinocchio, MuJoCo, viser or OpenCV until they are used.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+__version__ = "0.1.0"
+
+# public name -> module that defines it (one block per part of the pipeline)
+_API = {
+    # errors
+    "JaxsoftError": "jaxsoft.errors",
+    # robots and kinematics
+    "Robot": "jaxsoft.robot.model",
+    "load_robot": "jaxsoft.robot.registry",
+    "shipped_robots": "jaxsoft.robot.registry",
+    "fk": "jaxsoft.kinematics",
+    "joint_frames": "jaxsoft.kinematics",
+    "jacobian": "jaxsoft.kinematics",
+    "gravity_torques": "jaxsoft.kinematics",
+    "manipulability": "jaxsoft.metrics",
+    "payload": "jaxsoft.metrics",
+    # workspace tables
+    # placement
+    # ik, paths, verification
+    # calibration
+    # control and simulation
+}
+
+__all__ = sorted(_API)
+
+
+def __getattr__(name: str):
+    module = _API.get(name)
+    if module is None:
+        raise AttributeError(f"module 'jaxsoft' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_API))

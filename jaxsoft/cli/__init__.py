@@ -1,0 +1,1 @@
+"""The ``jaxsoft`` command line: argument parsing and printing only, on the public library."""

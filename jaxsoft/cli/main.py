@@ -1,0 +1,62 @@
+"""Entry point of the ``jaxsoft`` command. Each subcommand lives in its own module in this
+package with ``register(subparsers)``, which adds its parser and sets ``func``."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# Subcommands are the modules of this package that define ``register``; these come first
+# in ``--help``, any others follow alphabetically.
+ORDER = ["place", "verify", "tables", "calibrate", "servo", "robots", "check"]
+
+
+def _subcommand_modules() -> list[str]:
+    import pkgutil
+
+    import jaxsoft.cli as pkg
+
+    found = {m.name for m in pkgutil.iter_modules(pkg.__path__) if m.name not in ("main", "__init__")}
+    return [n for n in ORDER if n in found] + sorted(found - set(ORDER))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="jaxsoft",
+        description="JAX-accelerated coordinated multi-arm manipulation with soft robot arms.",
+    )
+    parser.add_argument("--version", action="version", version=f"jaxsoft {_version()}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name in _subcommand_modules():
+        module = importlib.import_module(f"jaxsoft.cli.{name}")
+        if hasattr(module, "register"):
+            module.register(sub)
+    return parser
+
+
+def _version() -> str:
+    from jaxsoft import __version__
+
+    return __version__
+
+
+def main(argv: list[str] | None = None) -> int:
+    from jaxsoft.errors import JaxsoftError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except JaxsoftError as exc:
+        # User errors: one line, no traceback, exit code 2 (like argparse's own errors).
+        print(f"jaxsoft {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"jaxsoft {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

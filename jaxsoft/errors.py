@@ -1,0 +1,43 @@
+"""The exception hierarchy. Every user error is a :class:`JaxsoftError`; the CLI prints
+its message on one line and exits with code 2, so messages must say what was wrong,
+where (file, field, row), and what would be valid."""
+
+from __future__ import annotations
+
+
+class JaxsoftError(Exception):
+    """Base class of all errors a user can cause and fix."""
+
+
+class RobotNotFoundError(JaxsoftError):
+    def __init__(self, name: str, choices):
+        super().__init__(
+            f"unknown robot {name!r}: choose one of {', '.join(sorted(choices))}, or give a path to a URDF file"
+        )
+
+
+class ModelFileError(JaxsoftError):
+    """A robot model file is missing, unreadable or malformed."""
+
+
+class LinkNotFoundError(JaxsoftError):
+    def __init__(self, what: str, link: str, source: str, choices):
+        shown = ", ".join(choices[:40]) + (" ..." if len(choices) > 40 else "")
+        super().__init__(f"{what} {link!r} is not a link of {source}: valid links are {shown}")
+
+
+class ConfigError(JaxsoftError):
+    """A config file or value is invalid; the message names the file and the field."""
+
+    def __init__(self, source: str, field: str, problem: str):
+        self.source, self.field, self.problem = source, field, problem
+        where = f"{source}: " if source else ""
+        super().__init__(f"{where}field '{field}': {problem}")
+
+
+class TableFileError(JaxsoftError):
+    """A saved workspace table is corrupted, truncated or does not match its robot/spec."""
+
+
+class InputDataError(JaxsoftError):
+    """Numerical input (poses, CSV rows, targets) is invalid; the message names the rows."""

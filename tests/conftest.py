@@ -1,0 +1,46 @@
+"""Shared fixtures: the shipped robots and a non-shipped URDF, with Pinocchio references."""
+
+from __future__ import annotations
+
+import os
+
+# Tests run on CPU; two host devices let the sharding tests run without a GPU.
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
+
+import numpy as np
+import pytest
+
+import jaxsoft
+from jaxsoft.robot.registry import package_data_path
+
+ROBOT_NAMES = ["kaa", "king_louie", "baxter_left", "baxter_right"]
+
+
+def panda_urdf():
+    return package_data_path("example-robot-data", "panda_description/urdf/panda.urdf")
+
+
+def ur5_urdf():
+    return package_data_path("example-robot-data", "ur_description/urdf/ur5_robot.urdf")
+
+
+@pytest.fixture(scope="session")
+def kaa():
+    return jaxsoft.load_robot("kaa")
+
+
+@pytest.fixture(scope="session")
+def king_louie():
+    return jaxsoft.load_robot("king_louie")
+
+
+@pytest.fixture(scope="session")
+def baxter():
+    return jaxsoft.load_robot("baxter_left")
+
+
+def random_q(robot, n, seed=0):
+    rng = np.random.default_rng(seed)
+    lo, hi = np.asarray(robot.q_min), np.asarray(robot.q_max)
+    return rng.uniform(lo, hi, size=(n, robot.n_joints))
