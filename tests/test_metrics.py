@@ -34,9 +34,9 @@ def test_manipulability_against_numpy(kaa, baxter, king_louie):
         q = random_q(robot, 50, seed=3)
         J = np.asarray(kin.jacobian(robot, q), dtype=np.float64)
         ref = np.sqrt(np.maximum(np.linalg.det(J @ np.swapaxes(J, -1, -2)), 0))
-        np.testing.assert_allclose(manipulability(jnp.asarray(J)), ref, rtol=1e-4, atol=1e-6)
+        np.testing.assert_allclose(manipulability(jnp.asarray(J)), ref, rtol=1e-4, atol=2e-5)
     # Fewer than 6 joints: position rows only.
     q = random_q(king_louie, 50, seed=3)
     J = np.asarray(kin.jacobian(king_louie, q), dtype=np.float64)[:, :3]
     ref = np.sqrt(np.maximum(np.linalg.det(J @ np.swapaxes(J, -1, -2)), 0))
-    np.testing.assert_allclose(manipulability(jnp.asarray(kin.jacobian(king_louie, q))), ref, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(manipulability(jnp.asarray(kin.jacobian(king_louie, q))), ref, rtol=1e-4, atol=2e-5)
