@@ -1,0 +1,170 @@
+"""What a workspace table covers: Cartesian bounds, bin sizes, joint step, sampling (Table 4.1).
+
+A table bins the tip pose ``T_a_e`` of every sampled configuration into a dense 6-D grid:
+three position bins of size ``d_xyz`` over ``[lower, upper]`` and three orientation bins of
+size ``d_rot`` over each component of the canonical rotation vector, wrapped to
+``[-pi, pi)`` (conventions). Bins are half-open, index ``floor((x - lower) / d)``, except
+the last position bin of each axis, which also holds ``x = upper``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from jaxsoft.errors import ConfigError
+
+SAMPLING_MODES = ("grid", "random", "sobol")
+
+# Bumped whenever the binning rule or the stored quantities change, so cached tables built
+# by an older rule are never mistaken for current ones (it is part of the spec hash).
+BUILD_RULE_VERSION = 1
+
+
+def _count(span: float, step: float) -> int:
+    """Number of bins of size ``step`` that cover ``span``; exact multiples are not rounded up."""
+    k = span / step
+    return int(round(k)) if abs(k - round(k)) < 1e-6 else int(math.ceil(k))
+
+
+@dataclass(frozen=True)
+class TableSpec:
+    """Bounds and resolution of one arm's workspace table (thesis Table 4.1).
+
+    lower, upper: (3,) Cartesian bounds of the tip position in the base frame [m].
+    d_xyz: (3,) position bin sizes [m].
+    d_rot: orientation bin size per rotation-vector component [rad].
+    dq: joint step of the grid [rad] (grid mode).
+    sampling: "grid" (every joint stepped by dq through its limits, as Algorithm 4),
+        "random" (n_samples uniform in the joint limits) or "sobol" (n_samples of a
+        scrambled Sobol sequence), for arms whose full grid is too large.
+    n_samples: number of configurations in the sampling modes (ignored for "grid").
+    seed: seed of the random / scrambled Sobol samples.
+    """
+
+    lower: tuple = (-1.0, -1.0, -1.0)
+    upper: tuple = (1.0, 1.0, 1.0)
+    d_xyz: tuple = (0.1, 0.1, 0.1)
+    d_rot: float = math.radians(30.0)
+    dq: float = math.radians(10.0)
+    sampling: str = "grid"
+    n_samples: int = 0
+    seed: int = 0
+
+    def __post_init__(self):
+        # Normalise to hashable tuples of floats (specs are static arguments and dict keys).
+        for name in ("lower", "upper", "d_xyz"):
+            v = tuple(float(x) for x in np.asarray(getattr(self, name), dtype=float).reshape(-1))
+            if len(v) != 3 or not all(math.isfinite(x) for x in v):
+                raise ConfigError("table spec", name, f"expected 3 finite numbers, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, v)
+        for name in ("d_rot", "dq"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+        object.__setattr__(self, "n_samples", int(self.n_samples))
+        object.__setattr__(self, "seed", int(self.seed))
+        if any(u <= lo for lo, u in zip(self.lower, self.upper)):
+            raise ConfigError("table spec", "upper", f"must exceed lower on every axis, got lower={self.lower} upper={self.upper}")
+        if any(d <= 0 for d in self.d_xyz):
+            raise ConfigError("table spec", "d_xyz", f"bin sizes must be > 0 m, got {self.d_xyz}")
+        if not 0 < self.d_rot <= 2 * math.pi + 1e-9:
+            raise ConfigError("table spec", "d_rot", f"must be in (0, 2 pi] rad, got {self.d_rot}")
+        if not self.dq > 0:
+            raise ConfigError("table spec", "dq", f"joint step must be > 0 rad, got {self.dq}")
+        if self.sampling not in SAMPLING_MODES:
+            raise ConfigError("table spec", "sampling", f"expected one of {', '.join(SAMPLING_MODES)}, got {self.sampling!r}")
+        if self.sampling != "grid" and self.n_samples <= 0:
+            raise ConfigError("table spec", "n_samples", f"sampling {self.sampling!r} needs n_samples > 0")
+
+    @property
+    def n_pos(self) -> tuple:
+        """(nx, ny, nz) position bins."""
+        return tuple(_count(u - lo, d) for lo, u, d in zip(self.lower, self.upper, self.d_xyz))
+
+    @property
+    def n_rot(self) -> int:
+        """Orientation bins per rotation-vector component over [-pi, pi)."""
+        return _count(2 * math.pi, self.d_rot)
+
+    @property
+    def shape(self) -> tuple:
+        """(nx, ny, nz, nr, nr, nr)."""
+        nr = self.n_rot
+        return self.n_pos + (nr, nr, nr)
+
+    @property
+    def size(self) -> int:
+        return int(np.prod(self.shape, dtype=np.int64))
+
+    def joint_grid(self, q_min, q_max) -> list[np.ndarray]:
+        """Per joint, the grid values ``q_min + k dq`` up to ``q_max`` (both ends included
+        when the range is a multiple of dq). Returns a list of (m_j,) float64 arrays."""
+        out = []
+        for lo, hi in zip(np.asarray(q_min, float), np.asarray(q_max, float)):
+            m = int(math.floor((hi - lo) / self.dq + 1e-6)) + 1
+            out.append(lo + self.dq * np.arange(m))
+        return out
+
+    def n_configurations(self, robot) -> int:
+        """Configurations the build evaluates for ``robot`` (grid product or n_samples)."""
+        if self.sampling != "grid":
+            return self.n_samples
+        return int(np.prod([len(g) for g in self.joint_grid(robot.q_min, robot.q_max)], dtype=object))
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self) | {"lower": list(self.lower), "upper": list(self.upper),
+                                           "d_xyz": list(self.d_xyz)}
+
+    @classmethod
+    def from_dict(cls, d: dict, source: str = "table spec") -> "TableSpec":
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ConfigError(source, sorted(unknown)[0], f"unknown field; valid fields are {', '.join(sorted(known))}")
+        return cls(**d)
+
+    def spec_hash(self) -> str:
+        """Hash of every field and of the build rule version (tables are keyed on it)."""
+        text = json.dumps({"rule": BUILD_RULE_VERSION, **self.to_dict()}, sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+# Baxter's full 10 deg grid is ~5.8e9 configurations (about 20x20x35x16x36x21x36); the
+# default table uses this many scrambled-Sobol samples instead, chosen so that the Kaa and
+# Baxter defaults together build from an empty cache in well under 90 s on a 2-core CPU
+# (benchmarks/tables.py measures it). `jaxsoft tables build --sampling grid` builds the
+# full grid for whoever can wait.
+BAXTER_DEFAULT_SAMPLES = 30_000_000
+
+
+def default_spec(robot_name: str, robot=None) -> TableSpec:
+    """The table spec for a shipped robot.
+
+    kaa, baxter_left/right: Table 4.1 (bounds, 0.1 m, 30 deg, 10 deg), Kaa as the full joint
+    grid, Baxter as Sobol samples (see ``BAXTER_DEFAULT_SAMPLES``).
+    king_louie: our choice (the thesis gives none): a +-1.1 m cube around the shoulder
+    (the arm is ~1 m long), 0.1 m bins, 10 deg joint grid, and a single orientation bin
+    (d_rot = 2 pi) because the arm is controlled in position only (3 rows of J).
+    Any other robot (given as ``robot``): a cube of the robot's reach rounded up to 0.1 m.
+    """
+    deg = math.radians
+    if robot_name == "kaa":
+        return TableSpec(lower=(-0.4, -1.5, -1.4), upper=(2.0, 1.5, 1.4), d_xyz=(0.1, 0.1, 0.1),
+                         d_rot=deg(30), dq=deg(10), sampling="grid")
+    if robot_name in ("baxter_left", "baxter_right", "baxter"):
+        return TableSpec(lower=(-0.8, -1.1, -0.7), upper=(1.1, 1.1, 1.3), d_xyz=(0.1, 0.1, 0.1),
+                         d_rot=deg(30), dq=deg(10), sampling="sobol", n_samples=BAXTER_DEFAULT_SAMPLES)
+    if robot_name == "king_louie":
+        return TableSpec(lower=(-1.1, -1.1, -1.1), upper=(1.1, 1.1, 1.1), d_xyz=(0.1, 0.1, 0.1),
+                         d_rot=2 * math.pi, dq=deg(10), sampling="grid")
+    if robot is not None:
+        r = math.ceil(robot.reach * 10 + 1e-9) / 10
+        # Position-only arms (n < 6) get one orientation bin, like King Louie.
+        rot = deg(30) if robot.n_joints >= 6 else 2 * math.pi
+        return TableSpec(lower=(-r, -r, -r), upper=(r, r, r), d_rot=rot, dq=deg(10), sampling="grid")
+    raise ConfigError("table spec", "robot", f"no default table spec for {robot_name!r}: "
+                      "give a robot (or a full spec) for robots other than kaa, king_louie, baxter_left, baxter_right")
