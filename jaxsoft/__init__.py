@@ -25,6 +25,16 @@ _API = {
     "manipulability": "jaxsoft.metrics",
     "payload": "jaxsoft.metrics",
     # workspace tables
+    "TableSpec": "jaxsoft.tables.spec",
+    "default_spec": "jaxsoft.tables.spec",
+    "Table": "jaxsoft.tables.table",
+    "build_table": "jaxsoft.tables.build",
+    "save_table": "jaxsoft.tables.store",
+    "load_table": "jaxsoft.tables.store",
+    "get_table": "jaxsoft.tables.store",
+    "pose_bins": "jaxsoft.tables.query",
+    "neighbour_bins": "jaxsoft.tables.query",
+    "lookup": "jaxsoft.tables.query",
     # placement
     # ik, paths, verification
     # calibration
