@@ -1,0 +1,11 @@
+"""Sensor correspondence (Sec. 3.1): the fixed transform between two pose sensors on one
+rigid body from their pose streams in unrelated frames, AX = XB (and AX = YB).
+
+``calibrate_sensors`` is the entry point; ``read_pose_csv`` and ``pair_by_time`` turn
+recorded streams into its input.
+"""
+
+from jaxsoft.calibration.api import CalibrationResult, calibrate_sensors
+from jaxsoft.calibration.diagnostics import DegenerateDataError, Observability
+
+__all__ = ["CalibrationResult", "DegenerateDataError", "Observability", "calibrate_sensors"]

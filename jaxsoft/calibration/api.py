@@ -1,0 +1,310 @@
+"""``calibrate_sensors``: the fixed transform between two pose sensors on one rigid body.
+
+Sec. 3.1 of the thesis (Algorithms 1-2, Eqs. 3.3-3.7), in four steps:
+
+1. check the input (rigid, finite, paired) and form the delta transforms (Eq. 3.5);
+2. drop motions too small to carry information and, optionally, outliers by the
+   screw-angle check; measure observability and refuse degenerate data;
+3. closed-form start (Park-Martin rotation, then translation: the thesis's order);
+4. joint refinement of rotation and translation by Levenberg-Marquardt on ``jax.jacfwd``
+   Jacobians from the closed-form start and ``n_restarts - 1`` random rotations, all in one
+   vmapped, jitted call (the thesis ran BFGS from 50 random starts).
+
+Steps 1-2 and the reported residuals are NumPy float64 on small arrays; steps 3-4 are one
+jitted function of static shape (it recompiles only when the number of samples changes).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import partial
+
+import numpy as np
+
+from jaxsoft.calibration.deltas import delta_transforms, motion_pairs, screw_angle_gap
+from jaxsoft.calibration.diagnostics import (
+    DegenerateDataError,
+    Observability,
+    check_pair,
+    format_rows,
+    observability,
+    rotation_angles,
+)
+from jaxsoft.calibration.refine import MODELS, NOISE_FRAMES, ROBUST_LOSSES, SensorNoise
+from jaxsoft.errors import InputDataError
+
+DEGENERATE_AXIS_RATIO = 0.05  # s2/s1 of the rotation axes: axes within ~5.7 deg are "parallel"
+WARN_AXIS_RATIO = 0.1  # within ~11.4 deg: still solvable but poorly conditioned
+WARN_TRANSLATION_CONDITION = 1e3
+
+
+@dataclass(frozen=True)
+class CalibrationResult:
+    """Result of :func:`calibrate_sensors` (NumPy float64 arrays, SI units unless named).
+
+    ``X = T_a_b`` is the pose of sensor b in sensor a's frame; ``T_A_B`` the pose of b's
+    reference frame in a's (Eq. 3.3), so ``T_A_a[k] @ X ~= T_A_B @ T_B_b[k]`` at every sample.
+    """
+
+    X: np.ndarray  # (4, 4) T_a_b
+    T_A_B: np.ndarray  # (4, 4)
+    pairs: np.ndarray  # (m, 2) sample indices (i, j) of each motion
+    motion_used: np.ndarray  # (m,) bool: used in the fit (not small, not an outlier)
+    motion_rot_err_deg: np.ndarray  # (m,) angle of inv(A) X B inv(X), degrees
+    motion_trans_err_mm: np.ndarray  # (m,) translation mismatch of A vs X B inv(X), mm
+    rms_rot_deg: float  # over the used motions
+    rms_trans_mm: float
+    sample_rot_err_deg: np.ndarray  # (n,) disagreement of T_A_a and T_A_B T_B_b inv(X), degrees
+    sample_trans_err_mm: np.ndarray  # (n,) and in mm (the thesis's Eq. 3.8 vs 3.9 check)
+    diagnostic: Observability
+    status: str  # "ok" | "warning" | "degenerate"
+    warnings: tuple[str, ...]
+    model: str
+    pairing: str
+    robust: str
+    best_restart: int  # 0: the closed-form start won
+    restart_costs: np.ndarray = field(repr=False)  # (n_restarts,) final cost of each start
+    X_closed_form: np.ndarray = field(repr=False)  # (4, 4) the Park-Martin start
+
+    def to_json(self) -> dict:
+        """Stable-key JSON form (the CLI's ``--json``)."""
+        from jaxsoft.geometry import matrix_to_euler_xyz
+
+        def euler_deg(T):
+            return np.degrees(np.asarray(matrix_to_euler_xyz(np.asarray(T[:3, :3])), float)).tolist()
+
+        used = self.motion_used
+        return {
+            "status": self.status,
+            "warnings": list(self.warnings),
+            "X": self.X.tolist(),
+            "X_xyz_m": self.X[:3, 3].tolist(),
+            "X_euler_xyz_deg": euler_deg(self.X),
+            "T_A_B": self.T_A_B.tolist(),
+            "T_A_B_xyz_m": self.T_A_B[:3, 3].tolist(),
+            "T_A_B_euler_xyz_deg": euler_deg(self.T_A_B),
+            "rms_rot_deg": self.rms_rot_deg,
+            "rms_trans_mm": self.rms_trans_mm,
+            "sample_mean_rot_err_deg": float(np.mean(self.sample_rot_err_deg)),
+            "sample_mean_trans_err_mm": float(np.mean(self.sample_trans_err_mm)),
+            "n_samples": int(self.sample_rot_err_deg.shape[0]),
+            "n_motions": int(used.shape[0]),
+            "n_motions_used": int(np.sum(used)),
+            "diagnostic": self.diagnostic.to_json(),
+            "model": self.model,
+            "pairing": self.pairing,
+            "robust": self.robust,
+            "best_restart": self.best_restart,
+            "motions": [
+                {"i": int(i), "j": int(j), "used": bool(u), "rot_err_deg": float(r), "trans_err_mm": float(t)}
+                for (i, j), u, r, t in zip(self.pairs, used, self.motion_rot_err_deg, self.motion_trans_err_mm)
+            ],
+        }
+
+
+def _jit_core():
+    """The jitted closed form + restarts + refinement (built on first use: import stays light)."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxsoft.calibration import closed_form as cf
+    from jaxsoft.calibration import refine as rf
+    from jaxsoft.geometry import make_transform
+
+    @partial(jax.jit, static_argnames=("model", "n_restarts", "iters", "polish_iters", "loss", "noise_frames"))
+    def core(T_A_a, T_B_b, i, j, w_motion, w_sample, key, c, noise_sig, *, model, n_restarts, iters,
+             polish_iters, loss, noise_frames):
+        A = delta_transforms(T_A_a, i, j)
+        B = delta_transforms(T_B_b, i, j)
+        X0 = cf.park_martin(A, B, w_motion)
+        Y0 = cf.frame_relation(T_A_a, T_B_b, X0, w_sample)
+        R_r = rf.random_rotations(key, n_restarts - 1, T_A_a.dtype)
+        zero = jnp.zeros(3, T_A_a.dtype)
+        if model == "deltas":
+            t_r = jax.vmap(lambda R: cf.axxb_translation(A, B, R, w_motion))(R_r)
+            X_r = make_transform(R_r, t_r)
+            Y_r = jnp.broadcast_to(Y0, X_r.shape)
+            w_rows = w_motion
+        else:
+            def start(R):
+                R_Y = cf.frame_relation(T_A_a, T_B_b, make_transform(R, zero), w_sample)[:3, :3]
+                t_X, t_Y = cf.axyb_translations(T_A_a, T_B_b, R, R_Y, w_sample)
+                return make_transform(R, t_X), make_transform(R_Y, t_Y)
+            X_r, Y_r = jax.vmap(start)(R_r)
+            w_rows = w_sample
+        X_s = jnp.concatenate([X0[None], X_r], 0)
+        Y_s = jnp.concatenate([Y0[None], Y_r], 0)
+        out = rf.refine(model, T_A_a, T_B_b, A, B, w_rows, X_s, Y_s, iters=iters,
+                        polish_iters=polish_iters, loss=loss, c=c, noise_sig=noise_sig,
+                        noise_frames=noise_frames)
+        return out, X0
+
+    return core
+
+
+_CORE = None
+
+
+def _core():
+    global _CORE  # a cache of the compiled function, not state: results never depend on it
+    if _CORE is None:
+        _CORE = _jit_core()
+    return _CORE
+
+
+def calibrate_sensors(
+    T_A_a,
+    T_B_b,
+    *,
+    model: str = "poses",
+    pairs: str = "all",
+    n_restarts: int = 50,
+    key=None,
+    robust: str = "none",
+    robust_scale: float = 3.0,
+    screw_tol_deg: float | None = None,
+    min_motion_deg: float = 1.0,
+    noise: tuple[SensorNoise, SensorNoise] | None = None,
+    iters: int = 30,
+    polish_iters: int = 10,
+    strict: bool = True,
+) -> CalibrationResult:
+    """Find ``X = T_a_b`` from poses of sensor a in frame A and of sensor b in frame B.
+
+    T_A_a, T_B_b: (n, 4, 4) rigid transforms sampled at the same instants, n >= 3.
+    model: ``"poses"`` (AX = YB on the samples, X and T_A_B jointly; default) or
+        ``"deltas"`` (AX = XB on the motions, as the thesis, then T_A_B by Eq. 3.3).
+    pairs: motions between ``"all"`` pairs of samples or ``"consecutive"`` ones (thesis);
+        they feed the closed-form start, the diagnostics and, for ``"deltas"``, the fit.
+    n_restarts: starts of the refinement (the closed form plus n_restarts - 1 random
+        rotations), solved in one vmapped call; key: ``jax.random`` key (default key(0)).
+    robust: ``"none"``, ``"huber"`` or ``"cauchy"`` loss on each row's scaled residual,
+        ``robust_scale`` its threshold in units of the estimated residual scale.
+    screw_tol_deg: if set, motions with ``|angle(A_i) - angle(B_i)|`` above it are
+        rejected (and, for ``"poses"``, the samples at least half of whose motions are).
+    min_motion_deg: motions rotating less than this are not used (poor conditioning).
+    noise: optional ``(SensorNoise of a, SensorNoise of b)``: the ``"poses"`` residuals are
+        then weighted by their covariance propagated from this noise model (generalised
+        least squares) instead of by scales estimated from the data.
+    strict: raise :class:`DegenerateDataError` on unobservable data; if False, return a
+        result with ``status == "degenerate"`` and the reason in ``warnings``.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    if model not in MODELS:
+        raise InputDataError(f"model must be one of {', '.join(MODELS)}, not {model!r}")
+    if robust not in ROBUST_LOSSES:
+        raise InputDataError(f"robust must be one of {', '.join(ROBUST_LOSSES)}, not {robust!r}")
+    if noise is not None:
+        if model != "poses":
+            raise InputDataError("a noise model weights the 'poses' model: use model='poses'")
+        noise = tuple(SensorNoise(*m) for m in noise)
+        if len(noise) != 2 or any(m.frame not in NOISE_FRAMES or not (m.sigma_rot > 0 and m.sigma_trans > 0)
+                                  for m in noise):
+            raise InputDataError("noise must be two SensorNoise(sigma_rot > 0, sigma_trans > 0, frame) "
+                                 f"with frame one of {', '.join(NOISE_FRAMES)}, not {noise!r}")
+    if n_restarts < 1:
+        raise InputDataError(f"n_restarts must be at least 1, not {n_restarts}")
+    T_A_a, T_B_b = check_pair(T_A_a, T_B_b)
+    n = T_A_a.shape[0]
+    i, j = motion_pairs(n, pairs)
+    A = delta_transforms(T_A_a, i, j)
+    B = delta_transforms(T_B_b, i, j)
+    angle = np.maximum(rotation_angles(A[:, :3, :3]), rotation_angles(B[:, :3, :3]))
+    small = angle < np.radians(min_motion_deg)
+    outlier = np.zeros_like(small)
+    if screw_tol_deg is not None:
+        outlier = screw_angle_gap(A, B) > np.radians(screw_tol_deg)
+    used = ~small & ~outlier
+    sample_used = np.ones(n, bool)
+    if outlier.any():
+        # a sample is an outlier when at least half of the motions it takes part in are
+        n_in = np.bincount(i, minlength=n) + np.bincount(j, minlength=n)
+        n_bad = np.bincount(i[outlier], minlength=n) + np.bincount(j[outlier], minlength=n)
+        sample_used = ~((n_bad > 0) & (2 * n_bad >= n_in))
+
+    warnings: list[str] = []
+    degenerate: list[str] = []
+    if small.any():
+        warnings.append(f"{int(small.sum())} of {small.size} motions rotate less than {min_motion_deg:g} deg "
+                        f"and are not used (motions between {format_rows(np.unique(np.r_[i[small], j[small]]))})")
+    if outlier.any():
+        warnings.append(f"{int(outlier.sum())} motions rejected by the screw-angle check "
+                        f"(|angle(A) - angle(B)| > {screw_tol_deg:g} deg)"
+                        + (f"; samples dropped: {format_rows(np.nonzero(~sample_used)[0])}"
+                           if model == "poses" and not sample_used.all() else ""))
+    diag = observability(A, used, int(small.sum()), int(outlier.sum()))
+    s = diag.axis_singular_values
+    if diag.n_used < 2:
+        degenerate.append(f"motions too small: only {diag.n_used} of {diag.n_motions} motions rotate "
+                          f"at least {min_motion_deg:g} deg; AX = XB needs two about different axes")
+    elif s[1] < DEGENERATE_AXIS_RATIO * s[0]:
+        degenerate.append(
+            f"all rotation axes parallel (spread {diag.axis_spread_deg:.2g} deg): the rotation about "
+            "that axis and the translation along it are unobservable; rotate about another axis too")
+    elif s[1] < WARN_AXIS_RATIO * s[0]:
+        warnings.append(f"rotation axes nearly parallel (spread {diag.axis_spread_deg:.2g} deg, "
+                        f"condition {diag.rotation_condition:.3g}): X is poorly determined")
+    if not degenerate and diag.translation_condition > WARN_TRANSLATION_CONDITION:
+        warnings.append(f"translation poorly conditioned (condition {diag.translation_condition:.3g})")
+    if model == "poses" and sample_used.sum() < 3:
+        degenerate.append(f"only {int(sample_used.sum())} samples left after outlier rejection")
+    if degenerate and strict:
+        raise DegenerateDataError("; ".join(degenerate))
+
+    dtype = jnp.result_type(float)  # float32, or float64 under jax_enable_x64
+    if key is None:
+        key = jax.random.key(0)
+    if diag.n_used == 0:  # non-strict and nothing usable: keep the solve finite
+        used = np.ones_like(used)
+    out, X0 = _core()(
+        jnp.asarray(T_A_a, dtype), jnp.asarray(T_B_b, dtype), jnp.asarray(i), jnp.asarray(j),
+        jnp.asarray(used, dtype), jnp.asarray(sample_used, dtype), key, jnp.asarray(robust_scale, dtype),
+        jnp.asarray([v for m in (noise or ()) for v in m[:2]] or [1.0] * 4, dtype),
+        model=model, n_restarts=int(n_restarts), iters=int(iters), polish_iters=int(polish_iters), loss=robust,
+        noise_frames=None if noise is None else (noise[0].frame, noise[1].frame))
+    X = _orthonormalise(np.asarray(out.X, np.float64))
+    Y = _orthonormalise(np.asarray(out.Y, np.float64))
+
+    rot_m, trans_m = motion_residuals(A, B, X)
+    rot_s, trans_s = sample_residuals(T_A_a, T_B_b, X, Y)
+    status = "degenerate" if degenerate else ("warning" if warnings else "ok")
+    u = used if used.any() else np.ones_like(used)
+    return CalibrationResult(
+        X=X, T_A_B=Y, pairs=np.stack([i, j], -1), motion_used=used,
+        motion_rot_err_deg=np.degrees(rot_m), motion_trans_err_mm=1e3 * trans_m,
+        rms_rot_deg=float(np.degrees(np.sqrt(np.mean(rot_m[u] ** 2)))),
+        rms_trans_mm=float(1e3 * np.sqrt(np.mean(trans_m[u] ** 2))),
+        sample_rot_err_deg=np.degrees(rot_s), sample_trans_err_mm=1e3 * trans_s,
+        diagnostic=diag, status=status, warnings=tuple(degenerate + warnings), model=model,
+        pairing=pairs, robust=robust, best_restart=int(out.best),
+        restart_costs=np.asarray(out.restart_costs, np.float64), X_closed_form=np.asarray(X0, np.float64))
+
+
+def _orthonormalise(T):
+    """Re-project the rotation of a float32 result onto SO(3) in float64 (exact rigid output)."""
+    U, _, Vt = np.linalg.svd(T[:3, :3])
+    R = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    out = np.eye(4)
+    out[:3, :3], out[:3, 3] = R, T[:3, 3]
+    return out
+
+
+def motion_residuals(A, B, X):
+    """Angle (rad) and translation (m) of the mismatch of ``A`` and ``X B inv(X)``. -> (m,), (m,)."""
+    R_X, t_X = X[:3, :3], X[:3, 3]
+    R_pred = R_X @ B[:, :3, :3] @ R_X.T
+    t_pred = B[:, :3, 3] @ R_X.T + t_X - R_pred @ t_X
+    rot = rotation_angles(np.swapaxes(A[:, :3, :3], 1, 2) @ R_pred)
+    return rot, np.linalg.norm(A[:, :3, 3] - t_pred, axis=-1)
+
+
+def sample_residuals(T_A_a, T_B_b, X, Y):
+    """Disagreement of sensor a's pose and the one from sensor b, ``Y T_B_b inv(X)``:
+    angle (rad) and distance (m) per sample. -> (n,), (n,)."""
+    R_X, t_X = X[:3, :3], X[:3, 3]
+    R_pred = Y[:3, :3] @ T_B_b[:, :3, :3] @ R_X.T
+    t_pred = T_B_b[:, :3, 3] @ Y[:3, :3].T + Y[:3, 3] - R_pred @ t_X
+    rot = rotation_angles(np.swapaxes(T_A_a[:, :3, :3], 1, 2) @ R_pred)
+    return rot, np.linalg.norm(T_A_a[:, :3, 3] - t_pred, axis=-1)
