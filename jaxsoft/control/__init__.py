@@ -1,0 +1,1 @@
+"""Task-space control of soft arms: the hybrid servo of Algorithm 3 and its gains."""

@@ -1,0 +1,287 @@
+"""Hybrid task-space servoing (thesis Sec. 3.2, Algorithm 3, Eqs. 3.12-3.16, Fig. 3.6).
+
+IK on the nominal model gives the first joint command; once the joints are within a
+tolerance of it, every servo tick (20 Hz) measures the tip pose and moves the command:
+
+    dx     = x_des - x_act            (position, then the rotation vector of the error)
+    dx_dot = (dx[k] - dx[k-1]) / dt
+    dq     = K_q J^T (K_p dx - K_d dx_dot)          (Eq. 3.15, J: nominal geometric Jacobian)
+    q_cmd  = clamp(q_cmd + dq)                      (Eq. 3.16, clamped to the joint limits)
+
+until the error is within tolerance (Algorithm 3, line 10: the loop runs *while* the error
+exceeds it) or the servo times out. Arms with fewer than six joints servo position only
+(3x3 gains, the top three rows of J). ``method="dls"`` replaces ``J^T`` by the damped
+least-squares inverse ``J^T (J J^T + lambda^2 I)^-1``.
+
+The controller knows nothing of the simulator: :func:`servo_step` maps (state, target,
+measured tip pose, estimated joints) to a new state holding the joint command. It is pure
+and jittable, so the MJX benchmark vmaps it over hundreds of arms, and
+:class:`HybridServo` wraps it for one arm (a real one through the hardware bridge): it
+runs the IK, checks the feedback and keeps the state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsoft.errors import ConfigError, InputDataError
+from jaxsoft.geometry import rotation_error_vector
+from jaxsoft.kinematics import clamp_to_limits, jacobian
+from jaxsoft.robot.model import Robot
+
+# Phases of Algorithm 3.
+JOINT, SERVO, CONVERGED, TIMEOUT = 0, 1, 2, 3
+PHASE_NAMES = ("joint", "servo", "converged", "timeout")
+METHODS = ("transpose", "dls")
+
+
+@dataclass(frozen=True)
+class ServoConfig:
+    """Gains and settings of the hybrid servo for one robot (a pytree: gains are leaves).
+
+    kp, kd: (m,) diagonals of K_p and K_d (m = 6, or 3 when position_only); with
+        ``transpose`` they are virtual spring [N/m, N m/rad] and damper gains, with ``dls``
+        kp is the fraction of the error corrected per tick [-] and kd [s].
+    kq: (n,) diagonal of K_q, the weight of each joint.
+    Static: method, position_only, rate_hz (servo ticks per second, 20 in the thesis),
+    joint_tol (rad: the joints' error to the command before servoing starts), joint_wait_s
+    (servo anyway after this long), tol_pos [m], tol_rot [rad], settle_samples (ticks in a
+    row within tolerance that end the servo), timeout_s (of the servo phase), dls_damping
+    (lambda [m]), dq_max (rad per tick, a safety limit on the command's step).
+    """
+
+    kp: jax.Array
+    kd: jax.Array
+    kq: jax.Array
+    method: str = field(default="transpose", metadata=dict(static=True))
+    position_only: bool = field(default=False, metadata=dict(static=True))
+    rate_hz: float = field(default=20.0, metadata=dict(static=True))
+    joint_tol: float = field(default=float(np.deg2rad(1.5)), metadata=dict(static=True))
+    joint_wait_s: float = field(default=5.0, metadata=dict(static=True))
+    tol_pos: float = field(default=1e-3, metadata=dict(static=True))
+    tol_rot: float = field(default=float(np.deg2rad(0.3)), metadata=dict(static=True))
+    settle_samples: int = field(default=3, metadata=dict(static=True))
+    timeout_s: float = field(default=30.0, metadata=dict(static=True))
+    dls_damping: float = field(default=0.02, metadata=dict(static=True))
+    dq_max: float = field(default=float(np.deg2rad(2.0)), metadata=dict(static=True))
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def task_dim(self) -> int:
+        return 3 if self.position_only else 6
+
+    def replace(self, **changes) -> "ServoConfig":
+        return dataclasses.replace(self, **changes)
+
+    def validate(self, robot: Robot, source: str = "servo config") -> "ServoConfig":
+        """Shapes against the robot, signs, method; returns self. Raises ConfigError."""
+        m, n = self.task_dim, robot.n_joints
+        if self.method not in METHODS:
+            raise ConfigError(source, "method", f"expected one of {', '.join(METHODS)}, got {self.method!r}")
+        if not self.position_only and n < 6:
+            raise ConfigError(source, "position_only", f"{robot.name} has {n} < 6 joints: it can servo position only")
+        for name, size in (("kp", m), ("kd", m), ("kq", n)):
+            v = np.asarray(getattr(self, name))
+            if v.shape != (size,) or not np.all(np.isfinite(v)) or np.any(v < 0):
+                raise ConfigError(source, name, f"expected {size} finite numbers >= 0 for {robot.name}, got {v.tolist()}")
+        for name in ("rate_hz", "joint_tol", "tol_pos", "tol_rot", "timeout_s", "dq_max"):
+            v = getattr(self, name)
+            if not np.isfinite(v) or v <= 0:
+                raise ConfigError(source, name, f"expected a positive number, got {v!r}")
+        if self.settle_samples < 1:
+            raise ConfigError(source, "settle_samples", f"expected an integer >= 1, got {self.settle_samples!r}")
+        return self
+
+
+jax.tree_util.register_dataclass(
+    ServoConfig, data_fields=["kp", "kd", "kq"],
+    meta_fields=[f.name for f in dataclasses.fields(ServoConfig) if f.metadata.get("static")])
+
+
+class ServoState(NamedTuple):
+    """Everything the servo carries between ticks (one arm; a batch adds leading axes).
+
+    q_cmd: (n,) joint command; dx: (m,) last task-space error; dx_prev_valid: () bool;
+    phase: () int32 (JOINT, SERVO, CONVERGED, TIMEOUT); in_tol: () int32 ticks in a row
+    within tolerance; t: () time since start [s]; t_servo: () time in the servo phase [s];
+    faults: () int32 ticks skipped for non-finite feedback.
+    """
+
+    q_cmd: jax.Array
+    dx: jax.Array
+    dx_prev_valid: jax.Array
+    phase: jax.Array
+    in_tol: jax.Array
+    t: jax.Array
+    t_servo: jax.Array
+    faults: jax.Array
+
+
+def servo_init(config: ServoConfig, q_cmd) -> ServoState:
+    """State at the start of Algorithm 3 with the IK command ``q_cmd`` (n,) (line 3)."""
+    q_cmd = jnp.asarray(q_cmd)
+    z = jnp.zeros((), q_cmd.dtype)
+    return ServoState(q_cmd=q_cmd, dx=jnp.zeros(config.task_dim, q_cmd.dtype), dx_prev_valid=jnp.array(False),
+                      phase=jnp.array(JOINT, jnp.int32), in_tol=jnp.array(0, jnp.int32), t=z, t_servo=z,
+                      faults=jnp.array(0, jnp.int32))
+
+
+def task_error(T_des, T_act, position_only: bool):
+    """dx = x_des - x_act: position, then the rotation vector with exp(dx_r) R_act = R_des.
+
+    (4, 4) x2 -> (3,) or (6,), in the base frame (the frame of J's rows).
+    """
+    dp = T_des[..., :3, 3] - T_act[..., :3, 3]
+    if position_only:
+        return dp
+    return jnp.concatenate([dp, rotation_error_vector(T_des[..., :3, :3], T_act[..., :3, :3])], -1)
+
+
+def servo_delta(robot: Robot, config: ServoConfig, q, dx, dx_dot):
+    """dq of Eq. 3.15 (or its damped-least-squares form) at joint angles ``q`` (n,)."""
+    m = config.task_dim
+    J = jacobian(robot, q)[:m]
+    F = config.kp * dx - config.kd * dx_dot  # Eq. 3.13
+    if config.method == "dls":
+        lam2 = config.dls_damping**2
+        F = jnp.linalg.solve(J @ J.T + lam2 * jnp.eye(m, dtype=J.dtype), F)
+    dq = config.kq * (J.T @ F)
+    return jnp.clip(dq, -config.dq_max, config.dq_max)
+
+
+def servo_step(robot: Robot, config: ServoConfig, state: ServoState, T_des, T_meas, q_est) -> ServoState:
+    """One servo tick of Algorithm 3 (lines 5-17). Pure; jit and vmap it.
+
+    Args:
+        robot: the *nominal* model (its Jacobian and limits are used).
+        T_des: (4, 4) target tip pose in the base frame.
+        T_meas: (4, 4) measured tip pose (the pose sensor, in the base frame).
+        q_est: (n,) estimated joint angles.
+    Non-finite feedback skips the tick (the command is held) and counts a fault; the
+    :class:`HybridServo` wrapper refuses it outright.
+    """
+    dt = config.dt
+    finite = jnp.all(jnp.isfinite(T_meas)) & jnp.all(jnp.isfinite(q_est))
+    T_meas = jnp.where(finite, T_meas, T_des)
+    q_est = jnp.where(finite, q_est, state.q_cmd)
+    t = state.t + dt
+
+    # Line 5: wait for the joints (or give up waiting after joint_wait_s).
+    joints_ready = (jnp.max(jnp.abs(q_est - state.q_cmd)) <= config.joint_tol) | (t >= config.joint_wait_s)
+    phase = jnp.where((state.phase == JOINT) & joints_ready & finite, SERVO, state.phase)
+    servoing = phase == SERVO
+
+    # Lines 6-8 / 15-17: the task-space error and its finite difference.
+    dx = task_error(T_des, T_meas, config.position_only)
+    dx_dot = jnp.where(state.dx_prev_valid, (dx - state.dx) / dt, 0.0)
+    in_tol = jnp.linalg.norm(dx[:3]) <= config.tol_pos
+    if not config.position_only:
+        in_tol &= jnp.linalg.norm(dx[3:]) <= config.tol_rot
+    # Lines 10-14: move only while the error exceeds the tolerance.
+    dq = servo_delta(robot, config, q_est, dx, dx_dot)
+    move = servoing & finite & ~in_tol
+    q_cmd = jnp.where(move, clamp_to_limits(robot, state.q_cmd + dq), state.q_cmd)
+
+    count = jnp.where(servoing & finite, jnp.where(in_tol, state.in_tol + 1, 0), state.in_tol)
+    t_servo = jnp.where(servoing, state.t_servo + dt, state.t_servo)
+    phase = jnp.where(servoing & (count >= config.settle_samples), CONVERGED, phase)
+    phase = jnp.where((phase == SERVO) & (t_servo >= config.timeout_s), TIMEOUT, phase)
+    keep = servoing & finite
+    return ServoState(
+        q_cmd=q_cmd,
+        dx=jnp.where(keep, dx, state.dx),
+        dx_prev_valid=state.dx_prev_valid | keep,
+        phase=phase.astype(jnp.int32),
+        in_tol=count.astype(jnp.int32),
+        t=t,
+        t_servo=t_servo,
+        faults=state.faults + (~finite).astype(jnp.int32),
+    )
+
+
+_servo_step_jit = jax.jit(servo_step)
+
+
+def target_pose(target) -> np.ndarray:
+    """A (4, 4) target from a pose or from ``(x, y, z[, rx, ry, rz])`` (rotation vector, rad)."""
+    from jaxsoft.geometry import make_transform, so3_exp
+
+    a = np.asarray(target, float)
+    if a.shape == (4, 4):
+        T = a
+    elif a.shape in ((3,), (6,)):
+        r = a[3:] if a.shape == (6,) else np.zeros(3)
+        T = np.asarray(make_transform(so3_exp(jnp.asarray(r)), jnp.asarray(a[:3])), float)
+    else:
+        raise InputDataError(f"servo target: expected a (4, 4) pose or 3 or 6 numbers, got shape {a.shape}")
+    if not np.all(np.isfinite(T)):
+        raise InputDataError(f"servo target: non-finite values in {a.tolist()}")
+    return T
+
+
+class HybridServo:
+    """Algorithm 3 for one arm: feedback in, joint command out; no simulator inside.
+
+    >>> servo = HybridServo(nominal_robot, config)
+    >>> q_cmd = servo.start(T_des, q_est, key=jax.random.key(0))   # IK on the nominal model
+    >>> while not servo.done:                                       # every 1 / config.rate_hz s
+    ...     q_cmd = servo.update(T_meas, q_est)                     # send q_cmd to the joints
+    """
+
+    def __init__(self, robot: Robot, config: ServoConfig):
+        self.robot = robot
+        self.config = config.validate(robot)
+        self.state: ServoState | None = None
+        self.T_des: np.ndarray | None = None
+        self.ik = None
+
+    def start(self, target, q_est, *, key, q_cmd=None) -> np.ndarray:
+        """Lines 1-4: IK for ``target`` on the nominal model (seeded at ``q_est``), or the given
+        ``q_cmd``; returns the first joint command."""
+        T_des = target_pose(target)
+        q_est = self._check_joints(q_est)
+        if q_cmd is None:
+            from jaxsoft.ik import solve_ik
+
+            self.ik = solve_ik(self.robot, jnp.asarray(T_des, jnp.float32), key=key, q_init=q_est,
+                               position_only=self.config.position_only)
+            q_cmd = np.asarray(self.ik.q)
+        self.T_des = T_des
+        self.state = servo_init(self.config, jnp.asarray(q_cmd, jnp.float32))
+        return np.asarray(self.state.q_cmd)
+
+    def update(self, T_meas, q_est) -> np.ndarray:
+        """One servo tick with the latest tip pose (4, 4) and joint estimates (n,)."""
+        if self.state is None:
+            raise InputDataError("servo: call start(target, q_est) before update()")
+        T_meas = np.asarray(T_meas, float)
+        if T_meas.shape != (4, 4) or not np.all(np.isfinite(T_meas)):
+            raise InputDataError(f"servo feedback: tip pose must be a finite (4, 4) matrix, got {T_meas.tolist()}")
+        q_est = self._check_joints(q_est)
+        self.state = _servo_step_jit(self.robot, self.config, self.state, jnp.asarray(self.T_des, jnp.float32),
+                                     jnp.asarray(T_meas, jnp.float32), jnp.asarray(q_est, jnp.float32))
+        return np.asarray(self.state.q_cmd)
+
+    def _check_joints(self, q_est) -> np.ndarray:
+        q = np.asarray(q_est, float)
+        n = self.robot.n_joints
+        if q.shape != (n,) or not np.all(np.isfinite(q)):
+            raise InputDataError(f"servo feedback: joint estimates must be {n} finite numbers, got {q.tolist()}")
+        return q
+
+    @property
+    def phase(self) -> str:
+        return PHASE_NAMES[int(self.state.phase)] if self.state is not None else "idle"
+
+    @property
+    def done(self) -> bool:
+        return self.state is not None and int(self.state.phase) in (CONVERGED, TIMEOUT)

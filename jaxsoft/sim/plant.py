@@ -1,0 +1,173 @@
+"""The simulated soft arm's physical side: compliant joints, the 300 Hz joint controller,
+and the sensors (Sec. 2.1-2.2, Fig. 3.6).
+
+- Each joint is a torsional spring and damper about a *pressure equilibrium angle*
+  ``theta_p``: ``tau = K (theta_p - q) - D q_dot``. Gravity therefore sags the arm away
+  from ``theta_p`` by ``tau_g / K``. ``theta_p`` follows the valve command ``u`` through a
+  first-order lag (bladder filling), so the response is not instant.
+- The joint controller runs at 300 Hz on the *estimated* joint angles (link-mounted
+  trackers, noisy): feed-forward of the command plus PI on the error,
+  ``u = q_cmd + k_p e + k_i int(e)``; the integral removes the gravity sag in joint space.
+- The tip pose sensor (a Vive tracker) is sampled at ``sensor_rate_hz`` with noise and
+  held between samples; joint estimates are noisy at every 300 Hz tick.
+:func:`control_tick` is pure JAX: the plain-MuJoCo simulator calls it jitted once per tick,
+the MJX rollout scans it, so both simulate the same arm.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsoft.errors import ConfigError
+from jaxsoft.geometry import make_transform, so3_exp
+from jaxsoft.kinematics import GRAVITY
+
+CONTROL_RATE_HZ = 300.0  # joint-angle controller (thesis Fig. 3.6)
+
+
+@dataclass(frozen=True)
+class SoftArmPlant:
+    """Physical parameters of the simulated arm, the joint controller and the sensors.
+
+    stiffness (n,) [N m/rad], damping (n,) [N m s/rad]: per joint.
+    pressure_time_constant_s: lag from valve command to equilibrium angle.
+    joint_kp [-], joint_ki [1/s], joint_integral_limit [rad]: the 300 Hz PI.
+    physics_substeps: physics steps per 300 Hz control tick (1 = physics at 300 Hz).
+    sensor_rate_hz: tip tracker rate (must divide 300 Hz).
+    pos_noise_m, rot_noise_deg: RMS magnitude of the tip sensor's 3-D position and
+        rotation noise (per axis sigma = value / sqrt(3)).
+    joint_noise_deg: sigma of each joint-angle estimate.
+    """
+
+    stiffness: np.ndarray = field(repr=False)
+    damping: np.ndarray = field(repr=False)
+    pressure_time_constant_s: float = 0.15
+    joint_kp: float = 0.5
+    joint_ki: float = 2.0
+    joint_integral_limit: float = 0.5
+    physics_substeps: int = 1
+    sensor_rate_hz: float = 100.0
+    pos_noise_m: float = 1e-3
+    rot_noise_deg: float = 0.5
+    joint_noise_deg: float = 0.2
+
+    def __post_init__(self):
+        ratio = CONTROL_RATE_HZ / self.sensor_rate_hz
+        if self.sensor_rate_hz <= 0 or abs(ratio - round(ratio)) > 1e-9:
+            raise ConfigError("plant", "sensor_rate_hz", f"must divide {CONTROL_RATE_HZ:g} Hz, got {self.sensor_rate_hz!r}")
+        if int(self.physics_substeps) < 1:
+            raise ConfigError("plant", "physics_substeps", f"expected an integer >= 1, got {self.physics_substeps!r}")
+        for name in ("pos_noise_m", "rot_noise_deg", "joint_noise_deg", "pressure_time_constant_s"):
+            v = getattr(self, name)
+            if not np.isfinite(v) or v < 0:
+                raise ConfigError("plant", name, f"expected a finite number >= 0, got {v!r}")
+
+    @property
+    def control_dt(self) -> float:
+        return 1.0 / CONTROL_RATE_HZ
+
+    @property
+    def physics_dt(self) -> float:
+        return self.control_dt / int(self.physics_substeps)
+
+    @property
+    def sensor_every(self) -> int:
+        """Control ticks between tip sensor samples."""
+        return int(round(CONTROL_RATE_HZ / self.sensor_rate_hz))
+
+    @property
+    def pressure_alpha(self) -> float:
+        """Exact discrete first-order lag over one control tick."""
+        tau = self.pressure_time_constant_s
+        return 1.0 if tau == 0 else float(1.0 - np.exp(-self.control_dt / tau))
+
+    def noiseless(self) -> "SoftArmPlant":
+        from dataclasses import replace
+
+        return replace(self, pos_noise_m=0.0, rot_noise_deg=0.0, joint_noise_deg=0.0)
+
+
+def default_plant(robot, sag_deg: float = 4.0, damping_ratio: float = 0.4, **overrides) -> SoftArmPlant:
+    """Stiffness so the fully stretched, horizontal arm would sag ``sag_deg`` at every joint
+    without the joint controller; damping for ``damping_ratio`` about the stretched arm's
+    inertia. Soft arms are floppy and lightly damped; both are ASSUMED values.
+    """
+    from jaxsoft.kinematics import joint_frames
+
+    frames = np.asarray(joint_frames(robot, np.zeros(robot.n_joints)))
+    n = robot.n_joints
+    mass = np.asarray(robot.mass, float)
+    com = np.einsum("jab,jb->ja", frames[:n, :3, :3], np.asarray(robot.com, float)) + frames[:n, :3, 3]
+    inertia_trace = np.trace(np.asarray(robot.inertia, float), axis1=1, axis2=2)
+    stiffness, damping = np.zeros(n), np.zeros(n)
+    for i in range(n):
+        lever = np.linalg.norm(com[i:] - frames[i, :3, 3], axis=-1)
+        moment = np.sum(mass[i:] * GRAVITY * lever)  # worst-case gravity moment about joint i
+        inertia = np.sum(mass[i:] * lever**2 + inertia_trace[i:] / 2.0)
+        stiffness[i] = max(moment, 1e-3) / np.deg2rad(sag_deg)
+        damping[i] = 2.0 * damping_ratio * np.sqrt(stiffness[i] * inertia)
+    return SoftArmPlant(stiffness=stiffness, damping=damping, **overrides)
+
+
+class PlantState(NamedTuple):
+    """The arm-side state between control ticks (one arm; batches add leading axes).
+
+    integral: (n,) PI integral [rad s]; theta_p: (n,) equilibrium angles [rad];
+    T_sensor: (4, 4) last tip sensor sample (held between samples); q_est: (n,) last
+    joint estimates.
+    """
+
+    integral: jax.Array
+    theta_p: jax.Array
+    T_sensor: jax.Array
+    q_est: jax.Array
+
+
+def plant_init(q0, T0) -> PlantState:
+    """Arm at rest at ``q0`` (n,) with its tip at ``T0`` (4, 4), no integral."""
+    q0 = jnp.asarray(q0)
+    return PlantState(jnp.zeros_like(q0), q0, jnp.asarray(T0, q0.dtype), q0)
+
+
+def joint_control(plant: SoftArmPlant, integral, theta_p, q_cmd, q_est):
+    """One 300 Hz tick of the joint controller and the pressure lag.
+
+    (n,) each -> (integral, theta_p): the new PI integral and equilibrium angles, which
+    the simulator applies as the joints' spring set points until the next tick.
+    """
+    e = q_cmd - q_est
+    lim = plant.joint_integral_limit
+    integral = jnp.clip(integral + e * plant.control_dt, -lim, lim)
+    u = q_cmd + plant.joint_kp * e + plant.joint_ki * integral
+    theta_p = theta_p + plant.pressure_alpha * (u - theta_p)
+    return integral, theta_p
+
+
+def noisy_pose(T, key, pos_noise_m, rot_noise_deg):
+    """A tracker sample of the true pose ``T`` (4, 4): ``(exp(n_r) R, p + n_p)``, with
+    ``n_p``, ``n_r`` Gaussian of RMS magnitude ``pos_noise_m`` and ``rot_noise_deg``."""
+    kp, kr = jax.random.split(key)
+    s = 1.0 / np.sqrt(3.0)
+    n_p = pos_noise_m * s * jax.random.normal(kp, (3,), T.dtype)
+    n_r = np.deg2rad(rot_noise_deg) * s * jax.random.normal(kr, (3,), T.dtype)
+    return make_transform(so3_exp(n_r) @ T[:3, :3], T[:3, 3] + n_p)
+
+
+def control_tick(plant: SoftArmPlant, state: PlantState, q_cmd, q_true, T_true, key, tick) -> PlantState:
+    """What happens on the arm at one 300 Hz tick: sample the sensors, run the joint PI.
+
+    q_cmd (n,) from the servo, q_true (n,) and T_true (4, 4) from the physics, ``key`` this
+    tick's random key, ``tick`` its index (the tip sensor samples every ``sensor_every``).
+    Returns the new state; ``state.theta_p`` is the set point to apply.
+    """
+    k_q, k_T = jax.random.split(key)
+    q_est = q_true + np.deg2rad(plant.joint_noise_deg) * jax.random.normal(k_q, q_true.shape, q_true.dtype)
+    sample = (tick % plant.sensor_every) == 0
+    T_sensor = jnp.where(sample, noisy_pose(T_true, k_T, plant.pos_noise_m, plant.rot_noise_deg), state.T_sensor)
+    integral, theta_p = joint_control(plant, state.integral, state.theta_p, q_cmd, q_est)
+    return PlantState(integral, theta_p, T_sensor, q_est)
