@@ -30,12 +30,20 @@ from jaxsoft.calibration.diagnostics import (
     observability,
     rotation_angles,
 )
-from jaxsoft.calibration.refine import MODELS, NOISE_FRAMES, ROBUST_LOSSES, SensorNoise
+from jaxsoft.calibration.refine import (
+    MODELS,
+    NOISE_COMPONENTS,
+    NOISE_FRAMES,
+    ROBUST_LOSSES,
+    SensorNoise,
+    noise_variances,
+)
 from jaxsoft.errors import InputDataError
 
 DEGENERATE_AXIS_RATIO = 0.05  # s2/s1 of the rotation axes: axes within ~5.7 deg are "parallel"
 WARN_AXIS_RATIO = 0.1  # within ~11.4 deg: still solvable but poorly conditioned
 WARN_TRANSLATION_CONDITION = 1e3
+MIN_SAMPLES_NOISE_ESTIMATE = 6  # 5 variances from 6 n residuals after 12 parameters
 
 
 @dataclass(frozen=True)
@@ -63,6 +71,8 @@ class CalibrationResult:
     pairing: str
     robust: str
     best_restart: int  # 0: the closed-form start won
+    weighting: str  # "scales" | "noise model" | "estimated noise"
+    noise_sigma: dict | None  # sqrt of the variance components used (rad, m per axis)
     restart_costs: np.ndarray = field(repr=False)  # (n_restarts,) final cost of each start
     X_closed_form: np.ndarray = field(repr=False)  # (4, 4) the Park-Martin start
 
@@ -95,6 +105,8 @@ class CalibrationResult:
             "pairing": self.pairing,
             "robust": self.robust,
             "best_restart": self.best_restart,
+            "weighting": self.weighting,
+            "noise_sigma": self.noise_sigma,
             "motions": [
                 {"i": int(i), "j": int(j), "used": bool(u), "rot_err_deg": float(r), "trans_err_mm": float(t)}
                 for (i, j), u, r, t in zip(self.pairs, used, self.motion_rot_err_deg, self.motion_trans_err_mm)
@@ -111,9 +123,8 @@ def _jit_core():
     from jaxsoft.calibration import refine as rf
     from jaxsoft.geometry import make_transform
 
-    @partial(jax.jit, static_argnames=("model", "n_restarts", "iters", "polish_iters", "loss", "noise_frames"))
-    def core(T_A_a, T_B_b, i, j, w_motion, w_sample, key, c, noise_sig, *, model, n_restarts, iters,
-             polish_iters, loss, noise_frames):
+    @partial(jax.jit, static_argnames=("model", "n_restarts", "iters", "polish_iters", "loss"))
+    def core(T_A_a, T_B_b, i, j, w_motion, w_sample, key, c, *, model, n_restarts, iters, polish_iters, loss):
         A = delta_transforms(T_A_a, i, j)
         B = delta_transforms(T_B_b, i, j)
         X0 = cf.park_martin(A, B, w_motion)
@@ -135,21 +146,47 @@ def _jit_core():
         X_s = jnp.concatenate([X0[None], X_r], 0)
         Y_s = jnp.concatenate([Y0[None], Y_r], 0)
         out = rf.refine(model, T_A_a, T_B_b, A, B, w_rows, X_s, Y_s, iters=iters,
-                        polish_iters=polish_iters, loss=loss, c=c, noise_sig=noise_sig,
-                        noise_frames=noise_frames)
+                        polish_iters=polish_iters, loss=loss, c=c)
         return out, X0
 
-    return core
+    components = jax.jit(rf.noise_components)
+    weighted = jax.jit(rf.polish_weighted, static_argnames=("iters", "loss"))
+    return core, components, weighted
 
 
-_CORE = None
+_JITTED = None
 
 
-def _core():
-    global _CORE  # a cache of the compiled function, not state: results never depend on it
-    if _CORE is None:
-        _CORE = _jit_core()
-    return _CORE
+def _jitted():
+    global _JITTED  # a cache of compiled functions, not state: results never depend on it
+    if _JITTED is None:
+        _JITTED = _jit_core()
+    return _JITTED
+
+
+def estimate_noise(r, G, w) -> np.ndarray:
+    """Variance components (5,) fitted to the residuals' second moments (NumPy).
+
+    Non-negative least squares of ``r_k r_k^T ~ sum_c v_c G_kc`` over the kept samples, on
+    residuals normalised per unit (rotation, translation) so neither dominates; corrected
+    for the 12 fitted parameters. r (n, 6), G (n, 5, 6, 6), w (n,).
+    """
+    from scipy.optimize import nnls
+
+    keep = w > 0
+    r, G = r[keep].astype(np.float64), G[keep].astype(np.float64)
+    n = r.shape[0]
+    d = np.r_[np.repeat(np.sqrt(np.mean(r[:, :3] ** 2)), 3), np.repeat(np.sqrt(np.mean(r[:, 3:] ** 2)), 3)]
+    d = 1.0 / np.maximum(d, 1e-300)
+    r = r * d
+    G = G * d[:, None] * d[None, :]
+    iu = np.triu_indices(6)
+    A = np.moveaxis(G[:, :, iu[0], iu[1]], 1, -1).reshape(-1, G.shape[1])
+    b = (r[:, :, None] * r[:, None, :])[:, iu[0], iu[1]].reshape(-1)
+    cn = np.maximum(np.linalg.norm(A, axis=0), 1e-300)
+    v, _ = nnls(A / cn, b)
+    v = v / cn * (6 * n) / max(6 * n - 12, 1)
+    return v
 
 
 def calibrate_sensors(
@@ -164,8 +201,8 @@ def calibrate_sensors(
     robust_scale: float = 3.0,
     screw_tol_deg: float | None = None,
     min_motion_deg: float = 1.0,
-    noise: tuple[SensorNoise, SensorNoise] | None = None,
-    iters: int = 30,
+    noise: tuple[SensorNoise, SensorNoise] | str | None = "auto",
+    iters: int = 10,
     polish_iters: int = 10,
     strict: bool = True,
 ) -> CalibrationResult:
@@ -183,9 +220,11 @@ def calibrate_sensors(
     screw_tol_deg: if set, motions with ``|angle(A_i) - angle(B_i)|`` above it are
         rejected (and, for ``"poses"``, the samples at least half of whose motions are).
     min_motion_deg: motions rotating less than this are not used (poor conditioning).
-    noise: optional ``(SensorNoise of a, SensorNoise of b)``: the ``"poses"`` residuals are
-        then weighted by their covariance propagated from this noise model (generalised
-        least squares) instead of by scales estimated from the data.
+    noise: how the ``"poses"`` residuals are weighted after the restarts: ``"auto"``
+        (default) by their covariance propagated from a noise model whose variance
+        components are estimated from the residuals themselves; ``(SensorNoise of a,
+        SensorNoise of b)`` by the covariance of that known noise model (generalised least
+        squares); ``None`` only by the rotation/translation scales of the data.
     strict: raise :class:`DegenerateDataError` on unobservable data; if False, return a
         result with ``status == "degenerate"`` and the reason in ``warnings``.
     """
@@ -196,9 +235,10 @@ def calibrate_sensors(
         raise InputDataError(f"model must be one of {', '.join(MODELS)}, not {model!r}")
     if robust not in ROBUST_LOSSES:
         raise InputDataError(f"robust must be one of {', '.join(ROBUST_LOSSES)}, not {robust!r}")
-    if noise is not None:
-        if model != "poses":
-            raise InputDataError("a noise model weights the 'poses' model: use model='poses'")
+    if noise is not None and noise != "auto":
+        if model != "poses" or isinstance(noise, str):
+            raise InputDataError("noise must be 'auto', None or two SensorNoise (model='poses' only), "
+                                 f"not {noise!r} with model={model!r}")
         noise = tuple(SensorNoise(*m) for m in noise)
         if len(noise) != 2 or any(m.frame not in NOISE_FRAMES or not (m.sigma_rot > 0 and m.sigma_trans > 0)
                                   for m in noise):
@@ -258,14 +298,33 @@ def calibrate_sensors(
         key = jax.random.key(0)
     if diag.n_used == 0:  # non-strict and nothing usable: keep the solve finite
         used = np.ones_like(used)
-    out, X0 = _core()(
-        jnp.asarray(T_A_a, dtype), jnp.asarray(T_B_b, dtype), jnp.asarray(i), jnp.asarray(j),
-        jnp.asarray(used, dtype), jnp.asarray(sample_used, dtype), key, jnp.asarray(robust_scale, dtype),
-        jnp.asarray([v for m in (noise or ()) for v in m[:2]] or [1.0] * 4, dtype),
-        model=model, n_restarts=int(n_restarts), iters=int(iters), polish_iters=int(polish_iters), loss=robust,
-        noise_frames=None if noise is None else (noise[0].frame, noise[1].frame))
-    X = _orthonormalise(np.asarray(out.X, np.float64))
-    Y = _orthonormalise(np.asarray(out.Y, np.float64))
+    core, components, weighted = _jitted()
+    args = (jnp.asarray(T_A_a, dtype), jnp.asarray(T_B_b, dtype))
+    out, X0 = core(
+        *args, jnp.asarray(i), jnp.asarray(j), jnp.asarray(used, dtype), jnp.asarray(sample_used, dtype), key,
+        jnp.asarray(robust_scale, dtype),
+        model=model, n_restarts=int(n_restarts), iters=int(iters), polish_iters=int(polish_iters), loss=robust)
+    Xj, Yj = out.X, out.Y
+    weighting, v = "scales", None
+    if model == "poses" and noise is not None:
+        w_s = jnp.asarray(sample_used, dtype)
+        tiny = float(10.0 * np.finfo(np.dtype(dtype)).eps) ** 2
+        if not (noise == "auto" and sample_used.sum() < MIN_SAMPLES_NOISE_ESTIMATE):  # else: scales
+            for _ in range(2 if noise == "auto" else 1):
+                if noise == "auto":
+                    r_k, G_k = components(Xj, Yj, *args)
+                    v = estimate_noise(np.asarray(r_k), np.asarray(G_k), sample_used)
+                    weighting = "estimated noise"
+                else:
+                    v = np.asarray(noise_variances(*noise))
+                    weighting = "noise model"
+                v = np.maximum(v, 0.0)
+                v[0] = max(v[0], tiny) if v[:4].sum() <= tiny else v[0]
+                v[4] = max(v[4], tiny)
+                Xj, Yj, _ = weighted(*args, w_s, Xj, Yj, jnp.asarray(v, dtype), iters=int(polish_iters),
+                                     loss=robust, c=jnp.asarray(robust_scale, dtype))
+    X = _orthonormalise(np.asarray(Xj, np.float64))
+    Y = _orthonormalise(np.asarray(Yj, np.float64))
 
     rot_m, trans_m = motion_residuals(A, B, X)
     rot_s, trans_s = sample_residuals(T_A_a, T_B_b, X, Y)
@@ -278,7 +337,8 @@ def calibrate_sensors(
         rms_trans_mm=float(1e3 * np.sqrt(np.mean(trans_m[u] ** 2))),
         sample_rot_err_deg=np.degrees(rot_s), sample_trans_err_mm=1e3 * trans_s,
         diagnostic=diag, status=status, warnings=tuple(degenerate + warnings), model=model,
-        pairing=pairs, robust=robust, best_restart=int(out.best),
+        pairing=pairs, robust=robust, best_restart=int(out.best), weighting=weighting,
+        noise_sigma=None if v is None else {k: float(np.sqrt(x)) for k, x in zip(NOISE_COMPONENTS, v)},
         restart_costs=np.asarray(out.restart_costs, np.float64), X_closed_form=np.asarray(X0, np.float64))
 
 

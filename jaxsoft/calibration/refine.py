@@ -80,7 +80,7 @@ def axyb_residuals(X, Y, T_A_a, T_B_b):
 
 
 class SensorNoise(NamedTuple):
-    """Measurement noise of one sensor, for the weighted ("poses" + noise) model.
+    """Measurement noise of one sensor, for the weighted ("poses") model.
 
     ``sigma_rot`` (rad per axis) perturbs the measured rotation, ``sigma_trans`` (m per
     axis) the measured translation, of ``T_ref_sensor`` when ``frame == "reference"`` (a
@@ -113,30 +113,60 @@ def axyb_row(X, Y, T_a, T_b):
     return jnp.concatenate([so3_log(T_a[:3, :3].T @ T_pred[:3, :3]), T_a[:3, 3] - T_pred[:3, 3]])
 
 
-def whitened_axyb_residuals(X, Y, T_A_a, T_B_b, sig, frames, factor_only: bool = False):
-    """Per-sample residuals whitened by their covariance, propagated from both sensors'
-    noise by ``jax.jacfwd`` at the current estimate (treated as fixed within a step).
+NOISE_COMPONENTS = ("a_rot_reference", "a_rot_sensor", "b_rot_reference", "b_rot_sensor", "trans")
 
-    sig (4,) = (a rot, a trans, b rot, b trans); frames = (frame of a, frame of b).
-    -> (n, 6), unit covariance when the noise model holds (or, with ``factor_only``, the
-    Cholesky factors (n, 6, 6) of the covariances).
+
+def noise_components(X, Y, T_A_a, T_B_b):
+    """Residuals and their covariance components, by ``jax.jacfwd`` of the residual with
+    respect to each sensor's measurement noise at the current estimate.
+
+    The per-sample covariance is ``sum_c v_c G[:, c]`` over the variance components
+    :data:`NOISE_COMPONENTS` (rad^2 or m^2 per axis): rotation noise of a or b pivoting at
+    the sensor ("reference" frame noise) or at the reference origin ("sensor" frame noise),
+    and translation noise (a's and b's enter the residual identically, so only their sum is
+    identifiable). -> r (n, 6), G (n, 5, 6, 6).
     """
-    fa, fb = frames
-    var_a = jnp.repeat(sig[:2] ** 2, 3)
-    var_b = jnp.repeat(sig[2:] ** 2, 3)
     z = jnp.zeros(6, T_A_a.dtype)
 
     def row(Ta, Tb):
-        def f(na, nb):
-            return axyb_row(X, Y, _perturb(Ta, na, fa), _perturb(Tb, nb, fb))
-        r = f(z, z)
-        Ja, Jb = jax.jacfwd(f, argnums=(0, 1))(z, z)
-        S = (Ja * var_a) @ Ja.T + (Jb * var_b) @ Jb.T
-        S = jax.lax.stop_gradient(S + 1e-12 * jnp.trace(S) * jnp.eye(6, dtype=S.dtype))
-        L = jnp.linalg.cholesky(S)
-        return L if factor_only else jax.scipy.linalg.solve_triangular(L, r, lower=True)
+        def f(na_r, na_s, nb_r, nb_s):
+            Ta_ = _perturb(_perturb(Ta, na_r, "reference"), na_s, "sensor")
+            Tb_ = _perturb(_perturb(Tb, nb_r, "reference"), nb_s, "sensor")
+            return axyb_row(X, Y, Ta_, Tb_)
+        Js = jax.jacfwd(f, argnums=(0, 1, 2, 3))(z, z, z, z)
+        rot = [J[:, :3] @ J[:, :3].T for J in Js]
+        trans = Js[0][:, 3:] @ Js[0][:, 3:].T
+        return f(z, z, z, z), jnp.stack(rot + [trans])
 
     return jax.vmap(row)(T_A_a, T_B_b)
+
+
+def noise_variances(noise_a: "SensorNoise", noise_b: "SensorNoise"):
+    """Variance components (5,) of two :class:`SensorNoise` models."""
+    v = [0.0] * 5
+    v[0 if noise_a.frame == "reference" else 1] = noise_a.sigma_rot**2
+    v[2 if noise_b.frame == "reference" else 3] = noise_b.sigma_rot**2
+    v[4] = noise_a.sigma_trans**2 + noise_b.sigma_trans**2
+    return v
+
+
+def polish_weighted(T_A_a, T_B_b, w, X, Y, v, *, iters: int, loss: str, c):
+    """LM on the AX = YB residuals whitened by their propagated covariance (generalised
+    least squares). The covariance is evaluated once, at the start estimate (it changes
+    little over a polish; the caller re-evaluates it between polishes).
+    v (5,) variance components. -> X, Y, final cost."""
+    _, G = noise_components(X, Y, T_A_a, T_B_b)
+    S = jnp.einsum("c,nckl->nkl", v, G)
+    S = S + 1e-12 * jnp.trace(S, axis1=-2, axis2=-1)[:, None, None] * jnp.eye(6, dtype=S.dtype)
+    L = jnp.linalg.cholesky(S)
+
+    def fn(state, xi):
+        Xp, Yp = _retract(state[0], xi[:6]), _retract(state[1], xi[6:])
+        r = jax.vmap(lambda Ta, Tb: axyb_row(Xp, Yp, Ta, Tb))(T_A_a, T_B_b)
+        return jax.scipy.linalg.solve_triangular(L, r[..., None], lower=True)[..., 0] * jnp.sqrt(w)[:, None]
+
+    (X, Y), cost = _lm(fn, (X, Y), 12, iters, loss, c)
+    return X, Y, cost
 
 
 def _robust_weight(s, loss: str, c):
@@ -214,7 +244,7 @@ def _scaled(r_rot, r_t, s_rot, s_t, w):
 
 
 def refine(model: str, T_A_a, T_B_b, A, B, w, X_starts, Y_starts, *, iters: int, polish_iters: int,
-           loss: str, c, noise_sig=None, noise_frames=None):
+           loss: str, c):
     """Refine every start in one vmapped LM, keep the best, re-estimate the scales, polish.
 
     ``w`` (m,) weights the rows (motions for "deltas", samples for "poses"; 0 drops a row).
@@ -256,18 +286,7 @@ def refine(model: str, T_A_a, T_B_b, A, B, w, X_starts, Y_starts, *, iters: int,
     finals, costs = jax.vmap(lambda st: solve(st, s_rot, s_t, iters))(starts)
     best = jnp.argmin(jnp.where(jnp.isfinite(costs), costs, jnp.inf))
     st = jax.tree.map(lambda a: a[best], finals)
-    if noise_frames is None:
-        s_rot, s_t = scales(st)
-        st, cost = solve(st, s_rot, s_t, polish_iters)
-    else:
-        # Weighted by the noise model, from the best restart: the whitening is computed at
-        # the current estimate (not differentiated), so a step costs one extra jacfwd per row.
-        def fn(state, xi):
-            Wr = whitened_axyb_residuals(state[0], state[1], T_A_a, T_B_b, noise_sig, noise_frames, factor_only=True)
-            X = _retract(state[0], xi[:6])
-            Y = _retract(state[1], xi[6:])
-            r = jax.vmap(lambda Ta, Tb: axyb_row(X, Y, Ta, Tb))(T_A_a, T_B_b)
-            return jax.scipy.linalg.solve_triangular(Wr, r[..., None], lower=True)[..., 0] * jnp.sqrt(w)[:, None]
-        st, cost = _lm(fn, st, n_params, polish_iters, loss, c)
+    s_rot, s_t = scales(st)
+    st, cost = solve(st, s_rot, s_t, polish_iters)
     Y = st[1] if model == "poses" else frame_relation(T_A_a, T_B_b, st[0])
     return RefineOutput(st[0], Y, cost, costs, finals[0], best, s_rot, s_t)
