@@ -1,9 +1,19 @@
 """Build a workspace table: FK, manipulability and payload over a joint grid or samples,
 binned with scatter-max (thesis Sec. 4.2.1, Algorithm 4).
 
-Configurations are processed in fixed-size chunks (static shapes: one compile, bounded
-memory however large the grid); the per-bin buffers are donated to each jitted step so
-the scatters update them in place.
+Two pipelines fill the same buffers:
+
+- the factorized one (``factorized.py``) for product designs (the joint grid, and the
+  "product" sampling mode): prefix features once per prefix, suffix features once per
+  suffix, and per configuration only a fused elementwise kernel (bilinear sums, rotation
+  vector, bins, payload);
+- the direct one, every configuration through ``kinematics.fk_jacobian_gravity`` and
+  ``metrics`` (the i.i.d. "random" and "sobol" modes, and the reference the tests and the
+  benchmark compare with).
+
+Configurations are processed in fixed-size blocks (static shapes: one compile per robot
+and spec, bounded memory however large the grid), and the per-bin buffers are donated to
+each jitted scatter so they are updated in place.
 """
 
 from __future__ import annotations
@@ -20,73 +30,134 @@ import numpy as np
 from jaxsoft import kinematics as kin
 from jaxsoft.metrics import manipulability, payload
 from jaxsoft.robot.model import Robot
-from jaxsoft.tables.query import bin_index, pose_rotvec
+from jaxsoft.tables import factorized as fz
+from jaxsoft.tables.query import bin_index, pose_rotvec, quat_rotvec
 from jaxsoft.tables.spec import TableSpec, default_spec
-from jaxsoft.tables.table import GRAVITY_BASE, Table, empty_values
+from jaxsoft.tables.table import GRAVITY_BASE, Table
 
 # Samples of the "random" mode are drawn in blocks of this many per jax.random key
 # (fold_in(key, block)), so the samples do not depend on the chunk size.
 RANDOM_BLOCK = 1 << 16
 
 
-def scatter_bins(bufs, flat, keep, w, f):
-    """Fold one chunk of configurations into the per-bin buffers.
+# ---------------------------------------------------------------------------- scatter
+#
+# Algorithm 4, line 16 stores a configuration when ``w_current < w_previous``, which
+# contradicts its own else-branch ("has a lower manipulability, so don't store"): the
+# intent, and our rule, is to keep the MAXIMUM manipulability per bin, together with the
+# payload of that same configuration (the largest payload among exact ties, so the result
+# does not depend on the order of the configurations).
+#
+# Both come from ONE scatter-max on a 64-bit key: the float32 bit pattern of w in the high
+# word and that of F_max in the low word. For non-negative floats (+inf included) the bit
+# patterns order like the values, so the key's maximum is the lexicographic maximum of
+# (w, F_max). This needs 64-bit integers, enabled for the scatter only (jax.enable_x64 is
+# a thread-local context); it replaced a gather / scatter-max / gather / reset / scatter
+# sequence that cost 1.7x as much.
 
-    bufs: (w_max, payload_at_w, payload_best, hits), each (size,); flat (m,) int32 bin of
-    each configuration, keep (m,) bool (inside the bounds and a real sample), w (m,)
-    manipulability, f (m,) payload.
 
-    Algorithm 4, line 16 stores when ``w_current < w_previous``, which contradicts its own
-    else-branch ("has a lower manipulability, so don't store"); the intent, and our rule,
-    is to keep the MAXIMUM manipulability, with the payload of that same configuration
-    (the largest payload among exact ties).
-    """
-    w_max, pay_w, pay_best, hits = bufs
-    size = w_max.shape[0]
-    tgt = jnp.where(keep, flat, size)  # out of range -> dropped by the scatters
-    safe = jnp.where(keep, flat, 0)
-    old = w_max[safe]
-    w_max = w_max.at[tgt].max(w, mode="drop")
-    new = w_max[safe]
-    win = keep & (w == new)  # attains the bin's maximum (this chunk and all before)
-    improved = win & (new > old)  # ... and beats what earlier chunks stored: reset payload
-    pay_w = pay_w.at[jnp.where(improved, flat, size)].set(-1.0, mode="drop")
-    pay_w = pay_w.at[jnp.where(win, flat, size)].max(f, mode="drop")
+def empty_buffers(size: int):
+    """(key uint64, payload_best float32, hits int32), each (size,)."""
+    with jax.enable_x64(True):
+        key = jnp.zeros(size, jnp.uint64)
+    return key, jnp.full(size, -1.0, jnp.float32), jnp.zeros(size, jnp.int32)
+
+
+def _pack(w, f):
+    hi = jax.lax.bitcast_convert_type(w.astype(jnp.float32), jnp.uint32).astype(jnp.uint64)
+    lo = jax.lax.bitcast_convert_type(f.astype(jnp.float32), jnp.uint32).astype(jnp.uint64)
+    return (hi << 32) | lo
+
+
+@functools.partial(jax.jit, donate_argnums=(0,))
+def _scatter(bufs, flat, keep, w, f):
+    key, pay_best, hits = bufs
+    size = key.shape[0]
+    tgt = jnp.where(keep, flat, size).reshape(-1)  # out of range -> dropped
+    w = jnp.where(jnp.isfinite(w), jnp.maximum(w, 0.0), 0.0).reshape(-1)
+    f = jnp.where(jnp.isnan(f), 0.0, jnp.maximum(f, 0.0)).reshape(-1)
+    key = key.at[tgt].max(_pack(w, f), mode="drop")
     pay_best = pay_best.at[tgt].max(f, mode="drop")
     hits = hits.at[tgt].add(1, mode="drop")
-    return w_max, pay_w, pay_best, hits
+    return key, pay_best, hits
+
+
+def scatter_bins(bufs, flat, keep, w, f):
+    """Fold configurations into the per-bin buffers (keep-the-maximum rule, see above).
+
+    bufs from :func:`empty_buffers`; flat (...) int32 bins, keep (...) bool (inside the
+    bounds and a real sample), w (...) manipulability, f (...) payload [N].
+    """
+    with jax.enable_x64(True):
+        return _scatter(bufs, flat, keep, w, f)
+
+
+@jax.jit
+def _unpack(bufs):
+    key, pay_best, hits = bufs
+    reached = hits > 0
+    w = jax.lax.bitcast_convert_type((key >> 32).astype(jnp.uint32), jnp.float32)
+    f = jax.lax.bitcast_convert_type((key & 0xFFFFFFFF).astype(jnp.uint32), jnp.float32)
+    return dict(reached=reached, w_max=jnp.where(reached, w, 0.0), payload_at_w=jnp.where(reached, f, 0.0),
+                payload_best=jnp.where(reached, pay_best, 0.0), hits=hits)
+
+
+def _finalize(bufs) -> dict:
+    with jax.enable_x64(True):
+        return _unpack(bufs)
+
+
+def _make_table(robot: Robot, spec: TableSpec, bufs, total: int, outside: int) -> Table:
+    return Table(**_finalize(bufs), spec=spec, robot_name=robot.name,
+                 robot_fingerprint=robot.fingerprint(), gravity_base=GRAVITY_BASE,
+                 n_configurations=int(total), n_outside=int(outside))
+
+
+def _progress(total: int, desc: str, enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="cfg", unit_scale=True, file=sys.stderr,
+                disable=not enabled, mininterval=0.5)
+
+
+# ------------------------------------------------------------------ per-configuration math
+
+
+def payload_from_torques(tau_g, tau_1, tau_max):
+    """Eq. 4.5 from the torques, joints as a list: ``min_i (tau_max_i - |tau_g_i|) / |tau_1_i|``.
+
+    The rule of :func:`jaxsoft.metrics.payload` (which takes J): a joint with ``tau_1_i = 0``
+    does not limit; gravity beyond any limit gives 0. Joint by joint on separate arrays
+    (structure of arrays) so XLA fuses it into one loop. lists of n (...) arrays -> (...).
+    """
+    f, over = None, None
+    for i, (tg, t1) in enumerate(zip(tau_g, tau_1)):
+        t1 = jnp.abs(t1)
+        margin = tau_max[i] - jnp.abs(tg)
+        lim = t1 > 1e-9
+        r = jnp.where(lim, margin / jnp.where(lim, t1, 1.0), jnp.inf)
+        f = r if f is None else jnp.minimum(f, r)
+        over = margin < 0 if over is None else over | (margin < 0)
+    return jnp.where(over, 0.0, jnp.maximum(f, 0.0))
 
 
 def config_values(robot: Robot, q):
-    """Tip pose, manipulability (Eq. 4.1) and payload (Eq. 4.5) of configurations q (m, n).
-
-    The straightforward per-configuration pipeline (kinematics.fk_jacobian_gravity);
-    returns (p (m, 3), canonical rotation vector r (m, 3), w (m,), F_max (m,)).
-    """
+    """Tip position, canonical rotation vector, manipulability (Eq. 4.1) and payload
+    (Eq. 4.5) of configurations q (m, n) the straightforward way. -> (m,3), (m,3), (m,), (m,)."""
     T, J, tau_g = kin.fk_jacobian_gravity(robot, q)
     w = manipulability(J)
     f = payload(J, tau_g, jnp.asarray(robot.tau_max, J.dtype))
     return T[..., :3, 3], pose_rotvec(T[..., :3, :3]), w, f
 
 
-@functools.partial(jax.jit, static_argnums=(0,), donate_argnums=(2,))
-def _direct_step(spec: TableSpec, robot: Robot, bufs, q, valid):
+# ------------------------------------------------------------------------ direct pipeline
+
+
+@functools.partial(jax.jit, static_argnums=(0,))
+def _direct_values(spec: TableSpec, robot: Robot, q, valid):
     p, r, w, f = config_values(robot, q)
     _, flat, inside = bin_index(spec, p, r)
-    keep = inside & valid
-    w = jnp.where(jnp.isfinite(w), w, 0.0).astype(jnp.float32)
-    f = jnp.where(jnp.isnan(f), 0.0, f).astype(jnp.float32)
-    bufs = scatter_bins(bufs, flat, keep, w, f)
-    return bufs, jnp.sum(valid & ~inside)
-
-
-def _finalize(bufs):
-    """Buffers -> Table leaves: unreached bins get 0 (they started at -1)."""
-    w_max, pay_w, pay_best, hits = bufs
-    reached = hits > 0
-    return dict(reached=reached, w_max=jnp.where(reached, w_max, 0.0),
-                payload_at_w=jnp.where(reached, jnp.maximum(pay_w, 0.0), 0.0),
-                payload_best=jnp.where(reached, jnp.maximum(pay_best, 0.0), 0.0), hits=hits)
+    return flat, inside & valid, w, f, jnp.sum(valid & ~inside)
 
 
 def _grid_chunks(spec: TableSpec, robot: Robot, chunk: int):
@@ -101,8 +172,17 @@ def _grid_chunks(spec: TableSpec, robot: Robot, chunk: int):
         yield q, stop - start
 
 
+def _sobol_unit(d: int, n: int, seed: int) -> np.ndarray:
+    """n points of a scrambled Sobol sequence in [0, 1)^d (scipy), float64 (n, d)."""
+    from scipy.stats import qmc
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # "balance properties" warning for non-powers of 2
+        return qmc.Sobol(d=d, scramble=True, seed=seed).random(n)
+
+
 def _sample_chunks(spec: TableSpec, robot: Robot, chunk: int):
-    """Random or Sobol configurations in chunks: yields (q (chunk, n) float32, n_valid)."""
+    """i.i.d. random or Sobol configurations in chunks: yields (q (chunk, n) float32, n_valid)."""
     lo = np.asarray(robot.q_min, np.float64)
     hi = np.asarray(robot.q_max, np.float64)
     n = robot.n_joints
@@ -114,7 +194,7 @@ def _sample_chunks(spec: TableSpec, robot: Robot, chunk: int):
         for start in range(0, total, chunk):
             m = min(chunk, total - start)
             with warnings.catch_warnings():
-                warnings.simplefilter("ignore")  # "balance properties" warning for non-powers of 2
+                warnings.simplefilter("ignore")
                 u = sob.random(m)
             u = np.concatenate([u, np.zeros((chunk - m, n))]) if m < chunk else u
             yield (lo + u * (hi - lo)).astype(np.float32), m
@@ -129,48 +209,143 @@ def _sample_chunks(spec: TableSpec, robot: Robot, chunk: int):
         yield lo32 + u * (hi32 - lo32), min(chunk, total - start)
 
 
-def _progress(total: int, desc: str, enabled: bool):
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=desc, unit="cfg", unit_scale=True, file=sys.stderr,
-                disable=not enabled, mininterval=0.5)
-
-
 def build_table_direct(robot: Robot, spec: TableSpec, *, chunk_size: int = 1 << 18,
                        progress: bool = True) -> Table:
-    """The straightforward build: every configuration through the full kinematic chain.
-
-    Kept as the reference the fast build is tested against, and as the baseline the
-    benchmark compares with.
-    """
+    """The straightforward build: every configuration through the full kinematic chain
+    (grid, "random" and "sobol" modes). The reference for the factorized build."""
+    if spec.sampling == "product":
+        raise ValueError("the product sampling mode is built by the factorized pipeline only")
     chunk = max(RANDOM_BLOCK, (int(chunk_size) // RANDOM_BLOCK) * RANDOM_BLOCK)
     robot32 = robot.astype(jnp.float32)
-    bufs = empty_values(spec.size)[1:]
-    outside = 0
+    bufs = empty_buffers(spec.size)
+    outside = jnp.zeros((), jnp.int32)
     gen = _grid_chunks(spec, robot, chunk) if spec.sampling == "grid" else _sample_chunks(spec, robot, chunk)
     total = spec.n_configurations(robot)
     with _progress(total, f"table {robot.name}", progress) as bar:
         for q, m in gen:
             valid = jnp.arange(chunk) < m
-            bufs, out = _direct_step(spec, robot32, bufs, jnp.asarray(q), valid)
-            outside += int(out)
+            flat, keep, w, f, out = _direct_values(spec, robot32, jnp.asarray(q), valid)
+            bufs = scatter_bins(bufs, flat, keep, w, f)
+            outside = outside + out
             bar.update(m)
-    return _make_table(robot, spec, bufs, total, outside)
+    return _make_table(robot, spec, bufs, total, int(outside))
 
 
-def _make_table(robot: Robot, spec: TableSpec, bufs, total: int, outside: int) -> Table:
-    return Table(**_finalize(bufs), spec=spec, robot_name=robot.name,
-                 robot_fingerprint=robot.fingerprint(), gravity_base=GRAVITY_BASE,
-                 n_configurations=int(total), n_outside=int(outside))
+# -------------------------------------------------------------------- factorized pipeline
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1, 2))
+def _product_values(spec: TableSpec, layout: fz.Layout, block: int, pre_all, pre_valid, sufT,
+                    suf_valid, tau_max, b0):
+    """Bins and values of prefixes b0..b0+block x one chunk of suffixes, (block, S) each.
+
+    The bilinear sums are written as broadcast multiply-adds rather than matrix products:
+    XLA fuses them with the rotation vector, the bins and the payload into one loop, so
+    no (block, S) intermediate is written to memory (2.6x faster than small GEMMs here).
+    """
+    pre = jax.lax.dynamic_slice_in_dim(pre_all, b0, block)
+    ok = jax.lax.dynamic_slice_in_dim(pre_valid, b0, block)[:, None] & suf_valid[None, :]
+    offs = layout.offsets
+    out = {}
+    for name, lo, hi in zip(layout.names, offs[:-1], offs[1:]):
+        acc = pre[:, lo, None] * sufT[None, lo, :]
+        for t in range(lo + 1, hi):
+            acc = acc + pre[:, t, None] * sufT[None, t, :]
+        out[name] = acc
+    n = tau_max.shape[0]
+    w2 = sum(out[nm] * out[nm] for nm in layout.names if nm.startswith("det"))
+    w = jnp.sqrt(jnp.maximum(w2, 0.0))
+    f = payload_from_torques([out[f"tau_g{i}"] for i in range(n)], [out[f"tau_1{i}"] for i in range(n)], tau_max)
+    p = jnp.stack([out["px"], out["py"], out["pz"]], -1)
+    q = jnp.stack([out["qw"], out["qx"], out["qy"], out["qz"]], -1)
+    _, flat, inside = bin_index(spec, p, quat_rotvec(q))
+    return flat, inside & ok, w, f, jnp.sum(ok & ~inside)
+
+
+def _product_grid(axes) -> np.ndarray:
+    """All combinations (C order) of per-joint values. list of (m_j,) -> (prod m_j, len)."""
+    if not axes:
+        return np.zeros((1, 0))
+    mesh = np.meshgrid(*axes, indexing="ij")
+    return np.stack([m.reshape(-1) for m in mesh], -1)
+
+
+def product_sets(spec: TableSpec, robot: Robot, k: int):
+    """The two sets whose product the build evaluates: (q_pre (P, k), q_suf (S, n-k)) float64.
+
+    grid: the joint grids of the first k and of the other joints. product: scrambled-Sobol
+    points of each side, sized so both sides get the same per-joint spacing h and
+    P * S ~ n_samples (h = (V_pre V_suf / n_samples)^(1/n), V the joint-range volumes).
+    """
+    lo = np.asarray(robot.q_min, np.float64)
+    hi = np.asarray(robot.q_max, np.float64)
+    if spec.sampling == "grid":
+        axes = spec.joint_grid(lo, hi)
+        return _product_grid(axes[:k]), _product_grid(axes[k:])
+    n = robot.n_joints
+    span = np.maximum(hi - lo, 1e-6)
+    h = math.exp((np.log(span).sum() - math.log(spec.n_samples)) / n)
+    P = int(min(spec.n_samples, max(1, round(math.exp(np.log(span[:k]).sum() - k * math.log(h))))))
+    S = max(1, spec.n_samples // P)
+    u_pre = _sobol_unit(k, P, spec.seed) if k else np.zeros((1, 0))
+    u_suf = _sobol_unit(n - k, S, spec.seed + 1)
+    return lo[:k] + u_pre * span[:k], lo[k:] + u_suf * span[k:]
+
+
+def _pad_rows(x, rows: int):
+    return np.concatenate([x, np.repeat(x[-1:], rows - len(x), 0)]) if len(x) < rows else x
+
+
+def build_table_factorized(robot: Robot, spec: TableSpec, *, chunk_size: int = 1 << 18,
+                           progress: bool = True, split: int | None = None,
+                           suffix_chunk: int = 8192) -> Table:
+    """The fast build of product designs (grid, product sampling), see factorized.py.
+
+    Memory stays bounded: all prefix features, one chunk of suffix features and one block
+    of (block x suffix chunk) configurations at a time, plus the table buffers.
+    """
+    if spec.sampling not in ("grid", "product"):
+        raise ValueError(f"the factorized build needs a product design (grid or product), not {spec.sampling!r}")
+    n = robot.n_joints
+    k = fz.split_point(n) if split is None else split
+    q_pre, q_suf = product_sets(spec, robot, k)
+    P, S = len(q_pre), len(q_suf)
+    layout = fz.feature_layout(n, k)
+    s_chunk = min(S, suffix_chunk)
+    block = max(1, min(P, chunk_size // s_chunk))
+    P_pad = -(-P // block) * block
+    pre_all = jnp.asarray(fz.prefix_terms(robot, k, _pad_rows(q_pre, P_pad)))
+    pre_valid = jnp.arange(P_pad) < P
+    tau_max = jnp.asarray(robot.tau_max, jnp.float32)
+    bufs = empty_buffers(spec.size)
+    outside = jnp.zeros((), jnp.int32)
+    total = P * S
+    with _progress(total, f"table {robot.name}", progress) as bar:
+        for s0 in range(0, S, s_chunk):
+            m = min(s_chunk, S - s0)
+            sufT = jnp.asarray(fz.suffix_terms(robot, k, _pad_rows(q_suf[s0:s0 + m], s_chunk)).T)
+            suf_valid = jnp.arange(s_chunk) < m
+            for b0 in range(0, P_pad, block):
+                flat, keep, w, f, out = _product_values(spec, layout, block, pre_all, pre_valid, sufT,
+                                                        suf_valid, tau_max, b0)
+                bufs = scatter_bins(bufs, flat, keep, w, f)
+                outside = outside + out
+                bar.update(m * (min(b0 + block, P) - b0))
+    return _make_table(robot, spec, bufs, total, int(outside))
 
 
 def build_table(robot: Robot, spec: TableSpec | None = None, *, chunk_size: int = 1 << 18,
                 progress: bool = True, method: str = "auto") -> Table:
     """Build the workspace table of ``robot`` (thesis Algorithm 4, keep-the-maximum rule).
 
-    spec: defaults to :func:`default_spec` of the robot's name. method: "direct" (every
-    configuration through the full chain) or "auto" (the fastest available). Payloads
-    assume gravity along -z of the base (recorded as ``Table.gravity_base``).
+    spec: defaults to :func:`default_spec` of the robot's name. method: "auto" (the
+    factorized pipeline for grid and product designs, the direct one for i.i.d. samples),
+    "factorized" or "direct". Payloads assume gravity along -z of the base (recorded as
+    ``Table.gravity_base``). A progress bar goes to stderr unless ``progress=False``.
     """
     spec = spec or default_spec(robot.name, robot)
-    return build_table_direct(robot, spec, chunk_size=chunk_size, progress=progress)
+    if method not in ("auto", "factorized", "direct"):
+        raise ValueError(f"method must be 'auto', 'factorized' or 'direct', got {method!r}")
+    if method == "direct" or (method == "auto" and spec.sampling in ("random", "sobol")):
+        return build_table_direct(robot, spec, chunk_size=chunk_size, progress=progress)
+    return build_table_factorized(robot, spec, chunk_size=chunk_size, progress=progress)

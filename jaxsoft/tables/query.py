@@ -1,9 +1,8 @@
 """Pose -> bin arithmetic, orientation neighbours (Fig. 4.5) and table look-ups; all jit-friendly.
 
 The same :func:`bin_index` serves the build and the queries, so a pose is binned by
-exactly one rule. Position bins are half-open ``[lower + i d, lower + (i+1) d)`` (the last one closed);
-orientation bins cover the canonical rotation vector (``geometry.canonical_rotvec``:
-components wrapped to [-pi, pi), axis sign fixed at theta = pi) in steps of ``d_rot``.
+exactly one rule: bins are centred on ``lower + i d`` (position) and ``-pi + j d_rot``
+(each component of the canonical rotation vector, wrapping at +-pi), see :func:`bin_index`.
 """
 
 from __future__ import annotations
@@ -15,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsoft.geometry import canonical_rotvec, so3_log
+from jaxsoft.geometry import matrix_to_quat
 from jaxsoft.tables.spec import TableSpec
 
 
@@ -39,32 +38,28 @@ class Lookup(NamedTuple):
     hits: jax.Array
 
 
-def _axis_bin(v, lo: float, hi: float, d: float, n: int):
-    """Bin of coordinate v on n bins of size d from lo to hi; (clipped index, inside).
-
-    Bins are half-open except the last, which includes ``hi``: Kaa's straight arm reaches
-    exactly x = 2.0 m, the upper bound of Table 4.1, and belongs in the table.
-    """
-    i = jnp.floor((v - lo) / d).astype(jnp.int32)
-    return jnp.clip(i, 0, n - 1), (v >= lo) & (v <= hi)
-
-
 def bin_index(spec: TableSpec, p, r):
     """Bins of positions p (..., 3) [m] and canonical rotation vectors r (..., 3) [rad].
 
-    Returns (idx (..., 6) int32 with position indices clipped into the grid, flat (...)
-    int32, inside (...) bool). Orientation indices are clipped to [0, nr) so a component
-    that rounds to +pi lands in the last bin.
+    Bins are centred on the grid lines: position bin i of an axis holds
+    ``[lower + (i - 1/2) d, lower + (i + 1/2) d)`` (i = 0 .. n-1, so the centres run from
+    lower to upper), orientation bin j holds components within d_rot/2 of ``-pi + j d_rot``,
+    and the bin at -pi also takes +pi (the wrap). This is Algorithm 4's "closest bin"
+    (its keys are bin centres), and it puts the identity orientation and grid-aligned
+    positions, which joint grids produce exactly, at bin centres rather than on edges.
+    Returns (idx (..., 6) int32, position indices clipped into the grid; flat (...) int32;
+    inside (...) bool: the position's closest centre is in the grid).
     """
     nx, ny, nz, nr, _, _ = spec.shape
     ns = (nx, ny, nz)
     idx, inside = [], jnp.ones(p.shape[:-1], bool)
     for k in range(3):
-        i, ok = _axis_bin(p[..., k], spec.lower[k], spec.upper[k], spec.d_xyz[k], ns[k])
-        idx.append(i)
-        inside = inside & ok
+        i = jnp.floor((p[..., k] - spec.lower[k]) / spec.d_xyz[k] + 0.5).astype(jnp.int32)
+        inside = inside & (i >= 0) & (i < ns[k])
+        idx.append(jnp.clip(i, 0, ns[k] - 1))
     for k in range(3):
-        i = jnp.floor((r[..., k] + math.pi) / spec.d_rot).astype(jnp.int32)
+        i = jnp.floor((r[..., k] + math.pi) / spec.d_rot + 0.5).astype(jnp.int32)
+        i = jnp.where(i >= nr, i - nr, i)
         idx.append(jnp.clip(i, 0, nr - 1))
     idx = jnp.stack(idx, -1)
     return idx, flat_index(spec, idx), inside
@@ -90,9 +85,34 @@ def unflatten_index(spec: TableSpec, flat):
     return jnp.stack(out[::-1], -1)
 
 
+def quat_rotvec(q, tol: float = 1e-6):
+    """Canonical rotation vector of a quaternion (w, x, y, z), either sign. (..., 4) -> (..., 3).
+
+    The same value as ``geometry.canonical_rotvec(quat_log(q))`` before the wrap (components
+    stay in [-pi, pi]; :func:`bin_index` wraps +pi onto -pi), written so the build can run
+    it on a quaternion product without going through a rotation matrix.
+    """
+    s = jnp.where(q[..., 0] < 0, -1.0, 1.0).astype(q.dtype)
+    w = q[..., 0] * s
+    v = q[..., 1:] * s[..., None]
+    n2 = jnp.sum(v * v, -1)
+    small = n2 < 1e-12
+    n = jnp.sqrt(jnp.where(small, 1.0, n2))
+    theta = 2.0 * jnp.arctan2(n, w)
+    w_safe = jnp.where(small, w, 1.0)
+    scale = jnp.where(small, 2.0 / w_safe, theta / n)
+    r = v * scale[..., None]
+    # at theta = pi, r and -r are one rotation: make the largest component positive
+    a = jnp.abs(r)
+    lead = jnp.where((a[..., 0] >= a[..., 1]) & (a[..., 0] >= a[..., 2]), r[..., 0],
+                     jnp.where(a[..., 1] >= a[..., 2], r[..., 1], r[..., 2]))
+    flip = (jnp.where(small, 0.0, theta) > jnp.pi - tol) & (lead < 0)
+    return jnp.where(flip[..., None], -r, r)
+
+
 def pose_rotvec(R):
     """The canonical rotation vector the tables bin on. (..., 3, 3) -> (..., 3)."""
-    return canonical_rotvec(so3_log(R))
+    return quat_rotvec(matrix_to_quat(R))
 
 
 def pose_bins(spec: TableSpec, T_a_e) -> BinQuery:

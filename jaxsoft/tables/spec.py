@@ -1,10 +1,10 @@
 """What a workspace table covers: Cartesian bounds, bin sizes, joint step, sampling (Table 4.1).
 
 A table bins the tip pose ``T_a_e`` of every sampled configuration into a dense 6-D grid:
-three position bins of size ``d_xyz`` over ``[lower, upper]`` and three orientation bins of
-size ``d_rot`` over each component of the canonical rotation vector, wrapped to
-``[-pi, pi)`` (conventions). Bins are half-open, index ``floor((x - lower) / d)``, except
-the last position bin of each axis, which also holds ``x = upper``.
+position bins of size ``d_xyz`` centred on ``lower, lower + d, ..., upper`` and
+orientation bins of size ``d_rot`` centred on ``-pi, -pi + d_rot, ...`` for each component
+of the canonical rotation vector, wrapped to [-pi, pi) (conventions); see
+``jaxsoft.tables.query.bin_index``.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import numpy as np
 
 from jaxsoft.errors import ConfigError
 
-SAMPLING_MODES = ("grid", "random", "sobol")
+SAMPLING_MODES = ("grid", "random", "sobol", "product")
 
 # Bumped whenever the binning rule or the stored quantities change, so cached tables built
 # by an older rule are never mistaken for current ones (it is part of the spec hash).
@@ -40,9 +40,12 @@ class TableSpec:
     d_xyz: (3,) position bin sizes [m].
     d_rot: orientation bin size per rotation-vector component [rad].
     dq: joint step of the grid [rad] (grid mode).
-    sampling: "grid" (every joint stepped by dq through its limits, as Algorithm 4),
-        "random" (n_samples uniform in the joint limits) or "sobol" (n_samples of a
-        scrambled Sobol sequence), for arms whose full grid is too large.
+    sampling: "grid" (every joint stepped by dq through its limits, as Algorithm 4);
+        for arms whose full grid is too large, n_samples configurations drawn
+        "random" (i.i.d. uniform in the joint limits), "sobol" (a scrambled Sobol
+        sequence in all n joints), or "product" (scrambled-Sobol points of the first and
+        of the last joints, every pairing of the two sets: a product design like the
+        grid, which the factorized build evaluates ~10x faster per configuration).
     n_samples: number of configurations in the sampling modes (ignored for "grid").
     seed: seed of the random / scrambled Sobol samples.
     """
@@ -71,8 +74,10 @@ class TableSpec:
             raise ConfigError("table spec", "upper", f"must exceed lower on every axis, got lower={self.lower} upper={self.upper}")
         if any(d <= 0 for d in self.d_xyz):
             raise ConfigError("table spec", "d_xyz", f"bin sizes must be > 0 m, got {self.d_xyz}")
-        if not 0 < self.d_rot <= 2 * math.pi + 1e-9:
-            raise ConfigError("table spec", "d_rot", f"must be in (0, 2 pi] rad, got {self.d_rot}")
+        k = 2 * math.pi / self.d_rot if self.d_rot > 0 else 0.0
+        if not (self.d_rot > 0 and k >= 1 - 1e-9 and abs(k - round(k)) < 1e-6):
+            raise ConfigError("table spec", "d_rot", f"must divide 2 pi (360 deg) into a whole number of "
+                              f"bins (e.g. 30 deg), got {math.degrees(self.d_rot):g} deg")
         if not self.dq > 0:
             raise ConfigError("table spec", "dq", f"joint step must be > 0 rad, got {self.dq}")
         if self.sampling not in SAMPLING_MODES:
@@ -82,13 +87,13 @@ class TableSpec:
 
     @property
     def n_pos(self) -> tuple:
-        """(nx, ny, nz) position bins."""
-        return tuple(_count(u - lo, d) for lo, u, d in zip(self.lower, self.upper, self.d_xyz))
+        """(nx, ny, nz) position bins: centres lower, lower + d, ... up to (at least) upper."""
+        return tuple(_count(u - lo, d) + 1 for lo, u, d in zip(self.lower, self.upper, self.d_xyz))
 
     @property
     def n_rot(self) -> int:
-        """Orientation bins per rotation-vector component over [-pi, pi)."""
-        return _count(2 * math.pi, self.d_rot)
+        """Orientation bins per rotation-vector component over [-pi, pi) (2 pi / d_rot)."""
+        return int(round(2 * math.pi / self.d_rot))
 
     @property
     def shape(self) -> tuple:
@@ -133,19 +138,19 @@ class TableSpec:
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-# Baxter's full 10 deg grid is ~5.8e9 configurations (about 20x20x35x16x36x21x36); the
-# default table uses this many scrambled-Sobol samples instead, chosen so that the Kaa and
-# Baxter defaults together build from an empty cache in well under 90 s on a 2-core CPU
-# (benchmarks/tables.py measures it). `jaxsoft tables build --sampling grid` builds the
-# full grid for whoever can wait.
-BAXTER_DEFAULT_SAMPLES = 30_000_000
+# Baxter's full 10 deg grid is ~5.8e9 configurations (20x19x35x16x36x21x36); the default
+# table evaluates this many configurations of a product design instead (sampling
+# "product"), chosen so that the Kaa and Baxter defaults together build from an empty
+# cache in well under 90 s on a 2-core CPU (benchmarks/tables.py measures it).
+# `jaxsoft tables build --robot baxter_left --sampling grid` builds the full grid.
+BAXTER_DEFAULT_SAMPLES = 100_000_000
 
 
 def default_spec(robot_name: str, robot=None) -> TableSpec:
     """The table spec for a shipped robot.
 
     kaa, baxter_left/right: Table 4.1 (bounds, 0.1 m, 30 deg, 10 deg), Kaa as the full joint
-    grid, Baxter as Sobol samples (see ``BAXTER_DEFAULT_SAMPLES``).
+    grid, Baxter as a product design of Sobol points (see ``BAXTER_DEFAULT_SAMPLES``).
     king_louie: our choice (the thesis gives none): a +-1.1 m cube around the shoulder
     (the arm is ~1 m long), 0.1 m bins, 10 deg joint grid, and a single orientation bin
     (d_rot = 2 pi) because the arm is controlled in position only (3 rows of J).
@@ -157,7 +162,7 @@ def default_spec(robot_name: str, robot=None) -> TableSpec:
                          d_rot=deg(30), dq=deg(10), sampling="grid")
     if robot_name in ("baxter_left", "baxter_right", "baxter"):
         return TableSpec(lower=(-0.8, -1.1, -0.7), upper=(1.1, 1.1, 1.3), d_xyz=(0.1, 0.1, 0.1),
-                         d_rot=deg(30), dq=deg(10), sampling="sobol", n_samples=BAXTER_DEFAULT_SAMPLES)
+                         d_rot=deg(30), dq=deg(10), sampling="product", n_samples=BAXTER_DEFAULT_SAMPLES)
     if robot_name == "king_louie":
         return TableSpec(lower=(-1.1, -1.1, -1.1), upper=(1.1, 1.1, 1.1), d_xyz=(0.1, 0.1, 0.1),
                          d_rot=2 * math.pi, dq=deg(10), sampling="grid")

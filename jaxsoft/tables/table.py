@@ -95,14 +95,3 @@ jax.tree_util.register_dataclass(
     data_fields=list(VALUE_FIELDS),
     meta_fields=[f.name for f in dataclasses.fields(Table) if f.metadata.get("static")],
 )
-
-
-def empty_values(size: int) -> tuple:
-    """Initial build buffers (reached, w_max, payload_at_w, payload_best, hits).
-
-    w_max and the payloads start at -1 (below any real value, both are >= 0) so that
-    scatter-max keeps the first configuration of a bin; :func:`finalize` turns the
-    unreached -1 into 0.
-    """
-    return (jnp.zeros(size, bool), jnp.full(size, -1.0, jnp.float32), jnp.full(size, -1.0, jnp.float32),
-            jnp.full(size, -1.0, jnp.float32), jnp.zeros(size, jnp.int32))
