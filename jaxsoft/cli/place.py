@@ -1,0 +1,51 @@
+"""``jaxsoft place CONFIG``: optimise the base poses of a multi-arm task (thesis Ch. 4)."""
+
+from __future__ import annotations
+
+import json
+import os
+
+
+def register(sub):
+    p = sub.add_parser(
+        "place", help="optimise the base poses of several arms for an object path or workspace",
+        description="Multi-arm base placement (thesis Ch. 4): workspace tables, the Algorithm 5 objective and "
+                    "a jitted genetic algorithm. Writes DIR/result.json, DIR/convergence.png and DIR/scene.png.")
+    p.add_argument("config", help="task config (TOML), e.g. configs/exp1_kaa_baxter.toml")
+    p.add_argument("--out", metavar="DIR", help="output directory (default: runs/<task name>)")
+    p.add_argument("--json", action="store_true", help="print the result JSON to stdout instead of the summary")
+    p.add_argument("--population", type=int, help="override optimizer.population")
+    p.add_argument("--generations", type=int, help="override optimizer.generations")
+    p.add_argument("--seed", type=int, help="override the seed")
+    p.add_argument("--perturb-m", type=float, help="override optimizer.perturb_m")
+    p.add_argument("--perturb-deg", type=float, help="override optimizer.perturb_deg")
+    p.add_argument("--mutation-prob", type=float, help="override optimizer.mutation_prob")
+    p.add_argument("--cache-dir", help="table cache directory (default: $JAXSOFT_CACHE or ~/.cache/jaxsoft/tables)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--quiet", action="store_true", help="no progress output on stderr")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from jaxsoft.placement.optimize import place
+    from jaxsoft.placement.result import write_result
+    from jaxsoft.placement.task import load_task
+
+    task = load_task(args.config).with_settings(
+        population=args.population, generations=args.generations, seed=args.seed, perturb_m=args.perturb_m,
+        perturb_deg=args.perturb_deg, mutation_prob=args.mutation_prob)
+    result = place(task, cache_dir=args.cache_dir, progress=not (args.quiet or args.json))
+    out = args.out or os.path.join("runs", task.name)
+    path = write_result(result, out)
+    plots = []
+    if not args.no_plots:
+        from jaxsoft.placement.plots import write_plots
+
+        plots = write_plots(result, out)
+    if args.json:
+        print(json.dumps(result.to_dict(), indent=1))
+    else:
+        print(result.summary())
+        print(f"wrote {path}" + "".join(f", {p}" for p in plots))
+    # A task that no design can reach finished, but its "best" means nothing: exit 1.
+    return 1 if result.never_reached() else 0

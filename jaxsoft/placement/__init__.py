@@ -1,0 +1,13 @@
+"""Multi-arm base placement (thesis Ch. 4): task configs, the Algorithm 5 objective folded
+into per-bin scores, a jitted genetic algorithm (Sec. 4.2.3), results and plots."""
+
+from jaxsoft.placement.ga import GAResult, population_mesh, run_ga
+from jaxsoft.placement.objective import (STATUS_NAMES, PlacementObjective, fold_bin_scores, make_objective,
+                                         score_designs, score_population, weight_per_arm)
+from jaxsoft.placement.optimize import place
+from jaxsoft.placement.result import PlacementResult, read_result, write_result
+from jaxsoft.placement.task import GASettings, PlacementTask, load_task
+
+__all__ = ["GAResult", "GASettings", "PlacementObjective", "PlacementResult", "PlacementTask", "STATUS_NAMES",
+           "fold_bin_scores", "load_task", "make_objective", "place", "population_mesh", "read_result", "run_ga",
+           "score_designs", "score_population", "weight_per_arm", "write_result"]

@@ -1,0 +1,150 @@
+"""A placement task end to end: robots -> tables -> folded scores -> GA -> result."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsoft.placement.ga import ga_function, population_for
+from jaxsoft.placement.objective import (OUTSIDE_S, PENALTY_S, FoldedTable, fold_bin_scores, make_objective,
+                                         pose_bins_of_designs, pose_values, score_population, weight_per_arm)
+from jaxsoft.placement.result import PlacementResult
+from jaxsoft.placement.task import BASE_VARS, PlacementTask
+
+
+def arm_table_key(arm):
+    """(robot, limits, spec overrides): arms with the same key share one table."""
+    return (arm.robot, arm.limits, arm.table)
+
+
+def load_arm_tables(task: PlacementTask, *, cache_dir=None, progress: bool = True, tables=None):
+    """The workspace table of every distinct arm kind: ({key: Table}, {key: Robot}).
+
+    ``tables`` may give some tables already in memory ({key: Table}); the others come from
+    the cache or are built (``jaxsoft.tables.get_table``).
+    """
+    from jaxsoft.robot.registry import load_robot
+    from jaxsoft.tables import default_spec, get_table
+
+    tables = dict(tables or {})
+    robots = {}
+    for arm in task.arms:
+        key = arm_table_key(arm)
+        if key in robots:
+            continue
+        robot = load_robot(arm.robot, limits=arm.limits)
+        robots[key] = robot
+        if key not in tables:
+            spec = dataclasses.replace(default_spec(robot.name, robot), **dict(arm.table))
+            if progress:
+                print(f"jaxsoft place: table of {robot.name} ({robot.limit_set} limits)", file=sys.stderr)
+            tables[key] = get_table(robot, spec, cache_dir=cache_dir, progress=progress)
+    return tables, robots
+
+
+def build_objective(task: PlacementTask, tables: dict, *, chunk=None):
+    """Fold the tables for the task's load and assemble the objective.
+
+    Returns (objective, folded tables in objective order, lower (D,), upper (D,), perturb (D,)).
+    """
+    s = task.settings
+    weight = weight_per_arm(task.object_mass_kg, task.n_arms)
+    keys = []
+    for arm in task.arms:
+        if arm_table_key(arm) not in keys:
+            keys.append(arm_table_key(arm))
+    folded = []
+    for key in keys:
+        t = tables[key]
+        folded.append(fold_bin_scores(t.reached, t.w_max, t.payload_at_w, t.spec, weight_per_arm_n=weight,
+                                      penalty=s.penalty, center_rule=s.center_rule))
+    table_of_arm = [keys.index(arm_table_key(a)) for a in task.arms]
+    fixed = np.array([[v.value for v in a.base] for a in task.arms])
+    free = np.array([a.free_mask for a in task.arms])
+    obj = make_objective(folded, table_of_arm, task.object_poses, np.stack([a.T_o_e for a in task.arms]),
+                         fixed, free, penalty=s.penalty, chunk=chunk)
+    lower = np.array([v.lower for a in task.arms for v in a.base if v.free])
+    upper = np.array([v.upper for a in task.arms for v in a.base if v.free])
+    perturb = np.array([s.perturb_m if v.name in "xyz" else math.radians(s.perturb_deg)
+                        for a in task.arms for v in a.base if v.free])
+    return obj, folded, lower, upper, perturb
+
+
+def design_report(obj, folded: list[FoldedTable], x):
+    """Per pose and arm of one design x (D,): (status (K, A) int, value (K, A) float)."""
+    flat, inside = pose_bins_of_designs(obj, jnp.asarray(x)[None])
+    vals = np.asarray(pose_values(obj, jnp.asarray(x)[None]))[0]
+    flat, inside = np.asarray(flat)[0], np.asarray(inside)[0]
+    status = np.empty(flat.shape, np.int32)
+    for i, t in enumerate(obj.table_of_arm):
+        st = folded[t].status[np.where(inside[:, i], flat[:, i], 0)]
+        status[:, i] = np.where(inside[:, i], st, OUTSIDE_S)
+    return status, vals
+
+
+def place(task: PlacementTask, *, cache_dir=None, progress: bool = True, tables=None, mesh=None,
+          chunk=None) -> PlacementResult:
+    """Optimise the base poses of a task's arms (Algorithms 4-5 and the GA of Sec. 4.2.3)."""
+    s = task.settings
+    t0 = time.perf_counter()
+    tables, _ = load_arm_tables(task, cache_dir=cache_dir, progress=progress, tables=tables)
+    t1 = time.perf_counter()
+    obj, folded, lower, upper, perturb = build_objective(task, tables, chunk=chunk)
+    t2 = time.perf_counter()
+    population = population_for(mesh, s.population)
+    f = ga_function(score_population, population, s.generations, mesh)
+    args = (obj, jax.random.key(s.seed), jnp.asarray(lower, jnp.float32), jnp.asarray(upper, jnp.float32),
+            jnp.asarray(perturb, jnp.float32), jnp.asarray(s.mutation_prob, jnp.float32))
+    if progress:
+        print(f"jaxsoft place: compiling the GA (population {population}, {s.generations} generations, "
+              f"{task.n_poses} poses x {task.n_arms} arms)", file=sys.stderr)
+    compiled = f.lower(*args).compile()
+    t3 = time.perf_counter()
+    if progress:
+        print("jaxsoft place: optimising ...", file=sys.stderr)
+    res = jax.block_until_ready(compiled(*args))
+    t4 = time.perf_counter()
+    best_x = np.asarray(res.best_x, np.float64)
+    status, values = design_report(obj, folded, best_x)
+    warnings = []
+    if task.object_mass_kg > 0:
+        for a in task.arms:
+            if a.tilts:
+                warnings.append(f"arm {a.name!r} may tilt its base: the table payloads assume an upright base, "
+                                "so the load check is not valid for tilted designs")
+    return PlacementResult(
+        task=task, best_x=best_x, score=float(res.best_score),
+        base_vars=np.asarray(_full_vars(task, best_x)),
+        status=status, values=values,
+        max_history=np.asarray(res.max_history, np.float64), mean_history=np.asarray(res.mean_history, np.float64),
+        ever_reached=np.asarray(res.flags) > 0, n_evaluated=int(population * (s.generations + 1)),
+        population=population,
+        timings={"tables_s": t1 - t0, "fold_s": t2 - t1, "compile_s": t3 - t2, "optimize_s": t4 - t3},
+        w_scale=[folded[t].w_scale for t in obj.table_of_arm],
+        weight_per_arm_n=weight_per_arm(task.object_mass_kg, task.n_arms),
+        warnings=tuple(warnings))
+
+
+def _full_vars(task: PlacementTask, x) -> np.ndarray:
+    """(A, 6) base variables (x, y, z, a, b, c) of a design vector of free variables."""
+    out, j = [], 0
+    for a in task.arms:
+        row = []
+        for v in a.base:
+            if v.free:
+                row.append(float(x[j]))
+                j += 1
+            else:
+                row.append(v.value)
+        out.append(row)
+    assert len(BASE_VARS) == 6
+    return np.array(out)
+
+
+__all__ = ["place", "build_objective", "load_arm_tables", "design_report", "PENALTY_S"]

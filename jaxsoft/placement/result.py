@@ -1,0 +1,220 @@
+"""The result of a placement run: a frozen dataclass, its ``result.json`` and a summary.
+
+``DIR/result.json`` has these stable keys (read by ``jaxsoft verify DIR``)::
+
+    score, feasible, arms [{name, robot, limits, T_o_e}], bases [{arm, xyz, euler_xzx_deg,
+    matrix (T_w_a)}], object_poses (K 4x4 T_w_o), object_mass_kg, weight_per_arm_n,
+    poses [{index, arms [{arm, status, manipulability, score}]}], never_reached
+    [{index, arm}], fractions {arm: {direct, neighbour, penalty}}, history {max, mean},
+    settings, seed, timings {tables_s, fold_s, compile_s, optimize_s}, n_evaluated,
+    warnings, task {name, description, source}
+
+``status`` is one of "direct", "face", "edge", "corner", "penalty", "outside";
+``manipulability`` is the scaled score term (each arm's table maximum is 1; neighbour
+rings already include their 3/4, 1/2, 1/4 factor; 0 when penalised) and ``score`` the
+term itself (the penalty where penalised).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from jaxsoft.errors import InputDataError
+from jaxsoft.placement.objective import STATUS_NAMES
+from jaxsoft.placement.task import PlacementTask, pose_xyz_euler
+
+REQUIRED_KEYS = ("score", "arms", "bases", "object_poses", "object_mass_kg", "poses", "settings", "seed", "timings")
+
+
+@dataclass(frozen=True)
+class PlacementResult:
+    """best_x (D,) free variables of the best design; base_vars (A, 6) its x, y, z [m] and
+    XZX a, b, c [rad] per arm; status (K, A) int (index into STATUS_NAMES) and values
+    (K, A) its score terms; max_history, mean_history (G,) per generation; ever_reached
+    (K, A) bool: some evaluated design reached pose k with arm i; n_evaluated designs."""
+
+    task: PlacementTask
+    best_x: np.ndarray
+    score: float
+    base_vars: np.ndarray
+    status: np.ndarray
+    values: np.ndarray
+    max_history: np.ndarray
+    mean_history: np.ndarray
+    ever_reached: np.ndarray
+    n_evaluated: int
+    population: int
+    timings: dict
+    w_scale: list
+    weight_per_arm_n: float
+    warnings: tuple = ()
+
+    @property
+    def bases(self) -> np.ndarray:
+        """T_w_a (A, 4, 4) of the best design."""
+        return np.stack([pose_xyz_euler(v[:3], v[3:]) for v in self.base_vars])
+
+    @property
+    def penalised(self) -> np.ndarray:
+        """(K, A) bool: pose k and arm i score the penalty in the best design."""
+        return self.values < 0
+
+    @property
+    def feasible(self) -> bool:
+        """Every pose reached by every arm (directly or via neighbours) in the best design."""
+        return not bool(self.penalised.any())
+
+    def never_reached(self) -> list[tuple[int, str]]:
+        """(pose index, arm name) pairs that no evaluated design reached."""
+        names = [a.name for a in self.task.arms]
+        return [(int(k), names[i]) for k, i in zip(*np.nonzero(~self.ever_reached))]
+
+    def fractions(self) -> dict:
+        """Per arm: fraction of poses reached directly, via neighbours, penalised/outside."""
+        out = {}
+        for i, a in enumerate(self.task.arms):
+            st = self.status[:, i]
+            K = max(len(st), 1)
+            out[a.name] = {"direct": float(np.mean(st == 0)) if len(st) else 0.0,
+                           "neighbour": float(np.sum((st >= 1) & (st <= 3)) / K),
+                           "penalty": float(np.sum(st >= 4) / K)}
+        return out
+
+    def to_dict(self) -> dict:
+        t, s = self.task, self.task.settings
+        manip = np.where(self.values >= 0, self.values, 0.0)
+        return {
+            "score": float(self.score),
+            "feasible": self.feasible,
+            "arms": [{"name": a.name, "robot": a.robot, "limits": _limits_name(a), "T_o_e": _mat(a.T_o_e)}
+                     for a in t.arms],
+            "bases": [{"arm": a.name, "xyz": [float(x) for x in v[:3]],
+                       "euler_xzx_deg": [float(math.degrees(x)) for x in v[3:]], "matrix": _mat(T),
+                       "free": [b.name for b in a.base if b.free]}
+                      for a, v, T in zip(t.arms, self.base_vars, self.bases)],
+            "object_poses": [_mat(T) for T in t.object_poses],
+            "object_mass_kg": float(t.object_mass_kg),
+            "weight_per_arm_n": float(self.weight_per_arm_n),
+            "poses": [{"index": k, "arms": [{"arm": a.name, "status": STATUS_NAMES[int(self.status[k, i])],
+                                             "manipulability": float(manip[k, i]),
+                                             "score": float(self.values[k, i])}
+                                            for i, a in enumerate(t.arms)]}
+                      for k in range(t.n_poses)],
+            "never_reached": [{"index": k, "arm": n} for k, n in self.never_reached()],
+            "fractions": self.fractions(),
+            "history": {"max": self.max_history.tolist(), "mean": self.mean_history.tolist()},
+            "settings": dataclasses.asdict(s) | {"population_run": int(self.population)},
+            "seed": int(s.seed),
+            "timings": {k: float(v) for k, v in self.timings.items()},
+            "n_evaluated": int(self.n_evaluated),
+            "w_scale": [float(x) for x in self.w_scale],
+            "warnings": list(self.warnings),
+            "task": {"name": t.name, "description": t.description, "source": t.source,
+                     "poses_kind": t.poses_kind},
+        }
+
+    def summary(self) -> str:
+        """Human-readable summary: bases, score, reach fractions, timings."""
+        t = self.task
+        lines = [f"placement of {t.n_arms} arms over {t.n_poses} object poses ({t.name}), "
+                 f"mass {t.object_mass_kg:g} kg ({self.weight_per_arm_n:.2f} N per arm)"]
+        lines.append(f"{'arm':<12}{'robot':<14}{'x m':>8}{'y m':>8}{'z m':>8}{'a deg':>8}{'b deg':>8}{'c deg':>8}"
+                     f"{'direct':>8}{'neigh.':>8}{'penal.':>8}")
+        fr = self.fractions()
+        for a, v in zip(t.arms, self.base_vars):
+            f = fr[a.name]
+            deg = [math.degrees(x) for x in v[3:]]
+            lines.append(f"{a.name:<12}{a.robot:<14}{v[0]:>8.3f}{v[1]:>8.3f}{v[2]:>8.3f}"
+                         f"{deg[0]:>8.1f}{deg[1]:>8.1f}{deg[2]:>8.1f}"
+                         f"{100 * f['direct']:>7.0f}%{100 * f['neighbour']:>7.0f}%{100 * f['penalty']:>7.0f}%")
+        n_terms = t.n_poses * t.n_arms
+        lines.append(f"score {self.score:.3f} (max possible {n_terms}: {t.n_poses} poses x {t.n_arms} arms x 1); "
+                     f"{self.n_evaluated} designs evaluated")
+        tm = self.timings
+        lines.append(f"time: tables {tm['tables_s']:.1f} s, fold {tm['fold_s']:.1f} s, compile "
+                     f"{tm['compile_s']:.1f} s, optimize {tm['optimize_s']:.1f} s")
+        never = self.never_reached()
+        if never:
+            lines.append("NOT REACHABLE: no evaluated design reaches " + _pairs_text(never)
+                         + "; the score is not a meaningful best")
+        elif not self.feasible:
+            pen = [(int(k), t.arms[i].name) for k, i in zip(*np.nonzero(self.penalised))]
+            lines.append("best design still penalised at " + _pairs_text(pen))
+        for w in self.warnings:
+            lines.append("warning: " + w)
+        return "\n".join(lines)
+
+
+def _pairs_text(pairs) -> str:
+    by_arm: dict[str, list[int]] = {}
+    for k, n in pairs:
+        by_arm.setdefault(n, []).append(k)
+    return "; ".join(f"arm {n!r} poses {_ranges(ks)}" for n, ks in by_arm.items())
+
+
+def _ranges(ks) -> str:
+    ks = sorted(ks)
+    out, start = [], ks[0]
+    for a, b in zip(ks, ks[1:] + [None]):
+        if b != a + 1:
+            out.append(f"{start}" if start == a else f"{start}-{a}")
+            start = b
+    return ",".join(out)
+
+
+def _limits_name(arm) -> str:
+    if arm.limits:
+        return arm.limits
+    from jaxsoft.robot.registry import load_robot
+
+    return load_robot(arm.robot).limit_set
+
+
+def _mat(T) -> list:
+    return [[float(x) for x in row] for row in np.asarray(T)]
+
+
+def write_result(result: PlacementResult, out_dir) -> Path:
+    """Write ``out_dir/result.json`` atomically (temp file + os.replace). Returns its path."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / "result.json"
+    write_json_atomic(result.to_dict(), path)
+    return path
+
+
+def write_json_atomic(data: dict, path: Path):
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(data, f, indent=1)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def read_result(path) -> dict:
+    """Read a result.json (a file or the directory holding it) and check its keys."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "result.json"
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise InputDataError(f"{path}: no such file (run `jaxsoft place CONFIG --out DIR` first)") from None
+    except json.JSONDecodeError as exc:
+        raise InputDataError(f"{path}: not valid JSON ({exc})") from None
+    missing = [k for k in REQUIRED_KEYS if k not in data]
+    if missing:
+        raise InputDataError(f"{path}: not a placement result, missing keys {', '.join(missing)}")
+    return data

@@ -1,0 +1,88 @@
+"""The genetic algorithm: near the exhaustive optimum on a 2-variable task, deterministic
+per seed, and the same when its population is sharded over two CPU devices."""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsoft.placement.ga import ga_function, population_mesh, run_ga
+from jaxsoft.placement.objective import fold_bin_scores, make_objective, score_population
+from jaxsoft.tables import TableSpec
+
+SPEC = TableSpec(lower=(-1.0, -1.0, -0.5), upper=(1.0, 1.0, 0.5), d_xyz=(0.05, 0.05, 0.5),
+                 d_rot=2 * math.pi)
+
+
+@pytest.fixture(scope="module")
+def two_var_task():
+    """One arm whose base may move in x and y; every orientation reached, manipulability a
+    smooth bump in tip position (max near (0.3, -0.2)), the object visits 3 poses."""
+    nx, ny, nz, nr, _, _ = SPEC.shape
+    cx = SPEC.lower[0] + (np.arange(nx) + 0.5) * SPEC.d_xyz[0]
+    cy = SPEC.lower[1] + (np.arange(ny) + 0.5) * SPEC.d_xyz[1]
+    w = np.exp(-((cx[:, None] - 0.3) ** 2 + (cy[None, :] + 0.2) ** 2) / 0.3) + 0.3 * np.exp(
+        -((cx[:, None] + 0.6) ** 2 + (cy[None, :] - 0.6) ** 2) / 0.05)  # a second, lower peak
+    w = np.broadcast_to(w[:, :, None, None, None, None], SPEC.shape).astype(np.float32)
+    reached = np.ones(SPEC.shape, bool)
+    folded = fold_bin_scores(reached.reshape(-1), w.reshape(-1), np.full(w.size, 100.0, np.float32), SPEC,
+                             weight_per_arm_n=1.0)
+    T_w_o = np.tile(np.eye(4), (3, 1, 1))
+    T_w_o[:, :3, 3] = [[0.0, 0.0, 0.0], [0.1, 0.05, 0.0], [0.2, 0.1, 0.0]]
+    free = np.zeros((1, 6), bool)
+    free[0, :2] = True
+    obj = make_objective([folded], [0], T_w_o, np.eye(4)[None], np.zeros((1, 6)), free)
+    return obj, np.array([-1.0, -1.0]), np.array([1.0, 1.0])
+
+
+def test_ga_within_one_percent_of_exhaustive_grid(two_var_task):
+    obj, lo, hi = two_var_task
+    g = np.linspace(lo, hi, 401)  # 5 mm steps, 10x finer than the bins
+    X = np.stack(np.meshgrid(g[:, 0], g[:, 1], indexing="ij"), -1).reshape(-1, 2)
+    grid_best = float(np.asarray(jax.jit(score_population)(obj, jnp.asarray(X, jnp.float32))[0]).max())
+    res = run_ga(score_population, obj, lo, hi, np.array([0.1, 0.1]), key=jax.random.key(0),
+                 population=100, generations=40)
+    assert grid_best > 0
+    assert float(res.best_score) >= 0.99 * grid_best, (float(res.best_score), grid_best)
+    assert float(res.best_score) <= grid_best + 1e-4  # the grid is the optimum of a piecewise-constant objective
+    # convergence history: the max never drops (elitism), and is the final best
+    mx = np.asarray(res.max_history)
+    assert np.all(np.diff(mx) >= -1e-6) and mx[-1] == pytest.approx(float(res.best_score))
+    assert np.all(np.asarray(res.mean_history) <= mx + 1e-6)
+
+
+def test_ga_is_deterministic_per_seed(two_var_task):
+    obj, lo, hi = two_var_task
+    kw = dict(population=40, generations=10)
+    a = run_ga(score_population, obj, lo, hi, np.array([0.1, 0.1]), key=jax.random.key(3), **kw)
+    b = run_ga(score_population, obj, lo, hi, np.array([0.1, 0.1]), key=jax.random.key(3), **kw)
+    c = run_ga(score_population, obj, lo, hi, np.array([0.1, 0.1]), key=jax.random.key(4), **kw)
+    np.testing.assert_array_equal(np.asarray(a.population), np.asarray(b.population))
+    np.testing.assert_array_equal(np.asarray(a.max_history), np.asarray(b.max_history))
+    assert not np.array_equal(np.asarray(a.population), np.asarray(c.population))
+    # designs stay inside the bounds
+    pop = np.asarray(a.population)
+    assert np.all(pop >= lo - 1e-6) and np.all(pop <= hi + 1e-6)
+
+
+def test_ga_sharded_over_two_cpu_devices_matches(two_var_task):
+    if len(jax.devices()) < 2:
+        pytest.skip("needs --xla_force_host_platform_device_count=2 (set by conftest before JAX starts)")
+    obj, lo, hi = two_var_task
+    mesh = population_mesh(jax.devices()[:2])
+    kw = dict(population=64, generations=8)
+    plain = run_ga(score_population, obj, lo, hi, np.array([0.1, 0.1]), key=jax.random.key(1), **kw)
+    shard = run_ga(score_population, obj, lo, hi, np.array([0.1, 0.1]), key=jax.random.key(1), mesh=mesh, **kw)
+    np.testing.assert_allclose(np.asarray(shard.max_history), np.asarray(plain.max_history), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(shard.best_x), np.asarray(plain.best_x), rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(shard.flags), np.asarray(plain.flags))
+    # the scoring really ran as two shards: the compiled program splits the population
+    f = ga_function(score_population, 64, 8, mesh)
+    args = (obj, jax.random.key(1), jnp.asarray(lo, jnp.float32), jnp.asarray(hi, jnp.float32),
+            jnp.full(2, 0.1, jnp.float32), jnp.float32(1 / 3))
+    hlo = f.lower(*args).compile().as_text()
+    assert "f32[32,2]" in hlo  # each device scores 32 of the 64 designs

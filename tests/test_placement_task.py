@@ -1,0 +1,141 @@
+"""Task configs: the shipped configs parse, object poses are generated right, and bad input
+gets an error naming the file and the field."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from jaxsoft.errors import ConfigError
+from jaxsoft.geometry import is_rigid
+from jaxsoft.placement.task import grid_poses, load_task, path_poses, pose_xyz_euler
+
+_CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
+# The placement configs: thesis experiments 1-6 (Table 4.2) and the Ch. 5 board trajectories.
+CONFIGS = sorted(list(_CONFIG_DIR.glob("exp[0-9]_*.toml")) + list(_CONFIG_DIR.glob("board_*.toml")))
+
+GOOD = """
+name = "t"
+object_mass_kg = 1.0
+[poses]
+kind = "path"
+n = 5
+start = { xyz = [0.0, 0.0, 0.0] }
+end = { xyz = [0.4, 0.0, 0.5], euler_xzx_deg = [0.0, -90.0, 0.0] }
+[[arms]]
+name = "kaa"
+robot = "kaa"
+grasp = { xyz = [0.0, -0.25, 0.0], euler_xzx_deg = [0.0, 90.0, 0.0] }
+[arms.base]
+x = [-2.0, 0.0]
+y = [-2.0, 0.0]
+z = 0.0
+b_deg = [-180.0, 180.0]
+"""
+
+
+def write(tmp_path, text, name="task.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def test_shipped_configs_parse():
+    assert len(CONFIGS) >= 8, CONFIGS
+    for path in CONFIGS:
+        task = load_task(path)
+        assert task.n_free > 0 and task.n_poses >= 1
+        assert path.read_text().lstrip().startswith("#"), f"{path.name} must say what it reproduces"
+        for a in task.arms:
+            assert is_rigid(a.T_o_e)
+            assert not a.tilts  # the thesis's bases are upright (payload tables valid)
+
+
+def test_good_config_and_path_generation(tmp_path):
+    task = load_task(write(tmp_path, GOOD))
+    assert task.n_arms == 1 and task.n_poses == 5 and task.n_free == 3
+    a = task.arms[0]
+    assert a.base[4].free and a.base[4].lower == pytest.approx(-math.pi)
+    assert a.base[2].value == 0.0 and not a.base[2].free
+    T = task.object_poses
+    np.testing.assert_allclose(T[:, :3, 3], np.linspace([0, 0, 0], [0.4, 0, 0.5], 5), atol=1e-12)
+    # slerp: equal angle steps about z, -90 deg in total (XZX b is about z)
+    ang = [Rotation.from_matrix(t[:3, :3]).as_rotvec()[2] for t in T]
+    np.testing.assert_allclose(np.degrees(ang), np.linspace(0, -90, 5), atol=1e-4)
+
+
+def test_overrides_validated(tmp_path):
+    task = load_task(write(tmp_path, GOOD))
+    t2 = task.with_settings(population=50, seed=7, generations=None)
+    assert t2.settings.population == 50 and t2.settings.seed == 7 and t2.settings.generations == 200
+    with pytest.raises(ConfigError, match="population"):
+        task.with_settings(population=2)
+
+
+def test_grid_poses_span_the_cube():
+    T = grid_poses(pose_xyz_euler([1.0, 0.0, 0.5], [0, 0, 0]), np.array([0.5, 0.5, 0.5]), (11, 11, 11))
+    assert T.shape == (1331, 4, 4)
+    np.testing.assert_allclose(T[:, :3, 3].min(0), [0.75, -0.25, 0.25])
+    np.testing.assert_allclose(T[:, :3, 3].max(0), [1.25, 0.25, 0.75])
+    assert len(np.unique(np.round(T[:, :3, 3], 9), axis=0)) == 1331
+
+
+def test_path_single_pose():
+    T0 = pose_xyz_euler([1, 2, 3], [0.1, 0.2, 0.3])
+    np.testing.assert_allclose(path_poses(T0, T0, 1)[0], T0)
+
+
+@pytest.mark.parametrize("edit, field", [
+    (("z = 0.0", "z = 0.0\nq = 1"), "arms[0].base.q"),                          # unknown field
+    (("object_mass_kg = 1.0", "object_mass_kg = 1.0\ncolour = 'red'"), "colour"),
+    (('robot = "kaa"', "robot = 3"), "arms[0].robot"),                             # wrong type
+    (("n = 5", 'n = "five"'), "poses.n"),
+    (("x = [-2.0, 0.0]", "x = [1.0, 0.0]"), "arms[0].base.x"),                     # min > max
+    (("x = [-2.0, 0.0]", "x = [-2.0]"), "arms[0].base.x"),
+    (('robot = "kaa"', 'robot = "kraken"'), "arms[0].robot"),
+    (("object_mass_kg = 1.0", "object_mass_kg = -1.0"), "object_mass_kg"),
+    (('kind = "path"', 'kind = "spiral"'), "poses.kind"),
+    (("x = [-2.0, 0.0]\ny = [-2.0, 0.0]", "x = 0.0\ny = 0.0"), None),               # see below
+])
+def test_bad_configs_name_file_and_field(tmp_path, edit, field):
+    text = GOOD.replace(*edit)
+    if field is None:  # no free variable at all
+        text = text.replace("b_deg = [-180.0, 180.0]", "b_deg = 0.0")
+        field = "arms[*].base"
+    p = write(tmp_path, text)
+    with pytest.raises(ConfigError) as exc:
+        load_task(p)
+    msg = str(exc.value)
+    assert str(p) in msg and f"'{field}'" in msg, msg
+
+
+def test_grasp_not_rigid(tmp_path):
+    bad = 'grasp = { matrix = [[1, 0, 0, 0], [0, 2, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]] }'
+    p = write(tmp_path, GOOD.replace('grasp = { xyz = [0.0, -0.25, 0.0], euler_xzx_deg = [0.0, 90.0, 0.0] }', bad))
+    with pytest.raises(ConfigError, match=r"arms\[0\]\.grasp\.matrix.*not a rigid"):
+        load_task(p)
+
+
+def test_tilting_base_with_payload_refused_or_flagged(tmp_path):
+    tilt = GOOD.replace("z = 0.0", "z = 0.0\na_deg = [-30.0, 30.0]")
+    with pytest.raises(ConfigError, match="upright"):
+        load_task(write(tmp_path, tilt))
+    # a fixed tilt is a tilt too
+    with pytest.raises(ConfigError, match="upright"):
+        load_task(write(tmp_path, GOOD.replace("z = 0.0", "z = 0.0\nc_deg = 20.0")))
+    # accepted and flagged with allow_tilt, accepted without payload when massless
+    t = load_task(write(tmp_path, tilt.replace("z = 0.0", "z = 0.0\nallow_tilt = true")))
+    assert t.arms[0].tilts and t.arms[0].allow_tilt
+    t = load_task(write(tmp_path, tilt.replace("object_mass_kg = 1.0", "object_mass_kg = 0.0")))
+    assert t.arms[0].tilts
+
+
+def test_missing_file_and_bad_toml(tmp_path):
+    with pytest.raises(ConfigError, match="no such file"):
+        load_task(tmp_path / "nope.toml")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_task(write(tmp_path, "x = ["))
