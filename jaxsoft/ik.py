@@ -1,0 +1,404 @@
+"""Batched inverse kinematics: damped least squares (Levenberg-Marquardt) with restarts.
+
+The servo controller (Algorithm 3, line 1) starts from an IK solution on the nominal
+model, and the placement check (Sec. 4.3) plans joint paths by IK; the thesis used
+TRAC-IK. This module solves any number of targets in one jitted call:
+
+* Each attempt is Levenberg-Marquardt on the weighted pose error
+  ``e = (w_p (p_des - p), w_r log(R_des R^T))`` (position then rotation vector, base frame)
+  with the geometric Jacobian: ``dq = J^T (J J^T + lam I)^-1 e`` (the m x m form, m = 3 or
+  6, solved by an unrolled Cholesky), each step clamped to the joint limits, ``lam``
+  shrunk after an accepted step and grown after a rejected one.
+* Every target owns ``n_restarts`` attempt slots: slot 0 starts at ``q_init`` (default the
+  middle of the joint range), the others at uniform random configurations within limits.
+* Work is scheduled in rounds of a few iterations over a compacted buffer of lanes: each
+  round gathers the unfinished attempts of the unconverged targets (breadth first, so a
+  target's next restart runs only once every target has had its earlier ones), runs them,
+  and scatters them back. The buffer size is chosen per round from a few static sizes, so
+  the cost follows the number of targets still unsolved rather than the hardest one, and a
+  few hard targets get their restarts in parallel. No shapes depend on data.
+* A target succeeds when some attempt reaches ``pos_err <= tol_pos`` and (unless
+  ``position_only``) ``rot_err <= tol_rot``; among successful attempts the one closest to
+  the start configuration is kept (so a path planner seeded with the previous solution
+  does not jump to another branch), otherwise the attempt with the least weighted error.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxsoft.errors import InputDataError
+from jaxsoft.geometry import orientation_error, rotation_error_vector, skew
+from jaxsoft.kinematics import fk
+from jaxsoft.robot.model import Robot
+
+# Attempt status per slot.
+_UNSTARTED, _RUNNING, _CONVERGED, _FAILED = 0, 1, 2, 3
+
+_LAM0 = 1e-3        # initial damping [m^2], about (3 cm)^2 for a metre-scale arm
+_LAM_DOWN = 0.3     # damping factor after an accepted step
+_LAM_UP = 8.0       # and after a rejected one
+_LAM_MAX = 1e6      # damping beyond which the attempt has stalled (steps ~ 0)
+_STALL_RATIO = 0.9  # an attempt whose error fell by less than this over a full round has stalled
+_MIN_LANES = 8      # smallest lane buffer: parallel restarts for the last few targets
+
+
+class IKResult(NamedTuple):
+    """Result of :func:`solve_ik` for targets of batch shape (...).
+
+    q: (..., n) joint configuration within limits (the best attempt).
+    success: (...) bool, whether the tolerances were met.
+    pos_err: (...) position error |p_des - p(q)| [m].
+    rot_err: (...) orientation error, angle of R_des^T R(q) [rad] (reported also when
+        ``position_only``, where it is not part of ``success``).
+    iterations: (...) int32 Levenberg-Marquardt iterations spent on the target, all attempts.
+    attempts: (...) int32 attempts started (1 = solved, or failed, from the start configuration).
+    """
+
+    q: jax.Array
+    success: jax.Array
+    pos_err: jax.Array
+    rot_err: jax.Array
+    iterations: jax.Array
+    attempts: jax.Array
+
+
+def _spd_solve(A, b):
+    """Solve A x = b for symmetric positive definite A by an unrolled Cholesky.
+
+    Structure of arrays: ``A[i][j]`` (i >= j used) and ``b[i]`` are arrays over lanes, so
+    the whole solve is a few hundred fused element-wise flops; batched LAPACK calls on tiny
+    matrices are an order of magnitude slower on CPU (performance notes).
+    """
+    m = len(b)
+    Lc = [[None] * m for _ in range(m)]
+    for j in range(m):
+        s = A[j][j]
+        for k in range(j):
+            s = s - Lc[j][k] * Lc[j][k]
+        d = jnp.sqrt(jnp.maximum(s, jnp.finfo(s.dtype).tiny))
+        Lc[j][j] = d
+        for i in range(j + 1, m):
+            t = A[i][j]
+            for k in range(j):
+                t = t - Lc[i][k] * Lc[j][k]
+            Lc[i][j] = t / d
+    y = []
+    for i in range(m):
+        t = b[i]
+        for k in range(i):
+            t = t - Lc[i][k] * y[k]
+        y.append(t / Lc[i][i])
+    x = [None] * m
+    for i in reversed(range(m)):
+        t = y[i]
+        for k in range(i + 1, m):
+            t = t - Lc[k][i] * x[k]
+        x[i] = t / Lc[i][i]
+    return x
+
+
+def _chain(robot: Robot, qT):
+    """Tip rotation, position and geometric Jacobian of lanes, batch last.
+
+    qT: (n, L) -> R (3, 3, L), p (3, L), J (6, n, L) with rows (v, w) in the base frame:
+    the same quantities as :func:`jaxsoft.kinematics.fk` and :func:`~jaxsoft.kinematics.jacobian`
+    (tested against them). Batch-last small einsums with the chain state materialised after
+    each joint (``optimization_barrier``, see the performance notes) ran 5-7x faster here
+    than the vmapped 4x4 form, which lets XLA recompute the chain inside every consumer; a
+    fully scalar version was no faster and took minutes to compile.
+    """
+    dt = qT.dtype
+    Tp = jnp.asarray(robot.T_prev_joint, dt)
+    ax = jnp.asarray(robot.axis, dt)
+    Tl = jnp.asarray(robot.T_last_tip, dt)
+    R = jnp.broadcast_to(jnp.eye(3, dtype=dt)[:, :, None], (3, 3) + qT.shape[1:])
+    p = jnp.zeros((3,) + qT.shape[1:], dt)
+    zs, origins = [], []
+    for i in range(robot.n_joints):
+        p = p + jnp.einsum("ikl,k->il", R, Tp[i, :3, 3])
+        R = jnp.einsum("ikl,kj->ijl", R, Tp[i, :3, :3])
+        z = jnp.einsum("ikl,k->il", R, ax[i])
+        zs.append(z)
+        origins.append(p)
+        if robot.prismatic[i]:
+            p = p + z * qT[i]
+        else:
+            # R exp(q [a]x) = R + sin q (R K) + (1 - cos q) (R K) K  (Rodrigues, K = [a]x)
+            K = skew(ax[i])
+            RK = jnp.einsum("ikl,kj->ijl", R, K)
+            R = R + jnp.sin(qT[i]) * RK + (1.0 - jnp.cos(qT[i])) * jnp.einsum("ikl,kj->ijl", RK, K)
+        R, p = jax.lax.optimization_barrier((R, p))
+    p = p + jnp.einsum("ikl,k->il", R, Tl[:3, 3])
+    R = jnp.einsum("ikl,kj->ijl", R, Tl[:3, :3])
+    Z = jnp.stack(zs, 1)                      # (3, n, L) joint axes in the base frame
+    D = p[:, None] - jnp.stack(origins, 1)    # (3, n, L) joint origin -> tip
+    Jv = jnp.stack([Z[1] * D[2] - Z[2] * D[1], Z[2] * D[0] - Z[0] * D[2], Z[0] * D[1] - Z[1] * D[0]])
+    if any(robot.prismatic):
+        pris = jnp.asarray(robot.prismatic, bool)[:, None]
+        Jv, Z = jnp.where(pris, Z, Jv), jnp.where(pris, 0.0, Z)
+    return R, p, jnp.concatenate([Jv, Z])
+
+
+class _Problem(NamedTuple):
+    """What every lane needs besides its own state (arrays, so values never recompile)."""
+
+    robot: Robot
+    w: jax.Array        # (m,) residual weights
+    tol_pos: jax.Array
+    tol_rot: jax.Array
+
+
+def _evaluate(prob: _Problem, p_des, R_des, qT, position_only: bool):
+    """Weighted residual and Jacobian of lanes, and their errors.
+
+    p_des (3, L), R_des (L, 3, 3), qT (n, L) -> e (m, L), J (m, n, L), cost, pos_err,
+    rot_err, ok (L,). The rotation residual is ``log(R_des R^T)``; its derivative is
+    -J_w up to terms that vanish at the solution, so Gauss-Newton converges there.
+    """
+    R, p, J = _chain(prob.robot, qT)
+    e_p = p_des - p
+    pos_err = jnp.sqrt(jnp.sum(e_p * e_p, 0))
+    e_r = jnp.moveaxis(rotation_error_vector(R_des, jnp.moveaxis(R, -1, 0)), -1, 0)
+    rot_err = jnp.sqrt(jnp.sum(e_r * e_r, 0))  # |log(R_des R^T)| = angle of R_des^T R
+    m = 3 if position_only else 6
+    e = jnp.concatenate([e_p, e_r])[:m] * prob.w[:, None]
+    J = J[:m] * prob.w[:, None, None]
+    cost = jnp.sum(e * e, 0)
+    ok = pos_err <= prob.tol_pos
+    if not position_only:
+        ok = ok & (rot_err <= prob.tol_rot)
+    return e, J, cost, pos_err, rot_err, ok
+
+
+def _lm_step(e, J, lam):
+    """Damped least-squares step dq = J^T (J J^T + lam I)^-1 e. (m,L), (m,n,L), (L,) -> (n,L)."""
+    m = J.shape[0]
+    JJt = jnp.einsum("anl,bnl->abl", J, J)
+    A = [[JJt[a, b] + lam if a == b else JJt[a, b] for b in range(m)] for a in range(m)]
+    x = jnp.stack(_spd_solve(A, [e[a] for a in range(m)]))
+    return jnp.einsum("anl,al->nl", J, x)
+
+
+def _run_lanes(prob: _Problem, T_des, q, lam, iters, status, *, max_iters: int, round_iters: int,
+               position_only: bool):
+    """Up to ``round_iters`` LM iterations on L lanes; lanes not RUNNING/UNSTARTED stay as they are.
+
+    T_des (L,4,4), q (L,n), lam, iters, status (L,). Returns the lanes' (q, lam, iters,
+    status, cost).
+    """
+    robot = prob.robot
+    qT = q.T
+    lo = jnp.asarray(robot.q_min, q.dtype)[:, None]
+    hi = jnp.asarray(robot.q_max, q.dtype)[:, None]
+    p_des = T_des[:, :3, 3].T
+    R_des = T_des[:, :3, :3]
+    # Each lane first re-evaluates its start (k = 0: a zero step, since e = J = 0, always
+    # accepted, not counted), so one compiled LM body serves fresh and resumed attempts.
+    m = 3 if position_only else 6
+    e = jnp.zeros((m,) + qT.shape[1:], q.dtype)
+    J = jnp.zeros((m,) + qT.shape, q.dtype)
+    cost = jnp.full(qT.shape[1:], jnp.inf, q.dtype)
+    live = (status == _UNSTARTED) | (status == _RUNNING)
+    status = jnp.where(live, _RUNNING, status)
+
+    def cond(c):
+        k, status = c[0], c[5]
+        return (k <= round_iters) & jnp.any(status == _RUNNING)
+
+    def body(c):
+        k, qT, lam, iters, e, status, J, cost, cost0 = c
+        active = status == _RUNNING
+        first = k == 0
+        q_c = jnp.clip(qT + _lm_step(e, J, lam), lo, hi)
+        e_c, J_c, cost_c, _, _, ok_c = _evaluate(prob, p_des, R_des, q_c, position_only)
+        acc = active & ((cost_c < cost) | first)
+        qT = jnp.where(acc, q_c, qT)
+        e = jnp.where(acc, e_c, e)
+        J = jnp.where(acc, J_c, J)
+        cost = jnp.where(acc, cost_c, cost)
+        cost0 = jnp.where(first, cost_c, cost0)
+        step = active & ~first
+        lam = jnp.where(step, jnp.where(acc, jnp.maximum(lam * _LAM_DOWN, 1e-12), lam * _LAM_UP), lam)
+        iters = iters + step.astype(iters.dtype)
+        failed = (lam > _LAM_MAX) | (iters >= max_iters)
+        new = jnp.where(acc & ok_c, _CONVERGED, jnp.where(failed, _FAILED, _RUNNING))
+        status = jnp.where(active, new, status)
+        return k + 1, qT, lam, iters, e, status, J, cost, cost0
+
+    k, qT, lam, iters, e, status, J, cost, cost0 = jax.lax.while_loop(
+        cond, body, (jnp.int32(0), qT, lam, iters, e, status, J, cost, cost))
+    # Too little progress over a full round: a local minimum or a limit; restart elsewhere.
+    stalled = (status == _RUNNING) & (k > round_iters) & (cost > _STALL_RATIO * cost0)
+    status = jnp.where(stalled, _FAILED, status)
+    return qT.T, lam, iters, status, cost
+
+
+def _lane_sizes(n_targets: int, n_slots: int) -> tuple[int, ...]:
+    """Static lane-buffer sizes, largest first: B, B/8, B/64, ... down to a few lanes."""
+    top = max(n_targets, min(_MIN_LANES, n_targets * n_slots))
+    sizes = [top]
+    while sizes[-1] // 8 >= _MIN_LANES:
+        sizes.append(sizes[-1] // 8)
+    floor = min(_MIN_LANES, n_targets * n_slots)
+    if sizes[-1] > floor:
+        sizes.append(floor)
+    return tuple(sizes)
+
+
+@partial(jax.jit, static_argnames=("n_restarts", "max_iters", "round_iters", "position_only"))
+def _solve_flat(robot, T_des, q_start, key, w, tol_pos, tol_rot, *, n_restarts: int, max_iters: int,
+                round_iters: int, position_only: bool):
+    """IK for B flat targets. (B,4,4), (B,n) -> IKResult of (B,...) arrays."""
+    B, n = q_start.shape
+    R = n_restarts
+    dtype = q_start.dtype
+    prob = _Problem(robot, w, tol_pos, tol_rot)
+    lo = jnp.asarray(robot.q_min, dtype)
+    hi = jnp.asarray(robot.q_max, dtype)
+    # Random seeds need finite bounds (continuous joints): one turn either way.
+    lo_s, hi_s = jnp.maximum(lo, -jnp.pi), jnp.minimum(hi, jnp.pi)
+    u = jax.random.uniform(key, (B, R, n), dtype)
+    seeds = lo_s + u * (hi_s - lo_s)
+    seeds = seeds.at[:, 0].set(jnp.clip(q_start, lo, hi))
+
+    slot_q = seeds
+    slot_lam = jnp.full((B, R), _LAM0, dtype)
+    slot_iters = jnp.zeros((B, R), jnp.int32)
+    slot_status = jnp.full((B, R), _UNSTARTED, jnp.int32)
+    slot_cost = jnp.full((B, R), jnp.inf, dtype)
+
+    sizes = _lane_sizes(B, R)
+    big = jnp.int32(B * R + 1)
+    target_of = jnp.repeat(jnp.arange(B, dtype=jnp.int32), R)          # flat slot -> target
+    slot_rank = jnp.tile(jnp.arange(R, dtype=jnp.int32), B) * B + target_of  # breadth first
+
+    def needs_work(status):
+        solved = jnp.any(status == _CONVERGED, axis=1, keepdims=True)
+        return (~solved) & (status <= _RUNNING)
+
+    def round_of(M):
+        def run(state):
+            q, lam, iters, status, cost = state
+            need = needs_work(status).reshape(-1)
+            key_ = jnp.where(need, slot_rank, big)
+            neg, idx = jax.lax.top_k(-key_, M)
+            valid = -neg < big
+            tgt = target_of[idx]
+            lq, llam, lit, lst = (x.reshape((B * R,) + x.shape[2:])[idx] for x in (q, lam, iters, status))
+            lst = jnp.where(valid, lst, _FAILED)  # padding lanes do nothing
+            lq, llam, lit, lst, lcost = _run_lanes(prob, T_des[tgt], lq, llam, lit, lst, max_iters=max_iters,
+                                                   round_iters=round_iters, position_only=position_only)
+            dst = jnp.where(valid, idx, B * R)  # out of range: dropped
+
+            def put(x, v):
+                flat = x.reshape((B * R,) + x.shape[2:])
+                return flat.at[dst].set(v, mode="drop").reshape(x.shape)
+
+            return put(q, lq), put(lam, llam), put(iters, lit), put(status, lst), put(cost, lcost)
+
+        return run
+
+    branches = [round_of(M) for M in sizes]
+    sizes_arr = jnp.asarray(sizes, jnp.int32)
+
+    def cond(state):
+        return jnp.any(needs_work(state[3]))
+
+    def body(state):
+        n_open = jnp.sum(jnp.any(needs_work(state[3]), axis=1)).astype(jnp.int32)
+        # The smallest buffer that holds every open target (the largest if none does).
+        branch = jnp.clip(jnp.sum(sizes_arr >= n_open) - 1, 0, len(sizes) - 1)
+        return jax.lax.switch(branch, branches, state)
+
+    q, lam, iters, status, cost = jax.lax.while_loop(
+        cond, body, (slot_q, slot_lam, slot_iters, slot_status, slot_cost))
+
+    # Best attempt per target: converged and closest to the start, else least weighted error.
+    conv = status == _CONVERGED
+    dist = jnp.sum((q - seeds[:, :1]) ** 2, -1)
+    score = jnp.where(conv, dist, jnp.inf)
+    started = status != _UNSTARTED
+    fallback = jnp.argmin(jnp.where(started, cost, jnp.inf), axis=1)
+    best = jnp.where(jnp.any(conv, 1), jnp.argmin(score, axis=1), fallback)
+    q_best = jnp.take_along_axis(q, best[:, None, None], 1)[:, 0]
+    T = fk(robot, q_best)
+    pos_err = jnp.linalg.norm(T_des[:, :3, 3] - T[:, :3, 3], axis=-1)
+    rot_err = orientation_error(T_des[:, :3, :3], T[:, :3, :3])
+    return IKResult(
+        q=q_best,
+        success=jnp.any(conv, 1),
+        pos_err=pos_err,
+        rot_err=rot_err,
+        iterations=jnp.sum(iters, 1).astype(jnp.int32),
+        attempts=jnp.sum(started, 1).astype(jnp.int32),
+    )
+
+
+def default_rot_weight(robot: Robot) -> float:
+    """Residual weight of the rotation error [m/rad]: a third of the arm's reach.
+
+    A radian of tip rotation then weighs like a third of a reach of tip travel, which keeps
+    both parts of the Gauss-Newton system on the same scale for arms of any size.
+    """
+    return max(robot.reach, 1e-3) / 3.0
+
+
+def solve_ik(robot: Robot, T_target, *, key, q_init=None, n_restarts: int = 16, max_iters: int = 100,
+             position_only: bool | None = None, pos_weight: float = 1.0, rot_weight: float | None = None,
+             tol_pos: float = 1e-4, tol_rot: float = 1e-3, round_iters: int = 10) -> IKResult:
+    """Joint configurations that put the tip at ``T_target`` (poses ``T_a_e`` in the base frame).
+
+    Args:
+        robot: the chain (its limits are respected by every iterate).
+        T_target: (..., 4, 4) desired tip poses in the base frame.
+        key: ``jax.random`` key for the random restarts.
+        q_init: (..., n) or (n,) start configuration of the first attempt; default the
+            middle of the joint range (TRAC-IK's benchmark seed).
+        n_restarts: attempts per target at most (the first from ``q_init``, the rest random).
+        max_iters: LM iterations per attempt at most.
+        position_only: solve for position alone (default: when the arm has fewer than 6 joints).
+        pos_weight, rot_weight: residual weights [1/m-ish, m/rad]; rot_weight defaults to
+            :func:`default_rot_weight`.
+        tol_pos, tol_rot: success tolerances [m, rad] (TRAC-IK's 1e-4 m and 1e-3 rad by default;
+            float32 resolves both with room to spare, see the benchmark).
+        round_iters: iterations per scheduling round (a tuning knob, not a result parameter).
+
+    Returns:
+        :class:`IKResult` with batch shape (...). Works on any batch shape, under ``jit`` (the
+        robot, targets and weights are traced; the counts and ``position_only`` are static).
+    """
+    T_target = jnp.asarray(T_target)
+    if T_target.ndim < 2 or T_target.shape[-2:] != (4, 4):
+        raise InputDataError(f"solve_ik: T_target must have shape (..., 4, 4), got {T_target.shape}")
+    if not jnp.issubdtype(T_target.dtype, jnp.floating):
+        T_target = T_target.astype(jnp.float32)
+    n = robot.n_joints
+    if n_restarts < 1 or max_iters < 1 or round_iters < 1:
+        raise InputDataError(f"solve_ik: n_restarts, max_iters and round_iters must be >= 1, got "
+                             f"{n_restarts}, {max_iters}, {round_iters}")
+    dtype = T_target.dtype
+    batch = T_target.shape[:-2]
+    if q_init is None:
+        q0 = 0.5 * (jnp.asarray(robot.q_min, dtype) + jnp.asarray(robot.q_max, dtype))
+        q0 = jnp.where(jnp.isfinite(q0), q0, 0.0)
+    else:
+        q0 = jnp.asarray(q_init, dtype)
+        if q0.shape[-1:] != (n,):
+            raise InputDataError(f"solve_ik: q_init must have shape (..., {n}) for {robot.name}, got {q0.shape}")
+    q0 = jnp.broadcast_to(q0, batch + (n,))
+    if position_only is None:
+        position_only = n < 6
+    rw = default_rot_weight(robot) if rot_weight is None else rot_weight
+    w = jnp.asarray([pos_weight] * 3 + ([] if position_only else [rw] * 3), dtype)
+    B = math.prod(batch)
+    res = _solve_flat(robot, T_target.reshape(B, 4, 4), q0.reshape(B, n), key, w,
+                      jnp.asarray(tol_pos, dtype), jnp.asarray(tol_rot, dtype),
+                      n_restarts=int(n_restarts), max_iters=int(max_iters), round_iters=int(round_iters),
+                      position_only=bool(position_only))
+    return jax.tree_util.tree_map(lambda x: x.reshape(batch + x.shape[1:]), res)

@@ -1,0 +1,146 @@
+"""IK: random reachable poses for each shipped robot (checked with Pinocchio's FK), joint
+limits, position-only mode, unreachable targets, batch shapes, jit, the float64 path, and
+the batch-last chain against jaxsoft.kinematics.
+
+Every solve uses at most 8 targets so each robot compiles one lane buffer (fast tests).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxsoft
+from jaxsoft import kinematics as kin
+from jaxsoft.errors import InputDataError
+from jaxsoft.ik import _chain, solve_ik
+from jaxsoft.robot.registry import robot_urdf
+from jaxsoft.robot.urdf import pin_model_from_urdf
+
+from conftest import random_q
+from pin_reference import PinChain
+
+B = 8  # targets per solve
+
+
+def _pin(robot, name):
+    return PinChain(pin_model_from_urdf(name, xml=robot_urdf(name)), robot.base_link, robot.tip_link)
+
+
+def _pose_errors(T_des, T_act):
+    pos = np.linalg.norm(T_des[..., :3, 3] - T_act[..., :3, 3], axis=-1)
+    Rd = np.einsum("...ji,...jk->...ik", T_des[..., :3, :3], T_act[..., :3, :3])
+    cos = np.clip((np.trace(Rd, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
+    return pos, np.arccos(cos)
+
+
+def _within_limits(robot, q, slack=1e-6):
+    q = np.asarray(q, float)
+    return bool(np.all(q >= np.asarray(robot.q_min) - slack) and np.all(q <= np.asarray(robot.q_max) + slack))
+
+
+@pytest.mark.parametrize("name", ["kaa", "king_louie", "baxter_left"])
+def test_random_reachable_poses_solved(name):
+    robot = jaxsoft.load_robot(name)
+    q_true = random_q(robot, B, seed=11)
+    T = np.array(kin.fk(robot, q_true.astype(np.float32)), float)
+    res = solve_ik(robot, T, key=jax.random.PRNGKey(0))
+    assert res.q.shape == (B, robot.n_joints) and res.success.shape == (B,)
+    assert bool(np.all(res.success)), (np.asarray(res.pos_err), np.asarray(res.rot_err))
+    assert _within_limits(robot, res.q)
+    # Independent check: Pinocchio's FK of the returned configurations (float64).
+    ref = _pin(robot, name)
+    T_pin = np.stack([ref.fk(np.asarray(q, float)) for q in np.asarray(res.q)])
+    pos, rot = _pose_errors(T, T_pin)
+    assert np.all(pos <= 1e-4 + 2e-6)
+    if robot.n_joints >= 6:
+        assert np.all(rot <= 1e-3 + 2e-5)
+    # The reported errors are the errors of the returned q.
+    np.testing.assert_allclose(np.asarray(res.pos_err), pos, atol=3e-6)
+    assert np.all(np.asarray(res.iterations) >= 0) and np.all(np.asarray(res.attempts) >= 1)
+
+
+def test_position_only_mode(kaa, king_louie):
+    # King Louie defaults to position-only (4 joints); orientation is not constrained.
+    q_true = random_q(king_louie, B, seed=3)
+    T = np.array(kin.fk(king_louie, q_true.astype(np.float32)))
+    T_rot = T.copy()
+    T_rot[:, :3, :3] = np.eye(3)  # an orientation the arm generally cannot reach
+    res = solve_ik(king_louie, T_rot, key=jax.random.PRNGKey(1))
+    assert bool(np.all(res.success)) and np.all(np.asarray(res.pos_err) <= 1e-4)
+    assert _within_limits(king_louie, res.q)
+    # Kaa asked explicitly for position only: position converges, orientation is free.
+    q_true = random_q(kaa, B, seed=4)
+    T = np.array(kin.fk(kaa, q_true.astype(np.float32)))
+    T[:, :3, :3] = np.eye(3)
+    res_full = solve_ik(kaa, T, key=jax.random.PRNGKey(2), n_restarts=2, max_iters=30)
+    res_pos = solve_ik(kaa, T, key=jax.random.PRNGKey(2), position_only=True)
+    assert bool(np.all(res_pos.success)) and np.all(np.asarray(res_pos.pos_err) <= 1e-4)
+    assert float(np.mean(res_pos.rot_err)) > 1e-2  # orientation really was ignored
+    assert not bool(np.all(res_full.success))  # the full 6-D problem is not generally solvable
+
+
+def test_unreachable_targets_are_reported(kaa):
+    q_true = random_q(kaa, B, seed=5)
+    T = np.array(kin.fk(kaa, q_true.astype(np.float32)))
+    far = T.copy()
+    far[:4, :3, 3] *= 3.0 + kaa.reach  # well beyond the reach
+    res = solve_ik(kaa, far, key=jax.random.PRNGKey(3), n_restarts=4, max_iters=40)
+    succ = np.asarray(res.success)
+    assert not succ[:4].any(), "unreachable poses must not be reported as solved"
+    assert np.all(np.asarray(res.pos_err)[:4] > 0.5)
+    assert succ[4:].all()  # the reachable ones in the same batch are unaffected
+    assert _within_limits(kaa, res.q)
+    assert np.all(np.asarray(res.attempts)[:4] == 4)  # every restart was tried
+
+
+def test_seed_at_solution_needs_no_iterations_and_batch_shapes(kaa):
+    q_true = random_q(kaa, B, seed=6).astype(np.float32)
+    T = np.array(kin.fk(kaa, q_true)).reshape(2, 4, 4, 4)
+    res = solve_ik(kaa, T, key=jax.random.PRNGKey(4), q_init=q_true.reshape(2, 4, 6))
+    assert res.q.shape == (2, 4, 6) and res.pos_err.shape == (2, 4)
+    assert bool(np.all(res.success)) and np.all(np.asarray(res.iterations) == 0)
+    np.testing.assert_allclose(np.asarray(res.q).reshape(B, 6), q_true, atol=1e-6)
+
+
+def test_jit_and_same_key_same_result(kaa):
+    T = np.array(kin.fk(kaa, random_q(kaa, B, seed=7).astype(np.float32)))
+    f = jax.jit(lambda T, key: solve_ik(kaa, T, key=key))
+    a = f(T, jax.random.PRNGKey(5))
+    b = solve_ik(kaa, T, key=jax.random.PRNGKey(5))
+    np.testing.assert_array_equal(np.asarray(a.q), np.asarray(b.q))
+    assert bool(np.all(a.success))
+
+
+def test_float64_path_meets_tight_tolerances(baxter):
+    with jax.enable_x64(True):
+        robot = baxter.astype(jnp.float64)
+        q_true = random_q(baxter, B, seed=8)
+        T = kin.fk(robot, jnp.asarray(q_true))
+        res = solve_ik(robot, T, key=jax.random.PRNGKey(6), tol_pos=1e-9, tol_rot=1e-9)
+        assert res.q.dtype == jnp.float64
+        assert bool(np.all(res.success))
+        ref = _pin(baxter, "baxter_left")
+        T_pin = np.stack([ref.fk(np.asarray(q)) for q in np.asarray(res.q)])
+        pos, rot = _pose_errors(np.asarray(T), T_pin)
+        assert np.all(pos <= 1e-8) and np.all(rot <= 1e-7)
+
+
+@pytest.mark.parametrize("name", ["kaa", "king_louie", "baxter_left"])
+def test_chain_matches_kinematics(name):
+    robot = jaxsoft.load_robot(name)
+    q = jnp.asarray(random_q(robot, 64, seed=9), jnp.float32)
+    R, p, J = jax.jit(lambda r, q: _chain(r, q.T))(robot, q)
+    T = kin.fk(robot, q)
+    np.testing.assert_allclose(np.moveaxis(np.asarray(R), -1, 0), T[:, :3, :3], atol=2e-6)
+    np.testing.assert_allclose(np.asarray(p).T, T[:, :3, 3], atol=2e-6)
+    np.testing.assert_allclose(np.moveaxis(np.asarray(J), -1, 0), kin.jacobian(robot, q), atol=5e-6)
+
+
+def test_bad_input_is_a_clear_error(kaa):
+    with pytest.raises(InputDataError, match=r"T_target must have shape"):
+        solve_ik(kaa, np.zeros((3, 3)), key=jax.random.PRNGKey(0))
+    with pytest.raises(InputDataError, match=r"q_init must have shape \(\.\.\., 6\)"):
+        solve_ik(kaa, np.eye(4), key=jax.random.PRNGKey(0), q_init=np.zeros(4))
