@@ -39,7 +39,7 @@ import numpy as np
 
 from jaxsoft.geometry import euler_xzx_to_matrix
 from jaxsoft.kinematics import GRAVITY
-from jaxsoft.tables.query import CORNER, EDGE, FACE, NEIGHBOUR_OFFSETS, bin_index, pose_rotvec
+from jaxsoft.tables.query import bin_index, pose_rotvec
 from jaxsoft.tables.spec import TableSpec
 
 STATUS_NAMES = ("direct", "face", "edge", "corner", "penalty", "outside")
@@ -61,27 +61,51 @@ class FoldedTable:
     weight_per_arm_n: float
 
 
-def _roll3(a, off):
-    # Neighbour at orientation offset ``off`` of bin j is bin (j + off) mod nr on each axis
-    # (orientation components wrap at +-pi); jnp.roll(a, s)[j] = a[j - s], hence -off.
-    return jnp.roll(a, shift=tuple(-int(o) for o in off), axis=(-3, -2, -1))
+def _ring_sums(a):
+    """Sums of ``a`` (..., nr, nr, nr) over the face, edge and corner orientation
+    neighbours of every bin (Fig. 4.5), each component wrapping at +-pi (index mod nr).
+
+    Separable: with S_j a = a[j + 1] + a[j - 1] along axis j, the 26 offsets of the 3x3x3
+    cube split by how many axes they move along: face = (S_x + S_y + S_z) a, edge =
+    (S_x S_y + S_x S_z + S_y S_z) a, corner = S_x S_y S_z a. On an array padded once by
+    wrapping (so every shift is a static slice, which XLA fuses; rolls were 5x slower) this
+    is exactly the sum over the offsets modulo nr, duplicates included when nr < 3.
+    """
+    lead = a.ndim - 3
+    p = jnp.pad(a, [(0, 0)] * lead + [(1, 1)] * 3, mode="wrap")
+
+    def sl(x, ax, lo, hi):
+        idx = [slice(None)] * x.ndim
+        idx[lead + ax] = slice(lo, x.shape[lead + ax] + hi)
+        return x[tuple(idx)]
+
+    def s(x, ax):  # shift-sum along one axis; that axis loses its padding
+        return sl(x, ax, 2, 0) + sl(x, ax, 0, -2)
+
+    def core(x, axes):  # drop the padding of the given axes
+        for ax in axes:
+            x = sl(x, ax, 1, -1)
+        return x
+
+    sx, sy, sz = s(p, 0), s(p, 1), s(p, 2)
+    face = core(sx, (1, 2)) + core(sy, (0, 2)) + core(sz, (0, 1))
+    sxy = s(sx, 1)
+    edge = core(sxy, (2,)) + core(s(sx, 2), (1,)) + core(s(sy, 2), (0,))
+    return face, edge, s(sxy, 2)
 
 
 @partial(jax.jit, static_argnames=("center_rule",))
 def _fold_block(reached, w, payload, weight, penalty, center_rule):
     """Fold a block of position bins (b, nr, nr, nr) into per-bin scores and statuses."""
     ok = reached & (payload > weight)
-    w_ok = jnp.where(ok, w, 0.0)
-    ok_f = ok.astype(jnp.float32)
+    both = jnp.stack([jnp.where(ok, w, 0.0), ok.astype(jnp.float32)])  # manipulability sums, counts
+    rings = _ring_sums(both)
     value = jnp.full(w.shape, penalty, jnp.float32)
     status = jnp.full(w.shape, PENALTY_S, jnp.int8)
     # Rings from the outermost in, so an inner ring with a qualifying bin overrides.
-    for ring, factor, st in reversed(list(zip((FACE, EDGE, CORNER), RING_FACTORS, (FACE_S, EDGE_S, CORNER_S)))):
-        offs = NEIGHBOUR_OFFSETS[ring]
-        s = sum(_roll3(w_ok, o) for o in offs)
-        c = sum(_roll3(ok_f, o) for o in offs)
-        has = c > 0
-        value = jnp.where(has, factor * s / jnp.where(has, c, 1.0), value)
+    for (sw, cnt), factor, st in reversed(list(zip(rings, RING_FACTORS, (FACE_S, EDGE_S, CORNER_S)))):
+        has = cnt > 0
+        value = jnp.where(has, factor * sw / jnp.where(has, cnt, 1.0), value)
         status = jnp.where(has, jnp.int8(st), status)
     value = jnp.where(ok, w, value)
     status = jnp.where(ok, jnp.int8(DIRECT), status)
@@ -94,12 +118,13 @@ def _fold_block(reached, w, payload, weight, penalty, center_rule):
 
 def fold_bin_scores(reached, w_max, payload_at_w, spec: TableSpec, *, weight_per_arm_n: float,
                     penalty: float = -100.0, center_rule: str = "algorithm5", w_scale: float | None = None,
-                    block: int = 2048) -> FoldedTable:
+                    block: int = 1024) -> FoldedTable:
     """Fold Algorithm 5's per-bin decisions into one score per bin (done once per task).
 
     reached (spec.size,) bool, w_max and payload_at_w (spec.size,) float: a table's
-    arrays. ``w_scale`` defaults to 1 / max(w_max over reached bins). Processes ``block``
-    position bins at a time to bound memory.
+    arrays. ``w_scale`` defaults to 1 / max(w_max over reached bins). Only position bins
+    with some reached orientation are folded (the others score the penalty throughout),
+    ``block`` of them at a time to bound memory.
     """
     nr = spec.n_rot
     n_pos = int(np.prod(spec.n_pos))
@@ -109,14 +134,18 @@ def fold_bin_scores(reached, w_max, payload_at_w, spec: TableSpec, *, weight_per
     if w_scale is None:
         w_top = float(w[reached].max()) if reached.any() else 0.0
         w_scale = 1.0 / w_top if w_top > 0 else 1.0
-    score = np.empty((n_pos, nr, nr, nr), np.float32)
-    status = np.empty((n_pos, nr, nr, nr), np.int8)
-    for s in range(0, n_pos, block):
-        e = min(s + block, n_pos)
-        v, st = _fold_block(jnp.asarray(reached[s:e]), jnp.asarray(w[s:e] * np.float32(w_scale)),
-                            jnp.asarray(f[s:e]), jnp.float32(weight_per_arm_n), jnp.float32(penalty),
+    score = np.full((n_pos, nr, nr, nr), np.float32(penalty), np.float32)
+    status = np.full((n_pos, nr, nr, nr), PENALTY_S, np.int8)
+    rows = np.flatnonzero(reached.reshape(n_pos, -1).any(axis=1))
+    block = max(1, min(block, len(rows)))
+    for s in range(0, len(rows), block):
+        r = rows[s:s + block]
+        pad = block - len(r)  # pad the last block so one compiled shape serves all
+        rp = np.concatenate([r, np.full(pad, r[0])]) if pad else r
+        v, st = _fold_block(jnp.asarray(reached[rp]), jnp.asarray(w[rp] * np.float32(w_scale)),
+                            jnp.asarray(f[rp]), jnp.float32(weight_per_arm_n), jnp.float32(penalty),
                             center_rule)
-        score[s:e], status[s:e] = np.asarray(v), np.asarray(st)
+        score[r], status[r] = np.asarray(v)[:len(r)], np.asarray(st)[:len(r)]
     return FoldedTable(score.reshape(-1), status.reshape(-1), spec, float(w_scale), float(weight_per_arm_n))
 
 
