@@ -7,6 +7,7 @@ exactly one rule: bins are centred on ``lower + i d`` (position) and ``-pi + j d
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -115,6 +116,7 @@ def pose_rotvec(R):
     return quat_rotvec(matrix_to_quat(R))
 
 
+@functools.partial(jax.jit, static_argnums=(0,))
 def pose_bins(spec: TableSpec, T_a_e) -> BinQuery:
     """Bins of tip poses in the arm's base frame. T_a_e (..., 4, 4) -> BinQuery."""
     T_a_e = jnp.asarray(T_a_e)
@@ -134,6 +136,7 @@ NEIGHBOUR_OFFSETS = _neighbour_offsets()  # (26, 3)
 FACE, EDGE, CORNER = slice(0, 6), slice(6, 18), slice(18, 26)
 
 
+@functools.partial(jax.jit, static_argnums=(0,))
 def neighbour_bins(spec: TableSpec, flat=None, *, idx=None):
     """Flat indices (..., 26) of the orientation neighbours of bins, in the same position bin.
 
