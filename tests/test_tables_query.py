@@ -5,13 +5,12 @@ from __future__ import annotations
 
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
-
-import jax
 
 from jaxsoft.geometry import canonical_rotvec, quat_log
 from jaxsoft.tables import CORNER, EDGE, FACE, Table, TableSpec, base_is_upright, default_spec, lookup, neighbour_bins, pose_bins

@@ -1,0 +1,115 @@
+"""``jaxsoft tables``: build a workspace table (into the cache or a file) and inspect one."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+
+
+def register(sub):
+    p = sub.add_parser("tables", help="build or inspect workspace tables (Algorithm 4)",
+                       description="Build an arm's workspace table (FK, manipulability and payload binned "
+                                   "over a joint grid), or show what a saved table holds.")
+    tsub = p.add_subparsers(dest="tables_command", metavar="ACTION")
+    tsub.required = True
+    b = tsub.add_parser("build", help="build a table into the cache (or --out FILE)",
+                        description="Build a workspace table. Spec options default to the robot's default "
+                                    "spec (Table 4.1 for kaa and baxter_*).")
+    b.add_argument("--robot", required=True, help="robot name or URDF path")
+    b.add_argument("--base-link", help="base link (URDF only)")
+    b.add_argument("--tip-link", help="tip link (URDF only)")
+    b.add_argument("--limits", help="joint-limit set (kaa: sim, measured)")
+    b.add_argument("--lower", type=float, nargs=3, metavar=("X", "Y", "Z"), help="lower Cartesian bounds [m]")
+    b.add_argument("--upper", type=float, nargs=3, metavar=("X", "Y", "Z"), help="upper Cartesian bounds [m]")
+    b.add_argument("--d-xyz", type=float, nargs="+", metavar="M", help="position bin size(s) [m], one or three")
+    b.add_argument("--d-rot-deg", type=float, help="orientation bin size [deg], must divide 360")
+    b.add_argument("--dq-deg", type=float, help="joint step of the grid [deg]")
+    b.add_argument("--sampling", choices=("grid", "random", "sobol", "product"))
+    b.add_argument("--n-samples", type=int, help="configurations for the sampling modes")
+    b.add_argument("--seed", type=int)
+    b.add_argument("--method", choices=("auto", "factorized", "direct"), default="auto")
+    b.add_argument("--out", help="write the table to this .npz file instead of the cache")
+    b.add_argument("--cache-dir", help="cache directory (default $JAXSOFT_CACHE or ~/.cache/jaxsoft/tables)")
+    b.add_argument("--force", action="store_true", help="rebuild even if the cache holds the table")
+    b.add_argument("--no-progress", action="store_true")
+    b.set_defaults(func=run_build)
+    i = tsub.add_parser("info", help="show a saved table's spec, robot and statistics")
+    i.add_argument("file")
+    i.add_argument("--json", action="store_true", help="print JSON")
+    i.set_defaults(func=run_info)
+    p.set_defaults(func=lambda args: 0)
+
+
+def spec_from_args(args, robot):
+    """The robot's default spec with the given command-line fields replaced."""
+    from jaxsoft.errors import ConfigError
+    from jaxsoft.tables.spec import TableSpec, default_spec
+
+    d = default_spec(robot.name, robot).to_dict()
+    if args.lower:
+        d["lower"] = args.lower
+    if args.upper:
+        d["upper"] = args.upper
+    if args.d_xyz:
+        if len(args.d_xyz) not in (1, 3):
+            raise ConfigError("command line", "--d-xyz", f"give one or three sizes, got {len(args.d_xyz)}")
+        d["d_xyz"] = args.d_xyz * 3 if len(args.d_xyz) == 1 else args.d_xyz
+    if args.d_rot_deg is not None:
+        d["d_rot"] = math.radians(args.d_rot_deg)
+    if args.dq_deg is not None:
+        d["dq"] = math.radians(args.dq_deg)
+    if args.sampling:
+        d["sampling"] = args.sampling
+    if args.n_samples is not None:
+        d["n_samples"] = args.n_samples
+    if args.seed is not None:
+        d["seed"] = args.seed
+    return TableSpec.from_dict(d, source="command line")
+
+
+def run_build(args) -> int:
+    from jaxsoft.robot.registry import load_robot
+    from jaxsoft.tables.build import build_table
+    from jaxsoft.tables.store import cache_path, load_table, save_table
+
+    robot = load_robot(args.robot, args.base_link, args.tip_link, **({"limits": args.limits} if args.limits else {}))
+    spec = spec_from_args(args, robot)
+    path = args.out or cache_path(robot, spec, args.cache_dir)
+    n = spec.n_configurations(robot)
+    if not args.out and not args.force and path.exists():
+        load_table(path, robot=robot, spec=spec)  # refuses a corrupted or mismatched file
+        print(f"{path}: already built (use --force to rebuild)")
+        return 0
+    print(f"building {robot.name} table: {n:,} configurations ({spec.sampling}), {spec.size:,} bins {spec.shape}")
+    t0 = time.perf_counter()
+    table = build_table(robot, spec, progress=not args.no_progress, method=args.method)
+    dt = time.perf_counter() - t0
+    path = save_table(table, path)
+    s = table.summary()
+    print(f"built in {dt:.1f} s ({n / dt:,.0f} configurations/s): {s['bins_reached']:,} bins reached, "
+          f"{s['configurations_outside_bounds']:,} configurations outside the bounds")
+    print(f"saved {path}")
+    return 0
+
+
+def run_info(args) -> int:
+    from jaxsoft.tables.store import load_table
+
+    t0 = time.perf_counter()
+    table = load_table(args.file)
+    s = table.summary() | {"file": str(args.file), "load_s": round(time.perf_counter() - t0, 3)}
+    if args.json:
+        print(json.dumps(s, indent=2))
+        return 0
+    sp = s["spec"]
+    print(f"{s['file']}: {s['robot']} (fingerprint {s['robot_fingerprint']}), spec {s['spec_hash']}")
+    print(f"  bounds {sp['lower']} .. {sp['upper']} m, bins {sp['d_xyz']} m, {math.degrees(sp['d_rot']):g} deg; "
+          f"shape {tuple(s['shape'])} = {s['bins']:,} bins")
+    mode = sp["sampling"] + (f", {sp['n_samples']:,} samples, seed {sp['seed']}" if sp["sampling"] != "grid"
+                             else f", dq {math.degrees(sp['dq']):g} deg")
+    print(f"  {s['configurations']:,} configurations ({mode}); {s['configurations_outside_bounds']:,} outside the bounds")
+    print(f"  {s['bins_reached']:,} bins reached; w_max up to {s['w_max_max']:.4g} (mean {s['w_max_mean']:.4g}); "
+          f"median payload at w_max {s['payload_at_w_median_n']:.4g} N")
+    print(f"  payload assumes gravity {s['gravity_base']} in the base frame; loaded in {s['load_s']:.2f} s")
+    return 0
