@@ -213,3 +213,38 @@ def test_random_sampling_bins_its_own_samples():
     assert int(np.asarray(table.hits).sum()) == inside.sum() == m - table.n_outside
     assert np.all(np.asarray(out.reached)[inside])
     assert np.all(np.asarray(out.w_max)[inside] >= w_q[inside] * (1 - 1e-4) - 2e-6)
+
+
+def test_keep_the_maximum_rule_across_chunks():
+    """Algorithm 4 line 16 reversed: the bin keeps its largest w with that configuration's
+    payload (the largest among exact ties), whatever the order and chunking."""
+    from jaxsoft.tables.build import _finalize, empty_buffers, scatter_bins
+
+    flat = np.array([3, 3, 3, 5, 3, 5, 3, 3], np.int32)
+    w = np.array([0.2, 0.5, 0.1, 0.3, 0.5, 0.3, 0.4, 0.0], np.float32)
+    f = np.array([9.0, 2.0, 50.0, 1.0, 4.0, np.inf, 8.0, 99.0], np.float32)
+    keep = np.array([1, 1, 1, 1, 1, 1, 1, 0], bool)
+    for order in (np.arange(8), np.arange(8)[::-1], np.random.default_rng(0).permutation(8)):
+        for cut in (0, 2, 5):
+            bufs = empty_buffers(8)
+            for part in (order[:cut], order[cut:]):
+                bufs = scatter_bins(bufs, jnp.asarray(flat[part]), jnp.asarray(keep[part]), jnp.asarray(w[part]),
+                                    jnp.asarray(f[part]))
+            out = {k: np.asarray(v) for k, v in _finalize(bufs).items()}
+            assert out["reached"].tolist() == [False, False, False, True, False, True, False, False]
+            assert out["w_max"][3] == np.float32(0.5) and out["payload_at_w"][3] == 4.0  # tie at 0.5: larger F
+            assert out["payload_best"][3] == 50.0 and out["hits"][3] == 5
+            assert out["w_max"][5] == np.float32(0.3) and out["payload_at_w"][5] == np.inf and out["hits"][5] == 2
+
+
+def test_payload_from_torques_is_eq_4_5():
+    from jaxsoft.tables.build import payload_from_torques
+
+    tau_max = jnp.array([70.0, 70, 50, 50, 30, 30])
+    tau_g = [jnp.float32(x) for x in (-40, 60, -5, 10, -5, 1)]
+    tau_1 = [jnp.float32(x) for x in (4, 1, -0.5, 1, -2, 1)]
+    assert abs(float(payload_from_torques(tau_g, tau_1, tau_max)) - 7.5) < 1e-6  # the thesis's example
+    tau_1[0] = jnp.float32(0.0)  # a joint that does not feel the load does not limit
+    assert abs(float(payload_from_torques(tau_g, tau_1, tau_max)) - 10.0) < 1e-6
+    tau_g[2] = jnp.float32(-51.0)  # gravity alone beyond a limit: 0, not negative
+    assert float(payload_from_torques(tau_g, tau_1, tau_max)) == 0.0
