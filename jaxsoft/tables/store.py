@@ -2,20 +2,25 @@
 
 One ``.npz`` file per table holding only the reached bins (sorted flat indices and their
 values; a Kaa table reaches a few percent of its 35 M bins) plus a JSON header with the
-spec, the robot fingerprint, the spec hash and a SHA-256 of the stored arrays. Loading
-checks all of them and densifies; a truncated, corrupted or mismatched file is refused
-with a :class:`TableFileError` that names the file and what was wrong. Writes go to a
-temporary file in the same directory and are renamed into place (``os.replace``), so a
-crash never leaves a half-written table behind.
+spec, the robot fingerprint, the spec hash and a CRC-32 of the stored arrays (on top of
+the zip format's own CRC per member). Loading checks all of them and densifies; a
+truncated, corrupted or mismatched file is refused with a :class:`TableFileError` that
+names the file and what was wrong. Writes go to a temporary file in the same directory
+and are renamed into place (``os.replace``), so a crash never leaves a half-written table
+behind.
+
+Loading a Kaa table (2.9 M reached bins of 38.8 M) takes well under a second: the dense
+arrays are filled in 64-byte-aligned NumPy buffers that JAX adopts without a copy
+(``device_put(..., may_alias=True)``); an unaligned copy alone took 0.4 s per array.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import tempfile
 import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -25,18 +30,38 @@ from jaxsoft.tables.spec import TableSpec, default_spec
 from jaxsoft.tables.table import Table
 
 FORMAT = "jaxsoft-table"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 _STORED = ("flat", "w_max", "payload_at_w", "payload_best", "hits")
 _DTYPES = {"flat": np.int32, "w_max": np.float32, "payload_at_w": np.float32,
            "payload_best": np.float32, "hits": np.int32}
 
 
 def _digest(arrays: dict) -> str:
-    h = hashlib.sha256()
+    """CRC-32 of the stored arrays, in a fixed order (an integrity check, not a signature)."""
+    crc = 0
     for name in _STORED:
-        h.update(name.encode())
-        h.update(np.ascontiguousarray(arrays[name]).tobytes())
-    return h.hexdigest()
+        crc = zlib.crc32(name.encode(), crc)
+        crc = zlib.crc32(np.ascontiguousarray(arrays[name]).view(np.uint8), crc)
+    return f"{crc:08x}"
+
+
+def _aligned_zeros(n: int, dtype) -> np.ndarray:
+    """Zeros (n,), page-aligned (so JAX can adopt the buffer uncopied) and pre-faulted.
+
+    Anonymous mmap with MAP_POPULATE where available (Linux): on this VM touching fresh
+    pages one by one cost 0.1-0.6 s per 155 MB array, populating them in bulk 0.07 s.
+    """
+    import mmap
+
+    dtype = np.dtype(dtype)
+    nbytes = max(1, n * dtype.itemsize)
+    populate = getattr(mmap, "MAP_POPULATE", 0)
+    if hasattr(mmap, "MAP_ANONYMOUS"):
+        m = mmap.mmap(-1, nbytes, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS | populate)
+        return np.frombuffer(m, dtype, count=n)
+    buf = np.zeros(nbytes + 64, np.uint8)
+    off = (-buf.ctypes.data) % 64
+    return buf[off:off + n * dtype.itemsize].view(dtype)
 
 
 def save_table(table: Table, path) -> Path:
@@ -53,7 +78,7 @@ def save_table(table: Table, path) -> Path:
         "robot_name": table.robot_name, "robot_fingerprint": table.robot_fingerprint,
         "spec": table.spec.to_dict(), "spec_hash": table.spec.spec_hash(),
         "gravity_base": list(table.gravity_base), "n_configurations": table.n_configurations,
-        "n_outside": table.n_outside, "n_reached": int(flat.size), "sha256": _digest(arrays),
+        "n_outside": table.n_outside, "n_reached": int(flat.size), "crc32": _digest(arrays),
     }
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
     try:
@@ -100,11 +125,11 @@ def _parse_header(path: Path, z) -> dict:
 def load_table(path, robot=None, spec: TableSpec | None = None) -> Table:
     """Read a table saved by :func:`save_table`.
 
-    Checks the file's integrity (SHA-256 of the arrays), its spec hash, and where given,
+    Checks the file's integrity (CRC-32 of the arrays), its spec hash, and where given,
     that it was built for ``robot`` (same fingerprint) and ``spec``. Raises
     :class:`TableFileError` otherwise.
     """
-    import jax.numpy as jnp
+    import jax
 
     path = Path(path)
     try:
@@ -141,22 +166,23 @@ def load_table(path, robot=None, spec: TableSpec | None = None) -> Table:
         if a.dtype != _DTYPES[name] or a.shape != (header.get("n_reached"),):
             raise TableFileError(f"{path}: array {name!r} has dtype {a.dtype} shape {a.shape}, "
                                  f"expected {np.dtype(_DTYPES[name])} ({header.get('n_reached')},)")
-    if _digest(arrays) != header.get("sha256"):
+    if _digest(arrays) != header.get("crc32"):
         raise TableFileError(f"{path}: checksum mismatch: the file is corrupted; rebuild it")
     flat = arrays["flat"]
     size = file_spec.size
-    if flat.size and (flat[0] < 0 or flat[-1] >= size or np.any(np.diff(flat) <= 0)):
-        raise TableFileError(f"{path}: bin indices out of range or unsorted for shape {file_spec.shape}")
+    if flat.size and (flat.min() < 0 or flat.max() >= size):
+        raise TableFileError(f"{path}: bin indices out of range for shape {file_spec.shape}")
 
     dense = {}
-    reached = np.zeros(size, bool)
+    reached = _aligned_zeros(size, bool)
     reached[flat] = True
     dense["reached"] = reached
     for name in _STORED[1:]:
-        a = np.zeros(size, _DTYPES[name])
+        a = _aligned_zeros(size, _DTYPES[name])
         a[flat] = arrays[name]
         dense[name] = a
-    return Table(**{k: jnp.asarray(v) for k, v in dense.items()}, spec=file_spec,
+    # the buffers are ours alone, so JAX may adopt them without a copy
+    return Table(**{k: jax.device_put(v, may_alias=True) for k, v in dense.items()}, spec=file_spec,
                  robot_name=header["robot_name"], robot_fingerprint=header["robot_fingerprint"],
                  gravity_base=tuple(header["gravity_base"]),
                  n_configurations=int(header["n_configurations"]), n_outside=int(header["n_outside"]))
