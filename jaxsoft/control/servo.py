@@ -5,8 +5,15 @@ tolerance of it, every servo tick (20 Hz) measures the tip pose and moves the co
 
     dx     = x_des - x_act            (position, then the rotation vector of the error)
     dx_dot = (dx[k] - dx[k-1]) / dt
-    dq     = K_q J^T (K_p dx - K_d dx_dot)          (Eq. 3.15, J: nominal geometric Jacobian)
+    dq     = K_q J^T (K_p dx + K_d dx_dot)          (Eq. 3.15, J: nominal geometric Jacobian)
     q_cmd  = clamp(q_cmd + dq)                      (Eq. 3.16, clamped to the joint limits)
+
+Sign of the damper: Eq. 3.13 writes ``F = K_p dx - K_d dx_dot`` and calls F a virtual
+spring *and damper* pulling the tip to the target. With ``dx = x_des - x_act`` and a fixed
+target, ``dx_dot = -x_act_dot``, so ``-K_d dx_dot`` would push the tip along its own
+velocity (anti-damping; summed by Eq. 3.16 it is a negative proportional term on the
+command). A damper opposes the tip's velocity: ``F = K_p dx - K_d x_act_dot = K_p dx +
+K_d dx_dot``, which is what we implement (``kd >= 0``).
 
 until the error is within tolerance (Algorithm 3, line 10: the loop runs *while* the error
 exceeds it) or the servo times out. Arms with fewer than six joints servo position only
@@ -150,7 +157,7 @@ def servo_delta(robot: Robot, config: ServoConfig, q, dx, dx_dot):
     """dq of Eq. 3.15 (or its damped-least-squares form) at joint angles ``q`` (n,)."""
     m = config.task_dim
     J = jacobian(robot, q)[:m]
-    F = config.kp * dx - config.kd * dx_dot  # Eq. 3.13
+    F = config.kp * dx + config.kd * dx_dot  # Eq. 3.13 as a damper (module docstring)
     if config.method == "dls":
         lam2 = config.dls_damping**2
         F = jnp.linalg.solve(J @ J.T + lam2 * jnp.eye(m, dtype=J.dtype), F)

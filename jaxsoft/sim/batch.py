@@ -2,9 +2,10 @@
 
 Every world is the same MuJoCo scene (built from the nominal robot) with its own true
 geometry (``body_pos``, ``body_quat``, ``jnt_axis``, tip site), target, start, IK command
-and random key. Per world the rollout scans 20 Hz servo ticks; each runs
-``300 / rate_hz`` joint-controller ticks (:func:`jaxsoft.sim.plant.control_tick`, then
-``physics_substeps`` MJX steps) and then one :func:`jaxsoft.control.servo.servo_step`
+and random key. Per world the rollout scans 20 Hz servo ticks; each scans the tip sensor
+periods in it (one :func:`~jaxsoft.sim.plant.sample_tip`, then ``300 / sensor_rate_hz``
+joint ticks, :func:`~jaxsoft.sim.plant.joint_tick` and ``physics_substeps`` MJX steps
+each) and then runs one :func:`jaxsoft.control.servo.servo_step`
 on the nominal model, fed by the held tip sensor sample and the joint estimates. Worlds
 with ``servo_on`` false keep the IK command: IK plus joint control only, the thesis's
 baseline. Shapes are static; one compile per (robot, plant, config, duration).
@@ -22,7 +23,7 @@ from jaxsoft.control.servo import ServoConfig, ServoState, servo_init, servo_ste
 from jaxsoft.geometry import make_transform, orientation_error, so3_log
 from jaxsoft.robot.model import Robot
 from jaxsoft.sim.mjcf import geometry_fields, mj_model
-from jaxsoft.sim.plant import CONTROL_RATE_HZ, SoftArmPlant, control_tick, plant_init
+from jaxsoft.sim.plant import CONTROL_RATE_HZ, SoftArmPlant, joint_tick, plant_init, sample_tip
 
 
 class RolloutLog(NamedTuple):
@@ -48,23 +49,40 @@ def _tip(d):
     return make_transform(d.site_xmat[0], d.site_xpos[0])
 
 
-def make_rollout(nominal: Robot, plant: SoftArmPlant, config: ServoConfig, duration_s: float):
-    """A jitted ``rollout(true_arms, T_des, q_start, q_ik, servo_on, key) -> RolloutLog``.
+def make_rollout(nominal: Robot, plant: SoftArmPlant, duration_s: float):
+    """A jitted ``rollout(config, true_arms, T_des, q_start, q_ik, servo_on, key) -> RolloutLog``.
 
-    true_arms: Robot with leaves (B, ...) (:func:`jaxsoft.sim.error_model.perturb_robots`);
-    T_des (B, 4, 4); q_start, q_ik (B, n); servo_on (B,) bool; key: one jax.random key.
+    config: :class:`ServoConfig` (its gains are traced: new gains do not recompile, a new
+    method or rate does); true_arms: Robot with leaves (B, ...)
+    (:func:`jaxsoft.sim.error_model.perturb_robots`); T_des (B, 4, 4); q_start, q_ik (B, n);
+    servo_on (B,) bool; key: one jax.random key.
     """
     from mujoco import mjx
 
-    ratio = CONTROL_RATE_HZ / config.rate_hz
-    if abs(ratio - round(ratio)) > 1e-9:
-        from jaxsoft.errors import ConfigError
-
-        raise ConfigError("servo config", "rate_hz", f"must divide {CONTROL_RATE_HZ:g} Hz, got {config.rate_hz!r}")
-    ticks_per_servo = int(round(ratio))
-    n_servo = int(np.ceil(duration_s * config.rate_hz))
     mx = mjx.put_model(mj_model(nominal, plant))
     substeps = int(plant.physics_substeps)
+
+    @jax.jit
+    def rollout(config: ServoConfig, true_arms, T_des, q_start, q_ik, servo_on, key):
+        return _rollout(mx, nominal, plant, substeps, duration_s, config, true_arms, T_des, q_start, q_ik,
+                        servo_on, key)
+
+    return rollout
+
+
+def _rollout(mx, nominal, plant, substeps, duration_s, config, true_arms, T_des, q_start, q_ik, servo_on, key):
+    from mujoco import mjx
+
+    ratio = CONTROL_RATE_HZ / config.rate_hz
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) % plant.sensor_every:
+        from jaxsoft.errors import ConfigError
+
+        raise ConfigError("servo config", "rate_hz", f"must divide {CONTROL_RATE_HZ:g} Hz and the sensor rate "
+                          f"{plant.sensor_rate_hz:g} Hz, got {config.rate_hz!r}")
+    ticks_per_servo = int(round(ratio))
+    per_sample = plant.sensor_every
+    samples_per_servo = ticks_per_servo // per_sample
+    n_servo = int(np.ceil(duration_s * config.rate_hz))
 
     def world(geom, T_des, q_start, q_ik, servo_on, key):
         m = mx.tree_replace(geom)
@@ -75,17 +93,27 @@ def make_rollout(nominal: Robot, plant: SoftArmPlant, config: ServoConfig, durat
 
         def servo_tick(carry, k):
             d, ps, ss = carry
+            k_T, k_q = jax.random.split(jax.random.fold_in(key, k))
+            # All of this servo period's noise at once (fewer, larger RNG calls).
+            q_noise = jax.random.normal(k_q, (samples_per_servo, per_sample) + q_start.shape, q_start.dtype)
+            T_keys = jax.random.split(k_T, samples_per_servo)
 
-            def ctrl_tick(c, j):
+            def sensor_period(c, xs):
                 d, ps = c
-                tick = k * ticks_per_servo + j
-                ps = control_tick(plant, ps, ss.q_cmd, d.qpos, _tip(d), jax.random.fold_in(key, tick), tick)
-                d = d.replace(ctrl=ps.theta_p)
-                for _ in range(substeps):
-                    d = mjx.step(m, d)
-                return (d, ps), None
+                k_s, noise = xs
+                ps = sample_tip(plant, ps, _tip(d), k_s)
 
-            (d, ps), _ = jax.lax.scan(ctrl_tick, (d, ps), jnp.arange(ticks_per_servo))
+                def joint(c, z):
+                    d, ps = c
+                    ps = joint_tick(plant, ps, ss.q_cmd, d.qpos, z)
+                    d = d.replace(ctrl=ps.theta_p)
+                    for _ in range(substeps):
+                        d = mjx.step(m, d)
+                    return (d, ps), None
+
+                return jax.lax.scan(joint, (d, ps), noise)[0], None
+
+            (d, ps), _ = jax.lax.scan(sensor_period, (d, ps), (T_keys, q_noise))
             new = servo_step(nominal, config, ss, T_des, ps.T_sensor, ps.q_est)
             ss = new._replace(q_cmd=jnp.where(servo_on, new.q_cmd, ss.q_cmd))
             # site_x* lag the integration by one physics step; the log uses fresh kinematics.
@@ -97,12 +125,8 @@ def make_rollout(nominal: Robot, plant: SoftArmPlant, config: ServoConfig, durat
         (d, ps, ss), out = jax.lax.scan(servo_tick, (d, ps, ss), jnp.arange(n_servo))
         return out, ss
 
-    @jax.jit
-    def rollout(true_arms, T_des, q_start, q_ik, servo_on, key):
-        geom = geometry_fields(true_arms)
-        keys = jax.random.split(key, T_des.shape[0])
-        (p, r, pe, re, ph, qc), final = jax.vmap(world)(geom, T_des, q_start, q_ik, servo_on, keys)
-        t = (jnp.arange(n_servo) + 1) / config.rate_hz
-        return RolloutLog(t, p, r, pe, re, ph, qc, final)
-
-    return rollout
+    geom = geometry_fields(true_arms)
+    keys = jax.random.split(key, T_des.shape[0])
+    (p, r, pe, re, ph, qc), final = jax.vmap(world)(geom, T_des, q_start, q_ik, servo_on, keys)
+    t = (jnp.arange(n_servo) + 1) / config.rate_hz
+    return RolloutLog(t, p, r, pe, re, ph, qc, final)

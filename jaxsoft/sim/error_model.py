@@ -13,6 +13,7 @@ Everything is a pure function of a ``jax.random`` key, batched with ``vmap``.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import jax
@@ -80,6 +81,7 @@ def _stretch(p, d):
     return jnp.where(length > 1e-9, p * (1.0 + d / jnp.maximum(length, 1e-9)), p)
 
 
+@functools.partial(jax.jit, static_argnums=1)
 def perturb_robot(robot: Robot, error: ModelError, key) -> Robot:
     """A true arm drawn around ``robot`` (same topology, limits and mass model).
 
@@ -106,6 +108,7 @@ def perturb_robot(robot: Robot, error: ModelError, key) -> Robot:
     return robot.replace(T_prev_joint=make_transform(R_prev, p_prev), axis=true_axis, T_last_tip=T_tip_true)
 
 
+@functools.partial(jax.jit, static_argnums=(1, 3))
 def perturb_robots(robot: Robot, error: ModelError, key, n_arms: int) -> Robot:
     """``n_arms`` true arms from one key: a Robot with leaves of leading shape (n_arms,)."""
     return jax.vmap(perturb_robot, (None, None, 0))(robot, error, jax.random.split(key, n_arms))

@@ -2,7 +2,7 @@
 
 Faster than MJX for a single arm (a few microseconds per physics step) and shaped like
 a real arm: read the sensors, send a joint command. The arm-side logic (joint PI, lag,
-sensor noise) is the same :func:`jaxsoft.sim.plant.control_tick` the MJX batch scans.
+sensor noise) is the same :mod:`jaxsoft.sim.plant` code the MJX batch scans.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsoft.robot.model import Robot
-from jaxsoft.sim.plant import SoftArmPlant, control_tick, plant_init
+from jaxsoft.sim.plant import SoftArmPlant, joint_tick, plant_init, sample_tip
 
 
 class SoftArmSim:
@@ -39,7 +39,8 @@ class SoftArmSim:
         self.state = plant_init(jnp.asarray(q0, jnp.float32), jnp.asarray(self.T_true, jnp.float32))
         self.key = key
         self.n_ticks = 0
-        self._tick = jax.jit(lambda s, q_cmd, q, T, k, i: control_tick(plant, s, q_cmd, q, T, k, i))
+        self._sample = jax.jit(lambda s, T, k: sample_tip(plant, s, T, k))
+        self._joint = jax.jit(lambda s, q_cmd, q, k: joint_tick(plant, s, q_cmd, q, jax.random.normal(k, q.shape, q.dtype)))
 
     @property
     def time(self) -> float:
@@ -68,9 +69,10 @@ class SoftArmSim:
         """One 300 Hz tick: sensors sampled, joint PI run, physics advanced."""
         import mujoco
 
-        k = jax.random.fold_in(self.key, self.n_ticks)
-        self.state = self._tick(self.state, jnp.asarray(q_cmd, jnp.float32), jnp.asarray(self.data.qpos, jnp.float32),
-                                jnp.asarray(self.T_true, jnp.float32), k, self.n_ticks)
+        k_T, k_q = jax.random.split(jax.random.fold_in(self.key, self.n_ticks))
+        if self.n_ticks % self.plant.sensor_every == 0:
+            self.state = self._sample(self.state, jnp.asarray(self.T_true, jnp.float32), k_T)
+        self.state = self._joint(self.state, jnp.asarray(q_cmd, jnp.float32), jnp.asarray(self.data.qpos, jnp.float32), k_q)
         self.data.ctrl[:] = np.asarray(self.state.theta_p, float)
         # mj_step computes kinematics before integrating, so the sensors read the pose at
         # the start of the last physics step: a one-step latency, as in the MJX batch.

@@ -10,8 +10,8 @@ and the sensors (Sec. 2.1-2.2, Fig. 3.6).
   ``u = q_cmd + k_p e + k_i int(e)``; the integral removes the gravity sag in joint space.
 - The tip pose sensor (a Vive tracker) is sampled at ``sensor_rate_hz`` with noise and
   held between samples; joint estimates are noisy at every 300 Hz tick.
-:func:`control_tick` is pure JAX: the plain-MuJoCo simulator calls it jitted once per tick,
-the MJX rollout scans it, so both simulate the same arm.
+:func:`sample_tip` and :func:`joint_tick` are pure JAX: the plain-MuJoCo simulator calls
+them jitted, the MJX rollout scans them, so both simulate the same arm.
 """
 
 from __future__ import annotations
@@ -46,9 +46,9 @@ class SoftArmPlant:
 
     stiffness: np.ndarray = field(repr=False)
     damping: np.ndarray = field(repr=False)
-    pressure_time_constant_s: float = 0.15
-    joint_kp: float = 0.5
-    joint_ki: float = 2.0
+    pressure_time_constant_s: float = 0.1
+    joint_kp: float = 0.2
+    joint_ki: float = 1.5
     joint_integral_limit: float = 0.5
     physics_substeps: int = 1
     sensor_rate_hz: float = 100.0
@@ -92,10 +92,11 @@ class SoftArmPlant:
         return replace(self, pos_noise_m=0.0, rot_noise_deg=0.0, joint_noise_deg=0.0)
 
 
-def default_plant(robot, sag_deg: float = 4.0, damping_ratio: float = 0.4, **overrides) -> SoftArmPlant:
+def default_plant(robot, sag_deg: float = 4.0, damping_ratio: float = 0.8, **overrides) -> SoftArmPlant:
     """Stiffness so the fully stretched, horizontal arm would sag ``sag_deg`` at every joint
     without the joint controller; damping for ``damping_ratio`` about the stretched arm's
-    inertia. Soft arms are floppy and lightly damped; both are ASSUMED values.
+    inertia. Both are ASSUMED values; with the defaults a 20 deg joint step overshoots
+    about 35 % and settles in about 2 s (the bladders' lag and the PI), like a soft joint.
     """
     from jaxsoft.kinematics import joint_frames
 
@@ -158,16 +159,17 @@ def noisy_pose(T, key, pos_noise_m, rot_noise_deg):
     return make_transform(so3_exp(n_r) @ T[:3, :3], T[:3, 3] + n_p)
 
 
-def control_tick(plant: SoftArmPlant, state: PlantState, q_cmd, q_true, T_true, key, tick) -> PlantState:
-    """What happens on the arm at one 300 Hz tick: sample the sensors, run the joint PI.
+def sample_tip(plant: SoftArmPlant, state: PlantState, T_true, key) -> PlantState:
+    """A new tip sensor sample of the true pose ``T_true`` (4, 4), held until the next."""
+    return state._replace(T_sensor=noisy_pose(T_true, key, plant.pos_noise_m, plant.rot_noise_deg))
 
-    q_cmd (n,) from the servo, q_true (n,) and T_true (4, 4) from the physics, ``key`` this
-    tick's random key, ``tick`` its index (the tip sensor samples every ``sensor_every``).
-    Returns the new state; ``state.theta_p`` is the set point to apply.
+
+def joint_tick(plant: SoftArmPlant, state: PlantState, q_cmd, q_true, q_noise) -> PlantState:
+    """One 300 Hz tick on the arm: estimate the joints, run the joint PI and the lag.
+
+    q_cmd (n,) from the servo, q_true (n,) from the physics, q_noise (n,) standard normal
+    draws for the joint estimates. ``state.theta_p`` of the result is the set point.
     """
-    k_q, k_T = jax.random.split(key)
-    q_est = q_true + np.deg2rad(plant.joint_noise_deg) * jax.random.normal(k_q, q_true.shape, q_true.dtype)
-    sample = (tick % plant.sensor_every) == 0
-    T_sensor = jnp.where(sample, noisy_pose(T_true, k_T, plant.pos_noise_m, plant.rot_noise_deg), state.T_sensor)
+    q_est = q_true + np.deg2rad(plant.joint_noise_deg) * q_noise
     integral, theta_p = joint_control(plant, state.integral, state.theta_p, q_cmd, q_est)
-    return PlantState(integral, theta_p, T_sensor, q_est)
+    return state._replace(integral=integral, theta_p=theta_p, q_est=q_est)
