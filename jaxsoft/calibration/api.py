@@ -44,6 +44,7 @@ DEGENERATE_AXIS_RATIO = 0.05  # s2/s1 of the rotation axes: axes within ~5.7 deg
 WARN_AXIS_RATIO = 0.1  # within ~11.4 deg: still solvable but poorly conditioned
 WARN_TRANSLATION_CONDITION = 1e3
 MIN_SAMPLES_NOISE_ESTIMATE = 6  # 5 variances from 6 n residuals after 12 parameters
+NOISE_ROUNDS = 2  # estimate the noise, weigh, re-estimate at the new estimate, weigh again
 
 
 @dataclass(frozen=True)
@@ -121,12 +122,19 @@ def _jit_core():
 
     from jaxsoft.calibration import closed_form as cf
     from jaxsoft.calibration import refine as rf
-    from jaxsoft.geometry import make_transform
+    from jaxsoft.geometry import make_transform, se3_inverse
 
     @partial(jax.jit, static_argnames=("model", "n_restarts", "iters", "polish_iters", "loss"))
     def core(T_A_a, T_B_b, i, j, w_motion, w_sample, key, c, *, model, n_restarts, iters, polish_iters, loss):
         A = delta_transforms(T_A_a, i, j)
         B = delta_transforms(T_B_b, i, j)
+        # Both directions of every motion: the same rotation (logs change sign together), and
+        # translation residuals that no longer depend on which sample of a pair comes first
+        # (A X = X B and inv(A) X = X inv(B) weigh noise differently), so the start, the
+        # fit and the result ignore sample order.
+        A = jnp.concatenate([A, se3_inverse(A)])
+        B = jnp.concatenate([B, se3_inverse(B)])
+        w_motion = jnp.concatenate([w_motion, w_motion])
         X0 = cf.park_martin(A, B, w_motion)
         Y0 = cf.frame_relation(T_A_a, T_B_b, X0, w_sample)
         R_r = rf.random_rotations(key, n_restarts - 1, T_A_a.dtype)
@@ -147,11 +155,12 @@ def _jit_core():
         Y_s = jnp.concatenate([Y0[None], Y_r], 0)
         out = rf.refine(model, T_A_a, T_B_b, A, B, w_rows, X_s, Y_s, iters=iters,
                         polish_iters=polish_iters, loss=loss, c=c)
-        return out, X0
+        if model == "poses" and polish_iters == 0:  # a weighted polish follows: its noise estimate
+            return out, X0, rf.noise_components(out.X, out.Y, T_A_a, T_B_b)
+        return out, X0, None
 
-    components = jax.jit(rf.noise_components)
     weighted = jax.jit(rf.polish_weighted, static_argnames=("iters", "loss"))
-    return core, components, weighted
+    return core, weighted
 
 
 _JITTED = None
@@ -298,31 +307,32 @@ def calibrate_sensors(
         key = jax.random.key(0)
     if diag.n_used == 0:  # non-strict and nothing usable: keep the solve finite
         used = np.ones_like(used)
-    core, components, weighted = _jitted()
+    core, weighted = _jitted()
     args = (jnp.asarray(T_A_a, dtype), jnp.asarray(T_B_b, dtype))
-    out, X0 = core(
+    weigh = model == "poses" and noise is not None and not (
+        noise == "auto" and sample_used.sum() < MIN_SAMPLES_NOISE_ESTIMATE)
+    out, X0, comps = core(
         *args, jnp.asarray(i), jnp.asarray(j), jnp.asarray(used, dtype), jnp.asarray(sample_used, dtype), key,
-        jnp.asarray(robust_scale, dtype),
-        model=model, n_restarts=int(n_restarts), iters=int(iters), polish_iters=int(polish_iters), loss=robust)
+        jnp.asarray(robust_scale, dtype), model=model, n_restarts=int(n_restarts), iters=int(iters),
+        polish_iters=0 if weigh else int(polish_iters), loss=robust)
     Xj, Yj = out.X, out.Y
+    r_k, G_k = comps if comps is not None else (None, None)
     weighting, v = "scales", None
-    if model == "poses" and noise is not None:
+    if weigh:
         w_s = jnp.asarray(sample_used, dtype)
         tiny = float(10.0 * np.finfo(np.dtype(dtype)).eps) ** 2
-        if not (noise == "auto" and sample_used.sum() < MIN_SAMPLES_NOISE_ESTIMATE):  # else: scales
-            for _ in range(2 if noise == "auto" else 1):
-                if noise == "auto":
-                    r_k, G_k = components(Xj, Yj, *args)
-                    v = estimate_noise(np.asarray(r_k), np.asarray(G_k), sample_used)
-                    weighting = "estimated noise"
-                else:
-                    v = np.asarray(noise_variances(*noise))
-                    weighting = "noise model"
-                v = np.maximum(v, 0.0)
-                v[0] = max(v[0], tiny) if v[:4].sum() <= tiny else v[0]
-                v[4] = max(v[4], tiny)
-                Xj, Yj, _ = weighted(*args, w_s, Xj, Yj, jnp.asarray(v, dtype), iters=int(polish_iters),
-                                     loss=robust, c=jnp.asarray(robust_scale, dtype))
+        for _ in range(NOISE_ROUNDS if noise == "auto" else 1):
+            if noise == "auto":
+                v = estimate_noise(np.asarray(r_k), np.asarray(G_k), sample_used)
+                weighting = "estimated noise"
+            else:
+                v = np.asarray(noise_variances(*noise))
+                weighting = "noise model"
+            v = np.maximum(v, 0.0)
+            v[0] = max(v[0], tiny) if v[:4].sum() <= tiny else v[0]
+            v[4] = max(v[4], tiny)
+            Xj, Yj, _, r_k, G_k = weighted(*args, w_s, Xj, Yj, jnp.asarray(v, dtype), iters=int(polish_iters),
+                                           loss=robust, c=jnp.asarray(robust_scale, dtype))
     X = _orthonormalise(np.asarray(Xj, np.float64))
     Y = _orthonormalise(np.asarray(Yj, np.float64))
 

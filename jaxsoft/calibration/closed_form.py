@@ -43,7 +43,7 @@ def axxb_translation(A, B, R_X, w):
     d = (R_X @ B[:, :3, 3:])[..., 0] - A[:, :3, 3]
     N = jnp.einsum("m,mki,mkj->ij", w, C, C)
     g = jnp.einsum("m,mki,mk->i", w, C, d)
-    ridge = 1e-9 * (jnp.trace(N) + 1e-30)
+    ridge = jnp.finfo(N.dtype).eps * (jnp.trace(N) + jnp.finfo(N.dtype).tiny)
     return jnp.linalg.solve(N + ridge * jnp.eye(3, dtype=A.dtype), g)
 
 
@@ -84,6 +84,6 @@ def axyb_translations(T_A_a, T_B_b, R_X, R_Y, w=None):
     d = T_B_b[:, :3, 3] @ R_Y.T - T_A_a[:, :3, 3]
     N = jnp.einsum("n,nki,nkj->ij", w, C, C)
     g = jnp.einsum("n,nki,nk->i", w, C, d)
-    ridge = 1e-9 * (jnp.trace(N) + 1e-30)
+    ridge = jnp.finfo(N.dtype).eps * (jnp.trace(N) + jnp.finfo(N.dtype).tiny)
     u = jnp.linalg.solve(N + ridge * jnp.eye(6, dtype=N.dtype), g)
     return u[:3], u[3:]

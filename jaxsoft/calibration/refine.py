@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxsoft.calibration.closed_form import frame_relation
-from jaxsoft.geometry import make_transform, quat_to_matrix, se3_inverse, so3_exp, so3_log
+from jaxsoft.geometry import make_transform, quat_to_matrix, se3_inverse, so3_exp
 
 MODELS = ("poses", "deltas")
 ROBUST_LOSSES = ("none", "huber", "cauchy")
@@ -107,10 +107,15 @@ def _perturb(T, n, frame: str):
 
 
 def axyb_row(X, Y, T_a, T_b):
-    """One sample's 6-vector residual: ``log(R_A_a^T R_pred)`` and ``t_A_a - t_pred`` with
-    ``T_pred = Y T_B_b inv(X)``. (4, 4) x4 -> (6,)."""
-    T_pred = Y @ T_b @ se3_inverse(X)
-    return jnp.concatenate([so3_log(T_a[:3, :3].T @ T_pred[:3, :3]), T_a[:3, 3] - T_pred[:3, 3]])
+    """One sample's 6-vector residual between ``T_A_a`` and ``T_pred = Y T_B_b inv(X)``:
+    rotation ``vee(E - E^T) / 2`` of ``E = R_A_a^T R_pred`` (``sin(theta) * axis``, the
+    rotation vector to first order; used only near the optimum, after the restarts, where
+    residuals are at noise level) and translation ``t_A_a - t_pred``. (4, 4) x4 -> (6,)."""
+    R_pred = Y[:3, :3] @ T_b[:3, :3] @ X[:3, :3].T
+    t_pred = Y[:3, :3] @ T_b[:3, 3] + Y[:3, 3] - R_pred @ X[:3, 3]
+    E = T_a[:3, :3].T @ R_pred
+    w = 0.5 * jnp.stack([E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1]])
+    return jnp.concatenate([w, T_a[:3, 3] - t_pred])
 
 
 NOISE_COMPONENTS = ("a_rot_reference", "a_rot_sensor", "b_rot_reference", "b_rot_sensor", "trans")
@@ -154,7 +159,8 @@ def polish_weighted(T_A_a, T_B_b, w, X, Y, v, *, iters: int, loss: str, c):
     """LM on the AX = YB residuals whitened by their propagated covariance (generalised
     least squares). The covariance is evaluated once, at the start estimate (it changes
     little over a polish; the caller re-evaluates it between polishes).
-    v (5,) variance components. -> X, Y, final cost."""
+    v (5,) variance components. -> X, Y, final cost, and the residuals and covariance
+    components at the result (for the next estimate of v)."""
     _, G = noise_components(X, Y, T_A_a, T_B_b)
     S = jnp.einsum("c,nckl->nkl", v, G)
     S = S + 1e-12 * jnp.trace(S, axis1=-2, axis2=-1)[:, None, None] * jnp.eye(6, dtype=S.dtype)
@@ -166,7 +172,7 @@ def polish_weighted(T_A_a, T_B_b, w, X, Y, v, *, iters: int, loss: str, c):
         return jax.scipy.linalg.solve_triangular(L, r[..., None], lower=True)[..., 0] * jnp.sqrt(w)[:, None]
 
     (X, Y), cost = _lm(fn, (X, Y), 12, iters, loss, c)
-    return X, Y, cost
+    return (X, Y, cost) + noise_components(X, Y, T_A_a, T_B_b)
 
 
 def _robust_weight(s, loss: str, c):
@@ -286,7 +292,10 @@ def refine(model: str, T_A_a, T_B_b, A, B, w, X_starts, Y_starts, *, iters: int,
     finals, costs = jax.vmap(lambda st: solve(st, s_rot, s_t, iters))(starts)
     best = jnp.argmin(jnp.where(jnp.isfinite(costs), costs, jnp.inf))
     st = jax.tree.map(lambda a: a[best], finals)
-    s_rot, s_t = scales(st)
-    st, cost = solve(st, s_rot, s_t, polish_iters)
+    if polish_iters > 0:  # 0 when a weighted polish (polish_weighted) follows
+        s_rot, s_t = scales(st)
+        st, cost = solve(st, s_rot, s_t, polish_iters)
+    else:
+        cost = costs[best]
     Y = st[1] if model == "poses" else frame_relation(T_A_a, T_B_b, st[0])
     return RefineOutput(st[0], Y, cost, costs, finals[0], best, s_rot, s_t)

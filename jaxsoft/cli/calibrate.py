@@ -1,0 +1,100 @@
+"""``jaxsoft calibrate A.csv B.csv``: the transform between two pose sensors on one body.
+
+Each file holds one sensor's poses in its own reference frame (``t, x, y, z, qw, qx, qy,
+qz``); rows are paired by timestamp, and the result is ``X = T_a_b`` (sensor b in sensor
+a's frame), ``T_A_B`` (Eq. 3.3), residuals, the observability diagnostic and a status.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import numpy as np
+
+
+def register(sub):
+    p = sub.add_parser(
+        "calibrate", help="find the transform between two pose sensors on one rigid body (AX = XB)",
+        description="Calibrate sensor b against sensor a from two pose streams recorded while moving the body "
+                    "they share (thesis Sec. 3.1). CSV rows: t, x, y, z, qw, qx, qy, qz (s, m, unit quaternion).")
+    p.add_argument("a_csv", metavar="A.csv", help="poses of sensor a in its reference frame A")
+    p.add_argument("b_csv", metavar="B.csv", help="poses of sensor b in its reference frame B")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--tolerance", type=float, default=0.01, metavar="S",
+                   help="pair rows whose timestamps differ by at most S seconds (default 0.01)")
+    p.add_argument("--model", choices=["poses", "deltas"], default="poses",
+                   help="poses: AX = YB on the samples (default); deltas: AX = XB on motions (thesis)")
+    p.add_argument("--pairs", choices=["all", "consecutive"], default=None,
+                   help="motions between all pairs of samples or consecutive ones "
+                        "(default: all up to 400 samples, else consecutive)")
+    p.add_argument("--robust", choices=["none", "huber", "cauchy"], default="none", help="robust loss")
+    p.add_argument("--screw-tol-deg", type=float, default=None, metavar="DEG",
+                   help="reject motions whose rotation angles differ by more than DEG between the sensors")
+    p.add_argument("--min-motion-deg", type=float, default=1.0, metavar="DEG",
+                   help="ignore motions rotating less than DEG (default 1)")
+    p.add_argument("--restarts", type=int, default=50, help="refinement starts (default 50, as the thesis)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random restarts")
+    p.add_argument("--allow-degenerate", action="store_true",
+                   help="print a result with status 'degenerate' instead of failing (exit code 1)")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import jax
+
+    from jaxsoft.calibration import calibrate_sensors, pair_by_time, read_pose_csv
+    from jaxsoft.calibration.deltas import MAX_ALL_PAIRS_SAMPLES
+    from jaxsoft.errors import InputDataError
+
+    a = read_pose_csv(args.a_csv)
+    b = read_pose_csv(args.b_csv)
+    paired = pair_by_time(a, b, args.tolerance)
+    n = paired.T_A_a.shape[0]
+    if n < 3:
+        raise InputDataError(
+            f"only {n} rows of {args.a_csv} ({len(a.t)} rows) and {args.b_csv} ({len(b.t)} rows) pair up within "
+            f"{args.tolerance:g} s: need at least 3 (check the time bases or raise --tolerance)")
+    pairs = args.pairs or ("all" if n <= MAX_ALL_PAIRS_SAMPLES else "consecutive")
+    res = calibrate_sensors(
+        paired.T_A_a, paired.T_B_b, model=args.model, pairs=pairs, n_restarts=args.restarts,
+        key=jax.random.key(args.seed), robust=args.robust, screw_tol_deg=args.screw_tol_deg,
+        min_motion_deg=args.min_motion_deg, strict=not args.allow_degenerate)
+    warnings = list(a.warnings) + list(b.warnings)
+    if paired.dropped_a or paired.dropped_b:
+        warnings.append(f"unpaired samples dropped: {paired.dropped_a} of {len(a.t)} in {args.a_csv}, "
+                        f"{paired.dropped_b} of {len(b.t)} in {args.b_csv} (tolerance {args.tolerance:g} s)")
+    status = res.status if res.status != "ok" or not warnings else "warning"
+    if args.json:
+        out = res.to_json()
+        out.update(status=status, warnings=warnings + out["warnings"], paired=n,
+                   dropped={"a": paired.dropped_a, "b": paired.dropped_b},
+                   files={"a": args.a_csv, "b": args.b_csv})
+        print(json.dumps(out, indent=2))
+    else:
+        _print_report(res, status, warnings + list(res.warnings), n, args)
+    return 1 if res.status == "degenerate" else 0
+
+
+def _print_report(res, status, warnings, n, args) -> None:
+    from jaxsoft.geometry import matrix_to_euler_xyz
+
+    def pose_line(T):
+        e = np.degrees(np.asarray(matrix_to_euler_xyz(np.asarray(T[:3, :3])), float))
+        return (f"xyz [{T[0, 3]:+.4f} {T[1, 3]:+.4f} {T[2, 3]:+.4f}] m   "
+                f"euler xyz [{e[0]:+.3f} {e[1]:+.3f} {e[2]:+.3f}] deg")
+
+    d = res.diagnostic
+    print(f"paired samples     {n} ({args.a_csv}, {args.b_csv})")
+    print(f"X = T_a_b          {pose_line(res.X)}")
+    print(f"T_A_B (Eq. 3.3)    {pose_line(res.T_A_B)}")
+    print(f"motion residuals   RMS {res.rms_rot_deg:.4f} deg, {res.rms_trans_mm:.3f} mm "
+          f"({d.n_used} of {d.n_motions} motions, {res.pairing} pairs)")
+    print(f"sample agreement   mean {np.mean(res.sample_rot_err_deg):.4f} deg, "
+          f"{np.mean(res.sample_trans_err_mm):.3f} mm (T_A_a vs T_A_B T_B_b inv(X))")
+    print(f"observability      rotation axes s = {' '.join(f'{v:.3g}' for v in d.axis_singular_values)} "
+          f"(condition {d.rotation_condition:.3g}, spread {d.axis_spread_deg:.3g} deg); "
+          f"translation condition {d.translation_condition:.3g}")
+    print(f"status             {status}")
+    for w in warnings:
+        print(f"  warning: {w}", file=sys.stdout)

@@ -1,0 +1,276 @@
+"""Sensor calibration AX = XB (Sec. 3.1): exact recovery, OpenCV as an independent
+reference for the closed form and the frame conventions, degenerate data, sample order,
+noise, outliers."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from jaxsoft.calibration import DegenerateDataError, SensorNoise, calibrate_sensors
+from jaxsoft.calibration.closed_form import park_martin
+from jaxsoft.calibration.deltas import delta_transforms, motion_pairs
+from jaxsoft.calibration.diagnostics import rotation_angles
+from jaxsoft.calibration.simulate import inverse, opencv_protocol, rodrigues, tracked_body, transform
+from jaxsoft.errors import InputDataError
+
+cv2 = pytest.importorskip("cv2")
+
+
+def rot_err(X, X_true):
+    return float(rotation_angles(X[:3, :3].T @ X_true[:3, :3]))
+
+
+def trans_err(X, X_true):
+    return float(np.linalg.norm(X[:3, 3] - X_true[:3, 3]))
+
+
+def cv2_hand_eye(d, method):
+    """OpenCV's calibrateHandEye on our streams: gripper2base = T_A_a, target2cam = inv(T_B_b)."""
+    t2c = inverse(d.T_B_b)
+    R, t = cv2.calibrateHandEye([T[:3, :3] for T in d.T_A_a], [T[:3, 3] for T in d.T_A_a],
+                                [T[:3, :3] for T in t2c], [T[:3, 3] for T in t2c], method=method)
+    return transform(R, t[:, 0])
+
+
+@pytest.fixture(scope="module")
+def clean():
+    return [opencv_protocol(np.random.default_rng(s), noise=False) for s in range(3)]
+
+
+@pytest.fixture(scope="module")
+def noisy():
+    return [opencv_protocol(np.random.default_rng(100 + s)) for s in range(3)]
+
+
+@pytest.mark.parametrize("model,pairs", [("poses", "all"), ("deltas", "consecutive")])
+def test_exact_recovery_float64(clean, model, pairs):
+    with jax.enable_x64(True):
+        for d in clean:
+            r = calibrate_sensors(d.T_A_a, d.T_B_b, model=model, pairs=pairs)
+            assert rot_err(r.X, d.X) <= 1e-6 and trans_err(r.X, d.X) <= 1e-6
+            assert rot_err(r.T_A_B, d.T_A_B) <= 1e-6 and trans_err(r.T_A_B, d.T_A_B) <= 1e-6
+            assert r.status == "ok", r.warnings
+            assert r.rms_rot_deg < 1e-4 and r.rms_trans_mm < 1e-3
+            assert np.max(r.sample_trans_err_mm) < 1e-3
+
+
+def test_float32_path(clean):
+    d = clean[0]
+    r = calibrate_sensors(d.T_A_a, d.T_B_b)
+    assert rot_err(r.X, d.X) < 1e-4 and trans_err(r.X, d.X) < 1e-4
+
+
+def test_closed_form_matches_opencv_park(noisy):
+    """Same noisy data, same convention: our Park-Martin start equals cv2's
+    CALIB_HAND_EYE_PARK, which checks the A/B ordering of Eq. 3.5 against OpenCV's.
+    OpenCV pairs every i < j but moves from j to i (``inv(Hg[j]) Hg[i]``); the rotation
+    does not care, the least-squares translation does, so it is compared on those motions."""
+    with jax.enable_x64(True):
+        for d in noisy:
+            r = calibrate_sensors(d.T_A_a, d.T_B_b)
+            X_cv = cv2_hand_eye(d, cv2.CALIB_HAND_EYE_PARK)
+            assert rot_err(r.X_closed_form, X_cv) < 1e-9
+            i, j = motion_pairs(d.T_A_a.shape[0], "all")
+            X_pm = np.asarray(park_martin(jnp.asarray(delta_transforms(d.T_A_a, j, i)),
+                                          jnp.asarray(delta_transforms(d.T_B_b, j, i))))
+            assert rot_err(X_pm, X_cv) < 1e-9 and trans_err(X_pm, X_cv) < 1e-9
+
+
+def test_noise_free_agrees_with_every_opencv_method(clean):
+    d = clean[1]
+    with jax.enable_x64(True):
+        X = calibrate_sensors(d.T_A_a, d.T_B_b).X
+    for m in (cv2.CALIB_HAND_EYE_TSAI, cv2.CALIB_HAND_EYE_PARK, cv2.CALIB_HAND_EYE_HORAUD,
+              cv2.CALIB_HAND_EYE_ANDREFF, cv2.CALIB_HAND_EYE_DANIILIDIS):
+        X_cv = cv2_hand_eye(d, m)
+        assert rot_err(X, X_cv) < 1e-6 and trans_err(X, X_cv) < 1e-6
+
+
+def test_independent_of_sample_order(noisy):
+    d = noisy[0]
+    with jax.enable_x64(True):
+        r1 = calibrate_sensors(d.T_A_a, d.T_B_b)
+        for seed in range(3):
+            perm = np.random.default_rng(seed).permutation(d.T_A_a.shape[0])
+            r2 = calibrate_sensors(d.T_A_a[perm], d.T_B_b[perm])
+            assert rot_err(r1.X, r2.X) < 1e-8 and trans_err(r1.X, r2.X) < 1e-8
+            assert np.allclose(r1.sample_trans_err_mm[perm], r2.sample_trans_err_mm, atol=1e-6)
+
+
+def test_error_grows_smoothly_with_noise():
+    """Scaling one fixed noise draw by k: the error scales about linearly (no jump to
+    another minimum), and the winning restart agrees with the closed-form start's."""
+    rng = np.random.default_rng(3)
+    d = opencv_protocol(rng, noise=False)
+    n = d.T_A_a.shape[0]
+    dr_a, dt_a, dr_b, dt_b = (rng.normal(size=(n, 3)) for _ in range(4))
+    errs = []
+    with jax.enable_x64(True):
+        for k in [0.25, 0.5, 1.0, 2.0, 4.0, 8.0]:
+            T_A_a = transform(d.T_A_a[:, :3, :3] @ rodrigues(1e-3 * k * dr_a), d.T_A_a[:, :3, 3] + 1e-3 * k * dt_a)
+            T_B_b = transform(d.T_B_b[:, :3, :3] @ rodrigues(2e-3 * k * dr_b), d.T_B_b[:, :3, 3] + 5e-3 * k * dt_b)
+            r = calibrate_sensors(T_A_a, T_B_b)
+            # the closed-form start reaches the winning cost: no restart found a better,
+            # different minimum, and none was needed
+            assert r.restart_costs[0] <= r.restart_costs.min() * (1 + 1e-6) + 1e-12
+            errs.append((rot_err(r.X, d.X), trans_err(r.X, d.X)))
+    errs = np.array(errs)
+    ratios = errs[1:] / errs[:-1]  # noise doubles at each step
+    assert np.all(ratios > 1.5) and np.all(ratios < 2.6), ratios
+
+
+def test_beats_opencv_on_its_protocol():
+    """A short version of benchmarks/calibration.py: median errors over 20 trials at least
+    as small as the best OpenCV method's."""
+    rng = np.random.default_rng(11)
+    ours, best_cv = [], []
+    methods = (cv2.CALIB_HAND_EYE_TSAI, cv2.CALIB_HAND_EYE_PARK, cv2.CALIB_HAND_EYE_HORAUD,
+               cv2.CALIB_HAND_EYE_ANDREFF, cv2.CALIB_HAND_EYE_DANIILIDIS)
+    cv = {m: [] for m in methods}
+    with jax.enable_x64(True):
+        for _ in range(20):
+            d = opencv_protocol(rng)
+            X = calibrate_sensors(d.T_A_a, d.T_B_b).X
+            ours.append((rot_err(X, d.X), trans_err(X, d.X)))
+            for m in methods:
+                X_cv = cv2_hand_eye(d, m)
+                cv[m].append((rot_err(X_cv, d.X), trans_err(X_cv, d.X)))
+    med = np.median(ours, axis=0)
+    best_cv = np.min([np.median(v, axis=0) for v in cv.values()], axis=0)
+    assert med[0] <= best_cv[0] and med[1] <= best_cv[1], (med, best_cv)
+
+
+def test_known_noise_model_and_estimate():
+    """The estimated noise finds which rotation noise pivots where (OpenCV's protocol:
+    gripper noise about the gripper, camera noise on target2cam, i.e. about the target),
+    and weighting by the true noise model is at least as good as by the scales."""
+    rng = np.random.default_rng(5)
+    known = (SensorNoise(0.001, 0.001, "reference"), SensorNoise(0.002, 0.005, "sensor"))
+    sig, err_k, err_s = [], [], []
+    with jax.enable_x64(True):
+        for _ in range(12):
+            d = opencv_protocol(rng)
+            r = calibrate_sensors(d.T_A_a, d.T_B_b)
+            k = calibrate_sensors(d.T_A_a, d.T_B_b, noise=known)
+            sc = calibrate_sensors(d.T_A_a, d.T_B_b, noise=None)
+            assert r.weighting == "estimated noise" and k.weighting == "noise model" and sc.weighting == "scales"
+            sig.append([r.noise_sigma[c] for c in ("a_rot_reference", "b_rot_sensor", "b_rot_reference", "trans")])
+            err_k.append(trans_err(k.X, d.X))
+            err_s.append(trans_err(sc.X, d.X))
+    a_ref, b_sen, b_ref, trans = np.median(sig, axis=0)
+    assert 0.0003 < a_ref < 0.002 and 0.001 < b_sen < 0.003 and b_ref < 0.5 * b_sen
+    assert 0.002 < trans < 0.008
+    assert np.median(err_k) <= np.median(err_s)
+
+
+def test_thesis_style_trackers():
+    """Algorithm 2: a Vive-like tracker (1 mm, 0.5 deg) and a MOCAP-like marker set (0.3 mm,
+    0.1 deg) on one end effector; after calibration they agree to about the noise."""
+    rng = np.random.default_rng(2)
+    n = 10  # as the other tests: one compiled shape
+    T_w = transform(rodrigues(rng.normal(size=(n, 3)) * 0.8), rng.uniform(-0.5, 0.5, (n, 3)) + [1.0, 0.0, 0.5])
+    X = transform(rodrigues([0.2, -0.4, 0.3]), [0.03, -0.05, 0.08])
+    Y = transform(rodrigues([0.1, 0.0, 1.5]), [2.0, -1.0, 0.3])
+    d = tracked_body(rng, T_w, X, Y, sigma_a=(np.radians(0.1), 3e-4), sigma_b=(np.radians(0.5), 1e-3))
+    with jax.enable_x64(True):
+        r = calibrate_sensors(d.T_A_a, d.T_B_b)
+    assert rot_err(r.X, X) < np.radians(0.5) and trans_err(r.X, X) < 0.005
+    assert np.mean(r.sample_trans_err_mm) < 3.0 and np.mean(r.sample_rot_err_deg) < 1.0
+
+
+def test_outlier_motions_rejected_by_screw_angle():
+    rng = np.random.default_rng(9)
+    d = opencv_protocol(rng, n_poses=10)
+    T_B_b = d.T_B_b.copy()
+    T_B_b[4, :3, :3] = T_B_b[4, :3, :3] @ rodrigues([0.0, 0.0, 0.5])  # a 29 deg glitch
+    with jax.enable_x64(True):
+        plain = calibrate_sensors(d.T_A_a, T_B_b)
+        rej = calibrate_sensors(d.T_A_a, T_B_b, screw_tol_deg=3.0)
+        hub = calibrate_sensors(d.T_A_a, T_B_b, robust="huber")
+    assert rej.diagnostic.n_outliers > 0 and rej.status == "warning"
+    assert any("screw-angle" in w and "row 4" in w for w in rej.warnings), rej.warnings
+    assert rot_err(rej.X, d.X) < 0.5 * rot_err(plain.X, d.X)
+    assert rot_err(rej.X, d.X) < np.radians(0.5)
+    assert rot_err(hub.X, d.X) < rot_err(plain.X, d.X)
+
+
+def _single_axis_poses(n=10):
+    rng = np.random.default_rng(0)
+    ang = rng.uniform(-1.5, 1.5, n)
+    R = rodrigues(ang[:, None] * np.array([0.0, 0.0, 1.0]))
+    T_A_a = transform(R, rng.uniform(-1, 1, (n, 3)))
+    X = transform(rodrigues([0.3, 0.2, 0.1]), [0.1, 0.2, 0.3])
+    return T_A_a, inverse(np.eye(4)) @ T_A_a @ X
+
+
+def test_parallel_axes_are_degenerate():
+    T_A_a, T_B_b = _single_axis_poses()
+    with pytest.raises(DegenerateDataError, match="parallel"):
+        calibrate_sensors(T_A_a, T_B_b)
+    r = calibrate_sensors(T_A_a, T_B_b, strict=False)
+    assert r.status == "degenerate" and "parallel" in r.warnings[0]
+    assert r.diagnostic.axis_singular_values[1] < 1e-6 and r.diagnostic.rotation_condition > 1e5
+
+
+def test_small_motions_and_too_few_poses():
+    d = opencv_protocol(np.random.default_rng(1), noise=False)
+    with pytest.raises(DegenerateDataError, match="at least 3 poses"):
+        calibrate_sensors(d.T_A_a[:2], d.T_B_b[:2])
+    still = np.repeat(d.T_A_a[:1], 5, 0)
+    still[:, :3, 3] += np.arange(5)[:, None] * 0.01  # translation only, no rotation
+    with pytest.raises(DegenerateDataError, match="motions too small"):
+        calibrate_sensors(still, still)
+
+
+def test_bad_matrices_name_the_rows():
+    d = opencv_protocol(np.random.default_rng(1), noise=False)
+    T = d.T_A_a.copy()
+    T[3, 0, 0] = np.nan
+    T[6, 2, 1] = np.inf
+    with pytest.raises(InputDataError, match=r"T_A_a: NaN or infinite values in rows 3, 6"):
+        calibrate_sensors(T, d.T_B_b)
+    T = d.T_B_b.copy()
+    T[2, :3, :3] *= 1.1
+    with pytest.raises(InputDataError, match=r"T_B_b: not a rigid transform in row 2 "):
+        calibrate_sensors(d.T_A_a, T)
+    T = d.T_B_b.copy()
+    T[5, :3, 0] *= -1  # a reflection
+    with pytest.raises(InputDataError, match="row 5"):
+        calibrate_sensors(d.T_A_a, T)
+    with pytest.raises(InputDataError, match="same instants"):
+        calibrate_sensors(d.T_A_a, d.T_B_b[:-1])
+    with pytest.raises(InputDataError, match=r"\(n, 4, 4\)"):
+        calibrate_sensors(d.T_A_a[:, :3], d.T_B_b[:, :3])
+
+
+def test_observability_of_two_orthogonal_axes():
+    """Motions alternate between rotations about x and about y: axes 90 deg apart, s3 = 0,
+    still solvable (two independent axes suffice)."""
+    rng = np.random.default_rng(4)
+    R = [np.eye(3)]
+    for k in range(9):
+        R.append(R[-1] @ rodrigues(np.array([0.6, 0.0, 0.0] if k % 2 else [0.0, 0.6, 0.0])))
+    T_A_a = transform(np.stack(R), rng.uniform(-1, 1, (10, 3)))
+    X = transform(rodrigues([0.1, 0.2, 0.3]), [0.1, 0.0, 0.0])
+    with jax.enable_x64(True):
+        r = calibrate_sensors(T_A_a, T_A_a @ X, model="deltas", pairs="consecutive")
+    assert abs(r.diagnostic.axis_spread_deg - 90.0) < 1e-6
+    assert r.diagnostic.axis_singular_values[2] < 1e-9 and r.status == "ok"
+    assert rot_err(r.X, X) < 1e-6 and trans_err(r.X, X) < 1e-6
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.lists(st.floats(-np.pi / 1.1, np.pi / 1.1), min_size=3, max_size=3),
+       st.lists(st.floats(-0.5, 0.5), min_size=3, max_size=3), st.integers(0, 2**31 - 1))
+def test_property_exact_recovery(rx, tx, seed):
+    d = opencv_protocol(np.random.default_rng(seed), noise=False)
+    X = transform(rodrigues(np.asarray(rx)), np.asarray(tx))
+    T_B_b = inverse(d.T_A_B) @ d.T_A_a @ X
+    with jax.enable_x64(True):
+        r = calibrate_sensors(d.T_A_a, T_B_b)
+    assert rot_err(r.X, X) <= 1e-6 and trans_err(r.X, X) <= 1e-6
