@@ -31,7 +31,7 @@ from jaxsoft import kinematics as kin
 from jaxsoft.metrics import manipulability, payload
 from jaxsoft.robot.model import Robot
 from jaxsoft.tables import factorized as fz
-from jaxsoft.tables.query import bin_index, pose_rotvec, quat_rotvec
+from jaxsoft.tables.query import bin_components, bin_index, flat_of_components, pose_rotvec, rotvec_components
 from jaxsoft.tables.spec import TableSpec, default_spec
 from jaxsoft.tables.table import GRAVITY_BASE, Table
 
@@ -256,9 +256,9 @@ def _product_values(spec: TableSpec, layout: fz.Layout, block: int, pre_all, pre
     w2 = sum(out[nm] * out[nm] for nm in layout.names if nm.startswith("det"))
     w = jnp.sqrt(jnp.maximum(w2, 0.0))
     f = payload_from_torques([out[f"tau_g{i}"] for i in range(n)], [out[f"tau_1{i}"] for i in range(n)], tau_max)
-    p = jnp.stack([out["px"], out["py"], out["pz"]], -1)
-    q = jnp.stack([out["qw"], out["qx"], out["qy"], out["qz"]], -1)
-    _, flat, inside = bin_index(spec, p, quat_rotvec(q))
+    r = rotvec_components(out["qw"], out["qx"], out["qy"], out["qz"])
+    idx, inside = bin_components(spec, [out["px"], out["py"], out["pz"]], r)
+    flat = flat_of_components(spec, idx)
     return flat, inside & ok, w, f, jnp.sum(ok & ~inside)
 
 

@@ -51,19 +51,37 @@ def bin_index(spec: TableSpec, p, r):
     Returns (idx (..., 6) int32, position indices clipped into the grid; flat (...) int32;
     inside (...) bool: the position's closest centre is in the grid).
     """
-    nx, ny, nz, nr, _, _ = spec.shape
-    ns = (nx, ny, nz)
-    idx, inside = [], jnp.ones(p.shape[:-1], bool)
-    for k in range(3):
-        i = jnp.floor((p[..., k] - spec.lower[k]) / spec.d_xyz[k] + 0.5).astype(jnp.int32)
-        inside = inside & (i >= 0) & (i < ns[k])
-        idx.append(jnp.clip(i, 0, ns[k] - 1))
-    for k in range(3):
-        i = jnp.floor((r[..., k] + math.pi) / spec.d_rot + 0.5).astype(jnp.int32)
-        i = jnp.where(i >= nr, i - nr, i)
-        idx.append(jnp.clip(i, 0, nr - 1))
+    idx, inside = bin_components(spec, [p[..., k] for k in range(3)], [r[..., k] for k in range(3)])
     idx = jnp.stack(idx, -1)
     return idx, flat_index(spec, idx), inside
+
+
+def bin_components(spec: TableSpec, p, r):
+    """:func:`bin_index` on separate component arrays (structure of arrays, for the build).
+
+    p, r: lists of 3 arrays (...). Returns (list of 6 int32 index arrays, inside (...)).
+    """
+    nx, ny, nz, nr, _, _ = spec.shape
+    ns = (nx, ny, nz)
+    idx, inside = [], None
+    for k in range(3):
+        i = jnp.floor((p[k] - spec.lower[k]) * (1.0 / spec.d_xyz[k]) + 0.5).astype(jnp.int32)
+        ok = (i >= 0) & (i < ns[k])
+        inside = ok if inside is None else inside & ok
+        idx.append(jnp.clip(i, 0, ns[k] - 1))
+    for k in range(3):
+        i = jnp.floor((r[k] + math.pi) * (1.0 / spec.d_rot) + 0.5).astype(jnp.int32)
+        i = jnp.where(i >= nr, i - nr, i)
+        idx.append(jnp.clip(i, 0, nr - 1))
+    return idx, inside
+
+
+def flat_of_components(spec: TableSpec, idx):
+    """C-order flat index of a list of 6 index arrays. -> (...) int32."""
+    flat = idx[0]
+    for k in range(1, 6):
+        flat = flat * spec.shape[k] + idx[k]
+    return flat
 
 
 def flat_index(spec: TableSpec, idx):
@@ -86,29 +104,49 @@ def unflatten_index(spec: TableSpec, flat):
     return jnp.stack(out[::-1], -1)
 
 
-def quat_rotvec(q, tol: float = 1e-6):
-    """Canonical rotation vector of a quaternion (w, x, y, z), either sign. (..., 4) -> (..., 3).
+def _atan_unit(t):
+    """atan(t) for t in [0, 1], float32-accurate (Cephes atanf: one reduction at tan(pi/8),
+    then a degree-9 odd polynomial). XLA's atan2 was half the build kernel's time."""
+    big = t > 0.41421356237309503
+    x = jnp.where(big, (t - 1.0) / (t + 1.0), t)
+    z = x * x
+    y = (((8.05374449538e-2 * z - 1.38776856032e-1) * z + 1.99777106478e-1) * z - 3.33329491539e-1) * z * x + x
+    return jnp.where(big, y + 0.7853981633974483, y)
 
-    The same value as ``geometry.canonical_rotvec(quat_log(q))`` before the wrap (components
-    stay in [-pi, pi]; :func:`bin_index` wraps +pi onto -pi), written so the build can run
-    it on a quaternion product without going through a rotation matrix.
+
+def rotvec_components(qw, qx, qy, qz, tol: float = 1e-6):
+    """Canonical rotation vector of quaternions given as four arrays (either sign).
+
+    The value of ``geometry.canonical_rotvec(quat_log(q))`` before the wrap (components
+    stay in [-pi, pi]; :func:`bin_index` wraps +pi onto -pi): theta = 2 atan2(|v|, |w|),
+    r = theta v / |v|, and at theta = pi, where r and -r are one rotation, the sign that
+    makes the largest component positive. Returns [rx, ry, rz].
     """
-    s = jnp.where(q[..., 0] < 0, -1.0, 1.0).astype(q.dtype)
-    w = q[..., 0] * s
-    v = q[..., 1:] * s[..., None]
-    n2 = jnp.sum(v * v, -1)
+    s = jnp.where(qw < 0, -1.0, 1.0).astype(qw.dtype)
+    w = qw * s
+    v = [qx * s, qy * s, qz * s]
+    n2 = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
     small = n2 < 1e-12
     n = jnp.sqrt(jnp.where(small, 1.0, n2))
-    theta = 2.0 * jnp.arctan2(n, w)
+    swap = n > w  # atan2(n, w) for n, w >= 0 through atan of a ratio in [0, 1]
+    half = _atan_unit(jnp.where(swap, w, n) / jnp.where(swap, n, jnp.maximum(w, 1e-30)))
+    half = jnp.where(swap, 0.5 * math.pi - half, half)
     w_safe = jnp.where(small, w, 1.0)
-    scale = jnp.where(small, 2.0 / w_safe, theta / n)
-    r = v * scale[..., None]
-    # at theta = pi, r and -r are one rotation: make the largest component positive
-    a = jnp.abs(r)
-    lead = jnp.where((a[..., 0] >= a[..., 1]) & (a[..., 0] >= a[..., 2]), r[..., 0],
-                     jnp.where(a[..., 1] >= a[..., 2], r[..., 1], r[..., 2]))
-    flip = (jnp.where(small, 0.0, theta) > jnp.pi - tol) & (lead < 0)
-    return jnp.where(flip[..., None], -r, r)
+    scale = jnp.where(small, 2.0 / w_safe, 2.0 * half / n)
+    a = [jnp.abs(c) for c in v]
+    lead = jnp.where((a[0] >= a[1]) & (a[0] >= a[2]), v[0], jnp.where(a[1] >= a[2], v[1], v[2]))
+    flip = (~small) & (2.0 * half > math.pi - tol) & (lead < 0)
+    scale = jnp.where(flip, -scale, scale)
+    return [c * scale for c in v]
+
+
+def quat_rotvec(q, tol: float = 1e-6):
+    """Canonical rotation vector of quaternions (w, x, y, z), either sign. (..., 4) -> (..., 3).
+
+    See :func:`rotvec_components`; the build runs the same function on a quaternion
+    product, so a pose is binned by one rule whether it comes from a query or a build.
+    """
+    return jnp.stack(rotvec_components(q[..., 0], q[..., 1], q[..., 2], q[..., 3], tol), -1)
 
 
 def pose_rotvec(R):
