@@ -1,0 +1,99 @@
+"""End to end on a small synthetic table: place() -> result.json (stable keys) -> plots,
+the CLI, and a task no design can reach (it finishes and names the poses and arms)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from jaxsoft.cli.main import main as cli_main
+from jaxsoft.placement.optimize import arm_table_key, place
+from jaxsoft.placement.plots import write_plots
+from jaxsoft.placement.result import read_result, write_result
+from jaxsoft.placement.task import task_from_dict
+from jaxsoft.tables import Table, TableSpec
+
+SPEC = TableSpec(lower=(-1.0, -1.0, -1.0), upper=(1.0, 1.0, 1.0), d_xyz=(0.1, 0.1, 0.1), d_rot=2 * math.pi)
+
+
+def synthetic_table():
+    """King-Louie-like: one orientation bin, reached within 0.8 m of the base, manipulability
+    largest at 0.5 m, payload 20 N everywhere."""
+    nx, ny, nz, nr, _, _ = SPEC.shape
+    c = [SPEC.lower[k] + np.arange(n) * SPEC.d_xyz[k] for k, n in enumerate((nx, ny, nz))]
+    r = np.sqrt(c[0][:, None, None] ** 2 + c[1][None, :, None] ** 2 + c[2][None, None, :] ** 2)
+    reached = np.broadcast_to((r <= 0.8)[..., None, None, None], SPEC.shape).reshape(-1)
+    w = np.where(reached, np.broadcast_to(np.exp(-(r - 0.5) ** 2 / 0.1)[..., None, None, None], SPEC.shape).reshape(-1),
+                 0.0).astype(np.float32)
+    f = np.where(reached, 20.0, 0.0).astype(np.float32)
+    return Table(reached=reached, w_max=w, payload_at_w=f, payload_best=f, hits=reached.astype(np.int32),
+                 spec=SPEC, robot_name="king_louie")
+
+
+def task_dict(far=False):
+    poses = [{"xyz": [0.0, 0.0, 0.0]}, {"xyz": [0.2, 0.0, 0.1]}, {"xyz": [0.4, 0.0, 0.2]}]
+    if far:
+        poses.append({"xyz": [9.0, 0.0, 0.0]})  # 9 m away: outside every base's reach
+    arm = {"robot": "king_louie", "grasp": {"xyz": [0.0, 0.0, 0.0]},
+           "base": {"x": [-1.5, 1.5], "y": [-1.5, 1.5], "z": 0.0}}
+    return {"name": "synthetic", "object_mass_kg": 1.0,
+            "poses": {"kind": "list", "poses": poses},
+            "optimizer": {"population": 64, "generations": 15},
+            "arms": [dict(arm, name="left", grasp={"xyz": [0.0, -0.1, 0.0]}),
+                     dict(arm, name="right", grasp={"xyz": [0.0, 0.1, 0.0]})]}
+
+
+@pytest.fixture(scope="module")
+def tables():
+    t = synthetic_table()
+    task = task_from_dict(task_dict())
+    return {arm_table_key(a): t for a in task.arms}
+
+
+def test_place_result_json_and_plots(tables, tmp_path):
+    task = task_from_dict(task_dict())
+    res = place(task, tables=tables, progress=False)
+    assert res.feasible and not res.never_reached()
+    assert res.score > 0.5 * task.n_poses * task.n_arms  # both arms find bases in reach
+    path = write_result(res, tmp_path)
+    data = read_result(tmp_path)
+    assert data == json.loads(path.read_text())
+    for key in ("score", "arms", "bases", "object_poses", "object_mass_kg", "poses", "settings", "seed", "timings"):
+        assert key in data
+    assert set(data["timings"]) >= {"tables_s", "compile_s", "optimize_s"}
+    b = data["bases"][0]
+    assert b["arm"] == "left" and len(b["xyz"]) == 3 and len(b["euler_xzx_deg"]) == 3
+    T = np.array(b["matrix"])
+    np.testing.assert_allclose(T[:3, 3], b["xyz"])
+    assert data["poses"][0]["arms"][0]["status"] == "direct"
+    assert data["score"] == pytest.approx(sum(a["score"] for p in data["poses"] for a in p["arms"]), rel=1e-5)
+    # the stored bases reproduce each pose's tip in the arm frame within the table bounds
+    T_w_o = np.array(data["object_poses"])
+    T_a_e = np.linalg.inv(T) @ T_w_o @ np.array(data["arms"][0]["T_o_e"])
+    assert np.all(np.abs(T_a_e[:, :3, 3]) < 1.0)
+    pngs = write_plots(res, tmp_path)
+    assert all(p.stat().st_size > 1000 for p in pngs)
+    assert "left" in res.summary() and "optimize" in res.summary()
+
+
+def test_unreachable_task_finishes_and_names_poses(tables):
+    task = task_from_dict(task_dict(far=True))
+    res = place(task, tables=tables, progress=False)
+    assert not res.feasible
+    assert sorted(res.never_reached()) == [(3, "left"), (3, "right")]
+    text = res.summary()
+    assert "NOT REACHABLE" in text and "poses 3" in text
+    d = res.to_dict()
+    assert d["never_reached"] == [{"index": 3, "arm": "left"}, {"index": 3, "arm": "right"}]
+    assert d["poses"][3]["arms"][0]["status"] == "outside"
+
+
+def test_cli_errors_are_one_line(tmp_path, capsys):
+    p = tmp_path / "bad.toml"
+    p.write_text('object_mass_kg = "heavy"\n')
+    assert cli_main(["place", str(p)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "object_mass_kg" in err and str(p) in err
