@@ -34,17 +34,17 @@ import jax.numpy as jnp
 
 from jaxsoft.errors import InputDataError
 from jaxsoft.geometry import orientation_error, rotation_error_vector, skew
-from jaxsoft.kinematics import fk
 from jaxsoft.robot.model import Robot
 
 # Attempt status per slot.
 _UNSTARTED, _RUNNING, _CONVERGED, _FAILED = 0, 1, 2, 3
 
-_LAM0 = 1e-3        # initial damping [m^2], about (3 cm)^2 for a metre-scale arm
+_LAM0 = 0.1         # initial damping, in units of reach^2 (tuned on Baxter and Kaa: 0.1-1 alike)
 _LAM_DOWN = 0.3     # damping factor after an accepted step
 _LAM_UP = 8.0       # and after a rejected one
 _LAM_MAX = 1e6      # damping beyond which the attempt has stalled (steps ~ 0)
 _STALL_RATIO = 0.9  # an attempt whose error fell by less than this over a full round has stalled
+_ACTIVE_SET = True
 _MIN_LANES = 8      # smallest lane buffer: parallel restarts for the last few targets
 
 
@@ -69,38 +69,25 @@ class IKResult(NamedTuple):
 
 
 def _spd_solve(A, b):
-    """Solve A x = b for symmetric positive definite A by an unrolled Cholesky.
+    """Solve A x = b for symmetric positive definite A, batch last. (m, m, L), (m, L) -> (m, L).
 
-    Structure of arrays: ``A[i][j]`` (i >= j used) and ``b[i]`` are arrays over lanes, so
-    the whole solve is a few hundred fused element-wise flops; batched LAPACK calls on tiny
-    matrices are an order of magnitude slower on CPU (performance notes).
+    Gauss-Jordan elimination without pivoting (safe: A = J J^T + lam I is SPD) as a
+    ``fori_loop`` over the m <= 6 pivots, on the whole batch at once. Batched LAPACK calls
+    on tiny matrices were 10x slower on CPU (performance notes); a fully unrolled
+    Cholesky ran as fast as this but took seconds to compile in every copy of the solver.
     """
-    m = len(b)
-    Lc = [[None] * m for _ in range(m)]
-    for j in range(m):
-        s = A[j][j]
-        for k in range(j):
-            s = s - Lc[j][k] * Lc[j][k]
-        d = jnp.sqrt(jnp.maximum(s, jnp.finfo(s.dtype).tiny))
-        Lc[j][j] = d
-        for i in range(j + 1, m):
-            t = A[i][j]
-            for k in range(j):
-                t = t - Lc[i][k] * Lc[j][k]
-            Lc[i][j] = t / d
-    y = []
-    for i in range(m):
-        t = b[i]
-        for k in range(i):
-            t = t - Lc[i][k] * y[k]
-        y.append(t / Lc[i][i])
-    x = [None] * m
-    for i in reversed(range(m)):
-        t = y[i]
-        for k in range(i + 1, m):
-            t = t - Lc[k][i] * x[k]
-        x[i] = t / Lc[i][i]
-    return x
+    m = b.shape[0]
+    M = jnp.concatenate([A, b[:, None]], 1)  # (m, m+1, L) augmented system
+    rows = jnp.arange(m)[:, None, None]
+
+    def pivot(k, M):
+        row = jax.lax.dynamic_index_in_dim(M, k, 0, keepdims=False)        # (m+1, L)
+        row = row / jax.lax.dynamic_index_in_dim(row, k, 0, keepdims=False)
+        col = jax.lax.dynamic_index_in_dim(M, k, 1, keepdims=False)        # (m, L)
+        M = M - col[:, None] * row[None]
+        return jnp.where(rows == k, row[None], M)
+
+    return jax.lax.fori_loop(0, m, pivot, M)[:, m]
 
 
 def _chain(robot: Robot, qT):
@@ -108,40 +95,43 @@ def _chain(robot: Robot, qT):
 
     qT: (n, L) -> R (3, 3, L), p (3, L), J (6, n, L) with rows (v, w) in the base frame:
     the same quantities as :func:`jaxsoft.kinematics.fk` and :func:`~jaxsoft.kinematics.jacobian`
-    (tested against them). Batch-last small einsums with the chain state materialised after
-    each joint (``optimization_barrier``, see the performance notes) ran 5-7x faster here
-    than the vmapped 4x4 form, which lets XLA recompute the chain inside every consumer; a
-    fully scalar version was no faster and took minutes to compile.
+    (tested against them). Batch last, small einsums, a ``lax.scan`` over the joints: in
+    our measurements this ran 2x faster than an unrolled version and 4-7x faster than
+    the vmapped 4x4 form (where XLA recomputes the chain inside every consumer), and it
+    compiles in a fraction of the time, which matters because the solver holds several
+    copies of it.
     """
     dt = qT.dtype
-    Tp = jnp.asarray(robot.T_prev_joint, dt)
-    ax = jnp.asarray(robot.axis, dt)
     Tl = jnp.asarray(robot.T_last_tip, dt)
+    ax = jnp.asarray(robot.axis, dt)
+    pris = jnp.asarray([bool(x) for x in robot.prismatic] or [False] * robot.n_joints, dt)
     R = jnp.broadcast_to(jnp.eye(3, dtype=dt)[:, :, None], (3, 3) + qT.shape[1:])
     p = jnp.zeros((3,) + qT.shape[1:], dt)
-    zs, origins = [], []
-    for i in range(robot.n_joints):
-        p = p + jnp.einsum("ikl,k->il", R, Tp[i, :3, 3])
-        R = jnp.einsum("ikl,kj->ijl", R, Tp[i, :3, :3])
-        z = jnp.einsum("ikl,k->il", R, ax[i])
-        zs.append(z)
-        origins.append(p)
-        if robot.prismatic[i]:
-            p = p + z * qT[i]
-        else:
-            # R exp(q [a]x) = R + sin q (R K) + (1 - cos q) (R K) K  (Rodrigues, K = [a]x)
-            K = skew(ax[i])
-            RK = jnp.einsum("ikl,kj->ijl", R, K)
-            R = R + jnp.sin(qT[i]) * RK + (1.0 - jnp.cos(qT[i])) * jnp.einsum("ikl,kj->ijl", RK, K)
-        R, p = jax.lax.optimization_barrier((R, p))
+
+    def joint(carry, x):
+        R, p = carry
+        T, a, K, is_p, q = x
+        p = p + jnp.einsum("ikl,k->il", R, T[:3, 3])
+        R = jnp.einsum("ikl,kj->ijl", R, T[:3, :3])
+        z = jnp.einsum("ikl,k->il", R, a)
+        origin = p
+        # R exp(q [a]x) = R + sin q (R K) + (1 - cos q) (R K) K  (Rodrigues, K = [a]x)
+        RK = jnp.einsum("ikl,kj->ijl", R, K)
+        s, c1 = (1.0 - is_p) * jnp.sin(q), (1.0 - is_p) * (1.0 - jnp.cos(q))
+        R = R + s * RK + c1 * jnp.einsum("ikl,kj->ijl", RK, K)
+        p = p + is_p * q * z
+        return (R, p), (z, origin)
+
+    xs = (jnp.asarray(robot.T_prev_joint, dt), ax, skew(ax), pris, qT)
+    (R, p), (Z, O) = jax.lax.scan(joint, (R, p), xs)
     p = p + jnp.einsum("ikl,k->il", R, Tl[:3, 3])
     R = jnp.einsum("ikl,kj->ijl", R, Tl[:3, :3])
-    Z = jnp.stack(zs, 1)                      # (3, n, L) joint axes in the base frame
-    D = p[:, None] - jnp.stack(origins, 1)    # (3, n, L) joint origin -> tip
+    Z = jnp.moveaxis(Z, 0, 1)                 # (3, n, L) joint axes in the base frame
+    D = p[:, None] - jnp.moveaxis(O, 0, 1)    # (3, n, L) joint origin -> tip
     Jv = jnp.stack([Z[1] * D[2] - Z[2] * D[1], Z[2] * D[0] - Z[0] * D[2], Z[0] * D[1] - Z[1] * D[0]])
     if any(robot.prismatic):
-        pris = jnp.asarray(robot.prismatic, bool)[:, None]
-        Jv, Z = jnp.where(pris, Z, Jv), jnp.where(pris, 0.0, Z)
+        is_p = pris[:, None] > 0
+        Jv, Z = jnp.where(is_p, Z, Jv), jnp.where(is_p, 0.0, Z)
     return R, p, jnp.concatenate([Jv, Z])
 
 
@@ -179,9 +169,8 @@ def _evaluate(prob: _Problem, p_des, R_des, qT, position_only: bool):
 def _lm_step(e, J, lam):
     """Damped least-squares step dq = J^T (J J^T + lam I)^-1 e. (m,L), (m,n,L), (L,) -> (n,L)."""
     m = J.shape[0]
-    JJt = jnp.einsum("anl,bnl->abl", J, J)
-    A = [[JJt[a, b] + lam if a == b else JJt[a, b] for b in range(m)] for a in range(m)]
-    x = jnp.stack(_spd_solve(A, [e[a] for a in range(m)]))
+    A = jnp.einsum("anl,bnl->abl", J, J) + lam * jnp.eye(m, dtype=J.dtype)[:, :, None]
+    x = _spd_solve(A, e)
     return jnp.einsum("anl,al->nl", J, x)
 
 
@@ -215,7 +204,14 @@ def _run_lanes(prob: _Problem, T_des, q, lam, iters, status, *, max_iters: int, 
         k, qT, lam, iters, e, status, J, cost, cost0 = c
         active = status == _RUNNING
         first = k == 0
-        q_c = jnp.clip(qT + _lm_step(e, J, lam), lo, hi)
+        dq = _lm_step(e, J, lam)
+        if _ACTIVE_SET:
+            # Joints at a limit whose step points outward are frozen and the step re-solved
+            # without them, so the other joints make up for them (projected Gauss-Newton);
+            # plain clipping would drop their share of the step and stall near limits.
+            blocked = ((qT <= lo) & (dq < 0)) | ((qT >= hi) & (dq > 0))
+            dq = _lm_step(e, jnp.where(blocked[None], 0.0, J), lam)
+        q_c = jnp.clip(qT + dq, lo, hi)
         e_c, J_c, cost_c, _, _, ok_c = _evaluate(prob, p_des, R_des, q_c, position_only)
         acc = active & ((cost_c < cost) | first)
         qT = jnp.where(acc, q_c, qT)
@@ -268,7 +264,7 @@ def _solve_flat(robot, T_des, q_start, key, w, tol_pos, tol_rot, *, n_restarts: 
     seeds = seeds.at[:, 0].set(jnp.clip(q_start, lo, hi))
 
     slot_q = seeds
-    slot_lam = jnp.full((B, R), _LAM0, dtype)
+    slot_lam = jnp.full((B, R), _LAM0, dtype) * _reach(robot).astype(dtype) ** 2
     slot_iters = jnp.zeros((B, R), jnp.int32)
     slot_status = jnp.full((B, R), _UNSTARTED, jnp.int32)
     slot_cost = jnp.full((B, R), jnp.inf, dtype)
@@ -327,9 +323,9 @@ def _solve_flat(robot, T_des, q_start, key, w, tol_pos, tol_rot, *, n_restarts: 
     fallback = jnp.argmin(jnp.where(started, cost, jnp.inf), axis=1)
     best = jnp.where(jnp.any(conv, 1), jnp.argmin(score, axis=1), fallback)
     q_best = jnp.take_along_axis(q, best[:, None, None], 1)[:, 0]
-    T = fk(robot, q_best)
-    pos_err = jnp.linalg.norm(T_des[:, :3, 3] - T[:, :3, 3], axis=-1)
-    rot_err = orientation_error(T_des[:, :3, :3], T[:, :3, :3])
+    R, p, _ = _chain(robot, q_best.T)
+    pos_err = jnp.linalg.norm(T_des[:, :3, 3] - p.T, axis=-1)
+    rot_err = orientation_error(T_des[:, :3, :3], jnp.moveaxis(R, -1, 0))
     return IKResult(
         q=q_best,
         success=jnp.any(conv, 1),
@@ -340,13 +336,19 @@ def _solve_flat(robot, T_des, q_start, key, w, tol_pos, tol_rot, *, n_restarts: 
     )
 
 
-def default_rot_weight(robot: Robot) -> float:
+def _reach(robot: Robot):
+    """Sum of the link offsets (as ``Robot.reach``) in jnp, so a traced robot works too."""
+    Tp = jnp.asarray(robot.T_prev_joint)
+    return jnp.sum(jnp.linalg.norm(Tp[1:, :3, 3], axis=-1)) + jnp.linalg.norm(jnp.asarray(robot.T_last_tip)[:3, 3])
+
+
+def default_rot_weight(robot: Robot):
     """Residual weight of the rotation error [m/rad]: a third of the arm's reach.
 
     A radian of tip rotation then weighs like a third of a reach of tip travel, which keeps
     both parts of the Gauss-Newton system on the same scale for arms of any size.
     """
-    return max(robot.reach, 1e-3) / 3.0
+    return jnp.maximum(_reach(robot), 1e-3) / 3.0
 
 
 def solve_ik(robot: Robot, T_target, *, key, q_init=None, n_restarts: int = 16, max_iters: int = 100,
@@ -395,7 +397,7 @@ def solve_ik(robot: Robot, T_target, *, key, q_init=None, n_restarts: int = 16, 
     if position_only is None:
         position_only = n < 6
     rw = default_rot_weight(robot) if rot_weight is None else rot_weight
-    w = jnp.asarray([pos_weight] * 3 + ([] if position_only else [rw] * 3), dtype)
+    w = jnp.concatenate([jnp.full(3, pos_weight, dtype)] + ([] if position_only else [jnp.full(3, rw, dtype)]))
     B = math.prod(batch)
     res = _solve_flat(robot, T_target.reshape(B, 4, 4), q0.reshape(B, n), key, w,
                       jnp.asarray(tol_pos, dtype), jnp.asarray(tol_rot, dtype),

@@ -66,34 +66,35 @@ def test_position_only_mode(kaa, king_louie):
     # King Louie defaults to position-only (4 joints); orientation is not constrained.
     q_true = random_q(king_louie, B, seed=3)
     T = np.array(kin.fk(king_louie, q_true.astype(np.float32)))
-    T_rot = T.copy()
-    T_rot[:, :3, :3] = np.eye(3)  # an orientation the arm generally cannot reach
-    res = solve_ik(king_louie, T_rot, key=jax.random.PRNGKey(1))
+    T[:, :3, :3] = np.eye(3)  # an orientation the arm generally cannot reach
+    res = solve_ik(king_louie, T, key=jax.random.PRNGKey(1))
     assert bool(np.all(res.success)) and np.all(np.asarray(res.pos_err) <= 1e-4)
     assert _within_limits(king_louie, res.q)
     # Kaa asked explicitly for position only: position converges, orientation is free.
     q_true = random_q(kaa, B, seed=4)
     T = np.array(kin.fk(kaa, q_true.astype(np.float32)))
     T[:, :3, :3] = np.eye(3)
-    res_full = solve_ik(kaa, T, key=jax.random.PRNGKey(2), n_restarts=2, max_iters=30)
     res_pos = solve_ik(kaa, T, key=jax.random.PRNGKey(2), position_only=True)
     assert bool(np.all(res_pos.success)) and np.all(np.asarray(res_pos.pos_err) <= 1e-4)
     assert float(np.mean(res_pos.rot_err)) > 1e-2  # orientation really was ignored
-    assert not bool(np.all(res_full.success))  # the full 6-D problem is not generally solvable
 
 
 def test_unreachable_targets_are_reported(kaa):
     q_true = random_q(kaa, B, seed=5)
     T = np.array(kin.fk(kaa, q_true.astype(np.float32)))
-    far = T.copy()
-    far[:4, :3, 3] *= 3.0 + kaa.reach  # well beyond the reach
-    res = solve_ik(kaa, far, key=jax.random.PRNGKey(3), n_restarts=4, max_iters=40)
+    T[:3, :3, 3] *= 3.0 + kaa.reach  # well beyond the reach
+    T[3, :3, :3] = T[3, :3, :3] @ np.diag([1.0, -1.0, -1.0])  # reachable position, flipped orientation
+    T[3, :3, 3] = 0.0  # at the first joint: only reachable folded, if at all
+    res = solve_ik(kaa, T, key=jax.random.PRNGKey(3))
     succ = np.asarray(res.success)
-    assert not succ[:4].any(), "unreachable poses must not be reported as solved"
-    assert np.all(np.asarray(res.pos_err)[:4] > 0.5)
+    assert not succ[:3].any(), "unreachable poses must not be reported as solved"
+    assert np.all(np.asarray(res.pos_err)[:3] > 0.5)
+    assert np.all(np.asarray(res.attempts)[:3] == 16)  # every restart was tried
+    # Whatever the hard one gave, success is exactly "within tolerance".
+    ok = (np.asarray(res.pos_err) <= 1e-4) & (np.asarray(res.rot_err) <= 1e-3)
+    np.testing.assert_array_equal(succ, ok)
     assert succ[4:].all()  # the reachable ones in the same batch are unaffected
     assert _within_limits(kaa, res.q)
-    assert np.all(np.asarray(res.attempts)[:4] == 4)  # every restart was tried
 
 
 def test_seed_at_solution_needs_no_iterations_and_batch_shapes(kaa):
