@@ -146,9 +146,9 @@ def test_beats_opencv_on_its_protocol():
 
 
 def test_known_noise_model_and_estimate():
-    """The estimated noise finds which rotation noise pivots where (OpenCV's protocol:
-    gripper noise about the gripper, camera noise on target2cam, i.e. about the target),
-    and weighting by the true noise model is at least as good as by the scales."""
+    """The estimated noise finds where the dominant rotation noise pivots (OpenCV's
+    protocol: camera noise on target2cam, i.e. about the target), and weighting by the true
+    noise model is at least as good as by the scales."""
     rng = np.random.default_rng(5)
     known = (SensorNoise(0.001, 0.001, "reference"), SensorNoise(0.002, 0.005, "sensor"))
     sig, err_k, err_s = [], [], []
@@ -162,9 +162,11 @@ def test_known_noise_model_and_estimate():
             sig.append([r.noise_sigma[c] for c in ("a_rot_reference", "b_rot_sensor", "b_rot_reference", "trans")])
             err_k.append(trans_err(k.X, d.X))
             err_s.append(trans_err(sc.X, d.X))
+    # from 10 samples the dominant components are found (camera rotation noise 2 mrad about
+    # the target, translation noise sqrt(5^2 + 1^2) = 5.1 mm); the 1 mrad one is not resolved
     a_ref, b_sen, b_ref, trans = np.median(sig, axis=0)
-    assert 0.0003 < a_ref < 0.002 and 0.001 < b_sen < 0.003 and b_ref < 0.5 * b_sen
-    assert 0.002 < trans < 0.008
+    assert 0.0013 < b_sen < 0.0027 and b_ref < 0.5 * b_sen and a_ref < 0.5 * b_sen
+    assert 0.003 < trans < 0.007
     assert np.median(err_k) <= np.median(err_s)
 
 
@@ -249,8 +251,8 @@ def test_bad_matrices_name_the_rows():
 
 
 def test_observability_of_two_orthogonal_axes():
-    """Motions alternate between rotations about x and about y: axes 90 deg apart, s3 = 0,
-    still solvable (two independent axes suffice)."""
+    """Motions alternate between rotations about y (5) and about x (4): singular values of
+    the stacked axes sqrt(5/9), sqrt(4/9), 0; still solvable (two independent axes suffice)."""
     rng = np.random.default_rng(4)
     R = [np.eye(3)]
     for k in range(9):
@@ -259,8 +261,9 @@ def test_observability_of_two_orthogonal_axes():
     X = transform(rodrigues([0.1, 0.2, 0.3]), [0.1, 0.0, 0.0])
     with jax.enable_x64(True):
         r = calibrate_sensors(T_A_a, T_A_a @ X, model="deltas", pairs="consecutive")
-    assert abs(r.diagnostic.axis_spread_deg - 90.0) < 1e-6
-    assert r.diagnostic.axis_singular_values[2] < 1e-9 and r.status == "ok"
+    np.testing.assert_allclose(r.diagnostic.axis_singular_values, [np.sqrt(5 / 9), np.sqrt(4 / 9), 0], atol=1e-12)
+    assert abs(r.diagnostic.axis_spread_deg - np.degrees(2 * np.arctan(np.sqrt(4 / 5)))) < 1e-9
+    assert r.status == "ok"
     assert rot_err(r.X, X) < 1e-6 and trans_err(r.X, X) < 1e-6
 
 

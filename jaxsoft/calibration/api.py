@@ -186,13 +186,16 @@ def estimate_noise(r, G, w) -> np.ndarray:
     r, G = r[keep].astype(np.float64), G[keep].astype(np.float64)
     n = r.shape[0]
     d = np.r_[np.repeat(np.sqrt(np.mean(r[:, :3] ** 2)), 3), np.repeat(np.sqrt(np.mean(r[:, 3:] ** 2)), 3)]
-    d = 1.0 / np.maximum(d, 1e-300)
+    d = np.where(d > 1e-30, 1.0 / np.maximum(d, 1e-30), 1.0)  # exact data: nothing to normalise
     r = r * d
     G = G * d[:, None] * d[None, :]
     iu = np.triu_indices(6)
     A = np.moveaxis(G[:, :, iu[0], iu[1]], 1, -1).reshape(-1, G.shape[1])
     b = (r[:, :, None] * r[:, None, :])[:, iu[0], iu[1]].reshape(-1)
-    cn = np.maximum(np.linalg.norm(A, axis=0), 1e-300)
+    cn = np.linalg.norm(A, axis=0)
+    cn = np.where(cn > 1e-30, cn, 1.0)
+    if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b))):
+        return np.zeros(G.shape[1])
     v, _ = nnls(A / cn, b)
     v = v / cn * (6 * n) / max(6 * n - 12, 1)
     return v
