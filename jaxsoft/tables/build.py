@@ -33,7 +33,7 @@ from jaxsoft.robot.model import Robot
 from jaxsoft.tables import factorized as fz
 from jaxsoft.tables.query import bin_components, bin_index, flat_of_components, pose_rotvec, rotvec_components
 from jaxsoft.tables.spec import TableSpec, default_spec
-from jaxsoft.tables.table import GRAVITY_BASE, Table
+from jaxsoft.tables.table import GRAVITY_BASE, Table, host_zeros
 
 # Samples of the "random" mode are drawn in blocks of this many per jax.random key
 # (fold_in(key, block)), so the samples do not depend on the chunk size.
@@ -92,19 +92,28 @@ def scatter_bins(bufs, flat, keep, w, f):
         return _scatter(bufs, flat, keep, w, f)
 
 
-@jax.jit
-def _unpack(bufs):
-    key, pay_best, hits = bufs
-    reached = hits > 0
-    w = jax.lax.bitcast_convert_type((key >> 32).astype(jnp.uint32), jnp.float32)
-    f = jax.lax.bitcast_convert_type((key & 0xFFFFFFFF).astype(jnp.uint32), jnp.float32)
-    return dict(reached=reached, w_max=jnp.where(reached, w, 0.0), payload_at_w=jnp.where(reached, f, 0.0),
-                payload_best=jnp.where(reached, pay_best, 0.0), hits=hits)
-
-
 def _finalize(bufs) -> dict:
-    with jax.enable_x64(True):
-        return _unpack(bufs)
+    """Buffers -> Table leaves. Unreached bins hold key 0 (w = F = 0) and payload_best -1.
+
+    Done on the host into pre-faulted buffers that JAX adopts without a copy (see
+    table.host_zeros): as a jitted function, XLA's fresh output pages cost ~1 s here.
+    """
+    key, pay_best, hits = bufs
+    words = np.asarray(key).view(np.uint32)  # (2 size,): low, high word of each key
+    lo, hi = (0, 1) if sys.byteorder == "little" else (1, 0)
+    size = words.shape[0] // 2
+    out = {}
+    for name, word in (("w_max", hi), ("payload_at_w", lo)):
+        a = host_zeros(size, np.float32)
+        np.copyto(a.view(np.uint32), words[word::2])
+        out[name] = a
+    out["payload_best"] = host_zeros(size, np.float32)
+    np.maximum(np.asarray(pay_best), 0.0, out=out["payload_best"])
+    out["reached"] = host_zeros(size, bool)
+    np.greater(np.asarray(hits), 0, out=out["reached"])
+    res = {k: jax.device_put(v, may_alias=True) for k, v in out.items()}
+    res["hits"] = hits
+    return res
 
 
 def _make_table(robot: Robot, spec: TableSpec, bufs, total: int, outside: int) -> Table:

@@ -27,7 +27,7 @@ import numpy as np
 
 from jaxsoft.errors import TableFileError
 from jaxsoft.tables.spec import TableSpec, default_spec
-from jaxsoft.tables.table import Table
+from jaxsoft.tables.table import Table, host_zeros
 
 FORMAT = "jaxsoft-table"
 FORMAT_VERSION = 2
@@ -43,25 +43,6 @@ def _digest(arrays: dict) -> str:
         crc = zlib.crc32(name.encode(), crc)
         crc = zlib.crc32(np.ascontiguousarray(arrays[name]).view(np.uint8), crc)
     return f"{crc:08x}"
-
-
-def _aligned_zeros(n: int, dtype) -> np.ndarray:
-    """Zeros (n,), page-aligned (so JAX can adopt the buffer uncopied) and pre-faulted.
-
-    Anonymous mmap with MAP_POPULATE where available (Linux): on this VM touching fresh
-    pages one by one cost 0.1-0.6 s per 155 MB array, populating them in bulk 0.07 s.
-    """
-    import mmap
-
-    dtype = np.dtype(dtype)
-    nbytes = max(1, n * dtype.itemsize)
-    populate = getattr(mmap, "MAP_POPULATE", 0)
-    if hasattr(mmap, "MAP_ANONYMOUS"):
-        m = mmap.mmap(-1, nbytes, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS | populate)
-        return np.frombuffer(m, dtype, count=n)
-    buf = np.zeros(nbytes + 64, np.uint8)
-    off = (-buf.ctypes.data) % 64
-    return buf[off:off + n * dtype.itemsize].view(dtype)
 
 
 def save_table(table: Table, path) -> Path:
@@ -174,11 +155,11 @@ def load_table(path, robot=None, spec: TableSpec | None = None) -> Table:
         raise TableFileError(f"{path}: bin indices out of range for shape {file_spec.shape}")
 
     dense = {}
-    reached = _aligned_zeros(size, bool)
+    reached = host_zeros(size, bool)
     reached[flat] = True
     dense["reached"] = reached
     for name in _STORED[1:]:
-        a = _aligned_zeros(size, _DTYPES[name])
+        a = host_zeros(size, _DTYPES[name])
         a[flat] = arrays[name]
         dense[name] = a
     # the buffers are ours alone, so JAX may adopt them without a copy

@@ -95,3 +95,22 @@ jax.tree_util.register_dataclass(
     data_fields=list(VALUE_FIELDS),
     meta_fields=[f.name for f in dataclasses.fields(Table) if f.metadata.get("static")],
 )
+
+
+def host_zeros(n: int, dtype) -> np.ndarray:
+    """Zeros (n,), page-aligned (so JAX can adopt the buffer uncopied) and pre-faulted.
+
+    Anonymous mmap with MAP_POPULATE where available (Linux): on this VM touching fresh
+    pages one by one cost 0.1-0.6 s per 155 MB array, populating them in bulk 0.07 s.
+    """
+    import mmap
+
+    dtype = np.dtype(dtype)
+    nbytes = max(1, n * dtype.itemsize)
+    populate = getattr(mmap, "MAP_POPULATE", 0)
+    if hasattr(mmap, "MAP_ANONYMOUS"):
+        m = mmap.mmap(-1, nbytes, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS | populate)
+        return np.frombuffer(m, dtype, count=n)
+    buf = np.zeros(nbytes + 64, np.uint8)
+    off = (-buf.ctypes.data) % 64
+    return buf[off:off + n * dtype.itemsize].view(dtype)
