@@ -57,7 +57,7 @@ def test_ga_within_one_percent_of_exhaustive_grid(two_var_task):
 
 def test_ga_is_deterministic_per_seed(two_var_task):
     obj, lo, hi = two_var_task
-    kw = dict(population=40, generations=10)
+    kw = dict(population=64, generations=8)  # the sharding test's sizes: one compile serves both
     a = run_ga(score_population, obj, lo, hi, np.array([0.1, 0.1]), key=jax.random.key(3), **kw)
     b = run_ga(score_population, obj, lo, hi, np.array([0.1, 0.1]), key=jax.random.key(3), **kw)
     c = run_ga(score_population, obj, lo, hi, np.array([0.1, 0.1]), key=jax.random.key(4), **kw)
@@ -84,5 +84,5 @@ def test_ga_sharded_over_two_cpu_devices_matches(two_var_task):
     f = ga_function(score_population, 64, 8, mesh)
     args = (obj, jax.random.key(1), jnp.asarray(lo, jnp.float32), jnp.asarray(hi, jnp.float32),
             jnp.full(2, 0.1, jnp.float32), jnp.float32(1 / 3))
-    hlo = f.lower(*args).compile().as_text()
-    assert "f32[32,2]" in hlo  # each device scores 32 of the 64 designs
+    text = f.lower(*args).as_text()
+    assert "32x2xf32" in text  # each device scores 32 of the 64 designs

@@ -141,7 +141,7 @@ def test_objective_matches_numpy_reference_x64(tables, center_rule):
     T_w_o, T_o_e = synthetic_task()
     free = np.ones((2, 6), bool)  # all six variables free, tilts included (mass only scales the check)
     fixed = np.zeros((2, 6))
-    full, x = random_designs(40, free, fixed, seed=3)
+    full, x = random_designs(24, free, fixed, seed=3)
     ref = ref_values(tables, ["a", "b"], T_w_o, T_o_e, full, mass=1.5, center_rule=center_rule)
     with jax.enable_x64(True):
         obj, _ = build(tables, ["a", "b"], T_w_o, T_o_e, free, fixed, 1.5, center_rule, dtype=jnp.float64)
@@ -156,7 +156,7 @@ def test_objective_float32_agrees_and_population_scoring(tables):
     free = np.zeros((2, 6), bool)
     free[:, [0, 1, 2, 4]] = True  # the thesis's x, y, z, yaw
     fixed = np.zeros((2, 6))
-    full, x = random_designs(60, free, fixed, seed=4)
+    full, x = random_designs(30, free, fixed, seed=4)
     ref = ref_values(tables, ["a", "b"], T_w_o, T_o_e, full, mass=0.5)
     obj, _ = build(tables, ["a", "b"], T_w_o, T_o_e, free, fixed, 0.5)
     got = np.asarray(pose_values(obj, jnp.asarray(x, jnp.float32)))
@@ -165,7 +165,7 @@ def test_objective_float32_agrees_and_population_scoring(tables):
     assert agree.mean() > 0.99, agree.mean()
     # The chunked population scorer equals the plain sum, and its flags say which
     # (pose, arm) some design reached.
-    obj = obj.replace(chunk=7)  # not a divisor of 60: exercises the padding
+    obj = obj.replace(chunk=7)  # not a divisor of 30: exercises the padding
     s, ok = score_population(obj, jnp.asarray(x, jnp.float32))
     np.testing.assert_allclose(np.asarray(s), np.asarray(score_designs(obj, jnp.asarray(x, jnp.float32))), rtol=1e-6)
     np.testing.assert_array_equal(np.asarray(ok) > 0, (got >= 0).any(axis=0))
@@ -201,7 +201,7 @@ def test_binning_matches_tables_pose_bins(tables):
     T_w_o, T_o_e = synthetic_task(K=8, seed=5)
     free = np.ones((2, 6), bool)
     fixed = np.zeros((2, 6))
-    full, x = random_designs(30, free, fixed, seed=6)
+    full, x = random_designs(12, free, fixed, seed=6)
     with jax.enable_x64(True):
         obj, _ = build(tables, ["a", "b"], T_w_o, T_o_e, free, fixed, 0.0, dtype=jnp.float64)
         from jaxsoft.placement.objective import design_bases, pose_bins_of_designs

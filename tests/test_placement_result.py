@@ -36,7 +36,7 @@ def synthetic_table():
 def task_dict(far=False):
     poses = [{"xyz": [0.0, 0.0, 0.0]}, {"xyz": [0.2, 0.0, 0.1]}, {"xyz": [0.4, 0.0, 0.2]}]
     if far:
-        poses.append({"xyz": [9.0, 0.0, 0.0]})  # 9 m away: outside every base's reach
+        poses[2] = {"xyz": [9.0, 0.0, 0.0]}  # 9 m away: outside every base's reach (same shapes: no recompile)
     arm = {"robot": "king_louie", "grasp": {"xyz": [0.0, 0.0, 0.0]},
            "base": {"x": [-1.5, 1.5], "y": [-1.5, 1.5], "z": 0.0}}
     return {"name": "synthetic", "object_mass_kg": 1.0,
@@ -83,12 +83,13 @@ def test_unreachable_task_finishes_and_names_poses(tables):
     task = task_from_dict(task_dict(far=True))
     res = place(task, tables=tables, progress=False)
     assert not res.feasible
-    assert sorted(res.never_reached()) == [(3, "left"), (3, "right")]
+    assert sorted(res.never_reached()) == [(2, "left"), (2, "right")]
     text = res.summary()
-    assert "NOT REACHABLE" in text and "poses 3" in text
+    assert "NOT REACHABLE" in text and "poses 2" in text
     d = res.to_dict()
-    assert d["never_reached"] == [{"index": 3, "arm": "left"}, {"index": 3, "arm": "right"}]
-    assert d["poses"][3]["arms"][0]["status"] == "outside"
+    assert d["never_reached"] == [{"index": 2, "arm": "left"}, {"index": 2, "arm": "right"}]
+    assert d["poses"][2]["arms"][0]["status"] == "outside"
+    assert d["poses"][0]["arms"][0]["status"] == "direct"  # the reachable poses are still reached
 
 
 def test_cli_errors_are_one_line(tmp_path, capsys):
