@@ -36,6 +36,16 @@ _API = {
     "neighbour_bins": "jaxsoft.tables.query",
     "lookup": "jaxsoft.tables.query",
     # placement
+    "PlacementTask": "jaxsoft.placement.task",
+    "load_task": "jaxsoft.placement.task",
+    "place": "jaxsoft.placement.optimize",
+    "PlacementResult": "jaxsoft.placement.result",
+    "read_result": "jaxsoft.placement.result",
+    "write_result": "jaxsoft.placement.result",
+    "fold_bin_scores": "jaxsoft.placement.objective",
+    "make_objective": "jaxsoft.placement.objective",
+    "score_population": "jaxsoft.placement.objective",
+    "run_ga": "jaxsoft.placement.ga",
     # ik, paths, verification
     # calibration
     # control and simulation
