@@ -96,6 +96,7 @@ def place(task: PlacementTask, *, cache_dir=None, progress: bool = True, tables=
     tables, _ = load_arm_tables(task, cache_dir=cache_dir, progress=progress, tables=tables)
     t1 = time.perf_counter()
     obj, folded, lower, upper, perturb = build_objective(task, tables, chunk=chunk)
+    del tables  # the folded scores are all the GA needs: free the raw tables (ours, if loaded here)
     t2 = time.perf_counter()
     population = population_for(mesh, s.population)
     f = ga_function(score_population, population, s.generations, mesh)
