@@ -48,6 +48,11 @@ _API = {
     "run_ga": "jaxsoft.placement.ga",
     # ik, paths, verification
     # calibration
+    "calibrate_sensors": "jaxsoft.calibration",
+    "CalibrationResult": "jaxsoft.calibration",
+    "SensorNoise": "jaxsoft.calibration",
+    "read_pose_csv": "jaxsoft.calibration",
+    "pair_by_time": "jaxsoft.calibration",
     # control and simulation
 }
 

@@ -1,0 +1,266 @@
+"""Sensor calibration (AX = XB) against OpenCV's calibrateHandEye, on OpenCV's own test
+protocol, plus the thesis-style Vive/MOCAP case (Algorithm 2, Eqs. 3.8-3.9).
+
+1. OpenCV protocol (modules/calib3d/test/test_calibration_hand_eye.cpp): 100 trials of 10
+   poses, motions 5-45 deg and 0.5-1.5 m, true X 10-50 deg and 0.05-0.5 m, noise
+   0.002 rad / 5 mm on target2cam and 0.001 rad / 1 mm on gripper2base. Every OpenCV
+   method (Tsai, Park, Horaud, Andreff, Daniilidis) and ours on the same data in the same
+   run: median and 95th percentile of the rotation error (deg) and translation error (mm)
+   of X, and the time per calibration.
+2. Thesis-style: King Louie's end effector carries a Vive-like tracker (1 mm, 0.5 deg) and a
+   MOCAP-like marker set (0.3 mm, 0.1 deg); so does its base. Both pairs are calibrated
+   (Algorithm 2, 30 poses each), then a fresh 200-sample motion compares the end-effector
+   pose in the base frame from MOCAP (Eq. 3.8) and from the Vive (Eq. 3.9), as the thesis
+   did on hardware (0.82 cm, 0.56 deg).
+
+Writes benchmarks/results/calibration.json and calibration.png. ``--trials N`` shortens it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+OUT = HERE / "results"
+
+
+def _cv2_methods():
+    import cv2
+
+    return {"tsai": cv2.CALIB_HAND_EYE_TSAI, "park": cv2.CALIB_HAND_EYE_PARK, "horaud": cv2.CALIB_HAND_EYE_HORAUD,
+            "andreff": cv2.CALIB_HAND_EYE_ANDREFF, "daniilidis": cv2.CALIB_HAND_EYE_DANIILIDIS}
+
+
+def cv2_hand_eye(T_A_a, T_B_b, method):
+    """cv2.calibrateHandEye on our streams: gripper2base = T_A_a, target2cam = inv(T_B_b),
+    cam2gripper = X = T_a_b. Returns X (4, 4) and the seconds it took."""
+    import cv2
+
+    from jaxsoft.calibration.simulate import inverse, transform
+
+    t2c = inverse(T_B_b)
+    args = ([T[:3, :3] for T in T_A_a], [T[:3, 3] for T in T_A_a], [T[:3, :3] for T in t2c], [T[:3, 3] for T in t2c])
+    t0 = time.perf_counter()
+    R, t = cv2.calibrateHandEye(*args, method=method)
+    return transform(R, t[:, 0]), time.perf_counter() - t0
+
+
+def errors(X, X_true):
+    from jaxsoft.calibration.diagnostics import rotation_angles
+
+    return float(np.degrees(rotation_angles(X[:3, :3].T @ X_true[:3, :3]))), float(
+        1e3 * np.linalg.norm(X[:3, 3] - X_true[:3, 3]))
+
+
+def ours_variants():
+    from jaxsoft.calibration import SensorNoise
+
+    known = (SensorNoise(0.001, 0.001, "reference"), SensorNoise(0.002, 0.005, "sensor"))
+    return {
+        "ours": {},  # the default: AX = YB, all pairs for the start, noise estimated from the data
+        "ours_scales": {"noise": None},
+        "ours_deltas_all": {"model": "deltas", "pairs": "all"},
+        "ours_thesis": {"model": "deltas", "pairs": "consecutive"},  # Eqs. 3.6-3.7's structure
+        "ours_known_noise": {"noise": known},
+    }
+
+
+def stats(v):
+    v = np.asarray(v, float)
+    return {"median": float(np.median(v)), "p95": float(np.percentile(v, 95)), "mean": float(np.mean(v)),
+            "max": float(np.max(v))}
+
+
+def opencv_protocol_bench(n_trials: int, seed: int = 0):
+    from tqdm import tqdm
+
+    from jaxsoft.calibration import calibrate_sensors
+    from jaxsoft.calibration.simulate import opencv_protocol
+
+    methods = _cv2_methods()
+    variants = ours_variants()
+    rng = np.random.default_rng(seed)
+    err = {k: [] for k in list(methods) + list(variants)}
+    secs = {k: [] for k in err}
+    compile_s = {}
+    clean_err = {k: [] for k in list(methods) + ["ours"]}
+    for trial in tqdm(range(n_trials), desc="OpenCV protocol", file=sys.stderr):
+        clean = opencv_protocol(rng, noise=False)
+        d = opencv_protocol(rng, noise=True)
+        for name, m in methods.items():
+            X, dt = cv2_hand_eye(d.T_A_a, d.T_B_b, m)
+            err[name].append(errors(X, d.X))
+            secs[name].append(dt)
+            clean_err[name].append(errors(cv2_hand_eye(clean.T_A_a, clean.T_B_b, m)[0], clean.X))
+        for name, kw in variants.items():
+            t0 = time.perf_counter()
+            r = calibrate_sensors(d.T_A_a, d.T_B_b, **kw)
+            dt = time.perf_counter() - t0
+            if trial == 0:
+                compile_s[name] = dt  # first call: includes compilation
+            else:
+                secs[name].append(dt)
+            err[name].append(errors(r.X, d.X))
+        clean_err["ours"].append(errors(calibrate_sensors(clean.T_A_a, clean.T_B_b).X, clean.X))
+    out = {}
+    for k in err:
+        e = np.asarray(err[k])
+        out[k] = {"rot_deg": stats(e[:, 0]), "trans_mm": stats(e[:, 1]),
+                  "ms_per_calibration": float(1e3 * np.median(secs[k])) if secs[k] else None}
+        if k in compile_s:
+            out[k]["first_call_s"] = compile_s[k]
+    noise_free = {k: {"max_rot_deg": float(np.max(np.asarray(v)[:, 0])), "max_trans_mm": float(np.max(np.asarray(v)[:, 1]))}
+                  for k, v in clean_err.items()}
+    return out, noise_free, err
+
+
+def _king_louie_session(rng, robot, n, T_w_base, X, T_A_B, sigma_a, sigma_b):
+    """Arm moved through n random configurations; trackers a (Vive) and b (MOCAP) on the tip."""
+    import jaxsoft
+    from jaxsoft.calibration.simulate import tracked_body
+
+    q = rng.uniform(robot.q_min, robot.q_max, (n, robot.n_joints))
+    T_base_e = np.asarray(jaxsoft.fk(robot, q), np.float64)
+    return q, tracked_body(rng, T_w_base @ T_base_e, X, T_A_B, sigma_a=sigma_a, sigma_b=sigma_b)
+
+
+def thesis_case(seed: int = 1, n_cal: int = 30, n_eval: int = 200):
+    """Algorithm 2 on a simulated King Louie. Frames: Vive world v_w (A), MOCAP world m_w
+    (B); on the end effector the Vive tracker v_e (a) and the MOCAP marker frame m_e (b,
+    the DH end-effector frame); on the base v_b and m_b. World = m_w."""
+    import jaxsoft
+    from jaxsoft.calibration import calibrate_sensors
+    from jaxsoft.calibration.diagnostics import rotation_angles
+    from jaxsoft.calibration.simulate import inverse, random_rotation, rodrigues, tracked_body, transform
+
+    rng = np.random.default_rng(seed)
+    robot = jaxsoft.load_robot("king_louie")
+    vive = (np.radians(0.5), 1e-3)
+    mocap = (np.radians(0.1), 0.3e-3)
+    T_vw_mw = transform(random_rotation(rng), rng.uniform(-2, 2, 3))  # the two rooms' frames
+    X_e = transform(rodrigues(rng.normal(size=3) * 0.3), rng.uniform(-0.08, 0.08, 3))  # T_ve_me
+    X_b = transform(rodrigues(rng.normal(size=3) * 0.3), rng.uniform(-0.08, 0.08, 3))  # T_vb_mb
+    T_mw_mb = transform(rodrigues([0.0, 0.0, 0.4]), [0.5, -0.3, 0.9])
+    # tracked_body(T_w_body = T_mw_m*, X = T_m*_v* ...): sensor a = MOCAP in m_w, b = Vive
+    # in v_w; we calibrate a = Vive, b = MOCAP (Eq. 3.10), so swap the streams after.
+    _, ee = _king_louie_session(rng, robot, n_cal, T_mw_mb, inverse(X_e), inverse(T_vw_mw), mocap, vive)
+    # base calibration: the base is carried around (Algorithm 2, line 16)
+    T_mw_mb_cal = transform(random_rotation(rng, n_cal) @ np.eye(3), rng.uniform(-0.5, 0.5, (n_cal, 3)))
+    base = tracked_body(rng, T_mw_mb_cal, inverse(X_b), inverse(T_vw_mw), sigma_a=mocap, sigma_b=vive)
+    # evaluation: base fixed, arm moving
+    q = rng.uniform(robot.q_min, robot.q_max, (n_eval, robot.n_joints))
+    T_mb_me = np.asarray(jaxsoft.fk(robot, q), np.float64)
+    ev_e = tracked_body(rng, T_mw_mb @ T_mb_me, inverse(X_e), inverse(T_vw_mw), sigma_a=mocap, sigma_b=vive)
+    ev_b = tracked_body(rng, np.broadcast_to(T_mw_mb, (n_eval, 4, 4)), inverse(X_b), inverse(T_vw_mw),
+                        sigma_a=mocap, sigma_b=vive)
+
+    def disagreement(Xe, Xb):
+        T_mocap = inverse(ev_b.T_A_a) @ ev_e.T_A_a  # Eq. 3.8: T_mb_me = T_mb_mw T_mw_me
+        T_vive = inverse(Xb)[None] @ inverse(ev_b.T_B_b) @ ev_e.T_B_b @ Xe[None]  # Eq. 3.9
+        d_pos = np.linalg.norm(T_mocap[:, :3, 3] - T_vive[:, :3, 3], axis=1)
+        d_rot = rotation_angles(np.swapaxes(T_mocap[:, :3, :3], 1, 2) @ T_vive[:, :3, :3])
+        e_m = np.asarray(jaxsoft.geometry.matrix_to_euler_xyz(T_mocap[:, :3, :3]), float)
+        e_v = np.asarray(jaxsoft.geometry.matrix_to_euler_xyz(T_vive[:, :3, :3]), float)
+        d_euler = np.abs((e_m - e_v + np.pi) % (2 * np.pi) - np.pi)
+        return {"mean_pos_cm": float(100 * d_pos.mean()), "mean_rot_deg": float(np.degrees(d_rot.mean())),
+                "mean_abs_euler_xyz_deg": float(np.degrees(d_euler.mean())),
+                "p95_pos_cm": float(100 * np.percentile(d_pos, 95)), "p95_rot_deg": float(np.degrees(np.percentile(d_rot, 95)))}
+
+    results = {"true transforms": disagreement(X_e, X_b)}
+    calib = {}
+    for name, kw in [("ours", {}), ("ours_thesis", {"model": "deltas", "pairs": "consecutive"})]:
+        re = calibrate_sensors(ee.T_B_b, ee.T_A_a, **kw)  # a = Vive v_e, b = MOCAP m_e
+        rb = calibrate_sensors(base.T_B_b, base.T_A_a, **kw)
+        results[name] = disagreement(re.X, rb.X)
+        calib[name] = {"X_e": errors(re.X, X_e), "X_b": errors(rb.X, X_b), "status": [re.status, rb.status]}
+    for name, m in _cv2_methods().items():
+        Xe, _ = cv2_hand_eye(ee.T_B_b, ee.T_A_a, m)
+        Xb, _ = cv2_hand_eye(base.T_B_b, base.T_A_a, m)
+        results[name] = disagreement(Xe, Xb)
+        calib[name] = {"X_e": errors(Xe, X_e), "X_b": errors(Xb, X_b)}
+    return {"disagreement": results, "calibration_error_deg_mm": calib,
+            "thesis_hardware": {"mean_pos_cm": 0.82, "mean_euler_deg": 0.56},
+            "setup": {"robot": "king_louie", "n_calibration_poses": n_cal, "n_eval": n_eval,
+                      "vive_noise": {"rot_deg": 0.5, "pos_mm": 1.0}, "mocap_noise": {"rot_deg": 0.1, "pos_mm": 0.3}}}
+
+
+def plot(err, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(err)
+    fig, ax = plt.subplots(1, 2, figsize=(12, 4.5))
+    for k, (label, unit) in enumerate([("rotation error of X", "deg"), ("translation error of X", "mm")]):
+        ax[k].boxplot([np.asarray(err[n])[:, k] for n in names], whis=(5, 95), showfliers=False)
+        ax[k].set_xticks(range(1, len(names) + 1), names, rotation=40, ha="right")
+        ax[k].set_ylabel(unit)
+        ax[k].set_title(f"{label} (OpenCV protocol; whiskers p5-p95)")
+    fig.tight_layout()
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".png")
+    os.close(fd)
+    fig.savefig(tmp, dpi=110)
+    os.replace(tmp, path)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--trials", type=int, default=100)
+    args = p.parse_args(argv)
+    import cv2
+    import jax
+
+    load0 = os.getloadavg()
+    t0 = time.perf_counter()
+    table, noise_free, err = opencv_protocol_bench(args.trials)
+    thesis = thesis_case()
+    best = {k: min(table[m][k]["median"] for m in _cv2_methods()) for k in ("rot_deg", "trans_mm")}
+    best95 = {k: min(table[m][k]["p95"] for m in _cv2_methods()) for k in ("rot_deg", "trans_mm")}
+    ours = table["ours"]
+    result = {
+        "opencv_protocol": {"trials": args.trials, "poses": 10, "methods": table, "noise_free_max_error": noise_free},
+        "targets": {
+            "ours_median_le_best_opencv": {k: ours[k]["median"] <= best[k] for k in best},
+            "ours_p95_le_best_opencv": {k: ours[k]["p95"] <= best95[k] for k in best95},
+            "best_opencv_median": best, "best_opencv_p95": best95,
+            "ours_under_50_ms": ours["ms_per_calibration"] < 50.0,
+        },
+        "thesis_case": thesis,
+        "machine": {"platform": platform.platform(), "processor": platform.processor(), "cpus": os.cpu_count(),
+                    "jax": jax.__version__, "opencv": cv2.__version__, "device": str(jax.devices()[0]),
+                    "loadavg_start": load0, "loadavg_end": os.getloadavg()},
+        "wall_s": time.perf_counter() - t0,
+    }
+    OUT.mkdir(exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=OUT, suffix=".json")
+    with os.fdopen(fd, "w") as f:
+        json.dump(result, f, indent=2)
+    os.replace(tmp, OUT / "calibration.json")
+    plot(err, OUT / "calibration.png")
+
+    print(f"OpenCV protocol, {args.trials} trials of 10 poses (load {load0[0]:.1f} -> {os.getloadavg()[0]:.1f}):")
+    print(f"{'method':<18}{'rot med':>9}{'rot p95':>9}{'mm med':>9}{'mm p95':>9}{'ms/calib':>10}")
+    for k, v in table.items():
+        ms = v["ms_per_calibration"]
+        print(f"{k:<18}{v['rot_deg']['median']:>9.4f}{v['rot_deg']['p95']:>9.4f}{v['trans_mm']['median']:>9.2f}"
+              f"{v['trans_mm']['p95']:>9.2f}{ms:>10.3f}")
+    print("targets:", json.dumps(result["targets"]))
+    print("thesis-style King Louie Vive vs MOCAP, mean disagreement after calibration:")
+    for k, v in thesis["disagreement"].items():
+        print(f"  {k:<18}{v['mean_pos_cm']:.3f} cm  {v['mean_rot_deg']:.3f} deg  (|XYZ Euler| {v['mean_abs_euler_xyz_deg']:.3f} deg)")
+    print(f"wrote {OUT / 'calibration.json'} and calibration.png")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
