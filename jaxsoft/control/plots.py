@@ -1,0 +1,88 @@
+"""Plots of a servo response like the thesis's Figs. 3.7 and 3.9-3.12 (matplotlib, Agg).
+
+Written to a temporary file and moved into place, so a crash leaves no half-written PNG.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+
+def _save(fig, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp.png")
+    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    os.replace(tmp, path)
+
+
+def plot_position_response(path, t, p, p_des, *, p_ik=None, t_servo=None, title=""):
+    """x, y, z of the tip over time: desired (dashed), IK + joint control only (thin, if
+    given), hybrid servo (thick). t (K,), p (K, 3), p_des (3,), p_ik (K, 3) [m]."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    colors = ("tab:blue", "tab:orange", "tab:green")
+    for i, (axis, c) in enumerate(zip("xyz", colors)):
+        ax.axhline(p_des[i], color=c, ls="--", lw=1, label=f"{axis}_d")
+        if p_ik is not None:
+            ax.plot(t, p_ik[:, i], color=c, lw=1, alpha=0.6, label=f"{axis} (IK only)")
+        ax.plot(t, p[:, i], color=c, lw=2, label=f"{axis}_s (servo)")
+    if t_servo is not None:
+        ax.axvline(t_servo, color="grey", lw=0.8, ls=":", label="servo starts")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("tip position [m]")
+    ax.set_title(title)
+    ax.legend(ncol=3, fontsize=7)
+    ax.grid(alpha=0.3)
+    _save(fig, Path(path))
+    plt.close(fig)
+
+
+def plot_orientation_response(path, t, r, r_des, *, t_servo=None, title=""):
+    """Axis-angle components of the tip orientation over time (Figs. 3.10, 3.12).
+    t (K,), r (K, 3), r_des (3,) [rad]; plotted in degrees."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for i, (axis, c) in enumerate(zip("xyz", ("tab:blue", "tab:orange", "tab:green"))):
+        ax.axhline(np.degrees(r_des[i]), color=c, ls="--", lw=1, label=f"a_{axis}d")
+        ax.plot(t, np.degrees(r[:, i]), color=c, lw=2, label=f"a_{axis}")
+    if t_servo is not None:
+        ax.axvline(t_servo, color="grey", lw=0.8, ls=":", label="servo starts")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("tip axis-angle [deg]")
+    ax.set_title(title)
+    ax.legend(ncol=4, fontsize=7)
+    ax.grid(alpha=0.3)
+    _save(fig, Path(path))
+    plt.close(fig)
+
+
+def plot_error_distributions(path, errors: dict, *, unit="mm", title=""):
+    """Empirical CDFs of final errors, one curve per label: {label: (B,) values in ``unit``}."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for label, v in errors.items():
+        v = np.sort(np.asarray(v))
+        ax.step(v, np.arange(1, len(v) + 1) / len(v), where="post", label=label)
+    ax.set_xscale("log")
+    ax.set_xlabel(f"final error [{unit}]")
+    ax.set_ylabel("fraction of arms")
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, which="both")
+    _save(fig, Path(path))
+    plt.close(fig)
