@@ -54,6 +54,20 @@ _API = {
     "read_pose_csv": "jaxsoft.calibration",
     "pair_by_time": "jaxsoft.calibration",
     # control and simulation
+    "HybridServo": "jaxsoft.control.servo",
+    "ServoConfig": "jaxsoft.control.servo",
+    "ServoState": "jaxsoft.control.servo",
+    "servo_init": "jaxsoft.control.servo",
+    "servo_step": "jaxsoft.control.servo",
+    "load_servo_config": "jaxsoft.control.gains",
+    "ModelError": "jaxsoft.sim.error_model",
+    "perturb_robot": "jaxsoft.sim.error_model",
+    "perturb_robots": "jaxsoft.sim.error_model",
+    "SoftArmPlant": "jaxsoft.sim.plant",
+    "default_plant": "jaxsoft.sim.plant",
+    "SoftArmSim": "jaxsoft.sim.mujoco_sim",
+    "make_rollout": "jaxsoft.sim.batch",
+    "robot_mjcf": "jaxsoft.sim.mjcf",
 }
 
 __all__ = sorted(_API)
