@@ -10,7 +10,8 @@ TRAC-IK. This module solves any number of targets in one jitted call:
   6, solved by an unrolled Cholesky), each step clamped to the joint limits, ``lam``
   shrunk after an accepted step and grown after a rejected one.
 * Every target owns ``n_restarts`` attempt slots: slot 0 starts at ``q_init`` (default the
-  middle of the joint range), the others at uniform random configurations within limits.
+  middle of the joint range), the others at uniform random configurations within limits;
+  the random ones run only once the first has failed.
 * Work is scheduled in rounds of a few iterations over a compacted buffer of lanes: each
   round gathers the unfinished attempts of the unconverged targets (breadth first, so a
   target's next restart runs only once every target has had its earlier ones), runs them,
@@ -275,8 +276,12 @@ def _solve_flat(robot, T_des, q_start, key, w, tol_pos, tol_rot, *, n_restarts: 
     slot_rank = jnp.tile(jnp.arange(R, dtype=jnp.int32), B) * B + target_of  # breadth first
 
     def needs_work(status):
+        # Restarts wait until the attempt from the start configuration has failed, so an
+        # easy target (a path step seeded by the previous solution) costs one attempt.
         solved = jnp.any(status == _CONVERGED, axis=1, keepdims=True)
-        return (~solved) & (status <= _RUNNING)
+        first_failed = status[:, :1] == _FAILED
+        eligible = (jnp.arange(R) == 0)[None] | first_failed
+        return (~solved) & (status <= _RUNNING) & eligible
 
     def round_of(M):
         def run(state):
@@ -351,6 +356,15 @@ def default_rot_weight(robot: Robot):
     return jnp.maximum(_reach(robot), 1e-3) / 3.0
 
 
+def ik_weights(robot: Robot, dtype, pos_weight=1.0, rot_weight=None, position_only: bool = False):
+    """Residual weights (3,) or (6,): position rows, then rotation rows unless position-only."""
+    rw = default_rot_weight(robot) if rot_weight is None else rot_weight
+    parts = [jnp.full(3, pos_weight, dtype)]
+    if not position_only:
+        parts.append(jnp.full(3, rw, dtype))
+    return jnp.concatenate(parts)
+
+
 def solve_ik(robot: Robot, T_target, *, key, q_init=None, n_restarts: int = 16, max_iters: int = 100,
              position_only: bool | None = None, pos_weight: float = 1.0, rot_weight: float | None = None,
              tol_pos: float = 1e-4, tol_rot: float = 1e-3, round_iters: int = 10) -> IKResult:
@@ -396,8 +410,7 @@ def solve_ik(robot: Robot, T_target, *, key, q_init=None, n_restarts: int = 16, 
     q0 = jnp.broadcast_to(q0, batch + (n,))
     if position_only is None:
         position_only = n < 6
-    rw = default_rot_weight(robot) if rot_weight is None else rot_weight
-    w = jnp.concatenate([jnp.full(3, pos_weight, dtype)] + ([] if position_only else [jnp.full(3, rw, dtype)]))
+    w = ik_weights(robot, dtype, pos_weight, rot_weight, position_only)
     B = math.prod(batch)
     res = _solve_flat(robot, T_target.reshape(B, 4, 4), q0.reshape(B, n), key, w,
                       jnp.asarray(tol_pos, dtype), jnp.asarray(tol_rot, dtype),

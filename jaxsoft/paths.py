@@ -1,0 +1,139 @@
+"""Joint paths along a sequence of tip poses (the thesis's placement check, Sec. 4.3).
+
+IK at each pose is seeded with the solution at the previous pose, so consecutive
+configurations stay on one branch of the inverse kinematics; the solver keeps, among
+converged attempts, the one closest to its seed, and falls back to random restarts only
+when the previous solution does not lead to the next pose. Poses are visited by a
+``lax.scan`` (one compiled step, any path length), and any number of paths (e.g. the same
+object path from many perturbed bases) are planned together as the batch of each step.
+
+Nothing is hidden: every pose reports whether IK met the tolerances (an unreachable pose
+keeps the best effort within limits and ``reached = False``) and the largest joint change
+from the previous pose, checked against a bound.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxsoft.errors import InputDataError
+from jaxsoft.ik import _solve_flat, ik_weights
+from jaxsoft.robot.model import Robot
+
+DEFAULT_MAX_JUMP = math.radians(20.0)  # rad; a larger change between neighbouring poses is a jump
+
+
+class JointPath(NamedTuple):
+    """A planned joint path for tip poses of batch shape (..., K).
+
+    q: (..., K, n) configuration at each pose (within joint limits).
+    reached: (..., K) bool, IK met the tolerances at the pose.
+    pos_err: (..., K) position error of FK(q) [m].
+    rot_err: (..., K) orientation error of FK(q), angle of R_des^T R [rad].
+    jump: (..., K) largest |q_k - q_{k-1}| over the joints [rad or m]; at k = 0 from
+        ``q_start`` (0 when none was given).
+    smooth: (..., K) bool, ``jump <= max_jump``.
+    iterations: (..., K) int32 IK iterations spent at the pose.
+    """
+
+    q: jax.Array
+    reached: jax.Array
+    pos_err: jax.Array
+    rot_err: jax.Array
+    jump: jax.Array
+    smooth: jax.Array
+    iterations: jax.Array
+
+
+@partial(jax.jit, static_argnames=("n_restarts", "max_iters", "round_iters", "position_only", "has_start"))
+def _plan_flat(robot, T_path, q_start, key, w, tol_pos, tol_rot, max_jump, *, n_restarts, max_iters,
+               round_iters, position_only, has_start):
+    """T_path (K, P, 4, 4), q_start (P, n) -> JointPath with (K, P, ...) arrays."""
+
+    def step(q_prev, x):
+        k, T_k = x
+        res = _solve_flat(robot, T_k, q_prev, jax.random.fold_in(key, k), w, tol_pos, tol_rot,
+                          n_restarts=n_restarts, max_iters=max_iters, round_iters=round_iters,
+                          position_only=position_only)
+        jump = jnp.max(jnp.abs(res.q - q_prev), axis=-1)
+        if not has_start:
+            jump = jnp.where(k == 0, 0.0, jump)
+        out = JointPath(res.q, res.success, res.pos_err, res.rot_err, jump, jump <= max_jump, res.iterations)
+        return res.q, out
+
+    K = T_path.shape[0]
+    _, path = jax.lax.scan(step, q_start, (jnp.arange(K), T_path))
+    return path
+
+
+def plan_joint_path(robot: Robot, T_a_e_path, q_start=None, *, key, max_jump: float = DEFAULT_MAX_JUMP,
+                    n_restarts: int = 16, max_iters: int = 100, position_only: bool | None = None,
+                    pos_weight: float = 1.0, rot_weight: float | None = None, tol_pos: float = 1e-4,
+                    tol_rot: float = 1e-3, round_iters: int = 10) -> JointPath:
+    """Joint path through tip poses ``T_a_e_path`` (base frame), each IK seeded by the last.
+
+    Args:
+        robot: the arm.
+        T_a_e_path: (..., K, 4, 4) tip poses in the arm's base frame, in path order; leading
+            dimensions are independent paths planned together.
+        q_start: (..., n) or (n,) configuration before the first pose (e.g. the arm's current
+            one); default: the first pose is solved from the middle of the joint range.
+        key: ``jax.random`` key for the IK restarts.
+        max_jump: bound on the largest joint change between consecutive poses [rad]; larger
+            changes are reported in ``JointPath.smooth``.
+        n_restarts, max_iters, position_only, pos_weight, rot_weight, tol_pos, tol_rot,
+        round_iters: as :func:`jaxsoft.ik.solve_ik`.
+
+    Returns:
+        :class:`JointPath` with batch shape (..., K).
+    """
+    T = jnp.asarray(T_a_e_path)
+    if not jnp.issubdtype(T.dtype, jnp.floating):
+        T = T.astype(jnp.float32)
+    if T.ndim < 3 or T.shape[-2:] != (4, 4) or T.shape[-3] < 1:
+        raise InputDataError(f"plan_joint_path: T_a_e_path must have shape (..., K, 4, 4) with K >= 1, "
+                             f"got {T.shape}")
+    n = robot.n_joints
+    batch, K = T.shape[:-3], T.shape[-3]
+    P = math.prod(batch)
+    dtype = T.dtype
+    has_start = q_start is not None
+    if has_start:
+        q0 = jnp.asarray(q_start, dtype)
+        if q0.shape[-1:] != (n,):
+            raise InputDataError(f"plan_joint_path: q_start must have shape (..., {n}) for {robot.name}, "
+                                 f"got {q0.shape}")
+    else:
+        q0 = 0.5 * (jnp.asarray(robot.q_min, dtype) + jnp.asarray(robot.q_max, dtype))
+        q0 = jnp.where(jnp.isfinite(q0), q0, 0.0)
+    q0 = jnp.broadcast_to(q0, batch + (n,)).reshape(P, n)
+    if position_only is None:
+        position_only = n < 6
+    w = ik_weights(robot, dtype, pos_weight, rot_weight, position_only)
+    T_kp = jnp.moveaxis(T.reshape((P, K, 4, 4)), 1, 0)
+    path = _plan_flat(robot, T_kp, q0, key, w, jnp.asarray(tol_pos, dtype), jnp.asarray(tol_rot, dtype),
+                      jnp.asarray(max_jump, dtype), n_restarts=int(n_restarts), max_iters=int(max_iters),
+                      round_iters=int(round_iters), position_only=bool(position_only), has_start=has_start)
+    return jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, 0, 1).reshape(batch + (K,) + x.shape[2:]), path)
+
+
+def path_report(path: JointPath) -> dict:
+    """Plain-Python summary of one planned path (batch shape (K,)): what went wrong, where."""
+    import numpy as np
+
+    reached = np.asarray(path.reached)
+    smooth = np.asarray(path.smooth)
+    return {
+        "all_reached": bool(reached.all()),
+        "unreached_poses": [int(k) for k in np.nonzero(~reached)[0]],
+        "continuous": bool(smooth.all()),
+        "jumps_at_poses": [int(k) for k in np.nonzero(~smooth)[0]],
+        "max_jump_deg": float(np.degrees(np.max(np.asarray(path.jump)))),
+        "max_pos_err_m": float(np.max(np.asarray(path.pos_err))),
+        "max_rot_err_deg": float(np.degrees(np.max(np.asarray(path.rot_err)))),
+    }
