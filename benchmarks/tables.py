@@ -240,7 +240,7 @@ def main(argv) -> int:
     res = {"machine": machine()}
     print(f"machine: {res['machine']}", flush=True)
     tmp = Path(tempfile.mkdtemp(prefix="jaxsoft-bench-"))
-    kaa_file = str(tmp / "kaa.npz")
+    kaa_file = str(tmp / "kaa.jxtable")
 
     kaa = in_child("build", "kaa", "", "warm", kaa_file)
     kaa["cold_configs_per_s"] = kaa["configurations"] / kaa["cold_s"]

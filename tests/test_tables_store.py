@@ -52,17 +52,17 @@ def assert_same(a, b):
 
 
 def test_round_trip(tmp_path, table, robot):
-    path = save_table(table, tmp_path / "kl.npz")
+    path = save_table(table, tmp_path / "kl.jxtable")
     assert_same(table, load_table(path, robot=robot, spec=SPEC))
-    assert [p.name for p in tmp_path.iterdir()] == ["kl.npz"]  # no temporary file left behind
+    assert [p.name for p in tmp_path.iterdir()] == ["kl.jxtable"]  # no temporary file left behind
     assert table.n_reached > 50
 
 
 def test_truncated_file_is_refused(tmp_path):
-    path = save_table(synthetic(), tmp_path / "t.npz")
+    path = save_table(synthetic(), tmp_path / "t.jxtable")
     data = path.read_bytes()
     for cut in (len(data) // 2, len(data) - 10, 100):
-        bad = tmp_path / f"cut{cut}.npz"
+        bad = tmp_path / f"cut{cut}.jxtable"
         bad.write_bytes(data[:cut])
         with pytest.raises(TableFileError, match=str(bad.name)) as exc:
             load_table(bad)
@@ -70,28 +70,29 @@ def test_truncated_file_is_refused(tmp_path):
 
 
 def test_corrupted_file_is_refused(tmp_path):
-    path = save_table(synthetic(), tmp_path / "t.npz")
+    path = save_table(synthetic(), tmp_path / "t.jxtable")
     data = bytearray(path.read_bytes())
-    for pos in (len(data) // 3, len(data) // 2, 2 * len(data) // 3):
-        bad = tmp_path / f"flip{pos}.npz"
+    for pos in (40, 200, len(data) // 3, len(data) // 2, 2 * len(data) // 3):  # header, then arrays
+        bad = tmp_path / f"flip{pos}.jxtable"
         d = bytearray(data)
         d[pos] ^= 0xFF
         bad.write_bytes(bytes(d))
-        with pytest.raises(TableFileError, match="corrupted|checksum|truncated|not a"):
+        with pytest.raises(TableFileError, match="corrupted|checksum|truncated|not a jaxsoft"):
             load_table(bad)
 
 
 def test_tampered_values_fail_the_checksum(tmp_path):
-    """A well-formed file whose arrays no longer match their recorded SHA-256."""
-    path = save_table(synthetic(), tmp_path / "t.npz")
-    with np.load(path) as z:
-        arrays = {k: z[k] for k in z.files}
-    arrays["w_max"] = arrays["w_max"].copy()
-    arrays["w_max"][0] += 1.0
-    bad = tmp_path / "tampered.npz"
-    np.savez(bad, **arrays)
+    """One value changed in the arrays region (header intact): the arrays' CRC-32 catches it."""
+    path = save_table(synthetic(), tmp_path / "t.jxtable")
+    data = bytearray(path.read_bytes())
+    data[-8] ^= 0x01
+    bad = tmp_path / "tampered.jxtable"
+    bad.write_bytes(bytes(data))
     with pytest.raises(TableFileError, match="checksum"):
         load_table(bad)
+    (tmp_path / "long.jxtable").write_bytes(path.read_bytes() + b"x")
+    with pytest.raises(TableFileError, match="after the arrays"):
+        load_table(tmp_path / "long.jxtable")
 
 
 def test_not_a_table_and_missing_file(tmp_path):
@@ -100,15 +101,15 @@ def test_not_a_table_and_missing_file(tmp_path):
     with pytest.raises(TableFileError, match="not a jaxsoft table"):
         load_table(other)
     with pytest.raises(TableFileError, match="no such table file"):
-        load_table(tmp_path / "missing.npz")
-    text = tmp_path / "text.npz"
+        load_table(tmp_path / "missing.jxtable")
+    text = tmp_path / "text.jxtable"
     text.write_text("hello")
-    with pytest.raises(TableFileError, match="not a readable table"):
+    with pytest.raises(TableFileError, match="not a jaxsoft table"):
         load_table(text)
 
 
 def test_mismatched_robot_or_spec_is_refused(tmp_path, table, robot):
-    path = save_table(table, tmp_path / "kl.npz")
+    path = save_table(table, tmp_path / "kl.jxtable")
     with pytest.raises(TableFileError, match="fingerprint"):
         load_table(path, robot=jaxsoft.load_robot("kaa"))
     with pytest.raises(TableFileError, match="fingerprint"):  # same arm, other joint limits
@@ -118,18 +119,18 @@ def test_mismatched_robot_or_spec_is_refused(tmp_path, table, robot):
 
 
 def test_failed_write_leaves_no_partial_file(tmp_path, monkeypatch):
-    path = tmp_path / "t.npz"
+    path = tmp_path / "t.jxtable"
     save_table(synthetic(seed=1), path)
     before = path.read_bytes()
 
     def boom(*a, **k):
         raise OSError("disk full")
 
-    monkeypatch.setattr(store.np, "savez", boom)
+    monkeypatch.setattr(store.os, "fsync", boom)
     with pytest.raises(OSError):
         save_table(synthetic(seed=2), path)
     assert path.read_bytes() == before
-    assert [p.name for p in tmp_path.iterdir()] == ["t.npz"]
+    assert [p.name for p in tmp_path.iterdir()] == ["t.jxtable"]
 
 
 def test_cache_builds_once_then_loads(tmp_path, robot, monkeypatch):
@@ -160,7 +161,7 @@ def test_cache_directory_default_and_override(tmp_path, monkeypatch):
 
 
 def test_cli_build_and_info(tmp_path, capsys):
-    out = tmp_path / "kl.npz"
+    out = tmp_path / "kl.jxtable"
     rc = cli(["tables", "build", "--robot", "king_louie", "--d-xyz", "0.2", "--dq-deg", "20", "--out", str(out),
               "--no-progress"])
     assert rc == 0 and out.exists()

@@ -29,7 +29,7 @@ def register(sub):
     b.add_argument("--n-samples", type=int, help="configurations for the sampling modes")
     b.add_argument("--seed", type=int)
     b.add_argument("--method", choices=("auto", "factorized", "direct"), default="auto")
-    b.add_argument("--out", help="write the table to this .npz file instead of the cache")
+    b.add_argument("--out", help="write the table to this file (.jxtable) instead of the cache")
     b.add_argument("--cache-dir", help="cache directory (default $JAXSOFT_CACHE or ~/.cache/jaxsoft/tables)")
     b.add_argument("--force", action="store_true", help="rebuild even if the cache holds the table")
     b.add_argument("--no-progress", action="store_true")

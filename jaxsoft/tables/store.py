@@ -1,25 +1,31 @@
 """Save, load and cache workspace tables.
 
-One ``.npz`` file per table holding only the reached bins (sorted flat indices and their
-values; a Kaa table reaches a few percent of its 35 M bins) plus a JSON header with the
-spec, the robot fingerprint, the spec hash and a CRC-32 of the stored arrays (on top of
-the zip format's own CRC per member). Loading checks all of them and densifies; a
-truncated, corrupted or mismatched file is refused with a :class:`TableFileError` that
-names the file and what was wrong. Writes go to a temporary file in the same directory
-and are renamed into place (``os.replace``), so a crash never leaves a half-written table
-behind.
+One file per table (``.jxtable``) holding only the reached bins (sorted flat indices and
+their values; a Kaa table reaches 2.9 M of its 38.8 M bins) behind a JSON header with the
+spec, the robot fingerprint, the spec hash, the array layout and CRC-32s of the header and
+of the arrays. Layout::
 
-Loading a Kaa table (2.9 M reached bins of 38.8 M) takes well under a second: the dense
-arrays are filled in 64-byte-aligned NumPy buffers that JAX adopts without a copy
-(``device_put(..., may_alias=True)``); an unaligned copy alone took 0.4 s per array.
+    b"JAXSOFT-TABLE\0\0\0"  (16 bytes)   uint64 header length   uint32 header CRC-32
+    header JSON (utf-8)       zero padding to a multiple of 64 bytes
+    arrays, each at a 64-byte-aligned offset given in the header
+
+Loading checks all of it and densifies; a truncated, corrupted or mismatched file is
+refused with a :class:`TableFileError` that names the file and what was wrong. Writes go
+to a temporary file in the same directory and are renamed into place (``os.replace``),
+so a crash never leaves a half-written table behind.
+
+Why not ``.npz``: reading a Kaa table through ``np.load`` (zipfile) took 0.3-0.5 s of the
+1 s budget, a raw read 0.05-0.17 s. The dense arrays are filled in pre-faulted,
+page-aligned buffers that JAX adopts without a copy (``device_put(..., may_alias=True)``);
+an unaligned copy alone took 0.4 s per array.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import struct
 import tempfile
-import zipfile
 import zlib
 from pathlib import Path
 
@@ -30,41 +36,54 @@ from jaxsoft.tables.spec import TableSpec, default_spec
 from jaxsoft.tables.table import Table, host_zeros
 
 FORMAT = "jaxsoft-table"
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
+SUFFIX = ".jxtable"
+MAGIC = b"JAXSOFT-TABLE\0\0\0"
+_PREFIX = struct.Struct("<16sQI")  # magic, header length, header CRC-32
+_ALIGN = 64
+_MAX_HEADER = 1 << 20
 _STORED = ("flat", "w_max", "payload_at_w", "payload_best", "hits")
 _DTYPES = {"flat": np.int32, "w_max": np.float32, "payload_at_w": np.float32,
            "payload_best": np.float32, "hits": np.int32}
 
 
-def _digest(arrays: dict) -> str:
-    """CRC-32 of the stored arrays, in a fixed order (an integrity check, not a signature)."""
-    crc = 0
-    for name in _STORED:
-        crc = zlib.crc32(name.encode(), crc)
-        crc = zlib.crc32(np.ascontiguousarray(arrays[name]).view(np.uint8), crc)
-    return f"{crc:08x}"
+def _pad(n: int) -> int:
+    return -(-n // _ALIGN) * _ALIGN
 
 
 def save_table(table: Table, path) -> Path:
-    """Write ``table`` to ``path`` (.npz) atomically; returns the path."""
+    """Write ``table`` to ``path`` atomically; returns the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    reached = np.asarray(table.reached)
-    flat = np.flatnonzero(reached).astype(np.int32)
+    flat = np.flatnonzero(np.asarray(table.reached)).astype(np.int32)
     arrays = {"flat": flat}
     for name in _STORED[1:]:
-        arrays[name] = np.asarray(getattr(table, name))[flat].astype(_DTYPES[name])
+        arrays[name] = np.ascontiguousarray(np.asarray(getattr(table, name))[flat], _DTYPES[name])
+    layout, offset = [], 0
+    for name in _STORED:
+        layout.append({"name": name, "dtype": np.dtype(_DTYPES[name]).str, "count": int(flat.size), "offset": offset})
+        offset = _pad(offset + arrays[name].nbytes)
+    region = np.zeros(offset, np.uint8)
+    for item in layout:
+        a = arrays[item["name"]].view(np.uint8)
+        region[item["offset"]:item["offset"] + a.size] = a
     header = {
         "format": FORMAT, "format_version": FORMAT_VERSION,
         "robot_name": table.robot_name, "robot_fingerprint": table.robot_fingerprint,
         "spec": table.spec.to_dict(), "spec_hash": table.spec.spec_hash(),
         "gravity_base": list(table.gravity_base), "n_configurations": table.n_configurations,
-        "n_outside": table.n_outside, "n_reached": int(flat.size), "crc32": _digest(arrays),
+        "n_outside": table.n_outside, "n_reached": int(flat.size),
+        "arrays": layout, "arrays_bytes": int(offset), "arrays_crc32": zlib.crc32(region),
     }
+    text = json.dumps(header).encode()
+    start = _pad(_PREFIX.size + len(text))
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
-            np.savez(f, header=np.frombuffer(json.dumps(header).encode(), np.uint8), **arrays)
+            f.write(_PREFIX.pack(MAGIC, len(text), zlib.crc32(text)))
+            f.write(text)
+            f.write(b"\0" * (start - _PREFIX.size - len(text)))
+            f.write(memoryview(region))
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -74,94 +93,99 @@ def save_table(table: Table, path) -> Path:
     return path
 
 
-def read_header(path) -> dict:
-    """The JSON header of a saved table (cheap: does not read the arrays)."""
-    path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            return _parse_header(path, z)
-    except TableFileError:
-        raise
-    except FileNotFoundError:
-        raise TableFileError(f"{path}: no such table file") from None
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise TableFileError(f"{path}: not a readable table file (truncated or corrupted: {exc})") from None
-
-
-def _parse_header(path: Path, z) -> dict:
-    if "header" not in z.files:
-        raise TableFileError(f"{path}: not a jaxsoft table (no header)")
-    try:
-        header = json.loads(bytes(z["header"]).decode())
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise TableFileError(f"{path}: corrupted header ({exc})") from None
+def _read_header(path: Path, f) -> tuple[dict, int]:
+    """(header, offset of the arrays region) from an open table file."""
+    raw = f.read(_PREFIX.size)
+    if len(raw) < _PREFIX.size or not raw.startswith(MAGIC):
+        raise TableFileError(f"{path}: not a jaxsoft table file (bad magic: truncated, or another format)")
+    _, n, crc = _PREFIX.unpack(raw)
+    if n > _MAX_HEADER:
+        raise TableFileError(f"{path}: corrupted header (length {n})")
+    text = f.read(n)
+    if len(text) < n:
+        raise TableFileError(f"{path}: truncated table file (header cut short)")
+    if zlib.crc32(text) != crc:
+        raise TableFileError(f"{path}: corrupted header (CRC-32 mismatch)")
+    header = json.loads(text.decode())
     if header.get("format") != FORMAT:
         raise TableFileError(f"{path}: not a jaxsoft table (format {header.get('format')!r})")
     if header.get("format_version") != FORMAT_VERSION:
         raise TableFileError(f"{path}: table format version {header.get('format_version')}, "
                              f"this jaxsoft reads version {FORMAT_VERSION}: rebuild it")
-    return header
+    return header, _pad(_PREFIX.size + n)
+
+
+def _open(path: Path):
+    try:
+        return open(path, "rb")
+    except FileNotFoundError:
+        raise TableFileError(f"{path}: no such table file") from None
+    except OSError as exc:
+        raise TableFileError(f"{path}: cannot read table file ({exc.strerror})") from None
+
+
+def read_header(path) -> dict:
+    """The JSON header of a saved table (cheap: does not read the arrays)."""
+    path = Path(path)
+    with _open(path) as f:
+        return _read_header(path, f)[0]
 
 
 def load_table(path, robot=None, spec: TableSpec | None = None) -> Table:
     """Read a table saved by :func:`save_table`.
 
-    Checks the file's integrity (CRC-32 of the arrays), its spec hash, and where given,
-    that it was built for ``robot`` (same fingerprint) and ``spec``. Raises
+    Checks the file's integrity (CRC-32s, sizes), its spec hash, and where given, that it
+    was built for ``robot`` (same fingerprint) and ``spec``. Raises
     :class:`TableFileError` otherwise.
     """
     import jax
 
     path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            header = _parse_header(path, z)
-            missing = [n for n in _STORED if n not in z.files]
-            if missing:
-                raise TableFileError(f"{path}: truncated table (missing arrays {', '.join(missing)})")
-            arrays = {n: z[n] for n in _STORED}
-    except TableFileError:
-        raise
-    except FileNotFoundError:
-        raise TableFileError(f"{path}: no such table file") from None
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as exc:
-        raise TableFileError(f"{path}: not a readable table file (truncated or corrupted: {exc})") from None
-
-    try:
-        file_spec = TableSpec.from_dict(header["spec"], source=str(path))
-    except Exception as exc:  # noqa: BLE001 - any malformed spec is a corrupted file
-        raise TableFileError(f"{path}: corrupted spec in header ({exc})") from None
-    if file_spec.spec_hash() != header.get("spec_hash"):
-        raise TableFileError(f"{path}: spec hash mismatch (file says {header.get('spec_hash')}, "
-                             f"its spec hashes to {file_spec.spec_hash()}): built by another "
-                             "version of the binning rule or edited; rebuild it")
-    if spec is not None and spec.spec_hash() != file_spec.spec_hash():
-        raise TableFileError(f"{path}: built for another spec (file {file_spec.spec_hash()}, "
-                             f"wanted {spec.spec_hash()}): rebuild it")
-    if robot is not None and robot.fingerprint() != header.get("robot_fingerprint"):
-        raise TableFileError(f"{path}: built for robot {header.get('robot_name')!r} with fingerprint "
-                             f"{header.get('robot_fingerprint')}, not for {robot.name!r} "
-                             f"({robot.fingerprint()}): rebuild it")
-    for name in _STORED:
-        a = arrays[name]
-        if a.dtype != _DTYPES[name] or a.shape != (header.get("n_reached"),):
-            raise TableFileError(f"{path}: array {name!r} has dtype {a.dtype} shape {a.shape}, "
-                                 f"expected {np.dtype(_DTYPES[name])} ({header.get('n_reached')},)")
-    if _digest(arrays) != header.get("crc32"):
+    with _open(path) as f:
+        header, start = _read_header(path, f)
+        try:
+            file_spec = TableSpec.from_dict(header["spec"], source=str(path))
+            size_needed = int(header["arrays_bytes"])
+            layout = {a["name"]: a for a in header["arrays"]}
+            n = int(header["n_reached"])
+        except Exception as exc:  # noqa: BLE001 - any malformed field is a corrupted file
+            raise TableFileError(f"{path}: corrupted header ({exc})") from None
+        if file_spec.spec_hash() != header.get("spec_hash"):
+            raise TableFileError(f"{path}: spec hash mismatch (file says {header.get('spec_hash')}, "
+                                 f"its spec hashes to {file_spec.spec_hash()}): built by another "
+                                 "version of the binning rule or edited; rebuild it")
+        if spec is not None and spec.spec_hash() != file_spec.spec_hash():
+            raise TableFileError(f"{path}: built for another spec (file {file_spec.spec_hash()}, "
+                                 f"wanted {spec.spec_hash()}): rebuild it")
+        if robot is not None and robot.fingerprint() != header.get("robot_fingerprint"):
+            raise TableFileError(f"{path}: built for robot {header.get('robot_name')!r} with fingerprint "
+                                 f"{header.get('robot_fingerprint')}, not for {robot.name!r} "
+                                 f"({robot.fingerprint()}): rebuild it")
+        f.seek(start)
+        region = host_zeros(size_needed, np.uint8)
+        got = f.readinto(memoryview(region))
+        if got < size_needed:
+            raise TableFileError(f"{path}: truncated table file ({start + got} of {start + size_needed} bytes)")
+        if f.read(1):
+            raise TableFileError(f"{path}: corrupted table file (data after the arrays)")
+    if zlib.crc32(region) != header.get("arrays_crc32"):
         raise TableFileError(f"{path}: checksum mismatch: the file is corrupted; rebuild it")
+    arrays = {}
+    for name in _STORED:
+        item = layout.get(name)
+        if item is None or np.dtype(item["dtype"]) != np.dtype(_DTYPES[name]) or item["count"] != n:
+            raise TableFileError(f"{path}: array {name!r} missing or not {np.dtype(_DTYPES[name])} ({n},)")
+        arrays[name] = np.frombuffer(region, _DTYPES[name], n, item["offset"])
     flat = arrays["flat"]
     size = file_spec.size
     if flat.size and (flat.min() < 0 or flat.max() >= size):
         raise TableFileError(f"{path}: bin indices out of range for shape {file_spec.shape}")
 
-    dense = {}
-    reached = host_zeros(size, bool)
-    reached[flat] = True
-    dense["reached"] = reached
+    dense = {"reached": host_zeros(size, bool)}
+    dense["reached"][flat] = True
     for name in _STORED[1:]:
-        a = host_zeros(size, _DTYPES[name])
-        a[flat] = arrays[name]
-        dense[name] = a
+        dense[name] = host_zeros(size, _DTYPES[name])
+        dense[name][flat] = arrays[name]
     # the buffers are ours alone, so JAX may adopt them without a copy
     return Table(**{k: jax.device_put(v, may_alias=True) for k, v in dense.items()}, spec=file_spec,
                  robot_name=header["robot_name"], robot_fingerprint=header["robot_fingerprint"],
@@ -183,7 +207,7 @@ def cache_dir(cache_dir=None) -> Path:
 
 def cache_path(robot, spec: TableSpec, cache_dir_=None) -> Path:
     """The cache file of (robot, spec): keyed by robot fingerprint and spec hash."""
-    return cache_dir(cache_dir_) / f"{robot.name}-{robot.fingerprint()}-{spec.spec_hash()}.npz"
+    return cache_dir(cache_dir_) / f"{robot.name}-{robot.fingerprint()}-{spec.spec_hash()}{SUFFIX}"
 
 
 def get_table(robot, spec: TableSpec | None = None, cache_dir=None, progress: bool = True) -> Table:
