@@ -143,7 +143,7 @@ class TableSpec:
 # "product"), chosen so that the Kaa and Baxter defaults together build from an empty
 # cache in well under 90 s on a 2-core CPU (benchmarks/tables.py measures it).
 # `jaxsoft tables build --robot baxter_left --sampling grid` builds the full grid.
-BAXTER_DEFAULT_SAMPLES = 100_000_000
+BAXTER_DEFAULT_SAMPLES = 60_000_000
 
 
 def default_spec(robot_name: str, robot=None) -> TableSpec:
