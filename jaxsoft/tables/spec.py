@@ -154,7 +154,8 @@ def default_spec(robot_name: str, robot=None) -> TableSpec:
     king_louie: our choice (the thesis gives none): a +-1.1 m cube around the shoulder
     (the arm is ~1 m long), 0.1 m bins, 10 deg joint grid, and a single orientation bin
     (d_rot = 2 pi) because the arm is controlled in position only (3 rows of J).
-    Any other robot (given as ``robot``): a cube of the robot's reach rounded up to 0.1 m.
+    Any other robot (given as ``robot``): a cube of the robot's reach rounded up to 0.1 m,
+    the 10 deg grid, or Baxter's product design where that grid exceeds 120 M configurations.
     """
     deg = math.radians
     if robot_name == "kaa":
@@ -170,6 +171,9 @@ def default_spec(robot_name: str, robot=None) -> TableSpec:
         r = math.ceil(robot.reach * 10 + 1e-9) / 10
         # Position-only arms (n < 6) get one orientation bin, like King Louie.
         rot = deg(30) if robot.n_joints >= 6 else 2 * math.pi
-        return TableSpec(lower=(-r, -r, -r), upper=(r, r, r), d_rot=rot, dq=deg(10), sampling="grid")
+        spec = TableSpec(lower=(-r, -r, -r), upper=(r, r, r), d_rot=rot, dq=deg(10), sampling="grid")
+        if spec.n_configurations(robot) > 2 * BAXTER_DEFAULT_SAMPLES:  # too large a grid: as Baxter
+            spec = dataclasses.replace(spec, sampling="product", n_samples=BAXTER_DEFAULT_SAMPLES)
+        return spec
     raise ConfigError("table spec", "robot", f"no default table spec for {robot_name!r}: "
                       "give a robot (or a full spec) for robots other than kaa, king_louie, baxter_left, baxter_right")
