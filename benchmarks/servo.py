@@ -136,46 +136,62 @@ def run_robot(name: str, n_arms: int, duration: float, seed: int, plots: bool) -
     log(f"{name}: IK for {n_arms} targets in {t_ik:.1f} s, success {float(ik.success.mean()):.2f}")
 
     rollout = make_rollout(robot, plant, duration)
-    both = lambda x: jnp.concatenate([x, x])  # noqa: E731
-    two = jax.tree_util.tree_map(both, true)
-    runs, timings = {}, {}
-    # One rollout with IK-only and J^T worlds side by side (same arms, same targets), one with DLS.
-    for method, arms, targets, qs, qik, on in (
-            ("transpose", two, both(T_des), both(q0), both(ik.q), jnp.arange(2 * n_arms) >= n_arms),
-            ("dls", true, T_des, q0, ik.q, jnp.ones(n_arms, bool))):
-        cfg = configs[method]
-        t0 = time.perf_counter()
-        lowered = rollout.lower(cfg, arms, targets, qs, qik, on, k_sim)
-        compiled = lowered.compile()
-        t_compile = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        out = jax.block_until_ready(compiled(cfg, arms, targets, qs, qik, on, k_sim))
-        t_run = time.perf_counter() - t0
-        worlds = int(on.shape[0])
-        timings[method] = {"compile_s": t_compile, "run_s": t_run, "worlds": worlds,
-                           "simulated_s": duration, "physics_steps_per_s": worlds * duration * 300 / t_run,
-                           "realtime_factor": worlds * duration / t_run, "loadavg": list(os.getloadavg())}
-        log(f"{name}: {method} rollout of {worlds} worlds x {duration:g} s: compile {t_compile:.1f} s, "
-            f"run {t_run:.1f} s ({worlds * duration / t_run:.1f} x real time), load {os.getloadavg()}")
-        out = jax.tree_util.tree_map(np.asarray, out)
-        if method == "transpose":
-            half = lambda x, s: x[s] if np.ndim(x) and x.shape[0] == 2 * n_arms else x  # noqa: E731
-            runs["ik_only"] = jax.tree_util.tree_map(lambda x: half(x, slice(0, n_arms)), out)
-            runs["transpose"] = jax.tree_util.tree_map(lambda x: half(x, slice(n_arms, None)), out)
-        else:
-            runs["dls"] = out
-
-    T_des_np = np.asarray(T_des)
-    p_des = T_des_np[:, :3, 3]
-    p_start = np.asarray(jax.vmap(jaxsoft.fk)(true, q0))[:, :3, 3]
-    t = runs["dls"].t
+    # One rollout: IK-only, J^T and DLS worlds side by side on the same arms and targets.
+    methods = ("transpose", "dls")
+    cfgs = tuple(configs[m] for m in methods)
+    three = lambda x: jnp.concatenate([x, x, x])  # noqa: E731
+    arms = jax.tree_util.tree_map(three, true)
+    mode = jnp.repeat(jnp.arange(-1, len(methods)), n_arms)
+    args = (cfgs, arms, three(T_des), three(q0), three(ik.q), mode, k_sim)
+    t0 = time.perf_counter()
+    compiled = rollout.lower(*args).compile()
+    t_compile = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(compiled(*args))
+    t_run = time.perf_counter() - t0
+    worlds = int(mode.shape[0])
+    timings = {"compile_s": t_compile, "run_s": t_run, "worlds": worlds, "simulated_s": duration,
+               "physics_steps_per_s": worlds * duration * 300 / t_run,
+               "realtime_factor": worlds * duration / t_run, "loadavg": list(os.getloadavg())}
+    log(f"{name}: rollout of {worlds} worlds x {duration:g} s: compile {t_compile:.1f} s, run {t_run:.1f} s "
+        f"({worlds * duration / t_run:.1f} x real time), load {os.getloadavg()}")
+    out = jax.tree_util.tree_map(np.asarray, out)
+    raw = {"t": out.t, "p_tip": out.p_tip, "r_tip": out.r_tip, "pos_err": out.pos_err, "rot_err": out.rot_err,
+           "phase": out.phase, "mode": np.asarray(mode), "T_des": np.asarray(T_des),
+           "p_start": np.asarray(jax.vmap(jaxsoft.fk)(true, q0))[:, :3, 3]}
+    # The raw series first, so the summary can be redone (--from-raw) without simulating again.
+    raw_path = RESULTS / f"servo_{name}_raw.npz"
+    tmp = raw_path.with_name(raw_path.name + ".tmp.npz")
+    np.savez_compressed(tmp, **raw)
+    os.replace(tmp, raw_path)
     result = {"robot": name, "arms": n_arms, "position_only": position_only, "duration_s": duration,
               "ik": {"success_rate": float(np.mean(ik.success)), "time_s": t_ik,
                      "nominal_pos_err_mm": stats(np.asarray(ik.pos_err) * 1e3)},
               "model_error": vars(error), "plant": {k: v for k, v in vars(plant).items()
                                                     if not isinstance(v, np.ndarray)},
               "gains": {m: {"kp": c.kp.tolist(), "kd": c.kd.tolist(), "kq": c.kq.tolist()} for m, c in configs.items()},
-              "timings": timings, "modes": {}}
+              "timings": timings,
+              "servo_step": {meth: time_servo_step(robot, c, 200) for meth, c in configs.items()}}
+    (RESULTS / f"servo_{name}_meta.json").write_text(json.dumps(result, indent=2, default=float))
+    return summarize(name, result, raw, plots)
+
+
+def summarize(name: str, result: dict, raw: dict, plots: bool) -> dict:
+    """Final errors, settling, overshoot per mode from the raw series of one robot."""
+    n_arms, position_only = result["arms"], result["position_only"]
+
+    class Run:
+        def __init__(self, k):
+            sl = raw["mode"] == k
+            for f in ("p_tip", "r_tip", "pos_err", "rot_err", "phase"):
+                setattr(self, f, raw[f][sl])
+
+    runs = {"ik_only": Run(-1), "transpose": Run(0), "dls": Run(1)}
+    T_des_np = raw["T_des"]
+    p_des = T_des_np[:, :3, 3]
+    p_start = raw["p_start"]
+    t = raw["t"]
+    result["modes"] = {}
     for mode, r in runs.items():
         pe = r.pos_err[:, -1] * 1e3
         re = np.degrees(r.rot_err[:, -1])
@@ -210,7 +226,6 @@ def run_robot(name: str, n_arms: int, duration: float, seed: int, plots: bool) -
     result["targets"] = tg
     result["targets_met"] = {"dls": checks, "transpose": checks_jt}
     result["thesis"] = THESIS[name]
-    result["servo_step"] = {meth: time_servo_step(robot, c, 200) for meth, c in configs.items()}
     if plots:
         result["plots"] = write_plots(name, runs, t, p_des, T_des_np, position_only)
     return result
@@ -253,6 +268,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-plots", action="store_true")
     ap.add_argument("--out", default=str(RESULTS / "servo.json"))
+    ap.add_argument("--from-raw", action="store_true",
+                    help="redo the summary and plots from the saved raw series (no simulation)")
     args = ap.parse_args(argv)
     RESULTS.mkdir(parents=True, exist_ok=True)
     results = {"benchmark": "servo", "machine": machine(), "loadavg_start": list(os.getloadavg()),
@@ -263,7 +280,12 @@ def main(argv=None) -> int:
     from tqdm import tqdm
 
     for name in tqdm(args.robots.split(","), desc="robots", file=sys.stderr):
-        results["robots"][name] = run_robot(name, args.arms, args.duration, args.seed, not args.no_plots)
+        if args.from_raw:
+            meta = json.loads((RESULTS / f"servo_{name}_meta.json").read_text())
+            raw = dict(np.load(RESULTS / f"servo_{name}_raw.npz"))
+            results["robots"][name] = summarize(name, meta, raw, not args.no_plots)
+        else:
+            results["robots"][name] = run_robot(name, args.arms, args.duration, args.seed, not args.no_plots)
         _write(results, Path(args.out))  # partial results survive a later crash
     results["loadavg_end"] = list(os.getloadavg())
     _write(results, Path(args.out))

@@ -220,3 +220,18 @@ def test_gains_file_validation(tmp_path, kaa, king_louie):
             load_servo_config(kaa, "dls", bad)
     with pytest.raises(ConfigError, match="position_only"):
         load_servo_config(king_louie, "dls").replace(position_only=False).validate(king_louie)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--robot", "kaa", "--target", "1,nan,0.2"], "non-finite"),
+    (["--robot", "kaa", "--target", "1,0"], "3 or 6 numbers"),
+    (["--robot", "king_louie", "--target", "0.6,0.2,0.1,0,0,0"], "position only"),
+    (["--robot", "kaa", "--target", "1,0,0.2", "--model-error", "1,2"], "model-error"),
+    (["--robot", "kaa", "--target", "1,0,0.2", "--noise", "0.001,-1,0"], "noise"),
+])
+def test_cli_refuses_bad_input(argv, message, capsys):
+    from jaxsoft.cli.main import main
+
+    assert main(["servo", *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0]

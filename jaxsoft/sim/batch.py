@@ -7,8 +7,11 @@ periods in it (one :func:`~jaxsoft.sim.plant.sample_tip`, then ``300 / sensor_ra
 joint ticks, :func:`~jaxsoft.sim.plant.joint_tick` and ``physics_substeps`` MJX steps
 each) and then runs one :func:`jaxsoft.control.servo.servo_step`
 on the nominal model, fed by the held tip sensor sample and the joint estimates. Worlds
-with ``servo_on`` false keep the IK command: IK plus joint control only, the thesis's
-baseline. Shapes are static; one compile per (robot, plant, config, duration).
+run the servo config their ``mode`` names, or (mode -1) keep the IK command: IK plus
+joint control only, the thesis's baseline. Several configs (J^T and DLS) share one
+rollout: every world computes each config's step (cheap next to the physics) and keeps
+its own, so one compile serves all. Shapes are static; one compile per (robot, plant,
+the configs' static settings, duration).
 """
 
 from __future__ import annotations
@@ -50,12 +53,13 @@ def _tip(d):
 
 
 def make_rollout(nominal: Robot, plant: SoftArmPlant, duration_s: float):
-    """A jitted ``rollout(config, true_arms, T_des, q_start, q_ik, servo_on, key) -> RolloutLog``.
+    """A jitted ``rollout(configs, true_arms, T_des, q_start, q_ik, mode, key) -> RolloutLog``.
 
-    config: :class:`ServoConfig` (its gains are traced: new gains do not recompile, a new
-    method or rate does); true_arms: Robot with leaves (B, ...)
-    (:func:`jaxsoft.sim.error_model.perturb_robots`); T_des (B, 4, 4); q_start, q_ik (B, n);
-    servo_on (B,) bool; key: one jax.random key.
+    configs: a tuple of :class:`ServoConfig` with the same rate and task dimension (gains
+    are traced: new gains do not recompile, a new method or rate does); true_arms: Robot
+    with leaves (B, ...) (:func:`jaxsoft.sim.error_model.perturb_robots`); T_des (B, 4, 4);
+    q_start, q_ik (B, n); mode (B,) int: index into configs, or -1 for IK only; key: one
+    jax.random key.
     """
     from mujoco import mjx
 
@@ -63,15 +67,21 @@ def make_rollout(nominal: Robot, plant: SoftArmPlant, duration_s: float):
     substeps = int(plant.physics_substeps)
 
     @jax.jit
-    def rollout(config: ServoConfig, true_arms, T_des, q_start, q_ik, servo_on, key):
-        return _rollout(mx, nominal, plant, substeps, duration_s, config, true_arms, T_des, q_start, q_ik,
-                        servo_on, key)
+    def rollout(configs: tuple, true_arms, T_des, q_start, q_ik, mode, key):
+        return _rollout(mx, nominal, plant, substeps, duration_s, tuple(configs), true_arms, T_des, q_start, q_ik,
+                        mode, key)
 
     return rollout
 
 
-def _rollout(mx, nominal, plant, substeps, duration_s, config, true_arms, T_des, q_start, q_ik, servo_on, key):
+def _rollout(mx, nominal, plant, substeps, duration_s, configs, true_arms, T_des, q_start, q_ik, mode, key):
     from mujoco import mjx
+
+    config = configs[0]
+    if any(c.rate_hz != config.rate_hz or c.task_dim != config.task_dim for c in configs):
+        from jaxsoft.errors import ConfigError
+
+        raise ConfigError("servo config", "rate_hz", "configs in one rollout must share rate and task dimension")
 
     ratio = CONTROL_RATE_HZ / config.rate_hz
     if abs(ratio - round(ratio)) > 1e-9 or round(ratio) % plant.sensor_every:
@@ -84,7 +94,7 @@ def _rollout(mx, nominal, plant, substeps, duration_s, config, true_arms, T_des,
     samples_per_servo = ticks_per_servo // per_sample
     n_servo = int(np.ceil(duration_s * config.rate_hz))
 
-    def world(geom, T_des, q_start, q_ik, servo_on, key):
+    def world(geom, T_des, q_start, q_ik, mode, key):
         m = mx.tree_replace(geom)
         d = mjx.make_data(m).replace(qpos=q_start, ctrl=q_start)
         d = mjx.forward(m, d)
@@ -114,8 +124,12 @@ def _rollout(mx, nominal, plant, substeps, duration_s, config, true_arms, T_des,
                 return jax.lax.scan(joint, (d, ps), noise)[0], None
 
             (d, ps), _ = jax.lax.scan(sensor_period, (d, ps), (T_keys, q_noise))
-            new = servo_step(nominal, config, ss, T_des, ps.T_sensor, ps.q_est)
-            ss = new._replace(q_cmd=jnp.where(servo_on, new.q_cmd, ss.q_cmd))
+            steps = [servo_step(nominal, c, ss, T_des, ps.T_sensor, ps.q_est) for c in configs]
+            new = steps[0]
+            for i, other in enumerate(steps[1:], 1):
+                new = jax.tree_util.tree_map(lambda a, b: jnp.where(mode == i, b, a), new, other)
+            # IK only (mode -1): the servo's bookkeeping runs, the command stays.
+            ss = new._replace(q_cmd=jnp.where(mode >= 0, new.q_cmd, ss.q_cmd))
             # site_x* lag the integration by one physics step; the log uses fresh kinematics.
             T = _tip(mjx.kinematics(m, d))
             out = (T[:3, 3], so3_log(T[:3, :3]), jnp.linalg.norm(T_des[:3, 3] - T[:3, 3]),
@@ -127,6 +141,6 @@ def _rollout(mx, nominal, plant, substeps, duration_s, config, true_arms, T_des,
 
     geom = geometry_fields(true_arms)
     keys = jax.random.split(key, T_des.shape[0])
-    (p, r, pe, re, ph, qc), final = jax.vmap(world)(geom, T_des, q_start, q_ik, servo_on, keys)
+    (p, r, pe, re, ph, qc), final = jax.vmap(world)(geom, T_des, q_start, q_ik, jnp.asarray(mode), keys)
     t = (jnp.arange(n_servo) + 1) / config.rate_hz
     return RolloutLog(t, p, r, pe, re, ph, qc, final)
