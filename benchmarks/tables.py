@@ -8,7 +8,7 @@ Prints and writes benchmarks/results/tables.json with, measured in this run:
 - the straightforward alternatives on the same machine: a Python loop over Pinocchio calls
   (forwardKinematics, frame Jacobian, computeGeneralizedGravity, then w, F_max and the
   bin in NumPy) on a sample of the grid, and the direct JAX pipeline (a vmap of the
-  per-configuration chain) on a 13^6 grid, with the ratios;
+  per-configuration chain) on a 10^6 grid, with the ratios;
 - Baxter's default table (a product design of Sobol points), and the rate of Baxter's
   factorized grid build (20 deg grid), from which the full 10 deg grid's time follows;
 - coverage of the product design vs an i.i.d. Sobol sample of the same size;
@@ -164,7 +164,7 @@ def pinocchio_loop(name: str, n: int) -> dict:
 
 
 def direct_vs_factorized(quick: bool) -> dict:
-    """The direct JAX pipeline and the factorized one on the same 15 deg Kaa grid."""
+    """The direct JAX pipeline and the factorized one on the same 20 deg Kaa grid (1 M)."""
     import jax
 
     import jaxsoft
@@ -172,7 +172,7 @@ def direct_vs_factorized(quick: bool) -> dict:
     from jaxsoft.tables.build import build_table_direct, build_table_factorized
 
     robot = jaxsoft.load_robot("kaa")
-    spec = TableSpec(**{**default_spec("kaa").to_dict(), "dq": math.radians(30 if quick else 15)})
+    spec = TableSpec(**{**default_spec("kaa").to_dict(), "dq": math.radians(30 if quick else 20)})
     out = {"spec_dq_deg": math.degrees(spec.dq), "configurations": spec.n_configurations(robot)}
     for label, fn in (("direct", build_table_direct), ("factorized", build_table_factorized)):
         fn(robot, spec, progress=False)  # compile
