@@ -1,0 +1,48 @@
+"""``jaxsoft verify DIR``: plan joint paths from a placement and measure the tracking (Sec. 4.3)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+
+def register(sub):
+    p = sub.add_parser(
+        "verify", help="check a placement: joint paths along the object path and their tracking errors",
+        description="Plan each arm's joint path along the object path from the placed bases (IK seeded by the "
+                    "previous pose), report the position and orientation error of FK of that path at every pose, "
+                    "and write DIR/verify.json and DIR/verify_*.png. Exit code 1 when some pose is off by more "
+                    "than --max-pos-err-m.")
+    p.add_argument("dir", metavar="DIR", help="placement output directory (holds result.json)")
+    p.add_argument("--perturb", type=int, default=0, metavar="N",
+                   help="also plan from N randomly perturbed bases and compare (thesis Figs. 4.19-4.21)")
+    p.add_argument("--perturb-m", type=float, help="largest offset of x, y, z [m] (default: the placement's, else 0.1)")
+    p.add_argument("--perturb-deg", type=float, help="largest offset of the angles [deg] (default: the placement's, else 10)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the IK restarts and the perturbations")
+    p.add_argument("--max-jump-deg", type=float, default=20.0, help="joint change between poses reported as a jump")
+    p.add_argument("--max-pos-err-m", type=float, default=0.01, help="acceptance bound on the position error [m]")
+    p.add_argument("--restarts", type=int, default=16, help="IK attempts per pose at most")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--json", action="store_true", help="print verify.json to stdout instead of the summary")
+    p.add_argument("--quiet", action="store_true", help="no progress output on stderr")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from jaxsoft.errors import ConfigError
+    from jaxsoft.verify import summary_text, verify_dir
+
+    if args.perturb < 0:
+        raise ConfigError("--perturb", "N", f"must be >= 0, got {args.perturb}")
+    if args.restarts < 1:
+        raise ConfigError("--restarts", "N", f"must be >= 1, got {args.restarts}")
+    report = verify_dir(args.dir, seed=args.seed, perturb=args.perturb, perturb_m=args.perturb_m,
+                        perturb_deg=args.perturb_deg, plots=not args.no_plots,
+                        progress=not (args.quiet or args.json), max_jump=math.radians(args.max_jump_deg),
+                        n_restarts=args.restarts)
+    if args.json:
+        print(json.dumps(report, indent=1))
+    else:
+        print(summary_text(report))
+        print(f"wrote {args.dir.rstrip('/')}/verify.json" + "".join(f", {p}" for p in report.get("plots", [])))
+    return 1 if report["max_pos_err_m"] > args.max_pos_err_m else 0

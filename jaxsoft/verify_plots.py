@@ -1,0 +1,89 @@
+"""PNG plots of a placement verification: per arm, the Cartesian path desired vs achieved
+and the errors along it (thesis Figs. 4.10-4.18), and the perturbation study's error
+distributions against the optimum (Figs. 4.19-4.21). matplotlib (Agg) loads only here."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from jaxsoft.placement.plots import _pyplot, _save  # Agg backend; atomic PNG writes
+
+
+def plot_arm_path(track, path) -> Path:
+    """3D tip path desired (line) vs achieved (dots; red where IK missed its tolerance), and
+    the position [mm] and orientation [deg] error at every pose."""
+    plt = _pyplot()
+    fig = plt.figure(figsize=(11, 4.6))
+    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    d, a = track.p_des, track.p_act
+    ax.plot(d[:, 0], d[:, 1], d[:, 2], "-", color="tab:blue", label="desired")
+    ok = track.reached
+    ax.scatter(a[ok, 0], a[ok, 1], a[ok, 2], color="tab:green", s=14, label="achieved")
+    if (~ok).any():
+        ax.scatter(a[~ok, 0], a[~ok, 1], a[~ok, 2], color="tab:red", s=20, label="achieved (not reached)")
+    # Equal scale on all axes (a straight path must look straight).
+    pts = np.concatenate([d, a])
+    mid, half = pts.mean(0), max(float(np.ptp(pts, 0).max()) / 2, 0.05)
+    ax.set_xlim(mid[0] - half, mid[0] + half)
+    ax.set_ylim(mid[1] - half, mid[1] + half)
+    ax.set_zlim(mid[2] - half, mid[2] + half)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    ax.set_title(f"{track.arm} ({track.robot}): tip path in the world")
+    ax.legend(loc="upper left", fontsize=8)
+    ax2 = fig.add_subplot(1, 2, 2)
+    k = np.arange(len(track.pos_err))
+    ax2.plot(k, 1e3 * track.pos_err, "o-", color="tab:blue", label="position error [mm]")
+    ax2.set_xlabel("pose index")
+    ax2.set_ylabel("position error [mm]", color="tab:blue")
+    ax3 = ax2.twinx()
+    ax3.plot(k, np.degrees(track.rot_err), "s--", color="tab:orange", label="orientation error [deg]")
+    ax3.set_ylabel("orientation error [deg]", color="tab:orange")
+    jumps = [int(j) for j in np.nonzero(~track.smooth)[0]]
+    for j in jumps:
+        ax2.axvline(j, color="tab:red", alpha=0.4)
+    ax2.set_title("error along the path" + (f" (red: joint jump at {jumps})" if jumps else ""))
+    fig.tight_layout()
+    path = Path(path)
+    _save(fig, path)
+    plt.close(fig)
+    return path
+
+
+def plot_perturbation(optimum, perturbed, path) -> Path:
+    """Per arm: distribution over the perturbed designs of the worst position and
+    orientation error along the path (box plots), with the optimum marked."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.2))
+    names = [o.arm for o in optimum]
+    pos = [1e3 * p.pos_err.max(-1) for p in perturbed]
+    rot = [np.degrees(p.rot_err.max(-1)) for p in perturbed]
+    for ax, data, opt, label in (
+            (axes[0], pos, [1e3 * o.pos_err.max() for o in optimum], "worst position error [mm]"),
+            (axes[1], rot, [np.degrees(o.rot_err.max()) for o in optimum], "worst orientation error [deg]")):
+        ax.boxplot(data, showfliers=True)
+        ax.set_xticks(range(1, len(names) + 1), names)
+        ax.scatter(range(1, len(names) + 1), opt, marker="*", s=140, color="tab:red", zorder=3, label="optimum")
+        ax.set_ylabel(label)
+        if max(float(np.max(d)) for d in data) > 100 * max(min(float(np.min(d)) for d in data), 1e-9):
+            ax.set_yscale("log")
+        ax.legend(fontsize=8)
+    n = perturbed[0].pos_err.shape[0]
+    fig.suptitle(f"tracking from the optimum vs {n} perturbed placements")
+    fig.tight_layout()
+    path = Path(path)
+    _save(fig, path)
+    plt.close(fig)
+    return path
+
+
+def write_plots(out_dir, tracks, perturbed=None) -> list[Path]:
+    """``verify_path_<arm>.png`` for each arm and ``verify_perturb.png`` with a study."""
+    out_dir = Path(out_dir)
+    paths = [plot_arm_path(t, out_dir / f"verify_path_{t.arm}.png") for t in tracks]
+    if perturbed:
+        paths.append(plot_perturbation(tracks, perturbed, out_dir / "verify_perturb.png"))
+    return paths
