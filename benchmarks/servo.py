@@ -178,6 +178,8 @@ def run_robot(name: str, n_arms: int, duration: float, seed: int, plots: bool) -
 
 def summarize(name: str, result: dict, raw: dict, plots: bool) -> dict:
     """Final errors, settling, overshoot per mode from the raw series of one robot."""
+    from jaxsoft.control.servo import PHASE_NAMES
+
     n_arms, position_only = result["arms"], result["position_only"]
 
     class Run:

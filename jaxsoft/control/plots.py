@@ -20,13 +20,21 @@ def _save(fig, path: Path) -> None:
 
 def plot_position_response(path, t, p, p_des, *, p_ik=None, t_servo=None, title=""):
     """x, y, z of the tip over time: desired (dashed), IK + joint control only (thin, if
-    given), hybrid servo (thick). t (K,), p (K, 3), p_des (3,), p_ik (K, 3) [m]."""
+    given), hybrid servo (thick); below, the distance to the target on a log scale (the
+    millimetres the top panel cannot show). t (K,), p (K, 3), p_des (3,), p_ik (K, 3) [m]."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, (ax, ax_err) = plt.subplots(2, 1, figsize=(7, 6), sharex=True, gridspec_kw={"height_ratios": [2, 1]})
+    ax_err.semilogy(t, 1e3 * np.linalg.norm(p - p_des, axis=-1), color="k", lw=2, label="servo")
+    if p_ik is not None:
+        ax_err.semilogy(t, 1e3 * np.linalg.norm(p_ik - p_des, axis=-1), color="k", lw=1, alpha=0.5, label="IK only")
+    ax_err.set_ylabel("|p - p_d| [mm]")
+    ax_err.set_xlabel("time [s]")
+    ax_err.grid(alpha=0.3, which="both")
+    ax_err.legend(fontsize=7)
     colors = ("tab:blue", "tab:orange", "tab:green")
     for i, (axis, c) in enumerate(zip("xyz", colors)):
         ax.axhline(p_des[i], color=c, ls="--", lw=1, label=f"{axis}_d")
@@ -35,7 +43,7 @@ def plot_position_response(path, t, p, p_des, *, p_ik=None, t_servo=None, title=
         ax.plot(t, p[:, i], color=c, lw=2, label=f"{axis}_s (servo)")
     if t_servo is not None:
         ax.axvline(t_servo, color="grey", lw=0.8, ls=":", label="servo starts")
-    ax.set_xlabel("time [s]")
+        ax_err.axvline(t_servo, color="grey", lw=0.8, ls=":")
     ax.set_ylabel("tip position [m]")
     ax.set_title(title)
     ax.legend(ncol=3, fontsize=7)
