@@ -36,7 +36,9 @@ class SoftArmPlant:
 
     stiffness (n,) [N m/rad], damping (n,) [N m s/rad]: per joint.
     pressure_time_constant_s: lag from valve command to equilibrium angle.
-    joint_kp [-], joint_ki [1/s], joint_integral_limit [rad]: the 300 Hz PI.
+    joint_kp [-], joint_ki [1/s], joint_integral_limit [rad]: the 300 Hz PI;
+        joint_integral_band_deg: the integral accumulates only while the joint is within
+        this of its command (conditional integration, so a large step does not wind it up).
     physics_substeps: physics steps per 300 Hz control tick (1 = physics at 300 Hz).
     sensor_rate_hz: tip tracker rate (must divide 300 Hz).
     pos_noise_m, rot_noise_deg: RMS magnitude of the tip sensor's 3-D position and
@@ -50,6 +52,7 @@ class SoftArmPlant:
     joint_kp: float = 0.2
     joint_ki: float = 1.5
     joint_integral_limit: float = 0.5
+    joint_integral_band_deg: float = 3.0
     physics_substeps: int = 1
     sensor_rate_hz: float = 100.0
     pos_noise_m: float = 1e-3
@@ -95,8 +98,9 @@ class SoftArmPlant:
 def default_plant(robot, sag_deg: float = 4.0, damping_ratio: float = 0.8, **overrides) -> SoftArmPlant:
     """Stiffness so the fully stretched, horizontal arm would sag ``sag_deg`` at every joint
     without the joint controller; damping for ``damping_ratio`` about the stretched arm's
-    inertia. Both are ASSUMED values; with the defaults a 20 deg joint step overshoots
-    about 35 % and settles in about 2 s (the bladders' lag and the PI), like a soft joint.
+    inertia. Both are ASSUMED values; with the defaults a 20 deg step of King Louie's
+    joints overshoots 1-25 % (most on the gravity-loaded pitch joints) and settles within
+    0.1 deg in about 3 s (the bladders' lag and the PI), like a soft joint.
     """
     from jaxsoft.kinematics import joint_frames
 
@@ -143,7 +147,8 @@ def joint_control(plant: SoftArmPlant, integral, theta_p, q_cmd, q_est):
     """
     e = q_cmd - q_est
     lim = plant.joint_integral_limit
-    integral = jnp.clip(integral + e * plant.control_dt, -lim, lim)
+    near = jnp.abs(e) <= np.deg2rad(plant.joint_integral_band_deg)
+    integral = jnp.clip(integral + jnp.where(near, e, 0.0) * plant.control_dt, -lim, lim)
     u = q_cmd + plant.joint_kp * e + plant.joint_ki * integral
     theta_p = theta_p + plant.pressure_alpha * (u - theta_p)
     return integral, theta_p
