@@ -47,6 +47,14 @@ _API = {
     "score_population": "jaxsoft.placement.objective",
     "run_ga": "jaxsoft.placement.ga",
     # ik, paths, verification
+    "solve_ik": "jaxsoft.ik",
+    "IKResult": "jaxsoft.ik",
+    "plan_joint_path": "jaxsoft.paths",
+    "JointPath": "jaxsoft.paths",
+    "read_placement": "jaxsoft.verify",
+    "track_arm": "jaxsoft.verify",
+    "perturb_bases": "jaxsoft.verify",
+    "verify_dir": "jaxsoft.verify",
     # calibration
     "calibrate_sensors": "jaxsoft.calibration",
     "CalibrationResult": "jaxsoft.calibration",
