@@ -250,7 +250,7 @@ def _product_values(spec: TableSpec, layout: fz.Layout, block: int, pre_all, pre
 
     The bilinear sums are written as broadcast multiply-adds rather than matrix products:
     XLA fuses them with the rotation vector, the bins and the payload into one loop, so
-    no (block, S) intermediate is written to memory (2.6x faster than small GEMMs here).
+    no (block, S) intermediate is written to memory (2.2x faster than small GEMMs here).
     """
     pre = jax.lax.dynamic_slice_in_dim(pre_all, b0, block)
     ok = jax.lax.dynamic_slice_in_dim(pre_valid, b0, block)[:, None] & suf_valid[None, :]

@@ -106,7 +106,7 @@ def unflatten_index(spec: TableSpec, flat):
 
 def _atan_unit(t):
     """atan(t) for t in [0, 1], float32-accurate (Cephes atanf: one reduction at tan(pi/8),
-    then a degree-9 odd polynomial). XLA's atan2 was half the build kernel's time."""
+    then a degree-9 odd polynomial). XLA's atan2 took about 40 % of the build kernel."""
     big = t > 0.41421356237309503
     x = jnp.where(big, (t - 1.0) / (t + 1.0), t)
     z = x * x
