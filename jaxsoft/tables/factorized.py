@@ -101,11 +101,30 @@ def _quat_mul(a, b):
 
 
 def _const_quat(R):
-    """Quaternion (w, x, y, z) of constant rotation matrices (..., 3, 3)."""
-    from scipy.spatial.transform import Rotation
+    """Quaternion (w, x, y, z) of a few constant rotation matrices (..., 3, 3), in NumPy.
 
-    xyzw = Rotation.from_matrix(np.asarray(R, np.float64).reshape(-1, 3, 3)).as_quat()
-    return np.concatenate([xyzw[:, 3:], xyzw[:, :3]], -1).reshape(np.shape(R)[:-2] + (4,))
+    Shepperd's method, one matrix at a time (the joint placements: at most n + 1 of
+    them). Written out because importing scipy.spatial for it cost 1.5 s of start-up.
+    """
+    R = np.asarray(R, np.float64)
+    out = []
+    for m in R.reshape(-1, 3, 3):
+        tr = np.trace(m)
+        k = int(np.argmax([tr, m[0, 0], m[1, 1], m[2, 2]]))
+        if k == 0:
+            s = 2.0 * np.sqrt(1.0 + tr)
+            q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
+        else:
+            i = k - 1
+            j, l = (i + 1) % 3, (i + 2) % 3
+            s = 2.0 * np.sqrt(1.0 + m[i, i] - m[j, j] - m[l, l])
+            q = [0.0] * 4
+            q[0] = (m[l, j] - m[j, l]) / s
+            q[1 + i] = 0.25 * s
+            q[1 + j] = (m[j, i] + m[i, j]) / s
+            q[1 + l] = (m[l, i] + m[i, l]) / s
+        out.append(q)
+    return np.array(out).reshape(R.shape[:-2] + (4,))
 
 
 class Chain(NamedTuple):
