@@ -57,10 +57,15 @@ RANDOM_BLOCK = 1 << 16
 
 
 def empty_buffers(size: int):
-    """(key uint64, payload_best float32, hits int32), each (size,)."""
+    """(key uint64, payload_best float32, hits int32), each (size,), all zero.
+
+    Zero is below every stored value (w and F_max are clamped to >= 0) and is what an
+    unreached bin must hold in the finished table, so payload_best and hits need no pass
+    at the end.
+    """
     with jax.enable_x64(True):
         key = jnp.zeros(size, jnp.uint64)
-    return key, jnp.full(size, -1.0, jnp.float32), jnp.zeros(size, jnp.int32)
+    return key, jnp.zeros(size, jnp.float32), jnp.zeros(size, jnp.int32)
 
 
 def _pack(w, f):
@@ -93,7 +98,7 @@ def scatter_bins(bufs, flat, keep, w, f):
 
 
 def _finalize(bufs) -> dict:
-    """Buffers -> Table leaves. Unreached bins hold key 0 (w = F = 0) and payload_best -1.
+    """Buffers -> Table leaves. Unreached bins hold key 0 (w = F = 0), payload_best 0, hits 0.
 
     Done on the host into pre-faulted buffers that JAX adopts without a copy (see
     table.host_zeros): as a jitted function, XLA's fresh output pages cost ~1 s here.
@@ -107,12 +112,10 @@ def _finalize(bufs) -> dict:
         a = host_zeros(size, np.float32)
         np.copyto(a.view(np.uint32), words[word::2])
         out[name] = a
-    out["payload_best"] = host_zeros(size, np.float32)
-    np.maximum(np.asarray(pay_best), 0.0, out=out["payload_best"])
     out["reached"] = host_zeros(size, bool)
     np.greater(np.asarray(hits), 0, out=out["reached"])
     res = {k: jax.device_put(v, may_alias=True) for k, v in out.items()}
-    res["hits"] = hits
+    res["payload_best"], res["hits"] = pay_best, hits
     return res
 
 
