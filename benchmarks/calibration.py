@@ -45,7 +45,7 @@ def cv2_hand_eye(T_A_a, T_B_b, method):
     cam2gripper = X = T_a_b. Returns X (4, 4) and the seconds it took."""
     import cv2
 
-    from jaxsoft.calibration.simulate import inverse, transform
+    from jaxsoft.calibration.npgeom import inverse, transform
 
     t2c = inverse(T_B_b)
     args = ([T[:3, :3] for T in T_A_a], [T[:3, 3] for T in T_A_a], [T[:3, :3] for T in t2c], [T[:3, 3] for T in t2c])
@@ -55,7 +55,7 @@ def cv2_hand_eye(T_A_a, T_B_b, method):
 
 
 def errors(X, X_true):
-    from jaxsoft.calibration.diagnostics import rotation_angles
+    from jaxsoft.calibration.npgeom import rotation_angles
 
     return float(np.degrees(rotation_angles(X[:3, :3].T @ X_true[:3, :3]))), float(
         1e3 * np.linalg.norm(X[:3, 3] - X_true[:3, 3]))
@@ -91,6 +91,7 @@ def opencv_protocol_bench(n_trials: int, seed: int = 0):
     rng = np.random.default_rng(seed)
     err = {k: [] for k in list(methods) + list(variants)}
     secs = {k: [] for k in err}
+    cpu = {k: [] for k in variants}
     compile_s = {}
     clean_err = {k: [] for k in list(methods) + ["ours"]}
     for trial in tqdm(range(n_trials), desc="OpenCV protocol", file=sys.stderr):
@@ -102,13 +103,14 @@ def opencv_protocol_bench(n_trials: int, seed: int = 0):
             secs[name].append(dt)
             clean_err[name].append(errors(cv2_hand_eye(clean.T_A_a, clean.T_B_b, m)[0], clean.X))
         for name, kw in variants.items():
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             r = calibrate_sensors(d.T_A_a, d.T_B_b, **kw)
-            dt = time.perf_counter() - t0
+            dt, dc = time.perf_counter() - t0, time.process_time() - c0
             if trial == 0:
                 compile_s[name] = dt  # first call: includes compilation
             else:
                 secs[name].append(dt)
+                cpu[name].append(dc)
             err[name].append(errors(r.X, d.X))
         clean_err["ours"].append(errors(calibrate_sensors(clean.T_A_a, clean.T_B_b).X, clean.X))
     out = {}
@@ -118,6 +120,9 @@ def opencv_protocol_bench(n_trials: int, seed: int = 0):
                   "ms_per_calibration": float(1e3 * np.median(secs[k])) if secs[k] else None}
         if k in compile_s:
             out[k]["first_call_s"] = compile_s[k]
+            # CPU seconds of this process (all its threads): less sensitive than wall time
+            # to the other jobs on a shared machine
+            out[k]["cpu_ms_per_calibration"] = float(1e3 * np.median(cpu[k]))
     noise_free = {k: {"max_rot_deg": float(np.max(np.asarray(v)[:, 0])), "max_trans_mm": float(np.max(np.asarray(v)[:, 1]))}
                   for k, v in clean_err.items()}
     return out, noise_free, err
@@ -139,8 +144,8 @@ def thesis_case(seed: int = 1, n_cal: int = 30, n_eval: int = 200):
     the DH end-effector frame); on the base v_b and m_b. World = m_w."""
     import jaxsoft
     from jaxsoft.calibration import calibrate_sensors
-    from jaxsoft.calibration.diagnostics import rotation_angles
-    from jaxsoft.calibration.simulate import inverse, random_rotation, rodrigues, tracked_body, transform
+    from jaxsoft.calibration.npgeom import inverse, random_rotation, rodrigues, rotation_angles, transform
+    from jaxsoft.calibration.simulate import tracked_body
 
     rng = np.random.default_rng(seed)
     robot = jaxsoft.load_robot("king_louie")
@@ -154,7 +159,7 @@ def thesis_case(seed: int = 1, n_cal: int = 30, n_eval: int = 200):
     # in v_w; we calibrate a = Vive, b = MOCAP (Eq. 3.10), so swap the streams after.
     _, ee = _king_louie_session(rng, robot, n_cal, T_mw_mb, inverse(X_e), inverse(T_vw_mw), mocap, vive)
     # base calibration: the base is carried around (Algorithm 2, line 16)
-    T_mw_mb_cal = transform(random_rotation(rng, n_cal) @ np.eye(3), rng.uniform(-0.5, 0.5, (n_cal, 3)))
+    T_mw_mb_cal = transform(random_rotation(rng, n_cal), rng.uniform(-0.5, 0.5, (n_cal, 3)))
     base = tracked_body(rng, T_mw_mb_cal, inverse(X_b), inverse(T_vw_mw), sigma_a=mocap, sigma_b=vive)
     # evaluation: base fixed, arm moving
     q = rng.uniform(robot.q_min, robot.q_max, (n_eval, robot.n_joints))
@@ -233,7 +238,8 @@ def main(argv=None) -> int:
             "ours_median_le_best_opencv": {k: ours[k]["median"] <= best[k] for k in best},
             "ours_p95_le_best_opencv": {k: ours[k]["p95"] <= best95[k] for k in best95},
             "best_opencv_median": best, "best_opencv_p95": best95,
-            "ours_under_50_ms": ours["ms_per_calibration"] < 50.0,
+            "ours_under_50_ms_wall": ours["ms_per_calibration"] < 50.0,
+            "ours_under_50_ms_cpu": ours["cpu_ms_per_calibration"] < 50.0,
         },
         "thesis_case": thesis,
         "machine": {"platform": platform.platform(), "processor": platform.processor(), "cpus": os.cpu_count(),
@@ -249,11 +255,11 @@ def main(argv=None) -> int:
     plot(err, OUT / "calibration.png")
 
     print(f"OpenCV protocol, {args.trials} trials of 10 poses (load {load0[0]:.1f} -> {os.getloadavg()[0]:.1f}):")
-    print(f"{'method':<18}{'rot med':>9}{'rot p95':>9}{'mm med':>9}{'mm p95':>9}{'ms/calib':>10}")
+    print(f"{'method':<18}{'rot med':>9}{'rot p95':>9}{'mm med':>9}{'mm p95':>9}{'ms/calib':>10}{'cpu ms':>8}")
     for k, v in table.items():
-        ms = v["ms_per_calibration"]
+        ms, cms = v["ms_per_calibration"], v.get("cpu_ms_per_calibration", float("nan"))
         print(f"{k:<18}{v['rot_deg']['median']:>9.4f}{v['rot_deg']['p95']:>9.4f}{v['trans_mm']['median']:>9.2f}"
-              f"{v['trans_mm']['p95']:>9.2f}{ms:>10.3f}")
+              f"{v['trans_mm']['p95']:>9.2f}{ms:>10.3f}{cms:>8.2f}")
     print("targets:", json.dumps(result["targets"]))
     print("thesis-style King Louie Vive vs MOCAP, mean disagreement after calibration:")
     for k, v in thesis["disagreement"].items():

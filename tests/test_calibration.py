@@ -14,8 +14,8 @@ from hypothesis import strategies as st
 from jaxsoft.calibration import DegenerateDataError, SensorNoise, calibrate_sensors
 from jaxsoft.calibration.closed_form import park_martin
 from jaxsoft.calibration.deltas import delta_transforms, motion_pairs
-from jaxsoft.calibration.diagnostics import rotation_angles
-from jaxsoft.calibration.simulate import inverse, opencv_protocol, rodrigues, tracked_body, transform
+from jaxsoft.calibration.npgeom import inverse, rodrigues, rotation_angles, transform
+from jaxsoft.calibration.simulate import opencv_protocol, tracked_body
 from jaxsoft.errors import InputDataError
 
 cv2 = pytest.importorskip("cv2")
@@ -148,7 +148,7 @@ def test_beats_opencv_on_its_protocol():
 def test_known_noise_model_and_estimate():
     """The estimated noise finds where the dominant rotation noise pivots (OpenCV's
     protocol: camera noise on target2cam, i.e. about the target), and weighting by the true
-    noise model is at least as good as by the scales."""
+    noise model gives a smaller RMS error than weighting by the scales."""
     rng = np.random.default_rng(5)
     known = (SensorNoise(0.001, 0.001, "reference"), SensorNoise(0.002, 0.005, "sensor"))
     sig, err_k, err_s = [], [], []
@@ -167,7 +167,8 @@ def test_known_noise_model_and_estimate():
     a_ref, b_sen, b_ref, trans = np.median(sig, axis=0)
     assert 0.0013 < b_sen < 0.0027 and b_ref < 0.5 * b_sen and a_ref < 0.5 * b_sen
     assert 0.003 < trans < 0.007
-    assert np.median(err_k) <= np.median(err_s)
+    # the known model's weighting lowers the spread of the error (generalised least squares)
+    assert np.sqrt(np.mean(np.square(err_k))) < np.sqrt(np.mean(np.square(err_s)))
 
 
 def test_thesis_style_trackers():

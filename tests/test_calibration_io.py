@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from jaxsoft.calibration import pair_by_time, read_pose_csv, write_pose_csv
-from jaxsoft.calibration.csv_io import PoseStream, quat_wxyz_to_matrix
-from jaxsoft.calibration.diagnostics import rotation_angles
-from jaxsoft.calibration.simulate import matrix_to_quat_wxyz, opencv_protocol, random_rotation
+from jaxsoft.calibration.csv_io import PoseStream
+from jaxsoft.calibration.npgeom import matrix_to_quat_wxyz, quat_wxyz_to_matrix, random_rotation, rotation_angles
+from jaxsoft.calibration.simulate import opencv_protocol
 from jaxsoft.cli.main import main
 from jaxsoft.errors import InputDataError
 

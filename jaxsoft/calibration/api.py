@@ -21,15 +21,15 @@ from functools import partial
 
 import numpy as np
 
-from jaxsoft.calibration.deltas import delta_transforms, motion_pairs, screw_angle_gap
+from jaxsoft.calibration.deltas import delta_transforms, motion_pairs, resolve_pairing, screw_angle_gap
 from jaxsoft.calibration.diagnostics import (
     DegenerateDataError,
     Observability,
     check_pair,
     format_rows,
     observability,
-    rotation_angles,
 )
+from jaxsoft.calibration.npgeom import rotation_angles
 from jaxsoft.calibration.refine import (
     MODELS,
     NOISE_COMPONENTS,
@@ -206,7 +206,7 @@ def calibrate_sensors(
     T_B_b,
     *,
     model: str = "poses",
-    pairs: str = "all",
+    pairs: str = "auto",
     n_restarts: int = 50,
     key=None,
     robust: str = "none",
@@ -225,6 +225,7 @@ def calibrate_sensors(
         ``"deltas"`` (AX = XB on the motions, as the thesis, then T_A_B by Eq. 3.3).
     pairs: motions between ``"all"`` pairs of samples or ``"consecutive"`` ones (thesis);
         they feed the closed-form start, the diagnostics and, for ``"deltas"``, the fit.
+        ``"auto"`` (default): all pairs up to 400 samples, else consecutive.
     n_restarts: starts of the refinement (the closed form plus n_restarts - 1 random
         rotations), solved in one vmapped call; key: ``jax.random`` key (default key(0)).
     robust: ``"none"``, ``"huber"`` or ``"cauchy"`` loss on each row's scaled residual,
@@ -350,7 +351,7 @@ def calibrate_sensors(
         rms_trans_mm=float(1e3 * np.sqrt(np.mean(trans_m[u] ** 2))),
         sample_rot_err_deg=np.degrees(rot_s), sample_trans_err_mm=1e3 * trans_s,
         diagnostic=diag, status=status, warnings=tuple(degenerate + warnings), model=model,
-        pairing=pairs, robust=robust, best_restart=int(out.best), weighting=weighting,
+        pairing=resolve_pairing(n, pairs), robust=robust, best_restart=int(out.best), weighting=weighting,
         noise_sigma=None if v is None else {k: float(np.sqrt(x)) for k, x in zip(NOISE_COMPONENTS, v)},
         restart_costs=np.asarray(out.restart_costs, np.float64), X_closed_form=np.asarray(X0, np.float64))
 

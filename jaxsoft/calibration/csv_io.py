@@ -15,6 +15,7 @@ from typing import NamedTuple
 import numpy as np
 
 from jaxsoft.calibration.diagnostics import format_rows
+from jaxsoft.calibration.npgeom import matrix_to_quat_wxyz, quat_wxyz_to_matrix
 from jaxsoft.errors import InputDataError
 
 COLUMNS = ("t", "x", "y", "z", "qw", "qx", "qy", "qz")
@@ -41,15 +42,6 @@ class PairedStreams(NamedTuple):
     t_b: np.ndarray  # (m,)
     dropped_a: int  # samples of a without a partner within the tolerance
     dropped_b: int
-
-
-def quat_wxyz_to_matrix(q) -> np.ndarray:
-    """Rotation matrices of unit quaternions (w, x, y, z), NumPy. (n, 4) -> (n, 3, 3)."""
-    w, x, y, z = np.moveaxis(np.asarray(q, float), -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
 
 
 def read_pose_csv(path) -> PoseStream:
@@ -152,7 +144,6 @@ def write_pose_csv(path, t, T) -> None:
     import os
     import tempfile
 
-    from jaxsoft.calibration.simulate import matrix_to_quat_wxyz
 
     path = Path(path)
     q = matrix_to_quat_wxyz(np.asarray(T)[:, :3, :3])

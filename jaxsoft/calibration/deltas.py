@@ -12,15 +12,26 @@ from __future__ import annotations
 
 import numpy as np
 
-from jaxsoft.calibration.diagnostics import rotation_angles
+from jaxsoft.calibration.npgeom import rotation_angles
 from jaxsoft.errors import InputDataError
 
-PAIRINGS = ("consecutive", "all")
+PAIRINGS = ("auto", "consecutive", "all")
 MAX_ALL_PAIRS_SAMPLES = 400  # 79,800 motions; beyond this use "consecutive" (memory is n^2)
 
 
+def resolve_pairing(n: int, pairs: str) -> str:
+    """The pairing ``"auto"`` stands for with n samples (others unchanged)."""
+    if pairs == "auto":
+        return "all" if n <= MAX_ALL_PAIRS_SAMPLES else "consecutive"
+    return pairs
+
+
 def motion_pairs(n: int, pairs: str = "consecutive") -> tuple[np.ndarray, np.ndarray]:
-    """Sample indices (i, j), i < j, of the motions to use. Returns two int arrays (m,)."""
+    """Sample indices (i, j), i < j, of the motions to use. Returns two int arrays (m,).
+
+    ``"auto"`` is ``"all"`` up to :data:`MAX_ALL_PAIRS_SAMPLES` samples, else ``"consecutive"``.
+    """
+    pairs = resolve_pairing(n, pairs)
     if pairs == "consecutive":
         i = np.arange(n - 1)
         return i, i + 1

@@ -19,6 +19,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from jaxsoft.calibration.npgeom import rotation_axes
 from jaxsoft.errors import InputDataError
 
 MIN_POSES = 3
@@ -93,24 +94,6 @@ def check_pair(T_A_a, T_B_b) -> tuple[np.ndarray, np.ndarray]:
             f"{T_A_a.shape[0]} poses given: AX = XB needs at least {MIN_POSES} poses "
             "(two motions about different axes)")
     return T_A_a, T_B_b
-
-
-def rotation_angles(R) -> np.ndarray:
-    """Rotation angle (rad) of each (..., 3, 3) rotation, stable near 0 and pi."""
-    c = (np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0
-    s = np.linalg.norm(np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0],
-                                 R[..., 1, 0] - R[..., 0, 1]], -1), axis=-1) / 2.0
-    return np.arctan2(s, c)
-
-
-def rotation_axes(R) -> np.ndarray:
-    """Unit rotation axis of each rotation (sign arbitrary; fine for lines). -> (..., 3)."""
-    # The axis is the eigenvector of R + R^T - (tr R - 1) I with the largest eigenvalue:
-    # well defined at every angle above 0, including pi where the skew part vanishes.
-    tr = np.trace(R, axis1=-2, axis2=-1)
-    S = R + np.swapaxes(R, -1, -2) - (tr - 1.0)[..., None, None] * np.eye(3)
-    _, vecs = np.linalg.eigh(S)
-    return vecs[..., :, -1]
 
 
 def observability(A, used, n_small: int, n_outliers: int) -> Observability:

@@ -44,7 +44,6 @@ def run(args) -> int:
     import jax
 
     from jaxsoft.calibration import calibrate_sensors, pair_by_time, read_pose_csv
-    from jaxsoft.calibration.deltas import MAX_ALL_PAIRS_SAMPLES
     from jaxsoft.errors import InputDataError
 
     a = read_pose_csv(args.a_csv)
@@ -55,7 +54,7 @@ def run(args) -> int:
         raise InputDataError(
             f"only {n} rows of {args.a_csv} ({len(a.t)} rows) and {args.b_csv} ({len(b.t)} rows) pair up within "
             f"{args.tolerance:g} s: need at least 3 (check the time bases or raise --tolerance)")
-    pairs = args.pairs or ("all" if n <= MAX_ALL_PAIRS_SAMPLES else "consecutive")
+    pairs = args.pairs or "auto"
     res = calibrate_sensors(
         paired.T_A_a, paired.T_B_b, model=args.model, pairs=pairs, n_restarts=args.restarts,
         key=jax.random.key(args.seed), robust=args.robust, screw_tol_deg=args.screw_tol_deg,
