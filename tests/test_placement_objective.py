@@ -27,8 +27,13 @@ def ref_pose_bins(spec, T_a_e):
     binning rule belongs to the tables (tested in their own tests), so we ask
     ``tables.pose_bins`` for it; the rest of Algorithm 5 (Eq. 4.6, bounds, load check,
     neighbour rings, scaling) is re-derived here."""
-    q = pose_bins(spec, jnp.asarray(T_a_e))
+    q = _pose_bins(spec, jnp.asarray(T_a_e))
     return np.asarray(q.idx), np.asarray(q.inside)
+
+
+# jitted (one compile per spec and shape instead of one per primitive in eager mode)
+_pose_bins = jax.jit(pose_bins, static_argnums=0)
+_pose_values = jax.jit(pose_values)
 
 
 def ref_term(spec, reached, w, payload, cell, weight, scale, center_rule="algorithm5"):
@@ -145,7 +150,7 @@ def test_objective_matches_numpy_reference_x64(tables, center_rule):
     ref = ref_values(tables, ["a", "b"], T_w_o, T_o_e, full, mass=1.5, center_rule=center_rule)
     with jax.enable_x64(True):
         obj, _ = build(tables, ["a", "b"], T_w_o, T_o_e, free, fixed, 1.5, center_rule, dtype=jnp.float64)
-        got = np.asarray(pose_values(obj, jnp.asarray(x)))
+        got = np.asarray(_pose_values(obj, jnp.asarray(x)))
     # Every kind of term occurs, so the comparison exercises every branch.
     assert (ref == PENALTY).any() and (ref > 0).any()
     np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-6)
@@ -159,15 +164,15 @@ def test_objective_float32_agrees_and_population_scoring(tables):
     full, x = random_designs(30, free, fixed, seed=4)
     ref = ref_values(tables, ["a", "b"], T_w_o, T_o_e, full, mass=0.5)
     obj, _ = build(tables, ["a", "b"], T_w_o, T_o_e, free, fixed, 0.5)
-    got = np.asarray(pose_values(obj, jnp.asarray(x, jnp.float32)))
+    got = np.asarray(_pose_values(obj, jnp.asarray(x, jnp.float32)))
     # float32 may put a pose on the other side of a bin edge; nearly all terms agree exactly.
     agree = np.isclose(got, ref, rtol=1e-5, atol=1e-5)
     assert agree.mean() > 0.99, agree.mean()
     # The chunked population scorer equals the plain sum, and its flags say which
     # (pose, arm) some design reached.
     obj = obj.replace(chunk=7)  # not a divisor of 30: exercises the padding
-    s, ok = score_population(obj, jnp.asarray(x, jnp.float32))
-    np.testing.assert_allclose(np.asarray(s), np.asarray(score_designs(obj, jnp.asarray(x, jnp.float32))), rtol=1e-6)
+    s, ok = jax.jit(score_population)(obj, jnp.asarray(x, jnp.float32))
+    np.testing.assert_allclose(np.asarray(s), np.asarray(jax.jit(score_designs)(obj, jnp.asarray(x, jnp.float32))), rtol=1e-6)
     np.testing.assert_array_equal(np.asarray(ok) > 0, (got >= 0).any(axis=0))
 
 
@@ -206,11 +211,11 @@ def test_binning_matches_tables_pose_bins(tables):
         obj, _ = build(tables, ["a", "b"], T_w_o, T_o_e, free, fixed, 0.0, dtype=jnp.float64)
         from jaxsoft.placement.objective import design_bases, pose_bins_of_designs
 
-        flat, inside = pose_bins_of_designs(obj, jnp.asarray(x))
-        T_w_a = np.asarray(design_bases(obj, jnp.asarray(x)))
+        flat, inside = jax.jit(pose_bins_of_designs)(obj, jnp.asarray(x))
+        T_w_a = np.asarray(jax.jit(design_bases)(obj, jnp.asarray(x)))
         for i, spec in enumerate((SPEC_A, SPEC_B)):
             T_a_e = np.linalg.inv(T_w_a[:, None, i]) @ T_w_o[None] @ T_o_e[i]
-            q = pose_bins(spec, jnp.asarray(T_a_e))
+            q = _pose_bins(spec, jnp.asarray(T_a_e))
             np.testing.assert_array_equal(np.asarray(q.inside), np.asarray(inside[..., i]))
             ins = np.asarray(q.inside)
             np.testing.assert_array_equal(np.asarray(q.flat)[ins], np.asarray(flat[..., i])[ins])
