@@ -76,10 +76,16 @@ def build_objective(task: PlacementTask, tables: dict, *, chunk=None):
     return obj, folded, lower, upper, perturb
 
 
+@jax.jit
+def _bins_and_values(obj, x):
+    flat, inside = pose_bins_of_designs(obj, x)
+    return flat, inside, pose_values(obj, x)
+
+
 def design_report(obj, folded: list[FoldedTable], x):
     """Per pose and arm of one design x (D,): (status (K, A) int, value (K, A) float)."""
-    flat, inside = pose_bins_of_designs(obj, jnp.asarray(x)[None])
-    vals = np.asarray(pose_values(obj, jnp.asarray(x)[None]))[0]
+    flat, inside, vals = _bins_and_values(obj, jnp.asarray(x, obj.p_w_e.dtype)[None])
+    vals = np.asarray(vals)[0]
     flat, inside = np.asarray(flat)[0], np.asarray(inside)[0]
     status = np.empty(flat.shape, np.int32)
     for i, t in enumerate(obj.table_of_arm):
