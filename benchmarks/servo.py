@@ -105,6 +105,35 @@ def time_servo_step(robot, config, repeats: int) -> dict:
             "period_ms": period * 1e3, "fraction_of_period": float(np.median(wrapped) / period)}
 
 
+def time_plain_mujoco(name: str, seconds: float = 2.0) -> dict:
+    """The obvious alternative to the MJX batch: one arm at a time in plain MuJoCo, stepped
+    from Python with the same arm-side code and the servo (``SoftArmSim`` + ``HybridServo``)."""
+    import jax
+
+    import jaxsoft
+    from jaxsoft.control.gains import load_servo_config
+    from jaxsoft.control.servo import HybridServo
+    from jaxsoft.sim.mujoco_sim import SoftArmSim
+    from jaxsoft.sim.plant import default_plant
+
+    robot = jaxsoft.load_robot(name)
+    sim = SoftArmSim(robot, default_plant(robot), np.zeros(robot.n_joints), key=jax.random.key(0))
+    servo = HybridServo(robot, load_servo_config(robot, "dls"))
+    T = np.asarray(jaxsoft.fk(robot, np.full(robot.n_joints, 0.2)))
+    q_cmd = servo.start(T, sim.q_est, key=jax.random.key(0), q_cmd=np.full(robot.n_joints, 0.2))
+    for _ in range(15):  # compile
+        sim.tick(q_cmd)
+    servo.update(sim.T_sensor, sim.q_est)
+    n = int(seconds * 20)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        for _ in range(15):
+            sim.tick(q_cmd)
+        q_cmd = servo.update(sim.T_sensor, sim.q_est)
+    wall = time.perf_counter() - t0
+    return {"simulated_s": n / 20, "wall_s": wall, "realtime_factor": n / 20 / wall, "loadavg": list(os.getloadavg())}
+
+
 def run_robot(name: str, n_arms: int, duration: float, seed: int, plots: bool) -> dict:
     import jax
     import jax.numpy as jnp
@@ -170,7 +199,7 @@ def run_robot(name: str, n_arms: int, duration: float, seed: int, plots: bool) -
               "model_error": vars(error), "plant": {k: v for k, v in vars(plant).items()
                                                     if not isinstance(v, np.ndarray)},
               "gains": {m: {"kp": c.kp.tolist(), "kd": c.kd.tolist(), "kq": c.kq.tolist()} for m, c in configs.items()},
-              "timings": timings,
+              "timings": timings, "plain_mujoco": time_plain_mujoco(name),
               "servo_step": {meth: time_servo_step(robot, c, 200) for meth, c in configs.items()}}
     (RESULTS / f"servo_{name}_meta.json").write_text(json.dumps(result, indent=2, default=float))
     return summarize(name, result, raw, plots)
@@ -284,6 +313,8 @@ def main(argv=None) -> int:
     for name in tqdm(args.robots.split(","), desc="robots", file=sys.stderr):
         if args.from_raw:
             meta = json.loads((RESULTS / f"servo_{name}_meta.json").read_text())
+            if "plain_mujoco" not in meta:  # results from before this was measured
+                meta["plain_mujoco"] = time_plain_mujoco(name)
             raw = dict(np.load(RESULTS / f"servo_{name}_raw.npz"))
             results["robots"][name] = summarize(name, meta, raw, not args.no_plots)
         else:
@@ -299,6 +330,10 @@ def main(argv=None) -> int:
                   f"p90 {m['final_pos_err_mm']['p90']:8.2f}{rot}")
         print(f"{name:11s} targets met: {r['targets_met']}; servo update "
               f"{r['servo_step']['dls']['update_median_us']:.0f} us of a 50 ms period")
+        if "timings" in r and "plain_mujoco" in r:
+            mjx_rt, plain_rt = r["timings"]["realtime_factor"], r["plain_mujoco"]["realtime_factor"]
+            print(f"{name:11s} MJX batch {mjx_rt:.1f} x real time (arm-seconds per second) vs plain MuJoCo one arm "
+                  f"at a time {plain_rt:.1f} x: ratio {mjx_rt / plain_rt:.1f}")
     print(f"wrote {args.out}")
     return 0
 

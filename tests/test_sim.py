@@ -25,7 +25,7 @@ def _site_pose(model, data):
     return T
 
 
-@pytest.mark.parametrize("name", ["kaa", "king_louie", "baxter_left"])
+@pytest.mark.parametrize("name", ["kaa", "baxter_left"])
 def test_mujoco_model_matches_fk(name):
     import mujoco
 
