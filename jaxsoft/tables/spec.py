@@ -45,7 +45,7 @@ class TableSpec:
         "random" (i.i.d. uniform in the joint limits), "sobol" (a scrambled Sobol
         sequence in all n joints), or "product" (scrambled-Sobol points of the first and
         of the last joints, every pairing of the two sets: a product design like the
-        grid, which the factorized build evaluates several times faster: 6x for 2 M
+        grid, which the factorized build evaluates several times faster: 6-7x for 2 M
         Baxter configurations in benchmarks/tables.py, for 3 % fewer bins reached).
     n_samples: number of configurations in the sampling modes (ignored for "grid").
     seed: seed of the random / scrambled Sobol samples.
