@@ -25,6 +25,7 @@ import math
 import os
 import platform
 import resource
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -252,8 +253,10 @@ def main(argv) -> int:
           f"{kaa['bins_reached']:,} bins reached; load {kaa['loadavg_before']} -> {kaa['loadavg_after']}", flush=True)
 
     loads = [in_child("load", kaa_file) for _ in range(3)]
+    file_mb = os.path.getsize(kaa_file) / 1e6
+    shutil.rmtree(tmp, ignore_errors=True)
     res["kaa_load"] = {"runs_s": [x["load_s"] for x in loads], "median_s": sorted(x["load_s"] for x in loads)[1],
-                       "file_mb": os.path.getsize(kaa_file) / 1e6, "loadavg": loads[-1]["loadavg"]}
+                       "file_mb": file_mb, "loadavg": loads[-1]["loadavg"]}
     print(f"load saved kaa table ({res['kaa_load']['file_mb']:.0f} MB): median {res['kaa_load']['median_s']:.2f} s "
           f"of {['%.2f' % x for x in res['kaa_load']['runs_s']]}; load {loads[-1]['loadavg']}", flush=True)
 
