@@ -139,3 +139,28 @@ def test_missing_file_and_bad_toml(tmp_path):
         load_task(tmp_path / "nope.toml")
     with pytest.raises(ConfigError, match="not valid TOML"):
         load_task(write(tmp_path, "x = ["))
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_angle = st.floats(-math.pi, math.pi, allow_nan=False)
+_coord = st.floats(-2.0, 2.0, allow_nan=False)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.tuples(_coord, _coord, _coord), st.tuples(_angle, _angle, _angle),
+       st.tuples(_coord, _coord, _coord), st.tuples(_angle, _angle, _angle), st.integers(2, 25))
+def test_path_poses_properties(p0, e0, p1, e1, n):
+    """Rigid poses, exact end points, constant translation steps and equal rotation steps
+    along one geodesic (slerp), for any start and end."""
+    T0, T1 = pose_xyz_euler(p0, e0), pose_xyz_euler(p1, e1)
+    T = path_poses(T0, T1, n)
+    assert T.shape == (n, 4, 4) and all(is_rigid(t) for t in T)
+    np.testing.assert_allclose(T[0], T0, atol=1e-9)
+    np.testing.assert_allclose(T[-1], T1, atol=1e-9)
+    np.testing.assert_allclose(np.diff(T[:, :3, 3], axis=0), np.broadcast_to((T1[:3, 3] - T0[:3, 3]) / (n - 1), (n - 1, 3)),
+                               atol=1e-9)
+    steps = [Rotation.from_matrix(a[:3, :3].T @ b[:3, :3]).magnitude() for a, b in zip(T[:-1], T[1:])]
+    total = Rotation.from_matrix(T0[:3, :3].T @ T1[:3, :3]).magnitude()
+    np.testing.assert_allclose(steps, total / (n - 1), atol=1e-6)
