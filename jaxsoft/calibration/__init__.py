@@ -5,10 +5,11 @@ rigid body from their pose streams in unrelated frames, AX = XB (and AX = YB).
 recorded streams into its input.
 """
 
-from jaxsoft.calibration.api import CalibrationResult, calibrate_sensors
+from jaxsoft.calibration.api import calibrate_sensors
 from jaxsoft.calibration.csv_io import PairedStreams, PoseStream, pair_by_time, read_pose_csv, write_pose_csv
 from jaxsoft.calibration.diagnostics import DegenerateDataError, Observability
-from jaxsoft.calibration.refine import SensorNoise
+from jaxsoft.calibration.result import CalibrationResult
+from jaxsoft.calibration.noise import SensorNoise
 
 __all__ = ["CalibrationResult", "DegenerateDataError", "Observability", "PairedStreams", "PoseStream",
            "SensorNoise", "calibrate_sensors", "pair_by_time", "read_pose_csv", "write_pose_csv"]

@@ -16,28 +16,16 @@ jitted function of static shape (it recompiles only when the number of samples c
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from functools import partial
 
 import numpy as np
 
 from jaxsoft.calibration.deltas import delta_transforms, motion_pairs, resolve_pairing, screw_angle_gap
-from jaxsoft.calibration.diagnostics import (
-    DegenerateDataError,
-    Observability,
-    check_pair,
-    format_rows,
-    observability,
-)
+from jaxsoft.calibration.diagnostics import DegenerateDataError, check_pair, format_rows, observability
 from jaxsoft.calibration.npgeom import rotation_angles
-from jaxsoft.calibration.refine import (
-    MODELS,
-    NOISE_COMPONENTS,
-    NOISE_FRAMES,
-    ROBUST_LOSSES,
-    SensorNoise,
-    noise_variances,
-)
+from jaxsoft.calibration.noise import NOISE_COMPONENTS, NOISE_FRAMES, SensorNoise, estimate_noise, noise_variances
+from jaxsoft.calibration.refine import MODELS, ROBUST_LOSSES
+from jaxsoft.calibration.result import CalibrationResult, motion_residuals, orthonormalise, sample_residuals
 from jaxsoft.errors import InputDataError
 
 DEGENERATE_AXIS_RATIO = 0.05  # s2/s1 of the rotation axes: axes within ~5.7 deg are "parallel"
@@ -47,80 +35,13 @@ MIN_SAMPLES_NOISE_ESTIMATE = 6  # 5 variances from 6 n residuals after 12 parame
 NOISE_ROUNDS = 2  # estimate the noise, weigh, re-estimate at the new estimate, weigh again
 
 
-@dataclass(frozen=True)
-class CalibrationResult:
-    """Result of :func:`calibrate_sensors` (NumPy float64 arrays, SI units unless named).
-
-    ``X = T_a_b`` is the pose of sensor b in sensor a's frame; ``T_A_B`` the pose of b's
-    reference frame in a's (Eq. 3.3), so ``T_A_a[k] @ X ~= T_A_B @ T_B_b[k]`` at every sample.
-    """
-
-    X: np.ndarray  # (4, 4) T_a_b
-    T_A_B: np.ndarray  # (4, 4)
-    pairs: np.ndarray  # (m, 2) sample indices (i, j) of each motion
-    motion_used: np.ndarray  # (m,) bool: used in the fit (not small, not an outlier)
-    motion_rot_err_deg: np.ndarray  # (m,) angle of inv(A) X B inv(X), degrees
-    motion_trans_err_mm: np.ndarray  # (m,) translation mismatch of A vs X B inv(X), mm
-    rms_rot_deg: float  # over the used motions
-    rms_trans_mm: float
-    sample_rot_err_deg: np.ndarray  # (n,) disagreement of T_A_a and T_A_B T_B_b inv(X), degrees
-    sample_trans_err_mm: np.ndarray  # (n,) and in mm (the thesis's Eq. 3.8 vs 3.9 check)
-    diagnostic: Observability
-    status: str  # "ok" | "warning" | "degenerate"
-    warnings: tuple[str, ...]
-    model: str
-    pairing: str
-    robust: str
-    best_restart: int  # 0: the closed-form start won
-    weighting: str  # "scales" | "noise model" | "estimated noise"
-    noise_sigma: dict | None  # sqrt of the variance components used (rad, m per axis)
-    restart_costs: np.ndarray = field(repr=False)  # (n_restarts,) final cost of each start
-    X_closed_form: np.ndarray = field(repr=False)  # (4, 4) the Park-Martin start
-
-    def to_json(self) -> dict:
-        """Stable-key JSON form (the CLI's ``--json``)."""
-        from jaxsoft.geometry import matrix_to_euler_xyz
-
-        def euler_deg(T):
-            return np.degrees(np.asarray(matrix_to_euler_xyz(np.asarray(T[:3, :3])), float)).tolist()
-
-        used = self.motion_used
-        return {
-            "status": self.status,
-            "warnings": list(self.warnings),
-            "X": self.X.tolist(),
-            "X_xyz_m": self.X[:3, 3].tolist(),
-            "X_euler_xyz_deg": euler_deg(self.X),
-            "T_A_B": self.T_A_B.tolist(),
-            "T_A_B_xyz_m": self.T_A_B[:3, 3].tolist(),
-            "T_A_B_euler_xyz_deg": euler_deg(self.T_A_B),
-            "rms_rot_deg": self.rms_rot_deg,
-            "rms_trans_mm": self.rms_trans_mm,
-            "sample_mean_rot_err_deg": float(np.mean(self.sample_rot_err_deg)),
-            "sample_mean_trans_err_mm": float(np.mean(self.sample_trans_err_mm)),
-            "n_samples": int(self.sample_rot_err_deg.shape[0]),
-            "n_motions": int(used.shape[0]),
-            "n_motions_used": int(np.sum(used)),
-            "diagnostic": self.diagnostic.to_json(),
-            "model": self.model,
-            "pairing": self.pairing,
-            "robust": self.robust,
-            "best_restart": self.best_restart,
-            "weighting": self.weighting,
-            "noise_sigma": self.noise_sigma,
-            "motions": [
-                {"i": int(i), "j": int(j), "used": bool(u), "rot_err_deg": float(r), "trans_err_mm": float(t)}
-                for (i, j), u, r, t in zip(self.pairs, used, self.motion_rot_err_deg, self.motion_trans_err_mm)
-            ],
-        }
-
-
 def _jit_core():
     """The jitted closed form + restarts + refinement (built on first use: import stays light)."""
     import jax
     import jax.numpy as jnp
 
     from jaxsoft.calibration import closed_form as cf
+    from jaxsoft.calibration import noise as nz
     from jaxsoft.calibration import refine as rf
     from jaxsoft.geometry import make_transform, se3_inverse
 
@@ -156,10 +77,10 @@ def _jit_core():
         out = rf.refine(model, T_A_a, T_B_b, A, B, w_rows, X_s, Y_s, iters=iters,
                         polish_iters=polish_iters, loss=loss, c=c)
         if model == "poses" and polish_iters == 0:  # a weighted polish follows: its noise estimate
-            return out, X0, rf.noise_components(out.X, out.Y, T_A_a, T_B_b)
+            return out, X0, nz.noise_components(out.X, out.Y, T_A_a, T_B_b)
         return out, X0, None
 
-    weighted = jax.jit(rf.polish_weighted, static_argnames=("iters", "loss"))
+    weighted = jax.jit(nz.polish_weighted, static_argnames=("iters", "loss"))
     return core, weighted
 
 
@@ -171,34 +92,6 @@ def _jitted():
     if _JITTED is None:
         _JITTED = _jit_core()
     return _JITTED
-
-
-def estimate_noise(r, G, w) -> np.ndarray:
-    """Variance components (5,) fitted to the residuals' second moments (NumPy).
-
-    Non-negative least squares of ``r_k r_k^T ~ sum_c v_c G_kc`` over the kept samples, on
-    residuals normalised per unit (rotation, translation) so neither dominates; corrected
-    for the 12 fitted parameters. r (n, 6), G (n, 5, 6, 6), w (n,).
-    """
-    from scipy.optimize import nnls
-
-    keep = w > 0
-    r, G = r[keep].astype(np.float64), G[keep].astype(np.float64)
-    n = r.shape[0]
-    d = np.r_[np.repeat(np.sqrt(np.mean(r[:, :3] ** 2)), 3), np.repeat(np.sqrt(np.mean(r[:, 3:] ** 2)), 3)]
-    d = np.where(d > 1e-30, 1.0 / np.maximum(d, 1e-30), 1.0)  # exact data: nothing to normalise
-    r = r * d
-    G = G * d[:, None] * d[None, :]
-    iu = np.triu_indices(6)
-    A = np.moveaxis(G[:, :, iu[0], iu[1]], 1, -1).reshape(-1, G.shape[1])
-    b = (r[:, :, None] * r[:, None, :])[:, iu[0], iu[1]].reshape(-1)
-    cn = np.linalg.norm(A, axis=0)
-    cn = np.where(cn > 1e-30, cn, 1.0)
-    if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b))):
-        return np.zeros(G.shape[1])
-    v, _ = nnls(A / cn, b)
-    v = v / cn * (6 * n) / max(6 * n - 12, 1)
-    return v
 
 
 def calibrate_sensors(
@@ -337,8 +230,8 @@ def calibrate_sensors(
             v[4] = max(v[4], tiny)
             Xj, Yj, _, r_k, G_k = weighted(*args, w_s, Xj, Yj, jnp.asarray(v, dtype), iters=int(polish_iters),
                                            loss=robust, c=jnp.asarray(robust_scale, dtype))
-    X = _orthonormalise(np.asarray(Xj, np.float64))
-    Y = _orthonormalise(np.asarray(Yj, np.float64))
+    X = orthonormalise(np.asarray(Xj, np.float64))
+    Y = orthonormalise(np.asarray(Yj, np.float64))
 
     rot_m, trans_m = motion_residuals(A, B, X)
     rot_s, trans_s = sample_residuals(T_A_a, T_B_b, X, Y)
@@ -356,29 +249,3 @@ def calibrate_sensors(
         restart_costs=np.asarray(out.restart_costs, np.float64), X_closed_form=np.asarray(X0, np.float64))
 
 
-def _orthonormalise(T):
-    """Re-project the rotation of a float32 result onto SO(3) in float64 (exact rigid output)."""
-    U, _, Vt = np.linalg.svd(T[:3, :3])
-    R = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
-    out = np.eye(4)
-    out[:3, :3], out[:3, 3] = R, T[:3, 3]
-    return out
-
-
-def motion_residuals(A, B, X):
-    """Angle (rad) and translation (m) of the mismatch of ``A`` and ``X B inv(X)``. -> (m,), (m,)."""
-    R_X, t_X = X[:3, :3], X[:3, 3]
-    R_pred = R_X @ B[:, :3, :3] @ R_X.T
-    t_pred = B[:, :3, 3] @ R_X.T + t_X - R_pred @ t_X
-    rot = rotation_angles(np.swapaxes(A[:, :3, :3], 1, 2) @ R_pred)
-    return rot, np.linalg.norm(A[:, :3, 3] - t_pred, axis=-1)
-
-
-def sample_residuals(T_A_a, T_B_b, X, Y):
-    """Disagreement of sensor a's pose and the one from sensor b, ``Y T_B_b inv(X)``:
-    angle (rad) and distance (m) per sample. -> (n,), (n,)."""
-    R_X, t_X = X[:3, :3], X[:3, 3]
-    R_pred = Y[:3, :3] @ T_B_b[:, :3, :3] @ R_X.T
-    t_pred = T_B_b[:, :3, 3] @ Y[:3, :3].T + Y[:3, 3] - R_pred @ t_X
-    rot = rotation_angles(np.swapaxes(T_A_a[:, :3, :3], 1, 2) @ R_pred)
-    return rot, np.linalg.norm(T_A_a[:, :3, 3] - t_pred, axis=-1)

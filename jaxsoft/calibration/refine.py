@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxsoft.calibration.closed_form import frame_relation
-from jaxsoft.geometry import make_transform, quat_to_matrix, se3_inverse, so3_exp
+from jaxsoft.geometry import make_transform, quat_to_matrix, so3_exp
 
 MODELS = ("poses", "deltas")
 ROBUST_LOSSES = ("none", "huber", "cauchy")
@@ -53,7 +53,7 @@ class RefineOutput(NamedTuple):
     sigma_trans: jax.Array  # () translation residual scale (m)
 
 
-def _retract(T, xi):
+def retract(T, xi):
     """``T`` perturbed by ``xi = (v, w)``: rotation ``R exp(w)``, translation ``t + v``."""
     return make_transform(T[:3, :3] @ so3_exp(xi[3:]), T[:3, 3] + xi[:3])
 
@@ -79,33 +79,6 @@ def axyb_residuals(X, Y, T_A_a, T_B_b):
     return r_rot, T_A_a[:, :3, 3] - t_pred
 
 
-class SensorNoise(NamedTuple):
-    """Measurement noise of one sensor, for the weighted ("poses") model.
-
-    ``sigma_rot`` (rad per axis) perturbs the measured rotation, ``sigma_trans`` (m per
-    axis) the measured translation, of ``T_ref_sensor`` when ``frame == "reference"`` (a
-    tracker reporting its position in the room: Vive, motion capture) or of its inverse
-    ``T_sensor_ref`` when ``frame == "sensor"`` (a camera measuring a target's pose in the
-    camera frame). The two differ when the sensor is far from its reference: rotation
-    noise of the inverse moves the position by ``sigma_rot * distance``.
-    """
-
-    sigma_rot: float
-    sigma_trans: float
-    frame: str = "reference"
-
-
-NOISE_FRAMES = ("reference", "sensor")
-
-
-def _perturb(T, n, frame: str):
-    """Measurement T (4, 4) perturbed by noise n = (rotation 3, translation 3)."""
-    if frame == "sensor":
-        M = se3_inverse(T)
-        return se3_inverse(make_transform(so3_exp(n[:3]) @ M[:3, :3], M[:3, 3] + n[3:]))
-    return make_transform(so3_exp(n[:3]) @ T[:3, :3], T[:3, 3] + n[3:])
-
-
 def axyb_row(X, Y, T_a, T_b):
     """One sample's 6-vector residual between ``T_A_a`` and ``T_pred = Y T_B_b inv(X)``:
     rotation ``vee(E - E^T) / 2`` of ``E = R_A_a^T R_pred`` (``sin(theta) * axis``, the
@@ -116,63 +89,6 @@ def axyb_row(X, Y, T_a, T_b):
     E = T_a[:3, :3].T @ R_pred
     w = 0.5 * jnp.stack([E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1]])
     return jnp.concatenate([w, T_a[:3, 3] - t_pred])
-
-
-NOISE_COMPONENTS = ("a_rot_reference", "a_rot_sensor", "b_rot_reference", "b_rot_sensor", "trans")
-
-
-def noise_components(X, Y, T_A_a, T_B_b):
-    """Residuals and their covariance components, by ``jax.jacfwd`` of the residual with
-    respect to each sensor's measurement noise at the current estimate.
-
-    The per-sample covariance is ``sum_c v_c G[:, c]`` over the variance components
-    :data:`NOISE_COMPONENTS` (rad^2 or m^2 per axis): rotation noise of a or b pivoting at
-    the sensor ("reference" frame noise) or at the reference origin ("sensor" frame noise),
-    and translation noise (a's and b's enter the residual identically, so only their sum is
-    identifiable). -> r (n, 6), G (n, 5, 6, 6).
-    """
-    z = jnp.zeros(6, T_A_a.dtype)
-
-    def row(Ta, Tb):
-        def f(na_r, na_s, nb_r, nb_s):
-            Ta_ = _perturb(_perturb(Ta, na_r, "reference"), na_s, "sensor")
-            Tb_ = _perturb(_perturb(Tb, nb_r, "reference"), nb_s, "sensor")
-            return axyb_row(X, Y, Ta_, Tb_)
-        Js = jax.jacfwd(f, argnums=(0, 1, 2, 3))(z, z, z, z)
-        rot = [J[:, :3] @ J[:, :3].T for J in Js]
-        trans = Js[0][:, 3:] @ Js[0][:, 3:].T
-        return f(z, z, z, z), jnp.stack(rot + [trans])
-
-    return jax.vmap(row)(T_A_a, T_B_b)
-
-
-def noise_variances(noise_a: "SensorNoise", noise_b: "SensorNoise"):
-    """Variance components (5,) of two :class:`SensorNoise` models."""
-    v = [0.0] * 5
-    v[0 if noise_a.frame == "reference" else 1] = noise_a.sigma_rot**2
-    v[2 if noise_b.frame == "reference" else 3] = noise_b.sigma_rot**2
-    v[4] = noise_a.sigma_trans**2 + noise_b.sigma_trans**2
-    return v
-
-
-def polish_weighted(T_A_a, T_B_b, w, X, Y, v, *, iters: int, loss: str, c):
-    """LM on the AX = YB residuals whitened by their propagated covariance (generalised
-    least squares). The covariance is evaluated once, at the start estimate (it changes
-    little over a polish; the caller re-evaluates it between polishes).
-    v (5,) variance components. -> X, Y, final cost, and the residuals and covariance
-    components at the result (for the next estimate of v)."""
-    _, G = noise_components(X, Y, T_A_a, T_B_b)
-    S = jnp.einsum("c,nckl->nkl", v, G)
-    S = S + 1e-12 * jnp.trace(S, axis1=-2, axis2=-1)[:, None, None] * jnp.eye(6, dtype=S.dtype)
-    L = jnp.linalg.cholesky(S)
-
-    def fn(state, xi):
-        Xp, Yp = _retract(state[0], xi[:6]), _retract(state[1], xi[6:])
-        r = jax.vmap(lambda Ta, Tb: axyb_row(Xp, Yp, Ta, Tb))(T_A_a, T_B_b)
-        return jax.scipy.linalg.solve_triangular(L, r[..., None], lower=True)[..., 0] * jnp.sqrt(w)[:, None]
-
-    (X, Y), cost = _lm(fn, (X, Y), 12, iters, loss, c)
-    return (X, Y, cost) + noise_components(X, Y, T_A_a, T_B_b)
 
 
 def _robust_weight(s, loss: str, c):
@@ -201,7 +117,7 @@ def residual_scales(r_rot, r_t, floor):
     return jnp.maximum(s_rot, floor), jnp.maximum(s_t, floor)
 
 
-def _lm(residual_fn, state, n_params: int, iters: int, loss: str, c):
+def levenberg_marquardt(residual_fn, state, n_params: int, iters: int, loss: str, c):
     """Levenberg-Marquardt (Marquardt diagonal scaling) with IRLS robust weights.
 
     ``residual_fn(state, xi) -> (m, k)`` rows of scaled residuals at the perturbed state;
@@ -214,8 +130,8 @@ def _lm(residual_fn, state, n_params: int, iters: int, loss: str, c):
         r = residual_fn(st, zero)
         return _robust_cost(jnp.sum(r * r, -1), loss, c)
 
-    def retract(st, xi):
-        return tuple(_retract(T, xi[6 * k:6 * k + 6]) for k, T in enumerate(st))
+    def retract_all(st, xi):
+        return tuple(retract(T, xi[6 * k:6 * k + 6]) for k, T in enumerate(st))
 
     def step(_, carry):
         st, cost, lam = carry
@@ -226,7 +142,7 @@ def _lm(residual_fn, state, n_params: int, iters: int, loss: str, c):
         g = jnp.einsum("m,mkp,mk->p", w, J, r)
         D = jnp.diag(jnp.diag(H)) + 1e-12 * jnp.eye(n_params, dtype=H.dtype)
         xi = -_spd_solve(H + lam * D, g)
-        cand = retract(st, xi)
+        cand = retract_all(st, xi)
         c_new = cost_of(cand)
         ok = jnp.isfinite(c_new) & (c_new <= cost)
         st = jax.tree.map(lambda a, b: jnp.where(ok, a, b), cand, st)
@@ -298,9 +214,9 @@ def refine(model: str, T_A_a, T_B_b, A, B, w, X_starts, Y_starts, *, iters: int,
 
     def solve(st, s_rot, s_t, n_it):
         def fn(state, xi):
-            pert = tuple(_retract(T, xi[6 * k:6 * k + 6]) for k, T in enumerate(state))
+            pert = tuple(retract(T, xi[6 * k:6 * k + 6]) for k, T in enumerate(state))
             return _scaled(*raw(pert), s_rot, s_t, w)
-        return _lm(fn, st, n_params, n_it, loss, c)
+        return levenberg_marquardt(fn, st, n_params, n_it, loss, c)
 
     s_rot, s_t = scales(start_state(X_starts[0], Y_starts[0]))
     starts = jax.vmap(start_state)(X_starts, Y_starts)
