@@ -18,9 +18,10 @@ $(STAMP): requirements.lock pyproject.toml
 	$(PY) -m pip install --quiet --no-deps -e .
 	@touch $(STAMP)
 
+# The main job: thesis experiment 1 (Kaa + Baxter base placement) on the shipped
+# defaults; builds the two workspace tables into the cache on first use.
 run: install
-	$(VENV)/bin/jaxsoft robots
-	$(VENV)/bin/jaxsoft check -n 1000
+	$(VENV)/bin/jaxsoft place configs/exp1_kaa_baxter.toml --out runs/exp1
 
 test: install
 	JAX_PLATFORMS=cpu $(PY) -m pytest -q -n 2 --dist loadfile
