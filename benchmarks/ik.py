@@ -98,6 +98,7 @@ def bench_robot(name: str) -> dict:
 
     # The same poses with twice the restarts: the failures are targets near joint limits.
     more, more_s = [], 0.0
+    solve_ik(robot, T32[:BATCH], key=key, n_restarts=32)  # compile first
     for b in range(N_POSES // BATCH):
         sl = slice(b * BATCH, (b + 1) * BATCH)
         r32, dt = _timed(lambda: solve_ik(robot, T32[sl], key=jax.random.fold_in(key, b), n_restarts=32))

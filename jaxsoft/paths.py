@@ -50,9 +50,9 @@ class JointPath(NamedTuple):
     iterations: jax.Array
 
 
-@partial(jax.jit, static_argnames=("n_restarts", "max_iters", "round_iters", "position_only", "has_start"))
-def _plan_flat(robot, T_path, q_start, key, w, tol_pos, tol_rot, max_jump, *, n_restarts, max_iters,
-               round_iters, position_only, has_start):
+@partial(jax.jit, static_argnames=("n_restarts", "max_iters", "round_iters", "position_only"))
+def _plan_flat(robot, T_path, q_start, has_start, key, w, tol_pos, tol_rot, max_jump, *, n_restarts, max_iters,
+               round_iters, position_only):
     """T_path (K, P, 4, 4), q_start (P, n) -> JointPath with (K, P, ...) arrays."""
 
     def step(q_prev, x):
@@ -61,8 +61,7 @@ def _plan_flat(robot, T_path, q_start, key, w, tol_pos, tol_rot, max_jump, *, n_
                           n_restarts=n_restarts, max_iters=max_iters, round_iters=round_iters,
                           position_only=position_only)
         jump = jnp.max(jnp.abs(res.q - q_prev), axis=-1)
-        if not has_start:
-            jump = jnp.where(k == 0, 0.0, jump)
+        jump = jnp.where((k == 0) & ~has_start, 0.0, jump)  # traced flag: one compile either way
         out = JointPath(res.q, res.success, res.pos_err, res.rot_err, jump, jump <= max_jump, res.iterations)
         return res.q, out
 
@@ -116,9 +115,10 @@ def plan_joint_path(robot: Robot, T_a_e_path, q_start=None, *, key, max_jump: fl
         position_only = n < 6
     w = ik_weights(robot, dtype, pos_weight, rot_weight, position_only)
     T_kp = jnp.moveaxis(T.reshape((P, K, 4, 4)), 1, 0)
-    path = _plan_flat(robot, T_kp, q0, key, w, jnp.asarray(tol_pos, dtype), jnp.asarray(tol_rot, dtype),
-                      jnp.asarray(max_jump, dtype), n_restarts=int(n_restarts), max_iters=int(max_iters),
-                      round_iters=int(round_iters), position_only=bool(position_only), has_start=has_start)
+    path = _plan_flat(robot, T_kp, q0, jnp.asarray(has_start), key, w, jnp.asarray(tol_pos, dtype),
+                      jnp.asarray(tol_rot, dtype), jnp.asarray(max_jump, dtype),
+                      n_restarts=int(n_restarts), max_iters=int(max_iters),
+                      round_iters=int(round_iters), position_only=bool(position_only))
     return jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, 0, 1).reshape(batch + (K,) + x.shape[2:]), path)
 
 

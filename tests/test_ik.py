@@ -106,10 +106,11 @@ def test_seed_at_solution_needs_no_iterations_and_batch_shapes(kaa):
     np.testing.assert_allclose(np.asarray(res.q).reshape(B, 6), q_true, atol=1e-6)
 
 
-def test_jit_and_same_key_same_result(kaa):
-    T = np.array(kin.fk(kaa, random_q(kaa, B, seed=7).astype(np.float32)))
-    f = jax.jit(lambda T, key: solve_ik(kaa, T, key=key))
-    a = f(T, jax.random.PRNGKey(5))
+def test_same_key_same_result(kaa):
+    # (Tracing under an outer jit is covered by plan_joint_path, which calls the solver
+    # inside a jitted lax.scan: tests/test_paths.py.)
+    T = np.asarray(kin.fk(kaa, random_q(kaa, B, seed=7).astype(np.float32)))
+    a = solve_ik(kaa, T, key=jax.random.PRNGKey(5))
     b = solve_ik(kaa, T, key=jax.random.PRNGKey(5))
     np.testing.assert_array_equal(np.asarray(a.q), np.asarray(b.q))
     assert bool(np.all(a.success))
@@ -132,7 +133,7 @@ def test_float64_path_meets_tight_tolerances(baxter):
 @pytest.mark.parametrize("name", ["kaa", "king_louie", "baxter_left"])
 def test_chain_matches_kinematics(name):
     robot = jaxsoft.load_robot(name)
-    q = jnp.asarray(random_q(robot, 64, seed=9), jnp.float32)
+    q = jnp.asarray(random_q(robot, B, seed=9), jnp.float32)  # B: FK already compiled
     R, p, J = jax.jit(lambda r, q: _chain(r, q.T))(robot, q)
     T = kin.fk(robot, q)
     np.testing.assert_allclose(np.moveaxis(np.asarray(R), -1, 0), T[:, :3, :3], atol=2e-6)

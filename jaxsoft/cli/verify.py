@@ -22,6 +22,9 @@ def register(sub):
     p.add_argument("--max-jump-deg", type=float, default=20.0, help="joint change between poses reported as a jump")
     p.add_argument("--max-pos-err-m", type=float, default=0.01, help="acceptance bound on the position error [m]")
     p.add_argument("--restarts", type=int, default=16, help="IK attempts per pose at most")
+    p.add_argument("--rot-weight", type=float, metavar="M_PER_RAD",
+                   help="IK weight of the orientation error against position (default: a third of the arm's "
+                        "reach); a small value makes unreachable poses trade orientation for position")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--json", action="store_true", help="print verify.json to stdout instead of the summary")
     p.add_argument("--quiet", action="store_true", help="no progress output on stderr")
@@ -34,12 +37,14 @@ def run(args) -> int:
 
     if args.perturb < 0:
         raise ConfigError("--perturb", "N", f"must be >= 0, got {args.perturb}")
+    if args.rot_weight is not None and not args.rot_weight > 0:
+        raise ConfigError("--rot-weight", "M_PER_RAD", f"must be > 0, got {args.rot_weight}")
     if args.restarts < 1:
         raise ConfigError("--restarts", "N", f"must be >= 1, got {args.restarts}")
     report = verify_dir(args.dir, seed=args.seed, perturb=args.perturb, perturb_m=args.perturb_m,
                         perturb_deg=args.perturb_deg, plots=not args.no_plots,
                         progress=not (args.quiet or args.json), max_jump=math.radians(args.max_jump_deg),
-                        n_restarts=args.restarts)
+                        n_restarts=args.restarts, rot_weight=args.rot_weight)
     if args.json:
         print(json.dumps(report, indent=1))
     else:
