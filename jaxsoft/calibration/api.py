@@ -31,6 +31,7 @@ from jaxsoft.errors import InputDataError
 DEGENERATE_AXIS_RATIO = 0.05  # s2/s1 of the rotation axes: axes within ~5.7 deg are "parallel"
 WARN_AXIS_RATIO = 0.1  # within ~11.4 deg: still solvable but poorly conditioned
 WARN_TRANSLATION_CONDITION = 1e3
+WARN_SMALL_FRACTION = 0.1  # warn when this fraction of the motions is too small to use
 MIN_SAMPLES_NOISE_ESTIMATE = 6  # 5 variances from 6 n residuals after 12 parameters
 NOISE_ROUNDS = 2  # estimate the noise, weigh, re-estimate at the new estimate, weigh again
 
@@ -118,7 +119,8 @@ def calibrate_sensors(
         ``"deltas"`` (AX = XB on the motions, as the thesis, then T_A_B by Eq. 3.3).
     pairs: motions between ``"all"`` pairs of samples or ``"consecutive"`` ones (thesis);
         they feed the closed-form start, the diagnostics and, for ``"deltas"``, the fit.
-        ``"auto"`` (default): all pairs up to 400 samples, else consecutive.
+        ``"auto"`` (default): all pairs up to 400 samples, else all pairs of 400 evenly
+        spaced samples (``"all-subsampled"``); the ``"poses"`` fit always uses every sample.
     n_restarts: starts of the refinement (the closed form plus n_restarts - 1 random
         rotations), solved in one vmapped call; key: ``jax.random`` key (default key(0)).
     robust: ``"none"``, ``"huber"`` or ``"cauchy"`` loss on each row's scaled residual,
@@ -172,7 +174,7 @@ def calibrate_sensors(
 
     warnings: list[str] = []
     degenerate: list[str] = []
-    if small.any():
+    if small.mean() >= WARN_SMALL_FRACTION:  # fewer are only counted (diagnostic.n_small)
         warnings.append(f"{int(small.sum())} of {small.size} motions rotate less than {min_motion_deg:g} deg "
                         f"and are not used (motions between {format_rows(np.unique(np.r_[i[small], j[small]]))})")
     if outlier.any():

@@ -15,23 +15,30 @@ import numpy as np
 from jaxsoft.calibration.npgeom import rotation_angles
 from jaxsoft.errors import InputDataError
 
-PAIRINGS = ("auto", "consecutive", "all")
+PAIRINGS = ("auto", "consecutive", "all", "all-subsampled")
 MAX_ALL_PAIRS_SAMPLES = 400  # 79,800 motions; beyond this use "consecutive" (memory is n^2)
 
 
 def resolve_pairing(n: int, pairs: str) -> str:
-    """The pairing ``"auto"`` stands for with n samples (others unchanged)."""
+    """The pairing ``"auto"`` stands for with n samples (others unchanged): ``"all"`` up to
+    :data:`MAX_ALL_PAIRS_SAMPLES` samples, else ``"all-subsampled"``, all pairs of that many
+    evenly spaced samples (a long stream sampled fast has tiny consecutive motions, which
+    carry little information and are dropped as too small)."""
     if pairs == "auto":
-        return "all" if n <= MAX_ALL_PAIRS_SAMPLES else "consecutive"
+        return "all" if n <= MAX_ALL_PAIRS_SAMPLES else "all-subsampled"
     return pairs
 
 
 def motion_pairs(n: int, pairs: str = "consecutive") -> tuple[np.ndarray, np.ndarray]:
     """Sample indices (i, j), i < j, of the motions to use. Returns two int arrays (m,).
 
-    ``"auto"`` is ``"all"`` up to :data:`MAX_ALL_PAIRS_SAMPLES` samples, else ``"consecutive"``.
+    ``"auto"``: see :func:`resolve_pairing`.
     """
     pairs = resolve_pairing(n, pairs)
+    if pairs == "all-subsampled":
+        keep = np.unique(np.round(np.linspace(0, n - 1, MAX_ALL_PAIRS_SAMPLES)).astype(np.int64))
+        i, j = np.triu_indices(keep.size, k=1)
+        return keep[i], keep[j]
     if pairs == "consecutive":
         i = np.arange(n - 1)
         return i, i + 1

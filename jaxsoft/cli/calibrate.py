@@ -27,7 +27,7 @@ def register(sub):
                    help="poses: AX = YB on the samples (default); deltas: AX = XB on motions (thesis)")
     p.add_argument("--pairs", choices=["all", "consecutive"], default=None,
                    help="motions between all pairs of samples or consecutive ones "
-                        "(default: all up to 400 samples, else consecutive)")
+                        "(default: all pairs, of 400 evenly spaced samples beyond 400)")
     p.add_argument("--robust", choices=["none", "huber", "cauchy"], default="none", help="robust loss")
     p.add_argument("--screw-tol-deg", type=float, default=None, metavar="DEG",
                    help="reject motions whose rotation angles differ by more than DEG between the sensors")
