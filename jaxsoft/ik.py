@@ -7,8 +7,10 @@ TRAC-IK. This module solves any number of targets in one jitted call:
 * Each attempt is Levenberg-Marquardt on the weighted pose error
   ``e = (w_p (p_des - p), w_r log(R_des R^T))`` (position then rotation vector, base frame)
   with the geometric Jacobian: ``dq = J^T (J J^T + lam I)^-1 e`` (the m x m form, m = 3 or
-  6, solved by an unrolled Cholesky), each step clamped to the joint limits, ``lam``
-  shrunk after an accepted step and grown after a rejected one.
+  6, solved by Gauss-Jordan elimination over the batch), ``lam`` shrunk after an accepted
+  step and grown after a rejected one. Every iterate stays within the joint limits:
+  joints at a limit whose step points outward are frozen and the step re-solved without
+  them (projected Gauss-Newton), then the step is clipped.
 * Every target owns ``n_restarts`` attempt slots: slot 0 starts at ``q_init`` (default the
   middle of the joint range), the others at uniform random configurations within limits;
   the random ones run only once the first has failed.
@@ -44,8 +46,8 @@ _LAM0 = 0.1         # initial damping, in units of reach^2 (tuned on Baxter and 
 _LAM_DOWN = 0.3     # damping factor after an accepted step
 _LAM_UP = 8.0       # and after a rejected one
 _LAM_MAX = 1e6      # damping beyond which the attempt has stalled (steps ~ 0)
-_STALL_RATIO = 0.9  # an attempt whose error fell by less than this over a full round has stalled
-_ACTIVE_SET = True
+_STALL_RATIO = 0.9  # cost still above this fraction of its start after a full round: stalled, restart
+_ACTIVE_SET = True  # projected steps at limits (False: plain clipping, for the README's comparison)
 _MIN_LANES = 8      # smallest lane buffer: parallel restarts for the last few targets
 
 
@@ -96,11 +98,11 @@ def _chain(robot: Robot, qT):
 
     qT: (n, L) -> R (3, 3, L), p (3, L), J (6, n, L) with rows (v, w) in the base frame:
     the same quantities as :func:`jaxsoft.kinematics.fk` and :func:`~jaxsoft.kinematics.jacobian`
-    (tested against them). Batch last, small einsums, a ``lax.scan`` over the joints: in
-    our measurements this ran 2x faster than an unrolled version and 4-7x faster than
-    the vmapped 4x4 form (where XLA recomputes the chain inside every consumer), and it
-    compiles in a fraction of the time, which matters because the solver holds several
-    copies of it.
+    (tested against them). Batch last, small einsums, a ``lax.scan`` over the joints: it
+    ran 3.7-5.9x faster than the vmapped 4x4 form of the kinematics module, where XLA
+    recomputes the chain inside every consumer (``benchmarks/ik.py``, kernel row), about 2x
+    faster than the same code unrolled over the joints, and it compiles in a fraction of
+    the time, which matters because the solver holds several copies of it.
     """
     dt = qT.dtype
     Tl = jnp.asarray(robot.T_last_tip, dt)
