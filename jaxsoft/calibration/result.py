@@ -9,6 +9,8 @@ import numpy as np
 from jaxsoft.calibration.diagnostics import Observability
 from jaxsoft.calibration.npgeom import rotation_angles
 
+MAX_JSON_MOTIONS = 2000
+
 
 @dataclass(frozen=True)
 class CalibrationResult:
@@ -71,10 +73,11 @@ class CalibrationResult:
             "best_restart": self.best_restart,
             "weighting": self.weighting,
             "noise_sigma": self.noise_sigma,
+            # per motion (the arrays stay in the result; JSON lists them up to MAX_JSON_MOTIONS)
             "motions": [
                 {"i": int(i), "j": int(j), "used": bool(u), "rot_err_deg": float(r), "trans_err_mm": float(t)}
                 for (i, j), u, r, t in zip(self.pairs, used, self.motion_rot_err_deg, self.motion_trans_err_mm)
-            ],
+            ] if used.shape[0] <= MAX_JSON_MOTIONS else None,
         }
 
 

@@ -55,6 +55,9 @@ def run(args) -> int:
             f"only {n} rows of {args.a_csv} ({len(a.t)} rows) and {args.b_csv} ({len(b.t)} rows) pair up within "
             f"{args.tolerance:g} s: need at least 3 (check the time bases or raise --tolerance)")
     pairs = args.pairs or "auto"
+    if sys.stderr.isatty():  # one jitted call, no steps to count: say what the wait is
+        print(f"calibrating {n} paired samples (the first run of a size compiles, ~10-30 s) ...",
+              file=sys.stderr, flush=True)
     res = calibrate_sensors(
         paired.T_A_a, paired.T_B_b, model=args.model, pairs=pairs, n_restarts=args.restarts,
         key=jax.random.key(args.seed), robust=args.robust, screw_tol_deg=args.screw_tol_deg,
