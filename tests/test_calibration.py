@@ -278,3 +278,29 @@ def test_property_exact_recovery(rx, tx, seed):
     with jax.enable_x64(True):
         r = calibrate_sensors(d.T_A_a, T_B_b)
     assert rot_err(r.X, X) <= 1e-6 and trans_err(r.X, X) <= 1e-6
+
+
+def test_nearly_parallel_axes_warn():
+    """Motions alternate about z and an axis 8 deg from z: solvable, but the status says the
+    axes are nearly parallel (s2 / s1 = tan(4 deg) with equal groups, under 10 %)."""
+    tilt = np.array([np.sin(np.radians(8.0)), 0.0, np.cos(np.radians(8.0))])
+    R = [np.eye(3)]
+    for k in range(9):
+        R.append(R[-1] @ rodrigues(0.7 * (tilt if k % 2 else np.array([0.0, 0.0, 1.0]))))
+    T_A_a = transform(np.stack(R), np.random.default_rng(1).uniform(-1, 1, (10, 3)))
+    X = transform(rodrigues([0.1, 0.2, 0.3]), [0.1, 0.0, 0.0])
+    with jax.enable_x64(True):
+        r = calibrate_sensors(T_A_a, T_A_a @ X, model="deltas", pairs="consecutive")
+    assert r.status == "warning" and any("nearly parallel" in w for w in r.warnings), r.warnings
+    assert 5.0 < r.diagnostic.axis_spread_deg < 11.0
+    assert rot_err(r.X, X) < 1e-6  # exact data: still recovered
+
+
+def test_bad_options():
+    d = opencv_protocol(np.random.default_rng(1), noise=False)
+    for kw, match in [({"model": "abc"}, "model must be"), ({"robust": "l1"}, "robust must be"),
+                      ({"pairs": "some"}, "pairs must be"), ({"n_restarts": 0}, "n_restarts"),
+                      ({"model": "deltas", "noise": (SensorNoise(0.1, 0.1), SensorNoise(0.1, 0.1))}, "noise must"),
+                      ({"noise": (SensorNoise(0.1, -1.0), SensorNoise(0.1, 0.1))}, "noise must")]:
+        with pytest.raises(InputDataError, match=match):
+            calibrate_sensors(d.T_A_a, d.T_B_b, **kw)
