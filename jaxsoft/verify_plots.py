@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxsoft.placement.plots import _pyplot, _save  # Agg backend; atomic PNG writes
+from jaxsoft.placement.plots import _pyplot, _save, equal_axes_3d  # Agg backend; atomic PNG writes
 
 
 def plot_arm_path(track, path) -> Path:
@@ -26,12 +26,7 @@ def plot_arm_path(track, path) -> Path:
     # Equal scale on all axes (a straight path must look straight).
     pts = np.concatenate([d, a])
     mid, half = pts.mean(0), max(float(np.ptp(pts, 0).max()) / 2, 0.05)
-    ax.set_xlim(mid[0] - half, mid[0] + half)
-    ax.set_ylim(mid[1] - half, mid[1] + half)
-    ax.set_zlim(mid[2] - half, mid[2] + half)
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_zlabel("z [m]")
+    equal_axes_3d(ax, mid, half)
     ax.set_title(f"{track.arm} ({track.robot}): tip path in the world")
     ax.legend(loc="upper left", fontsize=8)
     ax2 = fig.add_subplot(1, 2, 2)

@@ -86,12 +86,7 @@ def plot_scene(result, path) -> Path:
             _triad(ax, T_w_e[k], 0.08, lw=0.8, alpha=0.7)
     pts = np.concatenate(pts)
     mid, half = (pts.max(0) + pts.min(0)) / 2, (pts.max(0) - pts.min(0)).max() / 2 + 0.2
-    ax.set_xlim(mid[0] - half, mid[0] + half)
-    ax.set_ylim(mid[1] - half, mid[1] + half)
-    ax.set_zlim(mid[2] - half, mid[2] + half)
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_zlabel("z [m]")
+    equal_axes_3d(ax, mid, half)
     ax.set_title(f"{task.name}: bases, path, grasps\n(green direct, yellow/orange neighbours, red penalty, "
                  "black outside)", fontsize=9)
     fig.tight_layout()
@@ -105,3 +100,14 @@ def write_plots(result, out_dir) -> list[Path]:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     return [plot_convergence(result, out_dir / "convergence.png"), plot_scene(result, out_dir / "scene.png")]
+
+
+def equal_axes_3d(ax, mid, half):
+    """Equal scale on all three axes of a 3D plot (a cube of half-width ``half`` at ``mid``)
+    so straight paths look straight; labels in metres."""
+    ax.set_xlim(mid[0] - half, mid[0] + half)
+    ax.set_ylim(mid[1] - half, mid[1] + half)
+    ax.set_zlim(mid[2] - half, mid[2] + half)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
