@@ -12,7 +12,8 @@ TRAC-IK. This module solves any number of targets in one jitted call:
   joints at a limit whose step points outward are frozen and the step re-solved without
   them (projected Gauss-Newton), then the step is clipped.
 * Every target owns ``n_restarts`` attempt slots: slot 0 starts at ``q_init`` (default the
-  middle of the joint range), the others at uniform random configurations within limits;
+  middle of the joint range), the others at uniform random configurations within limits (or,
+  with ``restart_spread``, half of them near ``q_init``);
   the random ones run only once the first has failed.
 * Work is scheduled in rounds of a few iterations over a compacted buffer of lanes: each
   round gathers the unfinished attempts of the unconverged targets (breadth first, so a
@@ -251,9 +252,10 @@ def _lane_sizes(n_targets: int, n_slots: int) -> tuple[int, ...]:
 
 
 @partial(jax.jit, static_argnames=("n_restarts", "max_iters", "round_iters", "position_only"))
-def _solve_flat(robot, T_des, q_start, key, w, tol_pos, tol_rot, *, n_restarts: int, max_iters: int,
+def _solve_flat(robot, T_des, q_start, key, w, tol_pos, tol_rot, spread, *, n_restarts: int, max_iters: int,
                 round_iters: int, position_only: bool):
-    """IK for B flat targets. (B,4,4), (B,n) -> IKResult of (B,...) arrays."""
+    """IK for B flat targets. (B,4,4), (B,n) -> IKResult of (B,...) arrays. ``spread`` [rad]:
+    when > 0, the first half of the restarts start near q_start (normal, this deviation)."""
     B, n = q_start.shape
     R = n_restarts
     dtype = q_start.dtype
@@ -262,8 +264,14 @@ def _solve_flat(robot, T_des, q_start, key, w, tol_pos, tol_rot, *, n_restarts: 
     hi = jnp.asarray(robot.q_max, dtype)
     # Random seeds need finite bounds (continuous joints): one turn either way.
     lo_s, hi_s = jnp.maximum(lo, -jnp.pi), jnp.minimum(hi, jnp.pi)
-    u = jax.random.uniform(key, (B, R, n), dtype)
+    k_uniform, k_local = jax.random.split(key)
+    u = jax.random.uniform(k_uniform, (B, R, n), dtype)
     seeds = lo_s + u * (hi_s - lo_s)
+    # Restarts near the start configuration find a solution on the same branch when the
+    # attempt from the start itself stalls (at a limit, say): what a path planner wants.
+    near = jnp.clip(q_start[:, None] + spread * jax.random.normal(k_local, (B, R, n), dtype), lo, hi)
+    local = (jnp.arange(R) <= R // 2)[None, :, None] & (spread > 0)
+    seeds = jnp.where(local, near, seeds)
     seeds = seeds.at[:, 0].set(jnp.clip(q_start, lo, hi))
 
     slot_q = seeds
@@ -369,7 +377,8 @@ def ik_weights(robot: Robot, dtype, pos_weight=1.0, rot_weight=None, position_on
 
 def solve_ik(robot: Robot, T_target, *, key, q_init=None, n_restarts: int = 16, max_iters: int = 100,
              position_only: bool | None = None, pos_weight: float = 1.0, rot_weight: float | None = None,
-             tol_pos: float = 1e-4, tol_rot: float = 1e-3, round_iters: int = 10) -> IKResult:
+             tol_pos: float = 1e-4, tol_rot: float = 1e-3, round_iters: int = 10,
+             restart_spread: float = 0.0) -> IKResult:
     """Joint configurations that put the tip at ``T_target`` (poses ``T_a_e`` in the base frame).
 
     Args:
@@ -386,6 +395,8 @@ def solve_ik(robot: Robot, T_target, *, key, q_init=None, n_restarts: int = 16, 
         tol_pos, tol_rot: success tolerances [m, rad] (TRAC-IK's 1e-4 m and 1e-3 rad by default;
             float32 resolves both with room to spare, see the benchmark).
         round_iters: iterations per scheduling round (a tuning knob, not a result parameter).
+        restart_spread: when > 0 [rad], half of the restarts start near ``q_init`` (normal
+            with this deviation) instead of anywhere within the limits.
 
     Returns:
         :class:`IKResult` with batch shape (...). Works on any batch shape, under ``jit`` (the
@@ -415,7 +426,7 @@ def solve_ik(robot: Robot, T_target, *, key, q_init=None, n_restarts: int = 16, 
     w = ik_weights(robot, dtype, pos_weight, rot_weight, position_only)
     B = math.prod(batch)
     res = _solve_flat(robot, T_target.reshape(B, 4, 4), q0.reshape(B, n), key, w,
-                      jnp.asarray(tol_pos, dtype), jnp.asarray(tol_rot, dtype),
+                      jnp.asarray(tol_pos, dtype), jnp.asarray(tol_rot, dtype), jnp.asarray(restart_spread, dtype),
                       n_restarts=int(n_restarts), max_iters=int(max_iters), round_iters=int(round_iters),
                       position_only=bool(position_only))
     return jax.tree_util.tree_map(lambda x: x.reshape(batch + x.shape[1:]), res)

@@ -2,8 +2,10 @@
 
 IK at each pose is seeded with the solution at the previous pose, so consecutive
 configurations stay on one branch of the inverse kinematics; the solver keeps, among
-converged attempts, the one closest to its seed, and falls back to random restarts only
-when the previous solution does not lead to the next pose. Poses are visited by a
+converged attempts, the one closest to its seed, and falls back to restarts (half near the
+previous solution, half anywhere within the limits) only when the previous solution does
+not lead to the next pose. Without a start configuration, the path is planned from several
+solutions of the first pose and the one that follows best is kept. Poses are visited by a
 ``lax.scan`` (one compiled step, any path length), and any number of paths (e.g. the same
 object path from many perturbed bases) are planned together as the batch of each step.
 
@@ -26,6 +28,7 @@ from jaxsoft.ik import _solve_flat, ik_weights
 from jaxsoft.robot.model import Robot
 
 DEFAULT_MAX_JUMP = math.radians(20.0)  # rad; a larger change between neighbouring poses is a jump
+DEFAULT_RESTART_SPREAD = math.radians(10.0)  # rad; half the restarts start this close to the previous pose's q
 
 
 class JointPath(NamedTuple):
@@ -51,13 +54,15 @@ class JointPath(NamedTuple):
 
 
 @partial(jax.jit, static_argnames=("n_restarts", "max_iters", "round_iters", "position_only"))
-def _plan_flat(robot, T_path, q_start, has_start, key, w, tol_pos, tol_rot, max_jump, *, n_restarts, max_iters,
+def _plan_flat(robot, T_path, q_start, has_start, key, w, tol_pos, tol_rot, max_jump, spread, *, n_restarts, max_iters,
                round_iters, position_only):
     """T_path (K, P, 4, 4), q_start (P, n) -> JointPath with (K, P, ...) arrays."""
 
     def step(q_prev, x):
         k, T_k = x
+        # The first pose has no previous solution to stay near: restarts anywhere.
         res = _solve_flat(robot, T_k, q_prev, jax.random.fold_in(key, k), w, tol_pos, tol_rot,
+                          jnp.where((k == 0) & ~has_start, 0.0, spread),
                           n_restarts=n_restarts, max_iters=max_iters, round_iters=round_iters,
                           position_only=position_only)
         jump = jnp.max(jnp.abs(res.q - q_prev), axis=-1)
@@ -73,7 +78,8 @@ def _plan_flat(robot, T_path, q_start, has_start, key, w, tol_pos, tol_rot, max_
 def plan_joint_path(robot: Robot, T_a_e_path, q_start=None, *, key, max_jump: float = DEFAULT_MAX_JUMP,
                     n_restarts: int = 16, max_iters: int = 100, position_only: bool | None = None,
                     pos_weight: float = 1.0, rot_weight: float | None = None, tol_pos: float = 1e-4,
-                    tol_rot: float = 1e-3, round_iters: int = 10) -> JointPath:
+                    tol_rot: float = 1e-3, round_iters: int = 10,
+                    restart_spread: float = DEFAULT_RESTART_SPREAD, n_starts: int = 8) -> JointPath:
     """Joint path through tip poses ``T_a_e_path`` (base frame), each IK seeded by the last.
 
     Args:
@@ -81,12 +87,19 @@ def plan_joint_path(robot: Robot, T_a_e_path, q_start=None, *, key, max_jump: fl
         T_a_e_path: (..., K, 4, 4) tip poses in the arm's base frame, in path order; leading
             dimensions are independent paths planned together.
         q_start: (..., n) or (n,) configuration before the first pose (e.g. the arm's current
-            one); default: the first pose is solved from the middle of the joint range.
+            one); default: the path is planned from ``n_starts`` solutions of the first pose
+            (from the middle of the joint range and from random configurations) and the
+            best is kept: fewest unreached poses and jumps, then least joint travel. Which
+            IK branch the path starts on decides whether a joint runs into its limit
+            half-way (a wrist roll turning with the object, say).
         key: ``jax.random`` key for the IK restarts.
         max_jump: bound on the largest joint change between consecutive poses [rad]; larger
             changes are reported in ``JointPath.smooth``.
         n_restarts, max_iters, position_only, pos_weight, rot_weight, tol_pos, tol_rot,
         round_iters: as :func:`jaxsoft.ik.solve_ik`.
+        restart_spread: half of the restarts at a pose start near the previous pose's
+            solution (normal, this deviation [rad]), so a stalled attempt is retried on the
+            same branch before anywhere else; 0: all restarts anywhere within the limits.
 
     Returns:
         :class:`JointPath` with batch shape (..., K).
@@ -111,15 +124,40 @@ def plan_joint_path(robot: Robot, T_a_e_path, q_start=None, *, key, max_jump: fl
         q0 = 0.5 * (jnp.asarray(robot.q_min, dtype) + jnp.asarray(robot.q_max, dtype))
         q0 = jnp.where(jnp.isfinite(q0), q0, 0.0)
     q0 = jnp.broadcast_to(q0, batch + (n,)).reshape(P, n)
+    S = 1 if has_start else max(1, int(n_starts))
+    if S > 1:
+        key, k_starts = jax.random.split(key)
+        lo = jnp.maximum(jnp.asarray(robot.q_min, dtype), -jnp.pi)
+        hi = jnp.minimum(jnp.asarray(robot.q_max, dtype), jnp.pi)
+        starts = lo + jax.random.uniform(k_starts, (P, S, n), dtype) * (hi - lo)
+        q0 = starts.at[:, 0].set(q0).reshape(P * S, n)
     if position_only is None:
         position_only = n < 6
     w = ik_weights(robot, dtype, pos_weight, rot_weight, position_only)
-    T_kp = jnp.moveaxis(T.reshape((P, K, 4, 4)), 1, 0)
+    T_kp = jnp.repeat(jnp.moveaxis(T.reshape((P, K, 4, 4)), 1, 0), S, axis=1)  # (K, P * S, 4, 4)
     path = _plan_flat(robot, T_kp, q0, jnp.asarray(has_start), key, w, jnp.asarray(tol_pos, dtype),
-                      jnp.asarray(tol_rot, dtype), jnp.asarray(max_jump, dtype),
+                      jnp.asarray(tol_rot, dtype), jnp.asarray(max_jump, dtype), jnp.asarray(restart_spread, dtype),
                       n_restarts=int(n_restarts), max_iters=int(max_iters),
                       round_iters=int(round_iters), position_only=bool(position_only))
+    if S > 1:
+        path = _best_start(path, P, S)
     return jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, 0, 1).reshape(batch + (K,) + x.shape[2:]), path)
+
+
+def _best_start(path: JointPath, P: int, S: int) -> JointPath:
+    """Of S plans per path (arrays (K, P * S, ...)), keep the one with the fewest failing
+    poses (unreached or entered by a jump), then the least joint travel: (K, P, ...)."""
+    K = path.q.shape[0]
+    split = jax.tree_util.tree_map(lambda x: x.reshape((K, P, S) + x.shape[2:]), path)
+    failing = jnp.sum(~split.reached | ~split.smooth, axis=0)  # (P, S)
+    travel = jnp.sum(split.jump, axis=0)
+    best = jnp.lexsort((travel, failing), axis=-1)[:, 0]  # (P,)
+
+    def pick(x):
+        idx = best.reshape((1, P, 1) + (1,) * (x.ndim - 3))
+        return jnp.take_along_axis(x, jnp.broadcast_to(idx, (K, P, 1) + x.shape[3:]), axis=2)[:, :, 0]
+
+    return jax.tree_util.tree_map(pick, split)
 
 
 def path_report(path: JointPath) -> dict:

@@ -100,3 +100,30 @@ def test_bad_input(kaa):
         plan_joint_path(kaa, np.eye(4), key=jax.random.PRNGKey(0))
     with pytest.raises(InputDataError, match=r"q_start must have shape"):
         plan_joint_path(kaa, np.eye(4)[None], q_start=np.zeros(3), key=jax.random.PRNGKey(0))
+
+
+def test_best_start_prefers_fewest_failures_then_least_travel():
+    from jaxsoft.paths import _best_start
+
+    # 2 poses, 1 path, 3 plans: plan 0 misses a pose, plans 1 and 2 do not; plan 2 travels less.
+    K, P, S, n = 2, 1, 3, 2
+    q = np.arange(K * P * S * n, dtype=np.float32).reshape(K, P * S, n)
+    reached = np.array([[True, True, True], [False, True, True]])
+    jump = np.array([[0.0, 0.0, 0.0], [0.1, 0.5, 0.2]], np.float32)
+    path = JointPath(q=q, reached=reached, pos_err=np.zeros((K, S)), rot_err=np.zeros((K, S)), jump=jump,
+                     smooth=jump <= 0.3, iterations=np.zeros((K, S), np.int32))
+    best = _best_start(path, P, S)
+    assert best.q.shape == (K, P, n)
+    np.testing.assert_array_equal(best.q[:, 0], q[:, 2])
+    # Plan 1 jumps (0.5 > 0.3): a jump counts as a failure, so plan 2 wins even over less travel.
+    jump[1] = [0.1, 0.05, 0.5]
+    path = path._replace(jump=jump, smooth=jump <= 0.3)
+    np.testing.assert_array_equal(_best_start(path, P, S).q[:, 0], q[:, 1])
+
+
+def test_multi_start_plans_are_no_worse_than_one(kaa):
+    T = _line(kaa, [0.2, 0.5, -0.4, 0.6, 0.3, -0.2], [0.0, 0.2, 0.15])
+    one = plan_joint_path(kaa, T, key=jax.random.PRNGKey(3), n_starts=1)
+    many = plan_joint_path(kaa, T, key=jax.random.PRNGKey(3), n_starts=8)
+    failing = lambda p: int(np.sum(~np.asarray(p.reached) | ~np.asarray(p.smooth)))  # noqa: E731
+    assert failing(many) <= failing(one) and failing(many) == 0

@@ -55,7 +55,7 @@ def tables():
 
 def test_place_result_json_and_plots(tables, tmp_path):
     task = task_from_dict(task_dict())
-    res = place(task, tables=tables, progress=False)
+    res = place(task, tables=tables, progress=False, ik_check=False)
     assert res.feasible and not res.never_reached()
     assert res.score > 0.5 * task.n_poses * task.n_arms  # both arms find bases in reach
     path = write_result(res, tmp_path)
@@ -81,7 +81,7 @@ def test_place_result_json_and_plots(tables, tmp_path):
 
 def test_unreachable_task_finishes_and_names_poses(tables):
     task = task_from_dict(task_dict(far=True))
-    res = place(task, tables=tables, progress=False)
+    res = place(task, tables=tables, progress=False, ik_check=False)
     assert not res.feasible
     assert sorted(res.never_reached()) == [(2, "left"), (2, "right")]
     text = res.summary()

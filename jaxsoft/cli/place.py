@@ -21,6 +21,8 @@ def register(sub):
     p.add_argument("--perturb-deg", type=float, help="override optimizer.perturb_deg")
     p.add_argument("--mutation-prob", type=float, help="override optimizer.mutation_prob")
     p.add_argument("--cache-dir", help="table cache directory (default: $JAXSOFT_CACHE or ~/.cache/jaxsoft/tables)")
+    p.add_argument("--no-ik-check", action="store_true",
+                   help="skip planning every arm's joint path from the best design (and moving bases that fail it)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress output on stderr")
     p.set_defaults(func=run)
@@ -34,7 +36,8 @@ def run(args) -> int:
     task = load_task(args.config).with_settings(
         population=args.population, generations=args.generations, seed=args.seed, perturb_m=args.perturb_m,
         perturb_deg=args.perturb_deg, mutation_prob=args.mutation_prob)
-    result = place(task, cache_dir=args.cache_dir, progress=not (args.quiet or args.json))
+    result = place(task, cache_dir=args.cache_dir, progress=not (args.quiet or args.json),
+                   ik_check=not args.no_ik_check)
     out = args.out or os.path.join("runs", task.name)
     path = write_result(result, out)
     plots = []

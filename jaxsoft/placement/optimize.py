@@ -95,8 +95,13 @@ def design_report(obj, folded: list[FoldedTable], x):
 
 
 def place(task: PlacementTask, *, cache_dir=None, progress: bool = True, tables=None, mesh=None,
-          chunk=None) -> PlacementResult:
-    """Optimise the base poses of a task's arms (Algorithms 4-5 and the GA of Sec. 4.2.3)."""
+          chunk=None, ik_check: bool = True) -> PlacementResult:
+    """Optimise the base poses of a task's arms (Algorithms 4-5 and the GA of Sec. 4.2.3).
+
+    With ``ik_check`` (default) every arm's joint path along the object path is then planned
+    from the best design, and the bases of arms that cannot follow it are moved to nearby
+    ones that can (:mod:`jaxsoft.placement.refine`); ``result.ik_check`` says what happened.
+    """
     s = task.settings
     t0 = time.perf_counter()
     tables, _ = load_arm_tables(task, cache_dir=cache_dir, progress=progress, tables=tables)
@@ -118,6 +123,19 @@ def place(task: PlacementTask, *, cache_dir=None, progress: bool = True, tables=
     res = jax.block_until_ready(compiled(*args))
     t4 = time.perf_counter()
     best_x = np.asarray(res.best_x, np.float64)
+    score = float(res.best_score)
+    refinement = None
+    if ik_check:
+        from jaxsoft.placement.refine import refine_design
+
+        if progress:
+            print("jaxsoft place: IK check of every arm's joint path ...", file=sys.stderr)
+        refinement = refine_design(task, obj, best_x, lower, upper, perturb, key=jax.random.key(s.seed + 1),
+                                   progress=progress)
+        if not np.array_equal(refinement.x, best_x):
+            best_x = refinement.x
+            score = float(score_population(obj, jnp.asarray(best_x[None], jnp.float32))[0][0])
+    t5 = time.perf_counter()
     status, values = design_report(obj, folded, best_x)
     warnings = []
     if task.object_mass_kg > 0:
@@ -126,16 +144,17 @@ def place(task: PlacementTask, *, cache_dir=None, progress: bool = True, tables=
                 warnings.append(f"arm {a.name!r} may tilt its base: the table payloads assume an upright base, "
                                 "so the load check is not valid for tilted designs")
     return PlacementResult(
-        task=task, best_x=best_x, score=float(res.best_score),
+        task=task, best_x=best_x, score=score,
         base_vars=np.asarray(_full_vars(task, best_x)),
         status=status, values=values,
         max_history=np.asarray(res.max_history, np.float64), mean_history=np.asarray(res.mean_history, np.float64),
         ever_reached=np.asarray(res.flags) > 0, n_evaluated=int(population * (s.generations + 1)),
         population=population,
-        timings={"tables_s": t1 - t0, "fold_s": t2 - t1, "compile_s": t3 - t2, "optimize_s": t4 - t3},
+        timings={"tables_s": t1 - t0, "fold_s": t2 - t1, "compile_s": t3 - t2, "optimize_s": t4 - t3}
+        | ({"ik_check_s": t5 - t4} if ik_check else {}),
         w_scale=[folded[t].w_scale for t in obj.table_of_arm],
         weight_per_arm_n=weight_per_arm(task.object_mass_kg, task.n_arms),
-        warnings=tuple(warnings))
+        warnings=tuple(warnings), ik_check=refinement)
 
 
 def _full_vars(task: PlacementTask, x) -> np.ndarray:

@@ -6,8 +6,10 @@
     matrix (T_w_a)}], object_poses (K 4x4 T_w_o), object_mass_kg, weight_per_arm_n,
     poses [{index, arms [{arm, status, manipulability, score}]}], never_reached
     [{index, arm}], fractions {arm: {direct, neighbour, penalty}}, history {max, mean},
-    settings, seed, timings {tables_s, fold_s, compile_s, optimize_s}, n_evaluated,
-    warnings, task {name, description, source}
+    settings, seed, timings {tables_s, fold_s, compile_s, optimize_s[, ik_check_s]},
+    n_evaluated, warnings, ik_check (null, or {follows, time_s, arms [{arm, before, after,
+    moved_m, moved_deg, score_before, score_after, candidates_checked}]}), task {name,
+    description, source}
 
 ``status`` is one of "direct", "face", "edge", "corner", "penalty", "outside";
 ``manipulability`` is the scaled score term (each arm's table maximum is 1; neighbour
@@ -56,6 +58,7 @@ class PlacementResult:
     w_scale: list
     weight_per_arm_n: float
     warnings: tuple = ()
+    ik_check: object = None  # jaxsoft.placement.refine.Refinement, when place() checked the paths
 
     @property
     def bases(self) -> np.ndarray:
@@ -117,6 +120,7 @@ class PlacementResult:
             "n_evaluated": int(self.n_evaluated),
             "w_scale": [float(x) for x in self.w_scale],
             "warnings": list(self.warnings),
+            "ik_check": None if self.ik_check is None else self.ik_check.to_dict(),
             "task": {"name": t.name, "description": t.description, "source": t.source,
                      "poses_kind": t.poses_kind},
         }
@@ -141,6 +145,12 @@ class PlacementResult:
         tm = self.timings
         lines.append(f"time: tables {tm['tables_s']:.1f} s, fold {tm['fold_s']:.1f} s, compile "
                      f"{tm['compile_s']:.1f} s, optimize {tm['optimize_s']:.1f} s")
+        if "ik_check_s" in tm:
+            lines[-1] += f", IK check {tm['ik_check_s']:.1f} s"
+        if self.ik_check is not None:
+            from jaxsoft.placement.refine import refinement_text
+
+            lines.extend(refinement_text(self.ik_check))
         never = self.never_reached()
         if never:
             lines.append("NOT REACHABLE: no evaluated design reaches " + _pairs_text(never)
