@@ -22,9 +22,10 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxsoft.errors import InputDataError
-from jaxsoft.ik import _solve_flat, ik_weights
+from jaxsoft.ik import _solve_flat, default_rot_weight, ik_weights
 from jaxsoft.robot.model import Robot
 
 DEFAULT_MAX_JUMP = math.radians(20.0)  # rad; a larger change between neighbouring poses is a jump
@@ -53,9 +54,8 @@ class JointPath(NamedTuple):
     iterations: jax.Array
 
 
-@partial(jax.jit, static_argnames=("n_restarts", "max_iters", "round_iters", "position_only"))
-def _plan_flat(robot, T_path, q_start, has_start, key, w, tol_pos, tol_rot, max_jump, spread, *, n_restarts, max_iters,
-               round_iters, position_only):
+def _scan_poses(robot, T_path, q_start, has_start, key, w, tol_pos, tol_rot, max_jump, spread, *, n_restarts,
+                max_iters, round_iters, position_only):
     """T_path (K, P, 4, 4), q_start (P, n) -> JointPath with (K, P, ...) arrays."""
 
     def step(q_prev, x):
@@ -75,11 +75,39 @@ def _plan_flat(robot, T_path, q_start, has_start, key, w, tol_pos, tol_rot, max_
     return path
 
 
+@partial(jax.jit, static_argnames=("batch", "n_starts", "n_restarts", "max_iters", "round_iters", "position_only"))
+def _plan(robot, T, q_start, has_start, key, pos_weight, rot_weight, tol_pos, tol_rot, max_jump, spread, *, batch,
+          n_starts, n_restarts, max_iters, round_iters, position_only):
+    """The whole planner in one program (eager steps around it compiled one small program
+    each, seconds in all). T (P, K, 4, 4), q_start (P, n) -> JointPath of batch + (K, ...)."""
+    P, K = T.shape[:2]
+    n = robot.n_joints
+    dtype = T.dtype
+    lo, hi = jnp.asarray(robot.q_min, dtype), jnp.asarray(robot.q_max, dtype)
+    mid = jnp.where(jnp.isfinite(lo + hi), 0.5 * (lo + hi), 0.0)
+    q0 = jnp.where(has_start, q_start, mid)
+    rw = jnp.where(rot_weight < 0, default_rot_weight(robot).astype(dtype), rot_weight)
+    w = ik_weights(robot, dtype, pos_weight, rw, position_only)
+    S = n_starts
+    if S > 1:
+        key, k_starts = jax.random.split(key)
+        lo_s, hi_s = jnp.maximum(lo, -jnp.pi), jnp.minimum(hi, jnp.pi)
+        starts = lo_s + jax.random.uniform(k_starts, (P, S, n), dtype) * (hi_s - lo_s)
+        q0 = starts.at[:, 0].set(q0).reshape(P * S, n)
+    T_kp = jnp.repeat(jnp.moveaxis(T, 1, 0), S, axis=1)  # (K, P * S, 4, 4)
+    path = _scan_poses(robot, T_kp, q0, has_start, key, w, tol_pos, tol_rot, max_jump, spread,
+                       n_restarts=n_restarts, max_iters=max_iters, round_iters=round_iters,
+                       position_only=position_only)
+    if S > 1:
+        path = _best_start(path, P, S)
+    return jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, 0, 1).reshape(batch + (K,) + x.shape[2:]), path)
+
+
 def plan_joint_path(robot: Robot, T_a_e_path, q_start=None, *, key, max_jump: float = DEFAULT_MAX_JUMP,
                     n_restarts: int = 16, max_iters: int = 100, position_only: bool | None = None,
                     pos_weight: float = 1.0, rot_weight: float | None = None, tol_pos: float = 1e-4,
                     tol_rot: float = 1e-3, round_iters: int = 10,
-                    restart_spread: float = DEFAULT_RESTART_SPREAD, n_starts: int = 8) -> JointPath:
+                    restart_spread: float = DEFAULT_RESTART_SPREAD, n_starts: int = 32) -> JointPath:
     """Joint path through tip poses ``T_a_e_path`` (base frame), each IK seeded by the last.
 
     Args:
@@ -104,9 +132,9 @@ def plan_joint_path(robot: Robot, T_a_e_path, q_start=None, *, key, max_jump: fl
     Returns:
         :class:`JointPath` with batch shape (..., K).
     """
-    T = jnp.asarray(T_a_e_path)
-    if not jnp.issubdtype(T.dtype, jnp.floating):
-        T = T.astype(jnp.float32)
+    T = np.asarray(T_a_e_path)  # host-side shape work: no small compiles
+    if not np.issubdtype(T.dtype, np.floating):
+        T = T.astype(np.float32)
     if T.ndim < 3 or T.shape[-2:] != (4, 4) or T.shape[-3] < 1:
         raise InputDataError(f"plan_joint_path: T_a_e_path must have shape (..., K, 4, 4) with K >= 1, "
                              f"got {T.shape}")
@@ -116,32 +144,21 @@ def plan_joint_path(robot: Robot, T_a_e_path, q_start=None, *, key, max_jump: fl
     dtype = T.dtype
     has_start = q_start is not None
     if has_start:
-        q0 = jnp.asarray(q_start, dtype)
+        q0 = np.asarray(q_start, dtype)
         if q0.shape[-1:] != (n,):
             raise InputDataError(f"plan_joint_path: q_start must have shape (..., {n}) for {robot.name}, "
                                  f"got {q0.shape}")
+        q0 = np.broadcast_to(q0, batch + (n,)).reshape(P, n)
     else:
-        q0 = 0.5 * (jnp.asarray(robot.q_min, dtype) + jnp.asarray(robot.q_max, dtype))
-        q0 = jnp.where(jnp.isfinite(q0), q0, 0.0)
-    q0 = jnp.broadcast_to(q0, batch + (n,)).reshape(P, n)
-    S = 1 if has_start else max(1, int(n_starts))
-    if S > 1:
-        key, k_starts = jax.random.split(key)
-        lo = jnp.maximum(jnp.asarray(robot.q_min, dtype), -jnp.pi)
-        hi = jnp.minimum(jnp.asarray(robot.q_max, dtype), jnp.pi)
-        starts = lo + jax.random.uniform(k_starts, (P, S, n), dtype) * (hi - lo)
-        q0 = starts.at[:, 0].set(q0).reshape(P * S, n)
+        q0 = np.zeros((P, n), dtype)  # the middle of the joint range, inside _plan
     if position_only is None:
         position_only = n < 6
-    w = ik_weights(robot, dtype, pos_weight, rot_weight, position_only)
-    T_kp = jnp.repeat(jnp.moveaxis(T.reshape((P, K, 4, 4)), 1, 0), S, axis=1)  # (K, P * S, 4, 4)
-    path = _plan_flat(robot, T_kp, q0, jnp.asarray(has_start), key, w, jnp.asarray(tol_pos, dtype),
-                      jnp.asarray(tol_rot, dtype), jnp.asarray(max_jump, dtype), jnp.asarray(restart_spread, dtype),
-                      n_restarts=int(n_restarts), max_iters=int(max_iters),
-                      round_iters=int(round_iters), position_only=bool(position_only))
-    if S > 1:
-        path = _best_start(path, P, S)
-    return jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, 0, 1).reshape(batch + (K,) + x.shape[2:]), path)
+    f = partial(jnp.asarray, dtype=dtype)
+    return _plan(robot, T.reshape((P, K, 4, 4)), q0, has_start, key, f(pos_weight),
+                 f(-1.0 if rot_weight is None else rot_weight), f(tol_pos), f(tol_rot), f(max_jump),
+                 f(restart_spread), batch=tuple(batch), n_starts=1 if has_start else max(1, int(n_starts)),
+                 n_restarts=int(n_restarts), max_iters=int(max_iters), round_iters=int(round_iters),
+                 position_only=bool(position_only))
 
 
 def _best_start(path: JointPath, P: int, S: int) -> JointPath:
@@ -162,8 +179,6 @@ def _best_start(path: JointPath, P: int, S: int) -> JointPath:
 
 def path_report(path: JointPath) -> dict:
     """Plain-Python summary of one planned path (batch shape (K,)): what went wrong, where."""
-    import numpy as np
-
     reached = np.asarray(path.reached)
     smooth = np.asarray(path.smooth)
     return {

@@ -7,6 +7,8 @@ import os
 # Tests run on CPU; two host devices let the sharding tests run without a GPU.
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
+# CLI tests must not fill the user's compilation cache (jaxsoft.compile_cache).
+os.environ.setdefault("JAXSOFT_COMPILE_CACHE", "off")
 
 import numpy as np
 import pytest

@@ -48,6 +48,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        from jaxsoft.compile_cache import enable_compilation_cache
+
+        enable_compilation_cache()
         return int(args.func(args) or 0)
     except JaxsoftError as exc:
         # User errors: one line, no traceback, exit code 2 (like argparse's own errors).
