@@ -134,7 +134,7 @@ def time_plain_mujoco(name: str, seconds: float = 2.0) -> dict:
     return {"simulated_s": n / 20, "wall_s": wall, "realtime_factor": n / 20 / wall, "loadavg": list(os.getloadavg())}
 
 
-def run_robot(name: str, n_arms: int, duration: float, seed: int, plots: bool) -> dict:
+def run_robot(name: str, n_arms: int, duration: float, seed: int, plots: bool, chunk: int) -> dict:
     import jax
     import jax.numpy as jnp
 
@@ -142,7 +142,7 @@ def run_robot(name: str, n_arms: int, duration: float, seed: int, plots: bool) -
     from jaxsoft.control.gains import load_servo_config
     from jaxsoft.control.servo import PHASE_NAMES
     from jaxsoft.ik import solve_ik
-    from jaxsoft.sim.batch import make_rollout
+    from jaxsoft.sim.batch import make_rollout, run_in_chunks
     from jaxsoft.sim.error_model import ModelError, perturb_robots
     from jaxsoft.sim.plant import default_plant
 
@@ -171,15 +171,12 @@ def run_robot(name: str, n_arms: int, duration: float, seed: int, plots: bool) -
     three = lambda x: jnp.concatenate([x, x, x])  # noqa: E731
     arms = jax.tree_util.tree_map(three, true)
     mode = jnp.repeat(jnp.arange(-1, len(methods)), n_arms)
-    args = (cfgs, arms, three(T_des), three(q0), three(ik.q), mode, k_sim)
-    t0 = time.perf_counter()
-    compiled = rollout.lower(*args).compile()
-    t_compile = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    out = jax.block_until_ready(compiled(*args))
-    t_run = time.perf_counter() - t0
+    out, chunked = run_in_chunks(rollout, cfgs, arms, three(T_des), three(q0), three(ik.q), mode, k_sim,
+                                 chunk=chunk, progress=True)
+    t_compile, t_run = chunked["compile_s"], chunked["run_s"]
     worlds = int(mode.shape[0])
-    timings = {"compile_s": t_compile, "run_s": t_run, "worlds": worlds, "simulated_s": duration,
+    timings = {"compile_s": t_compile, "run_s": t_run, "worlds": worlds, "chunk": chunked["chunk"],
+               "simulated_s": duration,
                "physics_steps_per_s": worlds * duration * 300 / t_run,
                "realtime_factor": worlds * duration / t_run, "loadavg": list(os.getloadavg())}
     log(f"{name}: rollout of {worlds} worlds x {duration:g} s: compile {t_compile:.1f} s, run {t_run:.1f} s "
@@ -296,6 +293,8 @@ def main(argv=None) -> int:
     ap.add_argument("--arms", type=int, default=100, help="perturbed arms per robot (default 100)")
     ap.add_argument("--duration", type=float, default=20.0, help="simulated seconds per rollout (default 20)")
     ap.add_argument("--robots", default="king_louie,kaa")
+    ap.add_argument("--chunk", type=int, default=60,
+                    help="worlds per compiled rollout call (bounds memory; default 60)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-plots", action="store_true")
     ap.add_argument("--out", default=str(RESULTS / "servo.json"))
@@ -318,7 +317,8 @@ def main(argv=None) -> int:
             raw = dict(np.load(RESULTS / f"servo_{name}_raw.npz"))
             results["robots"][name] = summarize(name, meta, raw, not args.no_plots)
         else:
-            results["robots"][name] = run_robot(name, args.arms, args.duration, args.seed, not args.no_plots)
+            results["robots"][name] = run_robot(name, args.arms, args.duration, args.seed, not args.no_plots,
+                                                args.chunk)
         _write(results, Path(args.out))  # partial results survive a later crash
     results["loadavg_end"] = list(os.getloadavg())
     _write(results, Path(args.out))

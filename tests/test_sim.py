@@ -3,6 +3,8 @@ compliant joints and the joint controller, sensor noise."""
 
 from __future__ import annotations
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -12,6 +14,7 @@ import jaxsoft
 from conftest import random_q
 from jaxsoft.errors import ConfigError
 from jaxsoft.geometry import orientation_error, rotation_angle
+from jaxsoft.sim.batch import compiler_options
 from jaxsoft.sim.error_model import ModelError, perturb_robot, perturb_robots
 from jaxsoft.sim.mjcf import geometry_fields, mj_model
 from jaxsoft.sim.mujoco_sim import SoftArmSim
@@ -48,7 +51,7 @@ def test_mjx_batched_geometry_matches_fk(kaa):
     mx = mjx.put_model(mj_model(kaa, default_plant(kaa)))
     q = jnp.asarray(random_q(kaa, 4, seed=2), jnp.float32)
 
-    @jax.jit
+    @partial(jax.jit, compiler_options=compiler_options())  # as the rollout: 15x faster compile
     def tip(geom, q):
         m = mx.tree_replace(geom)
         d = mjx.kinematics(m, mjx.make_data(m).replace(qpos=q))

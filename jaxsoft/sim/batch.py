@@ -16,6 +16,7 @@ the configs' static settings, duration).
 
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -48,6 +49,20 @@ class RolloutLog(NamedTuple):
     final: ServoState
 
 
+# XLA's CPU loop fusion evaluates each output element of a fused kernel from scratch; in
+# MJX's kinematics every body's pose reads all components of its parent's, so on a chain
+# with a traced (per-world) geometry the recomputation grows geometrically with depth:
+# Kaa's 6 bodies ran at 1.8 ms per world-step and took 55 s to compile, King Louie's 4 at
+# 22 us. Without the fusion pass Kaa's physics runs 40x faster (19.5k against 489
+# world-steps/s) and compiles in 7 s. GPU compiles keep their fusion.
+CPU_COMPILER_OPTIONS = {"xla_disable_hlo_passes": "fusion"}
+
+
+def compiler_options() -> dict:
+    """XLA options for compiling a rollout on the default backend."""
+    return dict(CPU_COMPILER_OPTIONS) if jax.default_backend() == "cpu" else {}
+
+
 def _tip(d):
     return make_transform(d.site_xmat[0], d.site_xpos[0])
 
@@ -66,7 +81,7 @@ def make_rollout(nominal: Robot, plant: SoftArmPlant, duration_s: float):
     mx = mjx.put_model(mj_model(nominal, plant))
     substeps = int(plant.physics_substeps)
 
-    @jax.jit
+    @partial(jax.jit, compiler_options=compiler_options())
     def rollout(configs: tuple, true_arms, T_des, q_start, q_ik, mode, key):
         return _rollout(mx, nominal, plant, substeps, duration_s, tuple(configs), true_arms, T_des, q_start, q_ik,
                         mode, key)
@@ -144,3 +159,42 @@ def _rollout(mx, nominal, plant, substeps, duration_s, configs, true_arms, T_des
     (p, r, pe, re, ph, qc), final = jax.vmap(world)(geom, T_des, q_start, q_ik, jnp.asarray(mode), keys)
     t = (jnp.arange(n_servo) + 1) / config.rate_hz
     return RolloutLog(t, p, r, pe, re, ph, qc, final)
+
+
+def run_in_chunks(rollout, configs: tuple, true_arms, T_des, q_start, q_ik, mode, key, *, chunk: int = 24,
+                  progress: bool = False):
+    """Run ``rollout`` (from :func:`make_rollout`) over B worlds, ``chunk`` at a time.
+
+    Chunks of one static size (the last one padded by repeating its final world) compile
+    once and bound the memory; before the fusion pass was
+    turned off, XLA's CPU compile time also grew with the batch (Kaa: 151 s for 12 worlds,
+    more than 20 min for 300). World keys
+    come from ``fold_in(key, chunk index)``, so results depend on ``chunk``.
+
+    Returns (RolloutLog with leaves (B, ...), timings {compile_s, run_s, chunks, chunk}).
+    """
+    import time
+
+    from tqdm import tqdm
+
+    B = int(T_des.shape[0])
+    chunk = max(1, min(int(chunk), B))
+    n = -(-B // chunk)
+    pad = n * chunk - B
+    worlds = (true_arms, T_des, q_start, q_ik, jnp.asarray(mode))
+    if pad:
+        worlds = jax.tree_util.tree_map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, 0)]), worlds)
+
+    def part(c):
+        return jax.tree_util.tree_map(lambda x: x[c * chunk:(c + 1) * chunk], worlds)
+
+    t0 = time.perf_counter()
+    compiled = rollout.lower(configs, *part(0), jax.random.fold_in(key, 0)).compile()
+    t1 = time.perf_counter()
+    logs = []
+    for c in tqdm(range(n), desc="rollout chunks", disable=not progress, leave=False):
+        logs.append(jax.block_until_ready(compiled(configs, *part(c), jax.random.fold_in(key, c))))
+    t2 = time.perf_counter()
+    t = logs[0].t
+    joined = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs)[:B], *(log._replace(t=None) for log in logs))
+    return joined._replace(t=t), {"compile_s": t1 - t0, "run_s": t2 - t1, "chunks": n, "chunk": chunk}
