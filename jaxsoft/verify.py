@@ -18,8 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxsoft.errors import InputDataError
-
-BASE_VARS = ("x", "y", "z", "a", "b", "c")  # xyz [m], XZX Euler angles (result.json: degrees)
+from jaxsoft.placement.task import BASE_VARS  # xyz [m], XZX Euler angles (result.json: degrees)
 
 
 @dataclass(frozen=True)

@@ -33,8 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsoft.placement.objective import PlacementObjective, design_bases, pose_values
-
-BASE_VARS = ("x", "y", "z", "a", "b", "c")
+from jaxsoft.placement.task import BASE_VARS
 
 
 @dataclass(frozen=True)
@@ -159,6 +158,45 @@ def refine_design(task, obj: PlacementObjective, x, lower, upper, perturb, *, ke
         t = track_arm(_placed_arm(task.arms[i], None), task.object_poses, key=k, T_w_a=bases(X, i), **plan_kwargs)
         return _checks(t)
 
+    def candidates(center, i, idx, pen0, k, r):
+        """Round r's bases for arm i: (X (C, D) designs, their table scores (C,))."""
+        u = np.asarray(jax.random.uniform(jax.random.fold_in(k, 1000 + r), (n_sampled, idx.size),
+                                          minval=-1.0, maxval=1.0), np.float64) * perturb[idx] * 2.0 ** r
+        X = np.repeat(center[None], n_sampled, 0)
+        X[:, idx] = np.clip(center[idx] + u, lower[idx], upper[idx])
+        sc, pen = (np.asarray(v) for v in _arm_scores(obj, jnp.asarray(X, dtype), i))
+        admissible = np.nonzero(pen <= pen0)[0]
+        # Half the best by table score, half drawn from the rest: the bins' ranking says
+        # little about which bases keep the joints clear of their limits.
+        order = admissible[np.argsort(-sc[admissible])]
+        n_top = min(n_checked // 2, order.size)
+        rest = order[n_top:]
+        pick = np.asarray(jax.random.permutation(jax.random.fold_in(k, 2000 + r), rest.size))
+        top = np.concatenate([order[:n_top], rest[pick[:n_checked - n_top]]])
+        return X[top], sc[top]
+
+    def search(x, i, idx, before, pen0, k):
+        """Move arm i's base until its path follows: (x, check, table score, n checked)."""
+        best = (x, before, None)
+        center, center_bad, checked = x, _badness(before), 0
+        for r in range(rounds):
+            X, sc = candidates(center, i, idx, pen0, k, r)
+            if not len(X):
+                continue
+            cands = check(X, i, jax.random.fold_in(k, r + 1))
+            checked += len(X)
+            ok = [j for j, c in enumerate(cands) if c.follows]
+            if ok:
+                j = max(ok, key=lambda j: sc[j])
+                return X[j], cands[j], float(sc[j]), checked
+            # None follows: the one closest to it (poses reached first, then jumps) is
+            # the next centre.
+            j = min(range(len(cands)), key=lambda j: (_badness(cands[j]), -sc[j]))
+            if _badness(cands[j]) < center_bad:
+                center, center_bad = X[j], _badness(cands[j])
+                best = (center, cands[j], float(sc[j]))
+        return (*best, checked)
+
     reports = []
     for i, arm in enumerate(task.arms):
         k_arm = jax.random.fold_in(key, i)
@@ -166,49 +204,19 @@ def refine_design(task, obj: PlacementObjective, x, lower, upper, perturb, *, ke
         sc0, pen0 = _arm_scores(obj, jnp.asarray(x[None], dtype), i)
         s0, pen0 = float(sc0[0]), int(pen0[0])
         idx = src[i][free[i]]
-        best_x, best_check, best_score, checked = x, before, s0, 0
+        new_x, after, score, checked = x, before, s0, 0
         if not before.follows and idx.size:
             if progress:
                 print(f"jaxsoft place: IK check: arm {arm.name!r} does not follow the path from the GA's base "
                       f"({_failing_text(before)}); searching nearby bases", file=sys.stderr, flush=True)
-            center, center_bad = x.copy(), _badness(before)
-            for r in range(rounds):
-                u = np.asarray(jax.random.uniform(jax.random.fold_in(k_arm, 1000 + r), (n_sampled, idx.size),
-                                                  minval=-1.0, maxval=1.0), np.float64)
-                u *= perturb[idx] * 2.0 ** r
-                X = np.repeat(center[None], n_sampled, 0)
-                X[:, idx] = np.clip(center[idx] + u, lower[idx], upper[idx])
-                sc, pen = (np.asarray(v) for v in _arm_scores(obj, jnp.asarray(X, dtype), i))
-                sc = np.where(pen <= pen0, sc, -np.inf)
-                admissible = np.nonzero(np.isfinite(sc))[0]
-                if admissible.size == 0:
-                    continue
-                # Half the best by table score, half drawn from the rest: the bins' ranking
-                # says little about which bases keep the joints clear of their limits.
-                order = admissible[np.argsort(-sc[admissible])]
-                n_top = min(n_checked // 2, order.size)
-                rest = order[n_top:]
-                pick = np.asarray(jax.random.permutation(jax.random.fold_in(k_arm, 2000 + r), rest.size))
-                top = np.concatenate([order[:n_top], rest[pick[:n_checked - n_top]]])
-                cands = check(X[top], i, jax.random.fold_in(k_arm, r + 1))
-                checked += top.size
-                ok = [j for j, c in enumerate(cands) if c.follows]
-                if ok:
-                    j = max(ok, key=lambda j: sc[top[j]])
-                    best_x, best_check, best_score = X[top[j]], cands[j], float(sc[top[j]])
-                    break
-                # None follows: the one closest to it (poses reached first, then jumps)
-                # becomes the next centre.
-                j = min(range(len(cands)), key=lambda j: (_badness(cands[j]), -sc[top[j]]))
-                if _badness(cands[j]) < center_bad:
-                    center, center_bad = X[top[j]].copy(), _badness(cands[j])
-                    best_x, best_check, best_score = center, cands[j], float(sc[top[j]])
-        T0, T1 = bases(x[None], i)[0], bases(best_x[None], i)[0]
+            new_x, after, score, checked = search(x, i, idx, before, pen0, k_arm)
+            score = s0 if score is None else score
+        T0, T1 = bases(x[None], i)[0], bases(new_x[None], i)[0]
         moved_deg = math.degrees(math.acos(np.clip((np.trace(T0[:3, :3].T @ T1[:3, :3]) - 1) / 2, -1.0, 1.0)))
-        reports.append(ArmRefinement(arm=arm.name, before=before, after=best_check,
+        reports.append(ArmRefinement(arm=arm.name, before=before, after=after,
                                      moved_m=float(np.linalg.norm(T1[:3, 3] - T0[:3, 3])), moved_deg=moved_deg,
-                                     score_before=s0, score_after=best_score, candidates_checked=checked))
-        x = best_x
+                                     score_before=s0, score_after=score, candidates_checked=checked))
+        x = new_x
     return Refinement(x=x, arms=tuple(reports), time_s=time.perf_counter() - t0)
 
 
