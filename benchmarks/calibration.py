@@ -199,10 +199,9 @@ def thesis_case(seed: int = 1, n_cal: int = 30, n_eval: int = 200):
 
 
 def plot(err, path):
-    import matplotlib
+    from jaxsoft.plotting import pyplot, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     names = list(err)
     fig, ax = plt.subplots(1, 2, figsize=(12, 4.5))
@@ -212,10 +211,7 @@ def plot(err, path):
         ax[k].set_ylabel(unit)
         ax[k].set_title(f"{label} (OpenCV protocol; whiskers p5-p95)")
     fig.tight_layout()
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".png")
-    os.close(fd)
-    fig.savefig(tmp, dpi=110)
-    os.replace(tmp, path)
+    save_figure(fig, path)
 
 
 def main(argv=None) -> int:

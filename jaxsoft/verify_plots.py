@@ -8,13 +8,13 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxsoft.placement.plots import _pyplot, _save, equal_axes_3d  # Agg backend; atomic PNG writes
+from jaxsoft.plotting import equal_axes_3d, pyplot, save_figure
 
 
 def plot_arm_path(track, path) -> Path:
     """3D tip path desired (line) vs achieved (dots; red where IK missed its tolerance), and
     the position [mm] and orientation [deg] error at every pose."""
-    plt = _pyplot()
+    plt = pyplot()
     fig = plt.figure(figsize=(11, 4.6))
     ax = fig.add_subplot(1, 2, 1, projection="3d")
     d, a = track.p_des, track.p_act
@@ -43,15 +43,14 @@ def plot_arm_path(track, path) -> Path:
     ax2.set_title("error along the path" + (f" (red: joint jump at {jumps})" if jumps else ""))
     fig.tight_layout()
     path = Path(path)
-    _save(fig, path)
-    plt.close(fig)
+    save_figure(fig, path)
     return path
 
 
 def plot_perturbation(optimum, perturbed, path) -> Path:
     """Per arm: distribution over the perturbed designs of the worst position and
     orientation error along the path (box plots), with the optimum marked."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10, 4.2))
     names = [o.arm for o in optimum]
     pos = [1e3 * p.pos_err.max(-1) for p in perturbed]
@@ -70,8 +69,7 @@ def plot_perturbation(optimum, perturbed, path) -> Path:
     fig.suptitle(f"tracking from the optimum vs {n} perturbed placements")
     fig.tight_layout()
     path = Path(path)
-    _save(fig, path)
-    plt.close(fig)
+    save_figure(fig, path)
     return path
 
 

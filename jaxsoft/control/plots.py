@@ -5,27 +5,16 @@ Written to a temporary file and moved into place, so a crash leaves no half-writ
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
-
 import numpy as np
 
-
-def _save(fig, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp.png")
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    os.replace(tmp, path)
+from jaxsoft.plotting import pyplot, save_figure
 
 
 def plot_position_response(path, t, p, p_des, *, p_ik=None, t_servo=None, title=""):
     """x, y, z of the tip over time: desired (dashed), IK + joint control only (thin, if
     given), hybrid servo (thick); below, the distance to the target on a log scale (the
     millimetres the top panel cannot show). t (K,), p (K, 3), p_des (3,), p_ik (K, 3) [m]."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, (ax, ax_err) = plt.subplots(2, 1, figsize=(7, 6), sharex=True, gridspec_kw={"height_ratios": [2, 1]})
     ax_err.semilogy(t, 1e3 * np.linalg.norm(p - p_des, axis=-1), color="k", lw=2, label="servo")
@@ -48,17 +37,13 @@ def plot_position_response(path, t, p, p_des, *, p_ik=None, t_servo=None, title=
     ax.set_title(title)
     ax.legend(ncol=3, fontsize=7)
     ax.grid(alpha=0.3)
-    _save(fig, Path(path))
-    plt.close(fig)
+    save_figure(fig, path, bbox_inches="tight")
 
 
 def plot_orientation_response(path, t, r, r_des, *, t_servo=None, title=""):
     """Axis-angle components of the tip orientation over time (Figs. 3.10, 3.12).
     t (K,), r (K, 3), r_des (3,) [rad]; plotted in degrees."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(7, 4))
     for i, (axis, c) in enumerate(zip("xyz", ("tab:blue", "tab:orange", "tab:green"))):
@@ -71,16 +56,12 @@ def plot_orientation_response(path, t, r, r_des, *, t_servo=None, title=""):
     ax.set_title(title)
     ax.legend(ncol=4, fontsize=7)
     ax.grid(alpha=0.3)
-    _save(fig, Path(path))
-    plt.close(fig)
+    save_figure(fig, path, bbox_inches="tight")
 
 
 def plot_error_distributions(path, errors: dict, *, unit="mm", title=""):
     """Empirical CDFs of final errors, one curve per label: {label: (B,) values in ``unit``}."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(6, 4))
     for label, v in errors.items():
@@ -92,5 +73,4 @@ def plot_error_distributions(path, errors: dict, *, unit="mm", title=""):
     ax.set_title(title)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, which="both")
-    _save(fig, Path(path))
-    plt.close(fig)
+    save_figure(fig, path, bbox_inches="tight")

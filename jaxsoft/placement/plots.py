@@ -4,40 +4,19 @@ imported only here, inside the functions."""
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from jaxsoft.plotting import equal_axes_3d, pyplot, save_figure
+
 _STATUS_COLOURS = {0: "tab:green", 1: "gold", 2: "orange", 3: "darkorange", 4: "tab:red", 5: "black"}
-
-
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig, path: Path):
-    # Atomic: never leave a half-written PNG behind.
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp.png")
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=110)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def plot_convergence(result, path) -> Path:
     """Max and mean score of each generation (Fig. 4.6). The mean is dominated by the
     penalties, so the y axis is symmetric-log."""
-    plt = _pyplot()
+    plt = pyplot()
     path = Path(path)
     g = np.arange(1, len(result.max_history) + 1)
     fig, ax = plt.subplots(figsize=(7, 4))
@@ -50,8 +29,7 @@ def plot_convergence(result, path) -> Path:
     ax.grid(True, alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    _save(fig, path)
-    plt.close(fig)
+    save_figure(fig, path)
     return path
 
 
@@ -65,7 +43,7 @@ def _triad(ax, T, length, lw=1.5, alpha=1.0):
 def plot_scene(result, path) -> Path:
     """3D view: each base frame (large triad, labelled), the object path, and the grasp
     frames T_w_o T_o_e along it, coloured by the best design's status per pose."""
-    plt = _pyplot()
+    plt = pyplot()
     path = Path(path)
     task = result.task
     fig = plt.figure(figsize=(7, 6))
@@ -90,8 +68,7 @@ def plot_scene(result, path) -> Path:
     ax.set_title(f"{task.name}: bases, path, grasps\n(green direct, yellow/orange neighbours, red penalty, "
                  "black outside)", fontsize=9)
     fig.tight_layout()
-    _save(fig, path)
-    plt.close(fig)
+    save_figure(fig, path)
     return path
 
 
@@ -101,13 +78,3 @@ def write_plots(result, out_dir) -> list[Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     return [plot_convergence(result, out_dir / "convergence.png"), plot_scene(result, out_dir / "scene.png")]
 
-
-def equal_axes_3d(ax, mid, half):
-    """Equal scale on all three axes of a 3D plot (a cube of half-width ``half`` at ``mid``)
-    so straight paths look straight; labels in metres."""
-    ax.set_xlim(mid[0] - half, mid[0] + half)
-    ax.set_ylim(mid[1] - half, mid[1] + half)
-    ax.set_zlim(mid[2] - half, mid[2] + half)
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_zlabel("z [m]")

@@ -1,0 +1,46 @@
+"""What every plot in the package shares: matplotlib on its non-interactive Agg backend
+(imported only when a plot is drawn), atomic PNG writes, equal 3D axes."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+
+def pyplot():
+    """``matplotlib.pyplot`` on the Agg backend (no display needed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def save_figure(fig, path, **savefig_kwargs) -> Path:
+    """Write ``fig`` to ``path`` atomically (temp file + os.replace: a crash never leaves a
+    half-written PNG), creating the folder, and close it. Returns the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp.png")
+    os.close(fd)
+    try:
+        fig.savefig(tmp, **({"dpi": 110} | savefig_kwargs))
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        pyplot().close(fig)
+    return path
+
+
+def equal_axes_3d(ax, mid, half):
+    """Equal scale on all three axes of a 3D plot (a cube of half-width ``half`` at ``mid``)
+    so straight paths look straight; labels in metres."""
+    ax.set_xlim(mid[0] - half, mid[0] + half)
+    ax.set_ylim(mid[1] - half, mid[1] + half)
+    ax.set_zlim(mid[2] - half, mid[2] + half)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
