@@ -23,7 +23,6 @@ import json
 import os
 import platform
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -243,11 +242,9 @@ def main(argv=None) -> int:
                     "loadavg_start": load0, "loadavg_end": os.getloadavg()},
         "wall_s": time.perf_counter() - t0,
     }
-    OUT.mkdir(exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=OUT, suffix=".json")
-    with os.fdopen(fd, "w") as f:
-        json.dump(result, f, indent=2)
-    os.replace(tmp, OUT / "calibration.json")
+    from jaxsoft.files import write_json_atomic
+
+    write_json_atomic(result, OUT / "calibration.json", indent=2)
     plot(err, OUT / "calibration.png")
 
     print(f"OpenCV protocol, {args.trials} trials of 10 poses (load {load0[0]:.1f} -> {os.getloadavg()[0]:.1f}):")

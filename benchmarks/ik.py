@@ -15,7 +15,6 @@ Writes benchmarks/results/ik.json.
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import sys
@@ -183,12 +182,9 @@ def main() -> int:
               f"{r['float32_floor']['rot_rad_max']:.1e} rad; tighter: {r['success_at_tighter_tolerances']}; "
               f"kernel speedup {r['kernel_65536_configs']['speedup']:.1f}x; load {r['loadavg'][0]:.1f}", flush=True)
     out["loadavg_end"] = list(os.getloadavg())
-    results = HERE / "results"
-    results.mkdir(exist_ok=True)
-    path = results / "ik.json"
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(out, indent=1))
-    os.replace(tmp, path)
+    from jaxsoft.files import write_json_atomic
+
+    path = write_json_atomic(out, HERE / "results" / "ik.json")
     print(f"wrote {path}")
     return 0
 

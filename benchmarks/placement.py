@@ -212,10 +212,9 @@ def main(argv) -> int:
     del tables
     out["memory"] = memory([100_000] if quick else [100_000, 1_000_000, 3_000_000], generations=3)
     out["loadavg_end"] = list(os.getloadavg())
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    tmp = RESULTS.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(out, indent=1))
-    os.replace(tmp, RESULTS)
+    from jaxsoft.files import write_json_atomic
+
+    write_json_atomic(out, RESULTS)
     print(f"wrote {RESULTS}")
     _ = jax
     return 0

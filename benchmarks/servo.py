@@ -187,9 +187,10 @@ def run_robot(name: str, n_arms: int, duration: float, seed: int, plots: bool, c
            "p_start": np.asarray(jax.vmap(jaxsoft.fk)(true, q0))[:, :3, 3]}
     # The raw series first, so the summary can be redone (--from-raw) without simulating again.
     raw_path = RESULTS / f"servo_{name}_raw.npz"
-    tmp = raw_path.with_name(raw_path.name + ".tmp.npz")
-    np.savez_compressed(tmp, **raw)
-    os.replace(tmp, raw_path)
+    from jaxsoft.files import atomic_path
+
+    with atomic_path(raw_path, suffix=".tmp.npz") as tmp:
+        np.savez_compressed(tmp, **raw)
     result = {"robot": name, "arms": n_arms, "position_only": position_only, "duration_s": duration,
               "ik": {"success_rate": float(np.mean(ik.success)), "time_s": t_ik,
                      "nominal_pos_err_mm": stats(np.asarray(ik.pos_err) * 1e3)},
@@ -198,7 +199,7 @@ def run_robot(name: str, n_arms: int, duration: float, seed: int, plots: bool, c
               "gains": {m: {"kp": c.kp.tolist(), "kd": c.kd.tolist(), "kq": c.kq.tolist()} for m, c in configs.items()},
               "timings": timings, "plain_mujoco": time_plain_mujoco(name),
               "servo_step": {meth: time_servo_step(robot, c, 200) for meth, c in configs.items()}}
-    (RESULTS / f"servo_{name}_meta.json").write_text(json.dumps(result, indent=2, default=float))
+    _write(result, RESULTS / f"servo_{name}_meta.json")
     return summarize(name, result, raw, plots)
 
 
@@ -339,9 +340,9 @@ def main(argv=None) -> int:
 
 
 def _write(results, path: Path) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(results, indent=2, default=float))
-    os.replace(tmp, path)
+    from jaxsoft.files import write_json_atomic
+
+    write_json_atomic(results, path, indent=2, default=float)
 
 
 if __name__ == "__main__":

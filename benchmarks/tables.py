@@ -314,10 +314,9 @@ def main(argv) -> int:
     }
     res["machine"]["loadavg_end"] = load()
     print(f"targets: {res['targets']}")
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    tmp_out = OUT.with_suffix(".json.tmp")
-    tmp_out.write_text(json.dumps(res, indent=2))
-    os.replace(tmp_out, OUT)
+    from jaxsoft.files import write_json_atomic
+
+    write_json_atomic(res, OUT, indent=2)
     print(f"wrote {OUT}")
     return 0
 

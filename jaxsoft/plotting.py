@@ -3,8 +3,6 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 
@@ -21,16 +19,13 @@ def pyplot():
 def save_figure(fig, path, **savefig_kwargs) -> Path:
     """Write ``fig`` to ``path`` atomically (temp file + os.replace: a crash never leaves a
     half-written PNG), creating the folder, and close it. Returns the path."""
+    from jaxsoft.files import atomic_path
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp.png")
-    os.close(fd)
     try:
-        fig.savefig(tmp, **({"dpi": 110} | savefig_kwargs))
-        os.replace(tmp, path)
+        with atomic_path(path, suffix=".tmp.png") as tmp:
+            fig.savefig(tmp, **({"dpi": 110, "format": "png"} | savefig_kwargs))
     finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
         pyplot().close(fig)
     return path
 

@@ -317,7 +317,7 @@ def verify_dir(out_dir, *, seed: int = 0, perturb: int = 0, perturb_m: float | N
         from jaxsoft.verify_plots import write_plots
 
         report["plots"] = [str(p) for p in write_plots(out_dir, tracks, perturbed)]
-    from jaxsoft.placement.result import write_json_atomic  # temp file + os.replace
+    from jaxsoft.files import write_json_atomic
 
     write_json_atomic(report, out_dir / "verify.json")
     return report

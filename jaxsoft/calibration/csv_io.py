@@ -141,23 +141,14 @@ def _nearest(ref, t) -> np.ndarray:
 
 def write_pose_csv(path, t, T) -> None:
     """Write a pose stream (t (n,), T (n, 4, 4)) as CSV with a header, atomically."""
-    import os
-    import tempfile
+    from jaxsoft.files import atomic_open
 
-
-    path = Path(path)
     q = matrix_to_quat_wxyz(np.asarray(T)[:, :3, :3])
-    fd, tmp = tempfile.mkstemp(dir=path.parent or ".", prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(COLUMNS)
-            for ti, Ti, qi in zip(t, T, q):
-                w.writerow([repr(float(ti))] + [repr(float(v)) for v in Ti[:3, 3]] + [repr(float(v)) for v in qi])
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(COLUMNS)
+        for ti, Ti, qi in zip(t, T, q):
+            w.writerow([repr(float(ti))] + [repr(float(v)) for v in Ti[:3, 3]] + [repr(float(v)) for v in qi])
 
 
 def _is_number(s: str) -> bool:

@@ -115,12 +115,12 @@ def run(args) -> int:
 
 
 def _write_plots(args, rows, T_des, t_servo, position_only, name) -> None:
-    import os
     from pathlib import Path
 
     import numpy as np
 
     from jaxsoft.control.plots import plot_orientation_response, plot_position_response
+    from jaxsoft.files import atomic_open
     from jaxsoft.geometry import so3_log
 
     out = Path(args.plot)
@@ -131,9 +131,8 @@ def _write_plots(args, rows, T_des, t_servo, position_only, name) -> None:
     if not position_only:
         plot_orientation_response(out / "servo_orientation.png", a[:, 0], a[:, 4:7],
                                   np.asarray(so3_log(T_des[:3, :3])), t_servo=t_servo, title=title)
-    tmp = out / "servo_response.csv.tmp"
-    np.savetxt(tmp, a, delimiter=",", fmt="%.7g", header="t_s,x_m,y_m,z_m,rx_rad,ry_rad,rz_rad,pos_err_m,rot_err_rad",
-               comments="")
-    os.replace(tmp, out / "servo_response.csv")
+    with atomic_open(out / "servo_response.csv") as f:
+        np.savetxt(f, a, delimiter=",", fmt="%.7g", header="t_s,x_m,y_m,z_m,rx_rad,ry_rad,rz_rad,pos_err_m,rot_err_rad",
+                   comments="")
     print(f"wrote {out}/servo_position.png" + ("" if position_only else ", servo_orientation.png")
           + ", servo_response.csv", file=sys.stderr)

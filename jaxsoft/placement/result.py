@@ -22,14 +22,13 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from jaxsoft.errors import InputDataError
+from jaxsoft.files import write_json_atomic
 from jaxsoft.placement.objective import STATUS_NAMES
 from jaxsoft.placement.task import PlacementTask, pose_xyz_euler
 
@@ -199,18 +198,6 @@ def write_result(result: PlacementResult, out_dir) -> Path:
     path = out_dir / "result.json"
     write_json_atomic(result.to_dict(), path)
     return path
-
-
-def write_json_atomic(data: dict, path: Path):
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(data, f, indent=1)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def read_result(path) -> dict:

@@ -25,13 +25,13 @@ from __future__ import annotations
 import json
 import os
 import struct
-import tempfile
 import zlib
 from pathlib import Path
 
 import numpy as np
 
 from jaxsoft.errors import TableFileError
+from jaxsoft.files import atomic_open
 from jaxsoft.tables.spec import TableSpec, default_spec
 from jaxsoft.tables.table import Table, host_zeros
 
@@ -77,19 +77,11 @@ def save_table(table: Table, path) -> Path:
     }
     text = json.dumps(header).encode()
     start = _pad(_PREFIX.size + len(text))
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(_PREFIX.pack(MAGIC, len(text), zlib.crc32(text)))
-            f.write(text)
-            f.write(b"\0" * (start - _PREFIX.size - len(text)))
-            f.write(memoryview(region))
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_open(path, "wb") as f:
+        f.write(_PREFIX.pack(MAGIC, len(text), zlib.crc32(text)))
+        f.write(text)
+        f.write(b"\0" * (start - _PREFIX.size - len(text)))
+        f.write(memoryview(region))
     return path
 
 
