@@ -38,6 +38,7 @@ import jax.numpy as jnp
 
 from jaxsoft.errors import InputDataError
 from jaxsoft.geometry import orientation_error, rotation_error_vector, skew
+from jaxsoft.linalg import spd_solve
 from jaxsoft.robot.model import Robot
 
 # Attempt status per slot.
@@ -70,28 +71,6 @@ class IKResult(NamedTuple):
     rot_err: jax.Array
     iterations: jax.Array
     attempts: jax.Array
-
-
-def _spd_solve(A, b):
-    """Solve A x = b for symmetric positive definite A, batch last. (m, m, L), (m, L) -> (m, L).
-
-    Gauss-Jordan elimination without pivoting (safe: A = J J^T + lam I is SPD) as a
-    ``fori_loop`` over the m <= 6 pivots, on the whole batch at once. Batched LAPACK calls
-    on tiny matrices were 10x slower on CPU (performance notes); a fully unrolled
-    Cholesky ran as fast as this but took seconds to compile in every copy of the solver.
-    """
-    m = b.shape[0]
-    M = jnp.concatenate([A, b[:, None]], 1)  # (m, m+1, L) augmented system
-    rows = jnp.arange(m)[:, None, None]
-
-    def pivot(k, M):
-        row = jax.lax.dynamic_index_in_dim(M, k, 0, keepdims=False)        # (m+1, L)
-        row = row / jax.lax.dynamic_index_in_dim(row, k, 0, keepdims=False)
-        col = jax.lax.dynamic_index_in_dim(M, k, 1, keepdims=False)        # (m, L)
-        M = M - col[:, None] * row[None]
-        return jnp.where(rows == k, row[None], M)
-
-    return jax.lax.fori_loop(0, m, pivot, M)[:, m]
 
 
 def _chain(robot: Robot, qT):
@@ -174,7 +153,7 @@ def _lm_step(e, J, lam):
     """Damped least-squares step dq = J^T (J J^T + lam I)^-1 e. (m,L), (m,n,L), (L,) -> (n,L)."""
     m = J.shape[0]
     A = jnp.einsum("anl,bnl->abl", J, J) + lam * jnp.eye(m, dtype=J.dtype)[:, :, None]
-    x = _spd_solve(A, e)
+    x = spd_solve(A, e)
     return jnp.einsum("anl,al->nl", J, x)
 
 

@@ -34,6 +34,7 @@ import jax.numpy as jnp
 
 from jaxsoft.calibration.closed_form import frame_relation
 from jaxsoft.geometry import make_transform, quat_to_matrix, so3_exp
+from jaxsoft.linalg import spd_solve
 
 MODELS = ("poses", "deltas")
 ROBUST_LOSSES = ("none", "huber", "cauchy")
@@ -141,7 +142,7 @@ def levenberg_marquardt(residual_fn, state, n_params: int, iters: int, loss: str
         H = jnp.einsum("m,mkp,mkq->pq", w, J, J)
         g = jnp.einsum("m,mkp,mk->p", w, J, r)
         D = jnp.diag(jnp.diag(H)) + 1e-12 * jnp.eye(n_params, dtype=H.dtype)
-        xi = -_spd_solve(H + lam * D, g)
+        xi = -spd_solve((H + lam * D)[..., None], g[:, None])[:, 0]
         cand = retract_all(st, xi)
         c_new = cost_of(cand)
         ok = jnp.isfinite(c_new) & (c_new <= cost)
@@ -153,21 +154,6 @@ def levenberg_marquardt(residual_fn, state, n_params: int, iters: int, loss: str
     lam0 = jnp.asarray(1e-3, state[0].dtype)
     st, cost, _ = jax.lax.fori_loop(0, iters, step, (state, cost_of(state), lam0))
     return st, cost
-
-
-def _spd_solve(A, b):
-    """Solve A x = b for symmetric positive definite A (p, p), b (p,): Gauss-Jordan without
-    pivoting (safe for SPD) in a ``fori_loop`` over the pivots. Under ``vmap`` over
-    restarts this is a few fused ops per pivot; batched LAPACK calls on 12x12 matrices
-    cost a library call per restart on CPU (docs/performance-notes)."""
-    p = b.shape[0]
-    M = jnp.concatenate([A, b[:, None]], 1)
-
-    def pivot(k, M):
-        row = M[k] / M[k, k]
-        return (M - M[:, k][:, None] * row[None]).at[k].set(row)
-
-    return jax.lax.fori_loop(0, p, pivot, M)[:, p]
 
 
 def random_rotations(key, n: int, dtype):

@@ -40,6 +40,7 @@ import numpy as np
 from jaxsoft.errors import ConfigError, InputDataError
 from jaxsoft.geometry import rotation_error_vector
 from jaxsoft.kinematics import clamp_to_limits, jacobian
+from jaxsoft.linalg import spd_solve
 from jaxsoft.robot.model import Robot
 
 # Phases of Algorithm 3.
@@ -159,14 +160,9 @@ def servo_delta(robot: Robot, config: ServoConfig, q, dx, dx_dot):
     J = jacobian(robot, q)[:m]
     F = config.kp * dx + config.kd * dx_dot  # Eq. 3.13 as a damper (module docstring)
     if config.method == "dls":
-        from jaxsoft.ik import _spd_solve
-
         lam2 = config.dls_damping**2
         A = J @ J.T + lam2 * jnp.eye(m, dtype=J.dtype)
-        # The IK's elimination for the SPD system (batch last, here a batch of one):
-        # jnp.linalg.solve inside the vmapped MJX scan made the 6-D rollout's XLA compile
-        # run for over 20 min on CPU; this one compiles like the J^T rollout.
-        F = _spd_solve(A[..., None], F[:, None])[:, 0]
+        F = spd_solve(A[..., None], F[:, None])[:, 0]  # not jnp.linalg.solve: see spd_solve
     dq = config.kq * (J.T @ F)
     return jnp.clip(dq, -config.dq_max, config.dq_max)
 
