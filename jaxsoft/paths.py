@@ -135,6 +135,7 @@ def plan_joint_path(robot: Robot, T_a_e_path, q_start=None, *, key, max_jump: fl
     T = np.asarray(T_a_e_path)  # host-side shape work: no small compiles
     if not np.issubdtype(T.dtype, np.floating):
         T = T.astype(np.float32)
+    T = T.astype(jax.dtypes.canonicalize_dtype(T.dtype))  # float64 only under jax_enable_x64
     if T.ndim < 3 or T.shape[-2:] != (4, 4) or T.shape[-3] < 1:
         raise InputDataError(f"plan_joint_path: T_a_e_path must have shape (..., K, 4, 4) with K >= 1, "
                              f"got {T.shape}")
