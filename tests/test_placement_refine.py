@@ -4,6 +4,7 @@ follows is left where it is; the outcome is what ``jaxsoft verify`` measures."""
 
 from __future__ import annotations
 
+import json
 import math
 
 import jax
@@ -61,6 +62,8 @@ def test_refinement_moves_only_an_arm_that_cannot_follow(kaa):
     assert r.candidates_checked > 0 and r.moved_m > 0.1
     assert np.all(ref.x >= lower) and np.all(ref.x <= upper)
     assert "moved" in refinement_text(ref)[0]
+    d = json.loads(json.dumps(ref.to_dict()))  # result.json's ik_check entry
+    assert d["follows"] and d["arms"][0]["before"]["unreached_poses"] == list(r.before.unreached)
 
     # Measured independently (the planner ``jaxsoft verify`` runs, another key): followed.
     T_w_a = np.eye(4)
