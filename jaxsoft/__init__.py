@@ -55,6 +55,7 @@ _API = {
     "track_arm": "jaxsoft.verify",
     "perturb_bases": "jaxsoft.verify",
     "verify_dir": "jaxsoft.verify",
+    "refine_design": "jaxsoft.placement.refine",
     # calibration
     "calibrate_sensors": "jaxsoft.calibration",
     "CalibrationResult": "jaxsoft.calibration",
@@ -75,6 +76,7 @@ _API = {
     "default_plant": "jaxsoft.sim.plant",
     "SoftArmSim": "jaxsoft.sim.mujoco_sim",
     "make_rollout": "jaxsoft.sim.batch",
+    "run_in_chunks": "jaxsoft.sim.batch",
     "robot_mjcf": "jaxsoft.sim.mjcf",
 }
 
