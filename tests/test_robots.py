@@ -108,3 +108,10 @@ def test_import_is_fast_and_light():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     dt, heavy = out.stdout.split(" ", 1)
     assert float(dt) < 0.5 and heavy.strip() == "[]"
+
+
+def test_every_public_name_resolves():
+    import jaxsoft
+
+    for name in jaxsoft.__all__:
+        assert getattr(jaxsoft, name) is not None, name
