@@ -132,11 +132,12 @@ def place(task: PlacementTask, *, cache_dir=None, progress: bool = True, tables=
             print("jaxsoft place: IK check of every arm's joint path ...", file=sys.stderr)
         refinement = refine_design(task, obj, best_x, lower, upper, perturb, key=jax.random.key(s.seed + 1),
                                    progress=progress)
-        if not np.array_equal(refinement.x, best_x):
-            best_x = refinement.x
-            score = float(score_population(obj, jnp.asarray(best_x[None], jnp.float32))[0][0])
+        moved = not np.array_equal(refinement.x, best_x)
+        best_x = refinement.x
     t5 = time.perf_counter()
     status, values = design_report(obj, folded, best_x)
+    if refinement is not None and moved:
+        score = float(values.sum())  # the refined design's Algorithm 5 score
     warnings = []
     if task.object_mass_kg > 0:
         for a in task.arms:
