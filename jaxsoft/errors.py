@@ -41,3 +41,7 @@ class TableFileError(JaxsoftError):
 
 class InputDataError(JaxsoftError):
     """Numerical input (poses, CSV rows, targets) is invalid; the message names the rows."""
+
+
+class Cancelled(JaxsoftError):
+    """A long call (tables, GA, IK check) was stopped through its ``cancel`` flag."""
