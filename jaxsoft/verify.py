@@ -19,6 +19,7 @@ import numpy as np
 
 from jaxsoft.errors import InputDataError
 from jaxsoft.placement.task import BASE_VARS  # xyz [m], XZX Euler angles (result.json: degrees)
+from jaxsoft.tracking import ArmTracking, check_path, load_arm_robot, tip_targets, track_path
 
 
 @dataclass(frozen=True)
@@ -44,28 +45,6 @@ class Placement:
     source: str
     perturb_m: float | None = None
     perturb_deg: float | None = None
-
-
-@dataclass(frozen=True)
-class ArmTracking:
-    """Tracking of one arm along the path, for bases of batch shape (...) (none: the placement).
-
-    q: (..., K, n); reached, smooth: (..., K) bool (IK tolerance met; joint change within
-    the bound); jump: (..., K) [rad]; pos_err [m], rot_err [rad], manipulability: (..., K);
-    p_des, p_act: (..., K, 3) tip positions in the world.
-    """
-
-    arm: str
-    robot: str
-    q: np.ndarray
-    reached: np.ndarray
-    smooth: np.ndarray
-    jump: np.ndarray
-    pos_err: np.ndarray
-    rot_err: np.ndarray
-    manipulability: np.ndarray
-    p_des: np.ndarray
-    p_act: np.ndarray
 
 
 def _matrix(value, where: str) -> np.ndarray:
@@ -134,51 +113,12 @@ def read_placement(path) -> Placement:
                      perturb_m=settings.get("perturb_m"), perturb_deg=settings.get("perturb_deg"))
 
 
-def _load_arm_robot(arm: PlacedArm):
-    from jaxsoft.robot.registry import load_robot
-
-    limits = None if arm.limits in (None, "urdf") else arm.limits
-    return load_robot(arm.robot, limits=limits)
-
-
-def tip_targets(T_w_a, T_w_o, T_o_e) -> np.ndarray:
-    """Eq. 4.6: ``T_a_e[k] = inv(T_w_a) T_w_o[k] T_o_e``. (..., 4, 4), (K, 4, 4), (4, 4) -> (..., K, 4, 4)."""
-    T_w_a = np.asarray(T_w_a, float)
-    R_t = np.swapaxes(T_w_a[..., :3, :3], -1, -2)
-    inv = np.zeros_like(T_w_a)
-    inv[..., :3, :3] = R_t
-    inv[..., :3, 3] = -np.einsum("...ij,...j->...i", R_t, T_w_a[..., :3, 3])
-    inv[..., 3, 3] = 1.0
-    return np.einsum("...ij,kjl,lm->...kim", inv, np.asarray(T_w_o, float), np.asarray(T_o_e, float))
-
-
 def track_arm(arm: PlacedArm, T_w_o, *, key, T_w_a=None, **plan_kwargs) -> ArmTracking:
-    """Plan ``arm``'s joint path along the object poses from base(s) ``T_w_a`` (..., 4, 4)
-    (default: the placed base) and measure it. ``plan_kwargs`` go to ``plan_joint_path``."""
-    from jaxsoft.kinematics import fk, jacobian
-    from jaxsoft.metrics import manipulability
-    from jaxsoft.paths import plan_joint_path
-
-    robot = _load_arm_robot(arm)
-    T_w_a = arm.T_w_a if T_w_a is None else np.asarray(T_w_a, float)
-    T_a_e = tip_targets(T_w_a, T_w_o, arm.T_o_e)
-    path = plan_joint_path(robot, T_a_e.astype(np.float32), key=key, **plan_kwargs)
-    q = np.asarray(path.q)
-    # Measured independently of the IK: FK of the path, composed with the base in float64.
-    T_a_act = np.asarray(fk(robot, q), float)
-    T_w_act = np.einsum("...ij,...kjl->...kil", T_w_a, T_a_act)
-    T_w_des = np.einsum("kij,jl->kil", np.asarray(T_w_o, float), arm.T_o_e)
-    T_w_des = np.broadcast_to(T_w_des, T_w_act.shape)
-    pos_err = np.linalg.norm(T_w_des[..., :3, 3] - T_w_act[..., :3, 3], axis=-1)
-    Rd = np.einsum("...ji,...jk->...ik", T_w_des[..., :3, :3], T_w_act[..., :3, :3])
-    # angle from the trace is ill-conditioned near 0; use atan2(|skew part|, trace part)
-    skew = np.stack([Rd[..., 2, 1] - Rd[..., 1, 2], Rd[..., 0, 2] - Rd[..., 2, 0], Rd[..., 1, 0] - Rd[..., 0, 1]], -1)
-    rot_err = np.arctan2(0.5 * np.linalg.norm(skew, axis=-1), 0.5 * (np.trace(Rd, axis1=-2, axis2=-1) - 1.0))
-    J = jacobian(robot, q)
-    w = np.asarray(manipulability(J), float)
-    return ArmTracking(arm=arm.name, robot=arm.robot, q=q, reached=np.asarray(path.reached),
-                       smooth=np.asarray(path.smooth), jump=np.asarray(path.jump, float), pos_err=pos_err,
-                       rot_err=rot_err, manipulability=w, p_des=T_w_des[..., :3, 3], p_act=T_w_act[..., :3, 3])
+    """:func:`jaxsoft.tracking.track_path` of a placed arm from base(s) ``T_w_a`` (..., 4, 4)
+    (default: the placed base)."""
+    robot = load_arm_robot(arm.robot, arm.limits)
+    T_w_a = arm.T_w_a if T_w_a is None else T_w_a
+    return track_path(robot, T_w_a, T_w_o, arm.T_o_e, key=key, **plan_kwargs)
 
 
 def perturb_bases(placement: Placement, n: int, *, key, max_m: float = 0.1, max_deg: float = 10.0) -> np.ndarray:
@@ -200,22 +140,9 @@ def perturb_bases(placement: Placement, n: int, *, key, max_m: float = 0.1, max_
     return out
 
 
-def arm_summary(t: ArmTracking) -> dict:
+def arm_summary(name: str, t: ArmTracking) -> dict:
     """Per-arm numbers for one design (batch shape (K,))."""
-    return {
-        "arm": t.arm,
-        "robot": t.robot,
-        "all_reached": bool(t.reached.all()),
-        "unreached_poses": [int(k) for k in np.nonzero(~t.reached)[0]],
-        "continuous": bool(t.smooth.all()),
-        "jumps_at_poses": [int(k) for k in np.nonzero(~t.smooth)[0]],
-        "max_jump_deg": float(np.degrees(t.jump.max())),
-        "max_pos_err_m": float(t.pos_err.max()),
-        "mean_pos_err_m": float(t.pos_err.mean()),
-        "max_rot_err_deg": float(np.degrees(t.rot_err.max())),
-        "mean_rot_err_deg": float(np.degrees(t.rot_err.mean())),
-        "min_manipulability": float(t.manipulability.min()),
-    }
+    return {"arm": name, "robot": t.robot} | check_path(t).to_dict()
 
 
 def pose_rows(t: ArmTracking) -> list:
@@ -232,18 +159,18 @@ def _distribution(x) -> dict:
             "min": float(x.min()), "max": float(x.max()), "all": [float(v) for v in x]}
 
 
-def perturbation_summary(optimum: list, perturbed: list) -> dict:
+def perturbation_summary(names: list, optimum: list, perturbed: list) -> dict:
     """Compare per-design numbers of the optimum (list of ArmTracking, batch (K,)) with the
     perturbed designs (list of ArmTracking, batch (N, K)), per arm and over all arms."""
     out = {"arms": {}}
     worst_opt_pos, worst_pert_pos = 0.0, np.zeros(perturbed[0].pos_err.shape[0])
     worst_opt_rot, worst_pert_rot = 0.0, np.zeros_like(worst_pert_pos)
-    for o, p in zip(optimum, perturbed):
+    for name, o, p in zip(names, optimum, perturbed):
         pos, rot = p.pos_err.max(-1), np.degrees(p.rot_err.max(-1))
         unreached = (~p.reached).sum(-1)
         manip = p.manipulability.min(-1)
         o_pos, o_rot = float(o.pos_err.max()), float(np.degrees(o.rot_err.max()))
-        out["arms"][o.arm] = {
+        out["arms"][name] = {
             "optimum": {"max_pos_err_m": o_pos, "max_rot_err_deg": o_rot,
                         "unreached_poses": int((~o.reached).sum()), "min_manipulability": float(o.manipulability.min())},
             "perturbed": {"max_pos_err_m": _distribution(pos), "max_rot_err_deg": _distribution(rot),
@@ -290,7 +217,7 @@ def verify_dir(out_dir, *, seed: int = 0, perturb: int = 0, perturb_m: float | N
         "source": placement.source,
         "n_poses": int(placement.object_poses.shape[0]),
         "settings": {"seed": seed} | {k: (float(v) if isinstance(v, float) else v) for k, v in plan_kwargs.items()},
-        "arms": [arm_summary(t) | {"poses": pose_rows(t)} for t in tracks],
+        "arms": [arm_summary(a.name, t) | {"poses": pose_rows(t)} for a, t in zip(placement.arms, tracks)],
     }
     report["max_pos_err_m"] = max(a["max_pos_err_m"] for a in report["arms"])
     report["max_rot_err_deg"] = max(a["max_rot_err_deg"] for a in report["arms"])
@@ -311,12 +238,12 @@ def verify_dir(out_dir, *, seed: int = 0, perturb: int = 0, perturb_m: float | N
         timings["perturb_s"] = time.perf_counter() - t0
         report["perturb"] = {"n": perturb, "max_m": max_m, "max_deg": max_deg,
                              "bases": [[np.asarray(T).tolist() for T in design] for design in bases]}
-        report["perturb"] |= perturbation_summary(tracks, perturbed)
+        report["perturb"] |= perturbation_summary([a.name for a in placement.arms], tracks, perturbed)
     report["timings"] = timings
     if plots:
         from jaxsoft.verify_plots import write_plots
 
-        report["plots"] = [str(p) for p in write_plots(out_dir, tracks, perturbed)]
+        report["plots"] = [str(p) for p in write_plots(out_dir, [a.name for a in placement.arms], tracks, perturbed)]
     from jaxsoft.files import write_json_atomic
 
     write_json_atomic(report, out_dir / "verify.json")

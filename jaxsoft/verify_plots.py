@@ -11,7 +11,7 @@ import numpy as np
 from jaxsoft.plotting import equal_axes_3d, pyplot, save_figure
 
 
-def plot_arm_path(track, path) -> Path:
+def plot_arm_path(name: str, track, path) -> Path:
     """3D tip path desired (line) vs achieved (dots; red where IK missed its tolerance), and
     the position [mm] and orientation [deg] error at every pose."""
     plt = pyplot()
@@ -27,7 +27,7 @@ def plot_arm_path(track, path) -> Path:
     pts = np.concatenate([d, a])
     mid, half = pts.mean(0), max(float(np.ptp(pts, 0).max()) / 2, 0.05)
     equal_axes_3d(ax, mid, half)
-    ax.set_title(f"{track.arm} ({track.robot}): tip path in the world")
+    ax.set_title(f"{name} ({track.robot}): tip path in the world")
     ax.legend(loc="upper left", fontsize=8)
     ax2 = fig.add_subplot(1, 2, 2)
     k = np.arange(len(track.pos_err))
@@ -47,12 +47,11 @@ def plot_arm_path(track, path) -> Path:
     return path
 
 
-def plot_perturbation(optimum, perturbed, path) -> Path:
+def plot_perturbation(names, optimum, perturbed, path) -> Path:
     """Per arm: distribution over the perturbed designs of the worst position and
     orientation error along the path (box plots), with the optimum marked."""
     plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10, 4.2))
-    names = [o.arm for o in optimum]
     pos = [1e3 * p.pos_err.max(-1) for p in perturbed]
     rot = [np.degrees(p.rot_err.max(-1)) for p in perturbed]
     for ax, data, opt, label in (
@@ -73,10 +72,10 @@ def plot_perturbation(optimum, perturbed, path) -> Path:
     return path
 
 
-def write_plots(out_dir, tracks, perturbed=None) -> list[Path]:
+def write_plots(out_dir, names, tracks, perturbed=None) -> list[Path]:
     """``verify_path_<arm>.png`` for each arm and ``verify_perturb.png`` with a study."""
     out_dir = Path(out_dir)
-    paths = [plot_arm_path(t, out_dir / f"verify_path_{t.arm}.png") for t in tracks]
+    paths = [plot_arm_path(n, t, out_dir / f"verify_path_{n}.png") for n, t in zip(names, tracks)]
     if perturbed:
-        paths.append(plot_perturbation(tracks, perturbed, out_dir / "verify_perturb.png"))
+        paths.append(plot_perturbation(names, tracks, perturbed, out_dir / "verify_perturb.png"))
     return paths
