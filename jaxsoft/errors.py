@@ -45,3 +45,20 @@ class InputDataError(JaxsoftError):
 
 class Cancelled(JaxsoftError):
     """A long call (tables, GA, IK check) was stopped through its ``cancel`` flag."""
+
+
+class BridgeError(JaxsoftError):
+    """The hardware bridge (jaxsoft.bridge): an agent, its key, its backend or a client."""
+
+
+class AgentKeyError(BridgeError):
+    """No shared key for the agent protocol, or a key file that is unreadable, too short or
+    readable by others."""
+
+
+class AgentUnreachableError(BridgeError):
+    """An agent did not answer (not running, wrong address, or a different key)."""
+
+
+class ArmBackendError(BridgeError):
+    """An arm backend cannot start: a missing package (rospy), no joint state, a bad mode."""
