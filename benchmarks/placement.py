@@ -89,7 +89,7 @@ def bench_experiment(name: str, tables: dict, population: int, generations: int,
     from jaxsoft.placement.optimize import arm_table_key, build_objective, place
 
     task = load(name).with_settings(population=population, generations=generations)
-    res = place(task, tables=tables, progress=False, ik_check=False)
+    res = place(task, tables=tables, ik_check=False)
     out = {"population": population, "generations": generations, "n_poses": task.n_poses, "n_arms": task.n_arms,
            "n_free": task.n_free, "best_score": res.score, "max_score": task.n_poses * task.n_arms,
            "feasible": res.feasible, "timings_s": res.timings, "loadavg": list(os.getloadavg()),
@@ -122,7 +122,7 @@ def bench_experiment(name: str, tables: dict, population: int, generations: int,
 
     if mesh_compare and len(jax.devices()) >= 2:
         mesh = population_mesh(jax.devices()[:2])
-        r2 = place(task, tables=tables, progress=False, mesh=mesh, ik_check=False)
+        r2 = place(task, tables=tables, mesh=mesh, ik_check=False)
         out["sharded_2_cpu_devices"] = {"optimize_s": r2.timings["optimize_s"], "compile_s": r2.timings["compile_s"],
                                         "best_score": r2.score,
                                         "ratio_vs_one_device": r2.timings["optimize_s"] / res.timings["optimize_s"],
@@ -140,7 +140,7 @@ def quality(tables: dict, seeds: int, generations: int) -> dict:
         runs = []
         for seed in range(seeds):
             task = load("exp1_kaa_baxter").with_settings(population=pop, generations=generations, seed=seed)
-            r = place(task, tables=tables, progress=False, ik_check=False)
+            r = place(task, tables=tables, ik_check=False)
             runs.append({"seed": seed, "score": r.score, "optimize_s": r.timings["optimize_s"],
                          "base_vars": r.base_vars.tolist()})
         scores = np.array([r["score"] for r in runs])
@@ -167,7 +167,7 @@ import jax, jax.numpy as jnp
 from jaxsoft.placement.task import load_task
 from jaxsoft.placement.optimize import place
 task = load_task(sys.argv[1]).with_settings(population=int(sys.argv[2]), generations=int(sys.argv[3]))
-r = place(task, progress=False, ik_check=False)
+r = place(task, ik_check=False)
 print("RESULT", resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024, r.timings["optimize_s"], r.score)
 """
 
@@ -196,12 +196,14 @@ def main(argv) -> int:
     quick = "--quick" in argv
     import jax
 
+    from jaxsoft.cli.progress_view import ProgressPrinter
     from jaxsoft.placement.optimize import load_arm_tables
 
+    print_progress = ProgressPrinter("benchmarks/placement")
     t0 = time.perf_counter()
     tables = {}
     for name in ("exp1_kaa_baxter", "exp4_four_kaa", "exp6_workspace"):
-        tables, _ = load_arm_tables(load(name), tables=tables, progress=True)
+        tables, _ = load_arm_tables(load(name), tables=tables, progress=print_progress)
     t_tables = time.perf_counter() - t0
     print(f"tables ready in {t_tables:.1f} s (from the cache or built)", flush=True)
     gens = 20 if quick else 200

@@ -47,15 +47,13 @@ def test_refinement_moves_only_an_arm_that_cannot_follow(kaa):
     key = jax.random.key(0)
 
     # From the origin the arm follows: nothing moves.
-    ok = refine_design(task, obj, np.zeros(2), lower, upper, perturb, key=key, n_sampled=256, n_checked=16,
-                       progress=False)
+    ok = refine_design(task, obj, np.zeros(2), lower, upper, perturb, key=key, n_sampled=256, n_checked=16)
     assert ok.follows and ok.arms[0].before.follows and ok.arms[0].candidates_checked == 0
     np.testing.assert_array_equal(ok.x, np.zeros(2))
 
     # 0.8 m back along -x the path is out of reach.
     far = np.array([-0.8, 0.0])
-    ref = refine_design(task, obj, far, lower, upper, perturb, key=key, n_sampled=256, n_checked=16,
-                        progress=False)
+    ref = refine_design(task, obj, far, lower, upper, perturb, key=key, n_sampled=256, n_checked=16)
     r = ref.arms[0]
     assert r.before.unreached and not r.before.follows
     assert ref.follows and r.after.follows, refinement_text(ref)

@@ -55,7 +55,14 @@ def tables():
 
 def test_place_result_json_and_plots(tables, tmp_path):
     task = task_from_dict(task_dict())
-    res = place(task, tables=tables, progress=False, ik_check=False)
+    events = []
+    res = place(task, tables=tables, ik_check=False, progress=events.append)
+    # progress: every stage in pipeline order, the GA's ending with its best score
+    stages = list(dict.fromkeys(e.stage for e in events))
+    assert stages == ["fold", "compile", "optimize"]
+    last = [e for e in events if e.stage == "optimize"][-1]
+    assert last.finished and last.done == task.settings.generations
+    assert last.best == pytest.approx(res.max_history[-1]) and last.mean == pytest.approx(res.mean_history[-1])
     assert res.feasible and not res.never_reached()
     assert res.score > 0.5 * task.n_poses * task.n_arms  # both arms find bases in reach
     path = write_result(res, tmp_path)
@@ -81,7 +88,7 @@ def test_place_result_json_and_plots(tables, tmp_path):
 
 def test_unreachable_task_finishes_and_names_poses(tables):
     task = task_from_dict(task_dict(far=True))
-    res = place(task, tables=tables, progress=False, ik_check=False)
+    res = place(task, tables=tables, ik_check=False)
     assert not res.feasible
     assert sorted(res.never_reached()) == [(2, "left"), (2, "right")]
     text = res.summary()
@@ -90,6 +97,25 @@ def test_unreachable_task_finishes_and_names_poses(tables):
     assert d["never_reached"] == [{"index": 2, "arm": "left"}, {"index": 2, "arm": "right"}]
     assert d["poses"][2]["arms"][0]["status"] == "outside"
     assert d["poses"][0]["arms"][0]["status"] == "direct"  # the reachable poses are still reached
+
+
+def test_cli_progress_printer_lines_and_bar():
+    import io
+
+    from jaxsoft.cli.progress_view import ProgressPrinter
+    from jaxsoft.progress import Progress
+
+    out = io.StringIO()
+    show = ProgressPrinter("jaxsoft place", file=out)
+    show(Progress("tables", 0, 1, "table of kaa: read from the cache"))
+    show(Progress("fold", 1, 1))  # no message: nothing to print
+    for g in (0, 10, 20):
+        show(Progress("optimize", g, 20, "optimising ..." if g == 0 else "", best=1.5 * g, mean=0.5 * g))
+    show(Progress("ik_check", 0, 2, "IK check of every arm's joint path ..."))
+    text = out.getvalue()
+    assert text.startswith("jaxsoft place: table of kaa: read from the cache\n")
+    assert "jaxsoft place: optimising ..." in text and "20/20" in text and "best 30.000, mean 10.000" in text
+    assert text.rstrip().endswith("jaxsoft place: IK check of every arm's joint path ...")
 
 
 def test_cli_errors_are_one_line(tmp_path, capsys):

@@ -133,21 +133,26 @@ def test_failed_write_leaves_no_partial_file(tmp_path, monkeypatch):
     assert [p.name for p in tmp_path.iterdir()] == ["t.jxtable"]
 
 
-def test_cache_builds_once_then_loads(tmp_path, robot, monkeypatch):
-    calls = []
+def test_cache_builds_once_then_loads(tmp_path, robot, monkeypatch, caplog):
+    calls, events = [], []
     real = store.load_table
     monkeypatch.setattr(store, "load_table", lambda *a, **k: calls.append(1) or real(*a, **k))
-    t1 = get_table(robot, SPEC, cache_dir=tmp_path, progress=False)
+    t1 = get_table(robot, SPEC, cache_dir=tmp_path)
     path = cache_path(robot, SPEC, tmp_path)
     assert path.exists() and robot.fingerprint() in path.name and SPEC.spec_hash() in path.name
     assert not calls
-    t2 = get_table(robot, SPEC, cache_dir=tmp_path, progress=False)
+    t2 = get_table(robot, SPEC, cache_dir=tmp_path, progress=events.append)
     assert calls == [1]
     assert_same(t1, t2)
-    # a corrupted cache file is rebuilt, not used
+    # one event as it starts reading, one when done; both name the robot
+    assert [(e.stage, e.done, e.total) for e in events] == [("tables", 0, 1), ("tables", 1, 1)]
+    assert all(robot.name in e.message for e in events) and "cache" in events[-1].message
+    # a corrupted cache file is rebuilt, not used, and the library says so through logging
     path.write_bytes(path.read_bytes()[:200])
-    t3 = get_table(robot, SPEC, cache_dir=tmp_path, progress=False)
+    with caplog.at_level("WARNING", logger="jaxsoft.tables.store"):
+        t3 = get_table(robot, SPEC, cache_dir=tmp_path)
     assert_same(t1, t3)
+    assert "rebuilding" in caplog.text and "truncated" in caplog.text
     load_table(path, robot=robot, spec=SPEC)
 
 

@@ -29,6 +29,7 @@ def register(sub):
 
 
 def run(args) -> int:
+    from jaxsoft.cli.progress_view import progress_output
     from jaxsoft.placement.optimize import place
     from jaxsoft.placement.result import write_result
     from jaxsoft.placement.task import load_task
@@ -36,8 +37,8 @@ def run(args) -> int:
     task = load_task(args.config).with_settings(
         population=args.population, generations=args.generations, seed=args.seed, perturb_m=args.perturb_m,
         perturb_deg=args.perturb_deg, mutation_prob=args.mutation_prob)
-    result = place(task, cache_dir=args.cache_dir, progress=not (args.quiet or args.json),
-                   ik_check=not args.no_ik_check)
+    with progress_output("place", quiet=args.quiet or args.json) as progress:
+        result = place(task, cache_dir=args.cache_dir, progress=progress, ik_check=not args.no_ik_check)
     out = args.out or os.path.join("runs", task.name)
     path = write_result(result, out)
     plots = []

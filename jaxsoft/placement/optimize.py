@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
-import sys
 import time
 
 import jax
@@ -16,6 +16,9 @@ from jaxsoft.placement.objective import (OUTSIDE_S, PENALTY_S, FoldedTable, fold
                                          pose_bins_of_designs, pose_values, score_population, weight_per_arm)
 from jaxsoft.placement.result import PlacementResult
 from jaxsoft.placement.task import BASE_VARS, PlacementTask
+from jaxsoft.progress import ProgressFn, report
+
+log = logging.getLogger(__name__)
 
 
 def arm_table_key(arm):
@@ -23,7 +26,7 @@ def arm_table_key(arm):
     return (arm.robot, arm.limits, arm.table)
 
 
-def load_arm_tables(task: PlacementTask, *, cache_dir=None, progress: bool = True, tables=None):
+def load_arm_tables(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = None, tables=None):
     """The workspace table of every distinct arm kind: ({key: Table}, {key: Robot}).
 
     ``tables`` may give some tables already in memory ({key: Table}); the others come from
@@ -42,8 +45,6 @@ def load_arm_tables(task: PlacementTask, *, cache_dir=None, progress: bool = Tru
         robots[key] = robot
         if key not in tables:
             spec = dataclasses.replace(default_spec(robot.name, robot), **dict(arm.table))
-            if progress:
-                print(f"jaxsoft place: table of {robot.name} ({robot.limit_set} limits)", file=sys.stderr)
             tables[key] = get_table(robot, spec, cache_dir=cache_dir, progress=progress)
     return tables, robots
 
@@ -94,33 +95,38 @@ def design_report(obj, folded: list[FoldedTable], x):
     return status, vals
 
 
-def place(task: PlacementTask, *, cache_dir=None, progress: bool = True, tables=None, mesh=None,
+def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = None, tables=None, mesh=None,
           chunk=None, ik_check: bool = True) -> PlacementResult:
     """Optimise the base poses of a task's arms (Algorithms 4-5 and the GA of Sec. 4.2.3).
 
     With ``ik_check`` (default) every arm's joint path along the object path is then planned
     from the best design, and the bases of arms that cannot follow it are moved to nearby
     ones that can (:mod:`jaxsoft.placement.refine`); ``result.ik_check`` says what happened.
+
+    ``progress`` receives :class:`jaxsoft.progress.Progress` events for the stages
+    "tables", "fold", "compile", "optimize" and "ik_check".
     """
     s = task.settings
     t0 = time.perf_counter()
     tables, _ = load_arm_tables(task, cache_dir=cache_dir, progress=progress, tables=tables)
     t1 = time.perf_counter()
+    report(progress, "fold", 0, 1, f"folding Algorithm 5 into the tables ({task.object_mass_kg:g} kg)")
     obj, folded, lower, upper, perturb = build_objective(task, tables, chunk=chunk)
     del tables  # the folded scores are all the GA needs: free the raw tables (ours, if loaded here)
     t2 = time.perf_counter()
+    report(progress, "fold", 1, 1)
     population = population_for(mesh, s.population)
     f = ga_function(score_population, population, s.generations, mesh)
     args = (obj, jax.random.key(s.seed), jnp.asarray(lower, jnp.float32), jnp.asarray(upper, jnp.float32),
             jnp.asarray(perturb, jnp.float32), jnp.asarray(s.mutation_prob, jnp.float32))
-    if progress:
-        print(f"jaxsoft place: compiling the GA (population {population}, {s.generations} generations, "
-              f"{task.n_poses} poses x {task.n_arms} arms)", file=sys.stderr)
+    report(progress, "compile", 0, 1, f"compiling the GA (population {population}, {s.generations} generations, "
+                                      f"{task.n_poses} poses x {task.n_arms} arms)")
     compiled = f.lower(*args).compile()
     t3 = time.perf_counter()
-    if progress:
-        print("jaxsoft place: optimising ...", file=sys.stderr)
+    report(progress, "optimize", 0, s.generations, "optimising ...")
     res = jax.block_until_ready(compiled(*args))
+    report(progress, "optimize", s.generations, s.generations, best=float(res.max_history[-1]),
+           mean=float(res.mean_history[-1]))
     t4 = time.perf_counter()
     best_x = np.asarray(res.best_x, np.float64)
     score = float(res.best_score)
@@ -128,8 +134,7 @@ def place(task: PlacementTask, *, cache_dir=None, progress: bool = True, tables=
     if ik_check:
         from jaxsoft.placement.refine import refine_design
 
-        if progress:
-            print("jaxsoft place: IK check of every arm's joint path ...", file=sys.stderr)
+        report(progress, "ik_check", 0, task.n_arms, "IK check of every arm's joint path ...")
         refinement = refine_design(task, obj, best_x, lower, upper, perturb, key=jax.random.key(s.seed + 1),
                                    progress=progress)
         moved = not np.array_equal(refinement.x, best_x)

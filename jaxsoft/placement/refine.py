@@ -22,8 +22,8 @@ result is written and, where it fails, repaired (beyond the thesis):
 
 from __future__ import annotations
 
+import logging
 import math
-import sys
 import time
 from dataclasses import dataclass
 from functools import partial
@@ -34,6 +34,9 @@ import numpy as np
 
 from jaxsoft.placement.objective import PlacementObjective, design_bases, pose_values
 from jaxsoft.placement.task import BASE_VARS
+from jaxsoft.progress import ProgressFn, report
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -119,8 +122,8 @@ def _placed_arm(arm_spec, T_w_a):
 
 
 def refine_design(task, obj: PlacementObjective, x, lower, upper, perturb, *, key, rounds: int = 4,
-                  n_sampled: int = 2048, n_checked: int = 32, jump_margin: float = 0.75, progress: bool = True,
-                  **plan_kwargs) -> Refinement:
+                  n_sampled: int = 2048, n_checked: int = 32, jump_margin: float = 0.75,
+                  progress: ProgressFn | None = None, **plan_kwargs) -> Refinement:
     """Check that every arm follows the object path from design ``x`` and move the bases
     of the arms that do not (module docstring).
 
@@ -206,9 +209,10 @@ def refine_design(task, obj: PlacementObjective, x, lower, upper, perturb, *, ke
         idx = src[i][free[i]]
         new_x, after, score, checked = x, before, s0, 0
         if not before.follows and idx.size:
-            if progress:
-                print(f"jaxsoft place: IK check: arm {arm.name!r} does not follow the path from the GA's base "
-                      f"({_failing_text(before)}); searching nearby bases", file=sys.stderr, flush=True)
+            msg = (f"IK check: arm {arm.name!r} does not follow the path from the GA's base "
+                   f"({_failing_text(before)}); searching nearby bases")
+            log.info(msg)
+            report(progress, "ik_check", i, task.n_arms, msg)
             new_x, after, score, checked = search(x, i, idx, before, pen0, k_arm)
             score = s0 if score is None else score
         T0, T1 = bases(x[None], i)[0], bases(new_x[None], i)[0]
@@ -217,6 +221,7 @@ def refine_design(task, obj: PlacementObjective, x, lower, upper, perturb, *, ke
                                      moved_m=float(np.linalg.norm(T1[:3, 3] - T0[:3, 3])), moved_deg=moved_deg,
                                      score_before=s0, score_after=score, candidates_checked=checked))
         x = new_x
+        report(progress, "ik_check", i + 1, task.n_arms)
     return Refinement(x=x, arms=tuple(reports), time_s=time.perf_counter() - t0)
 
 

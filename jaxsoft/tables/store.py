@@ -23,6 +23,7 @@ an unaligned copy alone took 0.4 s per array.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import struct
 import zlib
@@ -32,6 +33,7 @@ import numpy as np
 
 from jaxsoft.errors import TableFileError
 from jaxsoft.files import atomic_open
+from jaxsoft.progress import ProgressFn, report
 from jaxsoft.tables.spec import TableSpec, default_spec
 from jaxsoft.tables.table import Table, host_zeros
 
@@ -45,6 +47,8 @@ _MAX_HEADER = 1 << 20
 _STORED = ("flat", "w_max", "payload_at_w", "payload_best", "hits")
 _DTYPES = {"flat": np.int32, "w_max": np.float32, "payload_at_w": np.float32,
            "payload_best": np.float32, "hits": np.int32}
+
+log = logging.getLogger(__name__)
 
 
 def _pad(n: int) -> int:
@@ -114,13 +118,6 @@ def _open(path: Path):
         raise TableFileError(f"{path}: no such table file") from None
     except OSError as exc:
         raise TableFileError(f"{path}: cannot read table file ({exc.strerror})") from None
-
-
-def read_header(path) -> dict:
-    """The JSON header of a saved table (cheap: does not read the arrays)."""
-    path = Path(path)
-    with _open(path) as f:
-        return _read_header(path, f)[0]
 
 
 def load_table(path, robot=None, spec: TableSpec | None = None) -> Table:
@@ -202,22 +199,28 @@ def cache_path(robot, spec: TableSpec, cache_dir_=None) -> Path:
     return cache_dir(cache_dir_) / f"{robot.name}-{robot.fingerprint()}-{spec.spec_hash()}{SUFFIX}"
 
 
-def get_table(robot, spec: TableSpec | None = None, cache_dir=None, progress: bool = True) -> Table:
-    """The table of (robot, spec) from the cache, or built (with a progress bar) and cached.
+def get_table(robot, spec: TableSpec | None = None, cache_dir=None, progress: ProgressFn | None = None) -> Table:
+    """The table of (robot, spec) from the cache, or built and cached.
 
     A cached file that fails its checks is rebuilt (and overwritten), never used.
+    ``progress`` receives a "tables" event before the table is read or built and one when
+    it is ready (with a callback, the build also draws its own bar on stderr).
     """
     from jaxsoft.tables.build import build_table
 
     spec = spec or default_spec(robot.name, robot)
     path = cache_path(robot, spec, cache_dir)
+    what = f"table of {robot.name} ({robot.limit_set} limits)"
     if path.exists():
+        report(progress, "tables", 0, 1, f"{what}: reading {path}")
         try:
-            return load_table(path, robot=robot, spec=spec)
+            table = load_table(path, robot=robot, spec=spec)
+            report(progress, "tables", 1, 1, f"{what}: read from the cache")
+            return table
         except TableFileError as exc:
-            import sys
-
-            print(f"jaxsoft: rebuilding table ({exc})", file=sys.stderr)
-    table = build_table(robot, spec, progress=progress)
+            log.warning("rebuilding the %s: %s", what, exc)
+    report(progress, "tables", 0, 1, f"{what}: building {spec.n_configurations(robot):,} configurations")
+    table = build_table(robot, spec, progress=progress is not None)
     save_table(table, path)
+    report(progress, "tables", 1, 1, f"{what}: built and cached in {path}")
     return table
