@@ -44,19 +44,19 @@ def cv2_hand_eye(T_A_a, T_B_b, method):
     cam2gripper = X = T_a_b. Returns X (4, 4) and the seconds it took."""
     import cv2
 
-    from jaxsoft.calibration.npgeom import inverse, transform
+    from jaxsoft.geometry_np import make_transform, se3_inverse
 
-    t2c = inverse(T_B_b)
+    t2c = se3_inverse(T_B_b)
     args = ([T[:3, :3] for T in T_A_a], [T[:3, 3] for T in T_A_a], [T[:3, :3] for T in t2c], [T[:3, 3] for T in t2c])
     t0 = time.perf_counter()
     R, t = cv2.calibrateHandEye(*args, method=method)
-    return transform(R, t[:, 0]), time.perf_counter() - t0
+    return make_transform(R, t[:, 0]), time.perf_counter() - t0
 
 
 def errors(X, X_true):
-    from jaxsoft.calibration.npgeom import rotation_angles
+    from jaxsoft.geometry_np import rotation_angle
 
-    return float(np.degrees(rotation_angles(X[:3, :3].T @ X_true[:3, :3]))), float(
+    return float(np.degrees(rotation_angle(X[:3, :3].T @ X_true[:3, :3]))), float(
         1e3 * np.linalg.norm(X[:3, 3] - X_true[:3, 3]))
 
 
@@ -143,35 +143,35 @@ def thesis_case(seed: int = 1, n_cal: int = 30, n_eval: int = 200):
     the DH end-effector frame); on the base v_b and m_b. World = m_w."""
     import jaxsoft
     from jaxsoft.calibration import calibrate_sensors
-    from jaxsoft.calibration.npgeom import inverse, random_rotation, rodrigues, rotation_angles, transform
+    from jaxsoft.geometry_np import make_transform, random_rotation, rotation_angle, se3_inverse, so3_exp
     from jaxsoft.calibration.simulate import tracked_body
 
     rng = np.random.default_rng(seed)
     robot = jaxsoft.load_robot("king_louie")
     vive = (np.radians(0.5), 1e-3)
     mocap = (np.radians(0.1), 0.3e-3)
-    T_vw_mw = transform(random_rotation(rng), rng.uniform(-2, 2, 3))  # the two rooms' frames
-    X_e = transform(rodrigues(rng.normal(size=3) * 0.3), rng.uniform(-0.08, 0.08, 3))  # T_ve_me
-    X_b = transform(rodrigues(rng.normal(size=3) * 0.3), rng.uniform(-0.08, 0.08, 3))  # T_vb_mb
-    T_mw_mb = transform(rodrigues([0.0, 0.0, 0.4]), [0.5, -0.3, 0.9])
+    T_vw_mw = make_transform(random_rotation(rng), rng.uniform(-2, 2, 3))  # the two rooms' frames
+    X_e = make_transform(so3_exp(rng.normal(size=3) * 0.3), rng.uniform(-0.08, 0.08, 3))  # T_ve_me
+    X_b = make_transform(so3_exp(rng.normal(size=3) * 0.3), rng.uniform(-0.08, 0.08, 3))  # T_vb_mb
+    T_mw_mb = make_transform(so3_exp([0.0, 0.0, 0.4]), [0.5, -0.3, 0.9])
     # tracked_body(T_w_body = T_mw_m*, X = T_m*_v* ...): sensor a = MOCAP in m_w, b = Vive
     # in v_w; we calibrate a = Vive, b = MOCAP (Eq. 3.10), so swap the streams after.
-    _, ee = _king_louie_session(rng, robot, n_cal, T_mw_mb, inverse(X_e), inverse(T_vw_mw), mocap, vive)
+    _, ee = _king_louie_session(rng, robot, n_cal, T_mw_mb, se3_inverse(X_e), se3_inverse(T_vw_mw), mocap, vive)
     # base calibration: the base is carried around (Algorithm 2, line 16)
-    T_mw_mb_cal = transform(random_rotation(rng, n_cal), rng.uniform(-0.5, 0.5, (n_cal, 3)))
-    base = tracked_body(rng, T_mw_mb_cal, inverse(X_b), inverse(T_vw_mw), sigma_a=mocap, sigma_b=vive)
+    T_mw_mb_cal = make_transform(random_rotation(rng, n_cal), rng.uniform(-0.5, 0.5, (n_cal, 3)))
+    base = tracked_body(rng, T_mw_mb_cal, se3_inverse(X_b), se3_inverse(T_vw_mw), sigma_a=mocap, sigma_b=vive)
     # evaluation: base fixed, arm moving
     q = rng.uniform(robot.q_min, robot.q_max, (n_eval, robot.n_joints))
     T_mb_me = np.asarray(jaxsoft.fk(robot, q), np.float64)
-    ev_e = tracked_body(rng, T_mw_mb @ T_mb_me, inverse(X_e), inverse(T_vw_mw), sigma_a=mocap, sigma_b=vive)
-    ev_b = tracked_body(rng, np.broadcast_to(T_mw_mb, (n_eval, 4, 4)), inverse(X_b), inverse(T_vw_mw),
+    ev_e = tracked_body(rng, T_mw_mb @ T_mb_me, se3_inverse(X_e), se3_inverse(T_vw_mw), sigma_a=mocap, sigma_b=vive)
+    ev_b = tracked_body(rng, np.broadcast_to(T_mw_mb, (n_eval, 4, 4)), se3_inverse(X_b), se3_inverse(T_vw_mw),
                         sigma_a=mocap, sigma_b=vive)
 
     def disagreement(Xe, Xb):
-        T_mocap = inverse(ev_b.T_A_a) @ ev_e.T_A_a  # Eq. 3.8: T_mb_me = T_mb_mw T_mw_me
-        T_vive = inverse(Xb)[None] @ inverse(ev_b.T_B_b) @ ev_e.T_B_b @ Xe[None]  # Eq. 3.9
+        T_mocap = se3_inverse(ev_b.T_A_a) @ ev_e.T_A_a  # Eq. 3.8: T_mb_me = T_mb_mw T_mw_me
+        T_vive = se3_inverse(Xb)[None] @ se3_inverse(ev_b.T_B_b) @ ev_e.T_B_b @ Xe[None]  # Eq. 3.9
         d_pos = np.linalg.norm(T_mocap[:, :3, 3] - T_vive[:, :3, 3], axis=1)
-        d_rot = rotation_angles(np.swapaxes(T_mocap[:, :3, :3], 1, 2) @ T_vive[:, :3, :3])
+        d_rot = rotation_angle(np.swapaxes(T_mocap[:, :3, :3], 1, 2) @ T_vive[:, :3, :3])
         e_m = np.asarray(jaxsoft.geometry.matrix_to_euler_xyz(T_mocap[:, :3, :3]), float)
         e_v = np.asarray(jaxsoft.geometry.matrix_to_euler_xyz(T_vive[:, :3, :3]), float)
         d_euler = np.abs((e_m - e_v + np.pi) % (2 * np.pi) - np.pi)

@@ -1,6 +1,6 @@
 """SO(3) and SE(3) helpers: exp, log, wrapping, Euler angles at the edges, errors.
 
-Conventions (see ``docs/conventions``): ``T_x_y`` is the pose of frame y in frame x,
+Conventions: ``T_x_y`` is the pose of frame y in frame x,
 rotation vectors are ``r = theta * axis`` with ``theta`` in [0, pi], quaternions are
 ``(w, x, y, z)``. Every function broadcasts over leading batch dimensions and is
 NaN-free in value *and* gradient at theta = 0 and theta = pi: wherever a formula has a
@@ -9,7 +9,9 @@ trick), so the unused branch never produces a NaN that a gradient could pick up.
 
 We write these ourselves rather than using jaxlie because the thesis needs intrinsic
 XZX Euler angles, a canonical rotation vector for binning (axis sign fixed at pi), and a
-log whose gradient is finite at pi; jaxlie covers none of the three.
+log whose gradient is finite at pi; jaxlie covers none of the three. Host-side code
+(parsing, checks, reports, NumPy tables) uses the float64 twin :mod:`jaxsoft.geometry_np`,
+which has the same names and conventions and the one rigidity check.
 """
 
 from __future__ import annotations
@@ -230,35 +232,6 @@ def se3_inverse(T):
     """Inverse of a rigid transform (uses R^T, not a general matrix inverse)."""
     Rt = jnp.swapaxes(T[..., :3, :3], -1, -2)
     return make_transform(Rt, -(Rt @ T[..., :3, 3:])[..., 0])
-
-
-def se3_exp(xi):
-    """Transform of a twist (v, w) with translation taken directly: T = (exp(w), v).
-
-    This is the "decoupled" parameterisation used for optimisation updates (simpler and
-    as good as the true SE(3) exponential for small steps). (..., 6) -> (..., 4, 4).
-    """
-    return make_transform(so3_exp(xi[..., 3:]), xi[..., :3])
-
-
-def pose_from_xyz_euler_xzx(xyz, euler):
-    """Base pose ``T_w_a`` from a translation and XZX Euler angles (radians)."""
-    return make_transform(euler_xzx_to_matrix(euler), xyz)
-
-
-def is_rigid(T, atol=1e-6):
-    """Whether a (4, 4) NumPy/JAX array is a rigid transform (orthonormal R, det +1, last row 0001)."""
-    import numpy as np
-
-    T = np.asarray(T, dtype=float)
-    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        return False
-    R = T[:3, :3]
-    return bool(
-        np.allclose(R.T @ R, np.eye(3), atol=atol)
-        and abs(np.linalg.det(R) - 1.0) < atol * 10
-        and np.allclose(T[3], [0, 0, 0, 1], atol=atol)
-    )
 
 
 def slerp(R0, R1, s):

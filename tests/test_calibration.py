@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from jaxsoft.calibration import DegenerateDataError, SensorNoise, calibrate_sensors
 from jaxsoft.calibration.closed_form import park_martin
 from jaxsoft.calibration.deltas import delta_transforms, motion_pairs
-from jaxsoft.calibration.npgeom import inverse, rodrigues, rotation_angles, transform
+from jaxsoft.geometry_np import make_transform, rotation_angle, se3_inverse, so3_exp
 from jaxsoft.calibration.simulate import opencv_protocol, tracked_body
 from jaxsoft.errors import InputDataError
 
@@ -22,7 +22,7 @@ cv2 = pytest.importorskip("cv2")
 
 
 def rot_err(X, X_true):
-    return float(rotation_angles(X[:3, :3].T @ X_true[:3, :3]))
+    return float(rotation_angle(X[:3, :3].T @ X_true[:3, :3]))
 
 
 def trans_err(X, X_true):
@@ -31,10 +31,10 @@ def trans_err(X, X_true):
 
 def cv2_hand_eye(d, method):
     """OpenCV's calibrateHandEye on our streams: gripper2base = T_A_a, target2cam = inv(T_B_b)."""
-    t2c = inverse(d.T_B_b)
+    t2c = se3_inverse(d.T_B_b)
     R, t = cv2.calibrateHandEye([T[:3, :3] for T in d.T_A_a], [T[:3, 3] for T in d.T_A_a],
                                 [T[:3, :3] for T in t2c], [T[:3, 3] for T in t2c], method=method)
-    return transform(R, t[:, 0])
+    return make_transform(R, t[:, 0])
 
 
 @pytest.fixture(scope="module")
@@ -112,8 +112,8 @@ def test_error_grows_smoothly_with_noise():
     errs = []
     with jax.enable_x64(True):
         for k in [0.25, 0.5, 1.0, 2.0, 4.0, 8.0]:
-            T_A_a = transform(d.T_A_a[:, :3, :3] @ rodrigues(1e-3 * k * dr_a), d.T_A_a[:, :3, 3] + 1e-3 * k * dt_a)
-            T_B_b = transform(d.T_B_b[:, :3, :3] @ rodrigues(2e-3 * k * dr_b), d.T_B_b[:, :3, 3] + 5e-3 * k * dt_b)
+            T_A_a = make_transform(d.T_A_a[:, :3, :3] @ so3_exp(1e-3 * k * dr_a), d.T_A_a[:, :3, 3] + 1e-3 * k * dt_a)
+            T_B_b = make_transform(d.T_B_b[:, :3, :3] @ so3_exp(2e-3 * k * dr_b), d.T_B_b[:, :3, 3] + 5e-3 * k * dt_b)
             r = calibrate_sensors(T_A_a, T_B_b)
             # the closed-form start reaches the winning cost: no restart found a better,
             # different minimum, and none was needed
@@ -176,9 +176,9 @@ def test_thesis_style_trackers():
     0.1 deg) on one end effector; after calibration they agree to about the noise."""
     rng = np.random.default_rng(2)
     n = 10  # as the other tests: one compiled shape
-    T_w = transform(rodrigues(rng.normal(size=(n, 3)) * 0.8), rng.uniform(-0.5, 0.5, (n, 3)) + [1.0, 0.0, 0.5])
-    X = transform(rodrigues([0.2, -0.4, 0.3]), [0.03, -0.05, 0.08])
-    Y = transform(rodrigues([0.1, 0.0, 1.5]), [2.0, -1.0, 0.3])
+    T_w = make_transform(so3_exp(rng.normal(size=(n, 3)) * 0.8), rng.uniform(-0.5, 0.5, (n, 3)) + [1.0, 0.0, 0.5])
+    X = make_transform(so3_exp([0.2, -0.4, 0.3]), [0.03, -0.05, 0.08])
+    Y = make_transform(so3_exp([0.1, 0.0, 1.5]), [2.0, -1.0, 0.3])
     d = tracked_body(rng, T_w, X, Y, sigma_a=(np.radians(0.1), 3e-4), sigma_b=(np.radians(0.5), 1e-3))
     with jax.enable_x64(True):
         r = calibrate_sensors(d.T_A_a, d.T_B_b)
@@ -190,7 +190,7 @@ def test_outlier_motions_rejected_by_screw_angle():
     rng = np.random.default_rng(9)
     d = opencv_protocol(rng, n_poses=10)
     T_B_b = d.T_B_b.copy()
-    T_B_b[4, :3, :3] = T_B_b[4, :3, :3] @ rodrigues([0.0, 0.0, 0.5])  # a 29 deg glitch
+    T_B_b[4, :3, :3] = T_B_b[4, :3, :3] @ so3_exp([0.0, 0.0, 0.5])  # a 29 deg glitch
     with jax.enable_x64(True):
         plain = calibrate_sensors(d.T_A_a, T_B_b)
         rej = calibrate_sensors(d.T_A_a, T_B_b, screw_tol_deg=3.0)
@@ -205,10 +205,10 @@ def test_outlier_motions_rejected_by_screw_angle():
 def _single_axis_poses(n=10):
     rng = np.random.default_rng(0)
     ang = rng.uniform(-1.5, 1.5, n)
-    R = rodrigues(ang[:, None] * np.array([0.0, 0.0, 1.0]))
-    T_A_a = transform(R, rng.uniform(-1, 1, (n, 3)))
-    X = transform(rodrigues([0.3, 0.2, 0.1]), [0.1, 0.2, 0.3])
-    return T_A_a, inverse(np.eye(4)) @ T_A_a @ X
+    R = so3_exp(ang[:, None] * np.array([0.0, 0.0, 1.0]))
+    T_A_a = make_transform(R, rng.uniform(-1, 1, (n, 3)))
+    X = make_transform(so3_exp([0.3, 0.2, 0.1]), [0.1, 0.2, 0.3])
+    return T_A_a, se3_inverse(np.eye(4)) @ T_A_a @ X
 
 
 def test_parallel_axes_are_degenerate():
@@ -257,9 +257,9 @@ def test_observability_of_two_orthogonal_axes():
     rng = np.random.default_rng(4)
     R = [np.eye(3)]
     for k in range(9):
-        R.append(R[-1] @ rodrigues(np.array([0.6, 0.0, 0.0] if k % 2 else [0.0, 0.6, 0.0])))
-    T_A_a = transform(np.stack(R), rng.uniform(-1, 1, (10, 3)))
-    X = transform(rodrigues([0.1, 0.2, 0.3]), [0.1, 0.0, 0.0])
+        R.append(R[-1] @ so3_exp(np.array([0.6, 0.0, 0.0] if k % 2 else [0.0, 0.6, 0.0])))
+    T_A_a = make_transform(np.stack(R), rng.uniform(-1, 1, (10, 3)))
+    X = make_transform(so3_exp([0.1, 0.2, 0.3]), [0.1, 0.0, 0.0])
     with jax.enable_x64(True):
         r = calibrate_sensors(T_A_a, T_A_a @ X, model="deltas", pairs="consecutive")
     np.testing.assert_allclose(r.diagnostic.axis_singular_values, [np.sqrt(5 / 9), np.sqrt(4 / 9), 0], atol=1e-12)
@@ -273,8 +273,8 @@ def test_observability_of_two_orthogonal_axes():
        st.lists(st.floats(-0.5, 0.5), min_size=3, max_size=3), st.integers(0, 2**31 - 1))
 def test_property_exact_recovery(rx, tx, seed):
     d = opencv_protocol(np.random.default_rng(seed), noise=False)
-    X = transform(rodrigues(np.asarray(rx)), np.asarray(tx))
-    T_B_b = inverse(d.T_A_B) @ d.T_A_a @ X
+    X = make_transform(so3_exp(np.asarray(rx)), np.asarray(tx))
+    T_B_b = se3_inverse(d.T_A_B) @ d.T_A_a @ X
     with jax.enable_x64(True):
         r = calibrate_sensors(d.T_A_a, T_B_b)
     assert rot_err(r.X, X) <= 1e-6 and trans_err(r.X, X) <= 1e-6
@@ -286,9 +286,9 @@ def test_nearly_parallel_axes_warn():
     tilt = np.array([np.sin(np.radians(8.0)), 0.0, np.cos(np.radians(8.0))])
     R = [np.eye(3)]
     for k in range(9):
-        R.append(R[-1] @ rodrigues(0.7 * (tilt if k % 2 else np.array([0.0, 0.0, 1.0]))))
-    T_A_a = transform(np.stack(R), np.random.default_rng(1).uniform(-1, 1, (10, 3)))
-    X = transform(rodrigues([0.1, 0.2, 0.3]), [0.1, 0.0, 0.0])
+        R.append(R[-1] @ so3_exp(0.7 * (tilt if k % 2 else np.array([0.0, 0.0, 1.0]))))
+    T_A_a = make_transform(np.stack(R), np.random.default_rng(1).uniform(-1, 1, (10, 3)))
+    X = make_transform(so3_exp([0.1, 0.2, 0.3]), [0.1, 0.0, 0.0])
     with jax.enable_x64(True):
         r = calibrate_sensors(T_A_a, T_A_a @ X, model="deltas", pairs="consecutive")
     assert r.status == "warning" and any("nearly parallel" in w for w in r.warnings), r.warnings

@@ -9,7 +9,7 @@ import pytest
 
 from jaxsoft.calibration import pair_by_time, read_pose_csv, write_pose_csv
 from jaxsoft.calibration.csv_io import PoseStream
-from jaxsoft.calibration.npgeom import matrix_to_quat_wxyz, quat_wxyz_to_matrix, random_rotation, rotation_angles
+from jaxsoft.geometry_np import matrix_to_quat, quat_to_matrix, random_rotation, rotation_angle
 from jaxsoft.calibration.simulate import opencv_protocol
 from jaxsoft.cli.main import main
 from jaxsoft.errors import InputDataError
@@ -91,8 +91,8 @@ def test_quaternion_round_trip_against_scipy():
     from scipy.spatial.transform import Rotation
 
     R = random_rotation(np.random.default_rng(0), 200)
-    q = matrix_to_quat_wxyz(R)
-    np.testing.assert_allclose(quat_wxyz_to_matrix(q), R, atol=1e-12)
+    q = matrix_to_quat(R)
+    np.testing.assert_allclose(quat_to_matrix(q), R, atol=1e-12)
     ref = Rotation.from_matrix(R).as_quat()  # (x, y, z, w)
     ref = np.where(ref[:, 3:] < 0, -ref, ref)
     np.testing.assert_allclose(q, ref[:, [3, 0, 1, 2]], atol=1e-12)
@@ -121,7 +121,7 @@ def test_cli_calibrate_json(tmp_path, capsys):
     out = json.loads(capsys.readouterr().out)
     assert rc == 0 and out["status"] == "ok" and out["paired"] == 10
     X = np.asarray(out["X"])
-    assert rotation_angles(X[:3, :3].T @ d.X[:3, :3]) < 1e-4 and np.linalg.norm(X[:3, 3] - d.X[:3, 3]) < 1e-4
+    assert rotation_angle(X[:3, :3].T @ d.X[:3, :3]) < 1e-4 and np.linalg.norm(X[:3, 3] - d.X[:3, 3]) < 1e-4
     assert set(out) >= {"T_A_B", "rms_rot_deg", "rms_trans_mm", "diagnostic", "motions", "dropped"}
 
 

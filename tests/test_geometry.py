@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from jaxsoft import geometry as geo
+from jaxsoft.geometry_np import is_rigid
 
 settings.register_profile("ci", max_examples=60, deadline=None)
 settings.load_profile("ci")
@@ -73,7 +74,7 @@ def test_se3_inverse(r, p):
     with jax.enable_x64(True):
         T = geo.make_transform(geo.so3_exp(jnp.asarray(r)), jnp.asarray(p))
         np.testing.assert_allclose(geo.se3_inverse(T) @ T, np.eye(4), atol=1e-12)
-        assert geo.is_rigid(T)
+        assert is_rigid(np.asarray(T))
 
 
 @given(unit, angle, unit, angle)

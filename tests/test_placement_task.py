@@ -11,7 +11,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from jaxsoft.errors import ConfigError
-from jaxsoft.geometry import is_rigid
+from jaxsoft.geometry_np import is_rigid
 from jaxsoft.placement.task import grid_poses, load_task, path_poses, pose_xyz_euler
 
 _CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"

@@ -248,12 +248,3 @@ def test_payload_from_torques_is_eq_4_5():
     assert abs(float(payload_from_torques(tau_g, tau_1, tau_max)) - 10.0) < 1e-6
     tau_g[2] = jnp.float32(-51.0)  # gravity alone beyond a limit: 0, not negative
     assert float(payload_from_torques(tau_g, tau_1, tau_max)) == 0.0
-
-
-def test_constant_quaternions_match_scipy():
-    mats = Rotation.random(500, random_state=1).as_matrix()
-    mats = np.concatenate([mats, np.diag([1.0, -1, -1])[None], np.diag([-1.0, 1, -1])[None],
-                           np.diag([-1.0, -1, 1])[None], np.eye(3)[None]])
-    q = fz._const_quat(mats)
-    ref = Rotation.from_matrix(mats).as_quat()[:, [3, 0, 1, 2]]
-    np.testing.assert_allclose(np.minimum(np.abs(q - ref).max(1), np.abs(q + ref).max(1)), 0, atol=1e-12)

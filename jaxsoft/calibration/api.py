@@ -22,11 +22,11 @@ import numpy as np
 
 from jaxsoft.calibration.deltas import delta_transforms, motion_pairs, resolve_pairing, screw_angle_gap
 from jaxsoft.calibration.diagnostics import DegenerateDataError, check_pair, format_rows, observability
-from jaxsoft.calibration.npgeom import rotation_angles
 from jaxsoft.calibration.noise import NOISE_COMPONENTS, NOISE_FRAMES, SensorNoise, estimate_noise, noise_variances
 from jaxsoft.calibration.refine import MODELS, ROBUST_LOSSES
-from jaxsoft.calibration.result import CalibrationResult, motion_residuals, orthonormalise, sample_residuals
+from jaxsoft.calibration.result import CalibrationResult, motion_residuals, sample_residuals
 from jaxsoft.errors import InputDataError
+from jaxsoft.geometry_np import orthonormalise, rotation_angle
 
 DEGENERATE_AXIS_RATIO = 0.05  # s2/s1 of the rotation axes: axes within ~5.7 deg are "parallel"
 WARN_AXIS_RATIO = 0.1  # within ~11.4 deg: still solvable but poorly conditioned
@@ -159,7 +159,7 @@ def calibrate_sensors(
     i, j = motion_pairs(n, pairs)
     A = delta_transforms(T_A_a, i, j)
     B = delta_transforms(T_B_b, i, j)
-    angle = np.maximum(rotation_angles(A[:, :3, :3]), rotation_angles(B[:, :3, :3]))
+    angle = np.maximum(rotation_angle(A[:, :3, :3]), rotation_angle(B[:, :3, :3]))
     small = angle < np.radians(min_motion_deg)
     outlier = np.zeros_like(small)
     if screw_tol_deg is not None:

@@ -15,7 +15,7 @@ from typing import NamedTuple
 import numpy as np
 
 from jaxsoft.calibration.diagnostics import format_rows
-from jaxsoft.calibration.npgeom import matrix_to_quat_wxyz, quat_wxyz_to_matrix
+from jaxsoft.geometry_np import matrix_to_quat, quat_to_matrix
 from jaxsoft.errors import InputDataError
 
 COLUMNS = ("t", "x", "y", "z", "qw", "qx", "qy", "qz")
@@ -104,7 +104,7 @@ def read_pose_csv(path) -> PoseStream:
         raise InputDataError(f"{src}: repeated timestamp t = {data[dup[0], 0]:g} on lines "
                              f"{lines[dup[0]]} and {lines[dup[0] + 1]}")
     T = np.zeros((len(data), 4, 4))
-    T[:, :3, :3] = quat_wxyz_to_matrix(data[:, 4:8] / qn[order][:, None])
+    T[:, :3, :3] = quat_to_matrix(data[:, 4:8] / qn[order][:, None])
     T[:, :3, 3] = data[:, 1:4]
     T[:, 3, 3] = 1.0
     return PoseStream(data[:, 0], T, lines, src, tuple(warnings))
@@ -143,7 +143,7 @@ def write_pose_csv(path, t, T) -> None:
     """Write a pose stream (t (n,), T (n, 4, 4)) as CSV with a header, atomically."""
     from jaxsoft.files import atomic_open
 
-    q = matrix_to_quat_wxyz(np.asarray(T)[:, :3, :3])
+    q = matrix_to_quat(np.asarray(T)[:, :3, :3])
     with atomic_open(path, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(COLUMNS)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from jaxsoft.calibration.npgeom import rotation_angles
+from jaxsoft.geometry_np import rotation_angle
 from jaxsoft.errors import InputDataError
 
 PAIRINGS = ("auto", "consecutive", "all", "all-subsampled")
@@ -81,4 +81,4 @@ def screw_angle_gap(A, B):
     motion where one sensor glitched, independently of any estimate of X.
     (m, 4, 4) x2 NumPy -> (m,).
     """
-    return np.abs(rotation_angles(A[:, :3, :3]) - rotation_angles(B[:, :3, :3]))
+    return np.abs(rotation_angle(A[:, :3, :3]) - rotation_angle(B[:, :3, :3]))

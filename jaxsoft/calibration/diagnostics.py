@@ -19,11 +19,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from jaxsoft.calibration.npgeom import rotation_axes
+from jaxsoft.geometry_np import RIGID_ATOL, rigidity_defect, rotation_axis
 from jaxsoft.errors import InputDataError
 
 MIN_POSES = 3
-RIGID_ATOL = 1e-4  # orthonormality and last-row tolerance of input transforms
 
 
 class DegenerateDataError(InputDataError):
@@ -67,17 +66,14 @@ def check_pose_stack(T, name: str) -> np.ndarray:
     bad = np.nonzero(~np.all(np.isfinite(T), axis=(1, 2)))[0]
     if bad.size:
         raise InputDataError(f"{name}: NaN or infinite values in {format_rows(bad)}")
-    R = T[:, :3, :3]
-    orth = np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)).max(axis=(1, 2))
-    det = np.linalg.det(R)
-    last = np.abs(T[:, 3] - np.array([0.0, 0.0, 0.0, 1.0])).max(axis=1)
-    bad = np.nonzero((orth > RIGID_ATOL) | (det < 0) | (last > RIGID_ATOL))[0]
+    defect = rigidity_defect(T)
+    bad = np.nonzero(~defect.ok())[0]
     if bad.size:
         k = bad[0]
         raise InputDataError(
             f"{name}: not a rigid transform in {format_rows(bad)} (expected an orthonormal "
-            f"rotation with det +1 and last row 0 0 0 1; row {k}: |R^T R - I| = {orth[k]:.2g}, "
-            f"det R = {det[k]:.4g}, last row {np.round(T[k, 3], 4).tolist()})")
+            f"rotation with det +1 and last row 0 0 0 1 within {RIGID_ATOL:g}; row {k}: "
+            f"|R^T R - I| = {defect.orth[k]:.2g}, det R = {defect.det[k]:.4g}, last row {np.round(T[k, 3], 4).tolist()})")
     return T
 
 
@@ -103,7 +99,7 @@ def observability(A, used, n_small: int, n_outliers: int) -> Observability:
     if m == 0:
         z = (0.0, 0.0, 0.0)
         return Observability(z, float("inf"), z, float("inf"), 0.0, A.shape[0], 0, n_small, n_outliers)
-    axes = rotation_axes(Au[:, :3, :3])
+    axes = rotation_axis(Au[:, :3, :3])
     sa = np.linalg.svd(axes / np.sqrt(m), compute_uv=False)
     sa = np.concatenate([sa, np.zeros(3 - sa.size)])
     C = (Au[:, :3, :3] - np.eye(3)).reshape(-1, 3)

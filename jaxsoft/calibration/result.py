@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from jaxsoft.calibration.diagnostics import Observability
-from jaxsoft.calibration.npgeom import rotation_angles
+from jaxsoft.geometry_np import matrix_to_euler_xyz, orthonormalise, rotation_angle
 
 MAX_JSON_MOTIONS = 2000
 
@@ -44,10 +44,8 @@ class CalibrationResult:
 
     def to_json(self) -> dict:
         """Stable-key JSON form (the CLI's ``--json``)."""
-        from jaxsoft.geometry import matrix_to_euler_xyz
-
         def euler_deg(T):
-            return np.degrees(np.asarray(matrix_to_euler_xyz(np.asarray(T[:3, :3])), float)).tolist()
+            return np.degrees(matrix_to_euler_xyz(T[:3, :3])).tolist()
 
         used = self.motion_used
         return {
@@ -81,21 +79,12 @@ class CalibrationResult:
         }
 
 
-def orthonormalise(T):
-    """Re-project the rotation of a float32 result onto SO(3) in float64 (exact rigid output)."""
-    U, _, Vt = np.linalg.svd(T[:3, :3])
-    R = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
-    out = np.eye(4)
-    out[:3, :3], out[:3, 3] = R, T[:3, 3]
-    return out
-
-
 def motion_residuals(A, B, X):
     """Angle (rad) and translation (m) of the mismatch of ``A`` and ``X B inv(X)``. -> (m,), (m,)."""
     R_X, t_X = X[:3, :3], X[:3, 3]
     R_pred = R_X @ B[:, :3, :3] @ R_X.T
     t_pred = B[:, :3, 3] @ R_X.T + t_X - R_pred @ t_X
-    rot = rotation_angles(np.swapaxes(A[:, :3, :3], 1, 2) @ R_pred)
+    rot = rotation_angle(np.swapaxes(A[:, :3, :3], 1, 2) @ R_pred)
     return rot, np.linalg.norm(A[:, :3, 3] - t_pred, axis=-1)
 
 
@@ -105,5 +94,5 @@ def sample_residuals(T_A_a, T_B_b, X, Y):
     R_X, t_X = X[:3, :3], X[:3, 3]
     R_pred = Y[:3, :3] @ T_B_b[:, :3, :3] @ R_X.T
     t_pred = T_B_b[:, :3, 3] @ Y[:3, :3].T + Y[:3, 3] - R_pred @ t_X
-    rot = rotation_angles(np.swapaxes(T_A_a[:, :3, :3], 1, 2) @ R_pred)
+    rot = rotation_angle(np.swapaxes(T_A_a[:, :3, :3], 1, 2) @ R_pred)
     return rot, np.linalg.norm(T_A_a[:, :3, 3] - t_pred, axis=-1)

@@ -17,7 +17,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from jaxsoft.calibration.npgeom import inverse, rodrigues, rotvec, transform
+from jaxsoft.geometry_np import make_transform, se3_inverse, so3_exp, so3_log
 
 
 class PosePairs(NamedTuple):
@@ -34,13 +34,13 @@ def _generate_pose(rng, theta_range, t_range, size):
     axis = rng.uniform(-1.0, 1.0, (size, 3))
     theta = rng.uniform(*theta_range, size) * np.sign(rng.uniform(-1.0, 1.0, size))
     t = rng.uniform(*t_range, (size, 3)) * np.sign(rng.uniform(-1.0, 1.0, (size, 3)))
-    return transform(rodrigues(theta[:, None] * axis), t)
+    return make_transform(so3_exp(theta[:, None] * axis), t)
 
 
 def _perturb(rng, T, sigma_rot, sigma_t):
     """OpenCV's noise: Gaussian on each rotation-vector component and translation."""
-    r = rotvec(T[..., :3, :3]) + rng.normal(0.0, sigma_rot, T.shape[:-2] + (3,))
-    return transform(rodrigues(r), T[..., :3, 3] + rng.normal(0.0, sigma_t, T.shape[:-2] + (3,)))
+    r = so3_log(T[..., :3, :3]) + rng.normal(0.0, sigma_rot, T.shape[:-2] + (3,))
+    return make_transform(so3_exp(r), T[..., :3, 3] + rng.normal(0.0, sigma_t, T.shape[:-2] + (3,)))
 
 
 def opencv_protocol(rng, n_poses: int = 10, noise: bool = True,
@@ -51,11 +51,11 @@ def opencv_protocol(rng, n_poses: int = 10, noise: bool = True,
     X = _generate_pose(rng, np.radians([10.0, 50.0]), (0.05, 0.5), 1)[0]
     T_A_B = _generate_pose(rng, np.radians([5.0, 85.0]), (0.5, 3.5), 1)[0]
     T_A_a = _generate_pose(rng, np.radians([5.0, 45.0]), (0.5, 1.5), n_poses)
-    target2cam = inverse(X) @ inverse(T_A_a) @ T_A_B  # T_cam_target = T_b_B
+    target2cam = se3_inverse(X) @ se3_inverse(T_A_a) @ T_A_B  # T_cam_target = T_b_B
     if noise:
         target2cam = _perturb(rng, target2cam, *sigma_cam)
         T_A_a = _perturb(rng, T_A_a, *sigma_gripper)
-    return PosePairs(T_A_a, inverse(target2cam), X, T_A_B)
+    return PosePairs(T_A_a, se3_inverse(target2cam), X, T_A_B)
 
 
 def tracked_body(rng, T_w_body, X, T_A_B, T_A_w=None, sigma_a=(0.0, 0.0), sigma_b=(0.0, 0.0)) -> PosePairs:
@@ -68,11 +68,11 @@ def tracked_body(rng, T_w_body, X, T_A_B, T_A_w=None, sigma_a=(0.0, 0.0), sigma_
     """
     T_A_w = np.eye(4) if T_A_w is None else T_A_w
     T_A_a = T_A_w @ T_w_body
-    T_B_b = inverse(T_A_B) @ T_A_a @ X
+    T_B_b = se3_inverse(T_A_B) @ T_A_a @ X
     n = T_w_body.shape[0]
 
     def noisy(T, s):
-        R = T[:, :3, :3] @ rodrigues(rng.normal(0.0, s[0], (n, 3)))
-        return transform(R, T[:, :3, 3] + rng.normal(0.0, s[1], (n, 3)))
+        R = T[:, :3, :3] @ so3_exp(rng.normal(0.0, s[0], (n, 3)))
+        return make_transform(R, T[:, :3, 3] + rng.normal(0.0, s[1], (n, 3)))
 
     return PosePairs(noisy(T_A_a, sigma_a), noisy(T_B_b, sigma_b), X, T_A_B)

@@ -317,7 +317,7 @@ def _parse_optimizer(d, source, seed) -> GASettings:
 
 def _parse_pose(d, source, fieldname) -> np.ndarray:
     """A pose given as ``{xyz, euler_xzx_deg}`` or ``{matrix}`` -> (4, 4) rigid transform."""
-    from jaxsoft.geometry import is_rigid
+    from jaxsoft.geometry_np import is_rigid
 
     if not isinstance(d, dict):
         raise ConfigError(source, fieldname, f"expected a table {{xyz, euler_xzx_deg}} or {{matrix}}, got {d!r}")

@@ -17,7 +17,7 @@ its motion, ``T_a_e = T_a_A T_A_e``):
 
 So a block of B prefixes times all S suffixes is a handful of small matrix products
 (B, T) @ (T, S), computed once per prefix and per suffix instead of once per
-configuration (the "tree" of performance-notes.md, taken to its end); only the rotation
+configuration (a tree of partial products over the joints, taken to its end); only the rotation
 vector, the bins and the payload's min/divide remain per configuration.
 
 The features are computed here in NumPy float64 (a few thousand vectorised operations on
@@ -32,6 +32,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from jaxsoft.geometry_np import axis_angle_quat, matrix_to_quat, quat_mul, skew
 from jaxsoft.kinematics import GRAVITY
 from jaxsoft.robot.model import Robot
 
@@ -92,41 +93,6 @@ def _minors(cols):
     return det
 
 
-def _quat_mul(a, b):
-    """Hamilton product of quaternions (w, x, y, z). (..., 4) x2 -> (..., 4)."""
-    a0, a1, a2, a3 = np.moveaxis(a, -1, 0)
-    b0, b1, b2, b3 = np.moveaxis(b, -1, 0)
-    return np.stack([a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3, a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
-                     a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1, a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0], -1)
-
-
-def _const_quat(R):
-    """Quaternion (w, x, y, z) of a few constant rotation matrices (..., 3, 3), in NumPy.
-
-    Shepperd's method, one matrix at a time (the joint placements: at most n + 1 of
-    them). Written out because importing scipy.spatial for it cost 1.5 s of start-up.
-    """
-    R = np.asarray(R, np.float64)
-    out = []
-    for m in R.reshape(-1, 3, 3):
-        tr = np.trace(m)
-        k = int(np.argmax([tr, m[0, 0], m[1, 1], m[2, 2]]))
-        if k == 0:
-            s = 2.0 * np.sqrt(1.0 + tr)
-            q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
-        else:
-            i = k - 1
-            j, l = (i + 1) % 3, (i + 2) % 3
-            s = 2.0 * np.sqrt(1.0 + m[i, i] - m[j, j] - m[l, l])
-            q = [0.0] * 4
-            q[0] = (m[l, j] - m[j, l]) / s
-            q[1 + i] = 0.25 * s
-            q[1 + j] = (m[j, i] + m[i, j]) / s
-            q[1 + l] = (m[l, i] + m[i, l]) / s
-        out.append(q)
-    return np.array(out).reshape(R.shape[:-2] + (4,))
-
-
 class Chain(NamedTuple):
     """Frames of a chain for N configurations, in the chain's base frame (float64):
     R (N, m, 3, 3), p (N, m, 3) of each joint after its motion, z (N, m, 3) joint axes,
@@ -153,7 +119,7 @@ def chain_frames(robot: Robot, q, tip: bool = True) -> Chain:
     Tp = np.asarray(robot.T_prev_joint, np.float64)
     axis = np.asarray(robot.axis, np.float64)
     com = np.asarray(robot.com, np.float64)
-    qc = _const_quat(Tp[:, :3, :3])
+    qc = matrix_to_quat(Tp[:, :3, :3])
     R = np.broadcast_to(np.eye(3), (N, 3, 3))
     p = np.zeros((N, 3))
     quat = np.broadcast_to(np.array([1.0, 0, 0, 0]), (N, 4))
@@ -161,21 +127,21 @@ def chain_frames(robot: Robot, q, tip: bool = True) -> Chain:
     for j in range(m):
         p = p + R @ Tp[j, :3, 3]
         R = R @ Tp[j, :3, :3]
-        quat = _quat_mul(quat, qc[j])
+        quat = quat_mul(quat, qc[j])
         a = axis[j]
         if robot.prismatic[j]:
             p = p + (R @ a) * q[:, j:j + 1]
         else:
-            K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+            # Rodrigues about the fixed unit axis: K and K K are shared by every row.
+            K = skew(a)
             s, c = np.sin(q[:, j])[:, None, None], np.cos(q[:, j])[:, None, None]
             R = R @ (np.eye(3) + s * K + (1 - c) * (K @ K))
-            h = q[:, j] / 2
-            quat = _quat_mul(quat, np.concatenate([np.cos(h)[:, None], np.sin(h)[:, None] * a], -1))
+            quat = quat_mul(quat, axis_angle_quat(a, q[:, j]))
         Rs.append(R), ps.append(p), zs.append(R @ a), cs.append(R @ com[j] + p)
     if tip:
         Tt = np.asarray(robot.T_last_tip, np.float64)
         p_e, R_e = p + R @ Tt[:3, 3], R @ Tt[:3, :3]
-        quat = _quat_mul(quat, _const_quat(Tt[:3, :3]))
+        quat = quat_mul(quat, matrix_to_quat(Tt[:3, :3]))
     else:
         p_e, R_e = p, R
     st = (lambda x: np.stack(x, 1)) if m else (lambda x: np.zeros((N, 0, 3)))
