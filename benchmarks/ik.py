@@ -114,14 +114,14 @@ def bench_robot(name: str) -> dict:
     # Tighter tolerances on the first batch: what float32 allows the solver to reach.
     tight = {}
     for tp, tr in ((1e-5, 1e-4), (1e-6, 1e-5)):
-        r = solve_ik(robot, T32[:BATCH], key=key, tol_pos=tp, tol_rot=tr)
+        r = solve_ik(robot, T32[:BATCH], key=key, tol_pos_m=tp, tol_rot_rad=tr)
         tight[f"{tp:g}m_{tr:g}rad"] = float(np.mean(np.asarray(r.success)))
 
     # Kernel: the solver's batch-last chain vs the vmapped kinematics module (FK + Jacobian).
-    from jaxsoft.ik import _chain
+    from jaxsoft.ik import fk_jacobian_batch_last
 
     qk = jnp.asarray(rng.uniform(robot.q_min, robot.q_max, size=(65536, robot.n_joints)), jnp.float32)
-    f_chain = jax.jit(lambda r, q: _chain(r, q.T))
+    f_chain = jax.jit(lambda r, q: fk_jacobian_batch_last(r, q.T))
     f_kin = jax.jit(lambda r, q: (kin.fk(r, q), kin.jacobian(r, q)))
     kern = {}
     for label, f in (("ik_chain", f_chain), ("kinematics_fk_plus_jacobian", f_kin)):

@@ -13,7 +13,7 @@ TRAC-IK. This module solves any number of targets in one jitted call:
   them (projected Gauss-Newton), then the step is clipped.
 * Every target owns ``n_restarts`` attempt slots: slot 0 starts at ``q_init`` (default the
   middle of the joint range), the others at uniform random configurations within limits (or,
-  with ``restart_spread``, half of them near ``q_init``);
+  with ``restart_spread_rad``, half of them near ``q_init``);
   the random ones run only once the first has failed.
 * Work is scheduled in rounds of a few iterations over a compacted buffer of lanes: each
   round gathers the unfinished attempts of the unconverged targets (breadth first, so a
@@ -21,8 +21,8 @@ TRAC-IK. This module solves any number of targets in one jitted call:
   and scatters them back. The buffer size is chosen per round from a few static sizes, so
   the cost follows the number of targets still unsolved rather than the hardest one, and a
   few hard targets get their restarts in parallel. No shapes depend on data.
-* A target succeeds when some attempt reaches ``pos_err <= tol_pos`` and (unless
-  ``position_only``) ``rot_err <= tol_rot``; among successful attempts the one closest to
+* A target succeeds when some attempt reaches ``pos_err <= tol_pos_m`` and (unless
+  ``position_only``) ``rot_err <= tol_rot_rad``; among successful attempts the one closest to
   the start configuration is kept (so a path planner seeded with the previous solution
   does not jump to another branch), otherwise the attempt with the least weighted error.
 """
@@ -49,7 +49,6 @@ _LAM_DOWN = 0.3     # damping factor after an accepted step
 _LAM_UP = 8.0       # and after a rejected one
 _LAM_MAX = 1e6      # damping beyond which the attempt has stalled (steps ~ 0)
 _STALL_RATIO = 0.9  # cost still above this fraction of its start after a full round: stalled, restart
-_ACTIVE_SET = True  # projected steps at limits (False: plain clipping, for the README's comparison)
 _MIN_LANES = 8      # smallest lane buffer: parallel restarts for the last few targets
 
 
@@ -73,8 +72,9 @@ class IKResult(NamedTuple):
     attempts: jax.Array
 
 
-def _chain(robot: Robot, qT):
-    """Tip rotation, position and geometric Jacobian of lanes, batch last.
+def fk_jacobian_batch_last(robot: Robot, qT):
+    """Tip rotation, position and geometric Jacobian of L configurations, batch last: the
+    kernel of the IK (public for the benchmarks and for solvers built on it).
 
     qT: (n, L) -> R (3, 3, L), p (3, L), J (6, n, L) with rows (v, w) in the base frame:
     the same quantities as :func:`jaxsoft.kinematics.fk` and :func:`~jaxsoft.kinematics.jacobian`
@@ -123,8 +123,8 @@ class _Problem(NamedTuple):
 
     robot: Robot
     w: jax.Array        # (m,) residual weights
-    tol_pos: jax.Array
-    tol_rot: jax.Array
+    tol_pos_m: jax.Array
+    tol_rot_rad: jax.Array
 
 
 def _evaluate(prob: _Problem, p_des, R_des, qT, position_only: bool):
@@ -134,7 +134,7 @@ def _evaluate(prob: _Problem, p_des, R_des, qT, position_only: bool):
     rot_err, ok (L,). The rotation residual is ``log(R_des R^T)``; its derivative is
     -J_w up to terms that vanish at the solution, so Gauss-Newton converges there.
     """
-    R, p, J = _chain(prob.robot, qT)
+    R, p, J = fk_jacobian_batch_last(prob.robot, qT)
     e_p = p_des - p
     pos_err = jnp.sqrt(jnp.sum(e_p * e_p, 0))
     e_r = jnp.moveaxis(rotation_error_vector(R_des, jnp.moveaxis(R, -1, 0)), -1, 0)
@@ -143,9 +143,9 @@ def _evaluate(prob: _Problem, p_des, R_des, qT, position_only: bool):
     e = jnp.concatenate([e_p, e_r])[:m] * prob.w[:, None]
     J = J[:m] * prob.w[:, None, None]
     cost = jnp.sum(e * e, 0)
-    ok = pos_err <= prob.tol_pos
+    ok = pos_err <= prob.tol_pos_m
     if not position_only:
-        ok = ok & (rot_err <= prob.tol_rot)
+        ok = ok & (rot_err <= prob.tol_rot_rad)
     return e, J, cost, pos_err, rot_err, ok
 
 
@@ -188,12 +188,11 @@ def _run_lanes(prob: _Problem, T_des, q, lam, iters, status, *, max_iters: int, 
         active = status == _RUNNING
         first = k == 0
         dq = _lm_step(e, J, lam)
-        if _ACTIVE_SET:
-            # Joints at a limit whose step points outward are frozen and the step re-solved
-            # without them, so the other joints make up for them (projected Gauss-Newton);
-            # plain clipping would drop their share of the step and stall near limits.
-            blocked = ((qT <= lo) & (dq < 0)) | ((qT >= hi) & (dq > 0))
-            dq = _lm_step(e, jnp.where(blocked[None], 0.0, J), lam)
+        # Joints at a limit whose step points outward are frozen and the step re-solved
+        # without them, so the other joints make up for them (projected Gauss-Newton);
+        # plain clipping would drop their share of the step and stall near limits.
+        blocked = ((qT <= lo) & (dq < 0)) | ((qT >= hi) & (dq > 0))
+        dq = _lm_step(e, jnp.where(blocked[None], 0.0, J), lam)
         q_c = jnp.clip(qT + dq, lo, hi)
         e_c, J_c, cost_c, _, _, ok_c = _evaluate(prob, p_des, R_des, q_c, position_only)
         acc = active & ((cost_c < cost) | first)
@@ -230,15 +229,23 @@ def _lane_sizes(n_targets: int, n_slots: int) -> tuple[int, ...]:
     return tuple(sizes)
 
 
-@partial(jax.jit, static_argnames=("n_restarts", "max_iters", "round_iters", "position_only"))
-def _solve_flat(robot, T_des, q_start, key, w, tol_pos, tol_rot, spread, *, n_restarts: int, max_iters: int,
-                round_iters: int, position_only: bool):
-    """IK for B flat targets. (B,4,4), (B,n) -> IKResult of (B,...) arrays. ``spread`` [rad]:
-    when > 0, the first half of the restarts start near q_start (normal, this deviation)."""
+class _Slots(NamedTuple):
+    """State of every attempt slot: (B, R) arrays (q: (B, R, n))."""
+
+    q: jax.Array
+    lam: jax.Array
+    iters: jax.Array
+    status: jax.Array
+    cost: jax.Array
+
+
+def _restart_seeds(robot: Robot, q_start, key, spread, n_restarts: int):
+    """Start configurations of every slot (B, R, n): slot 0 at ``q_start`` (clipped to the
+    limits), the others uniform within the limits or, for the first half when ``spread`` >
+    0 [rad], normal around ``q_start`` with that deviation."""
     B, n = q_start.shape
     R = n_restarts
     dtype = q_start.dtype
-    prob = _Problem(robot, w, tol_pos, tol_rot)
     lo = jnp.asarray(robot.q_min, dtype)
     hi = jnp.asarray(robot.q_max, dtype)
     # Random seeds need finite bounds (continuous joints): one turn either way.
@@ -251,83 +258,111 @@ def _solve_flat(robot, T_des, q_start, key, w, tol_pos, tol_rot, spread, *, n_re
     near = jnp.clip(q_start[:, None] + spread * jax.random.normal(k_local, (B, R, n), dtype), lo, hi)
     local = (jnp.arange(R) <= R // 2)[None, :, None] & (spread > 0)
     seeds = jnp.where(local, near, seeds)
-    seeds = seeds.at[:, 0].set(jnp.clip(q_start, lo, hi))
+    return seeds.at[:, 0].set(jnp.clip(q_start, lo, hi))
 
-    slot_q = seeds
-    slot_lam = jnp.full((B, R), _LAM0, dtype) * _reach(robot).astype(dtype) ** 2
-    slot_iters = jnp.zeros((B, R), jnp.int32)
-    slot_status = jnp.full((B, R), _UNSTARTED, jnp.int32)
-    slot_cost = jnp.full((B, R), jnp.inf, dtype)
 
-    sizes = _lane_sizes(B, R)
+def _initial_slots(robot: Robot, seeds) -> _Slots:
+    B, R = seeds.shape[:2]
+    dtype = seeds.dtype
+    return _Slots(q=seeds, lam=jnp.full((B, R), _LAM0, dtype) * _reach(robot).astype(dtype) ** 2,
+                  iters=jnp.zeros((B, R), jnp.int32), status=jnp.full((B, R), _UNSTARTED, jnp.int32),
+                  cost=jnp.full((B, R), jnp.inf, dtype))
+
+
+def _needs_work(status):
+    """(B, R) bool: slots to run next. Restarts wait until the attempt from the start
+    configuration has failed, so an easy target (a path step seeded by the previous
+    solution) costs one attempt."""
+    R = status.shape[1]
+    solved = jnp.any(status == _CONVERGED, axis=1, keepdims=True)
+    first_failed = status[:, :1] == _FAILED
+    eligible = (jnp.arange(R) == 0)[None] | first_failed
+    return (~solved) & (status <= _RUNNING) & eligible
+
+
+def _round(prob: _Problem, T_des, slots: _Slots, n_lanes: int, *, max_iters: int, round_iters: int,
+           position_only: bool) -> _Slots:
+    """One scheduling round on a buffer of ``n_lanes`` lanes: gather the slots that need
+    work (breadth first: a target's r-th restart after every target's earlier ones), run
+    them for a round of iterations and scatter them back."""
+    B, R = slots.status.shape
     big = jnp.int32(B * R + 1)
-    target_of = jnp.repeat(jnp.arange(B, dtype=jnp.int32), R)          # flat slot -> target
+    target_of = jnp.repeat(jnp.arange(B, dtype=jnp.int32), R)  # flat slot -> target
     slot_rank = jnp.tile(jnp.arange(R, dtype=jnp.int32), B) * B + target_of  # breadth first
+    need = _needs_work(slots.status).reshape(-1)
+    neg, idx = jax.lax.top_k(-jnp.where(need, slot_rank, big), n_lanes)
+    valid = -neg < big
+    lq, llam, lit, lst = (x.reshape((B * R,) + x.shape[2:])[idx] for x in slots[:4])
+    lst = jnp.where(valid, lst, _FAILED)  # padding lanes do nothing
+    lanes = _run_lanes(prob, T_des[target_of[idx]], lq, llam, lit, lst, max_iters=max_iters,
+                       round_iters=round_iters, position_only=position_only)
+    dst = jnp.where(valid, idx, B * R)  # out of range: dropped
 
-    def needs_work(status):
-        # Restarts wait until the attempt from the start configuration has failed, so an
-        # easy target (a path step seeded by the previous solution) costs one attempt.
-        solved = jnp.any(status == _CONVERGED, axis=1, keepdims=True)
-        first_failed = status[:, :1] == _FAILED
-        eligible = (jnp.arange(R) == 0)[None] | first_failed
-        return (~solved) & (status <= _RUNNING) & eligible
+    def put(x, v):
+        flat = x.reshape((B * R,) + x.shape[2:])
+        return flat.at[dst].set(v, mode="drop").reshape(x.shape)
 
-    def round_of(M):
-        def run(state):
-            q, lam, iters, status, cost = state
-            need = needs_work(status).reshape(-1)
-            key_ = jnp.where(need, slot_rank, big)
-            neg, idx = jax.lax.top_k(-key_, M)
-            valid = -neg < big
-            tgt = target_of[idx]
-            lq, llam, lit, lst = (x.reshape((B * R,) + x.shape[2:])[idx] for x in (q, lam, iters, status))
-            lst = jnp.where(valid, lst, _FAILED)  # padding lanes do nothing
-            lq, llam, lit, lst, lcost = _run_lanes(prob, T_des[tgt], lq, llam, lit, lst, max_iters=max_iters,
-                                                   round_iters=round_iters, position_only=position_only)
-            dst = jnp.where(valid, idx, B * R)  # out of range: dropped
+    return _Slots(*(put(x, v) for x, v in zip(slots, lanes)))
 
-            def put(x, v):
-                flat = x.reshape((B * R,) + x.shape[2:])
-                return flat.at[dst].set(v, mode="drop").reshape(x.shape)
 
-            return put(q, lq), put(lam, llam), put(iters, lit), put(status, lst), put(cost, lcost)
-
-        return run
-
-    branches = [round_of(M) for M in sizes]
+def _run_rounds(prob: _Problem, T_des, slots: _Slots, **kw) -> _Slots:
+    """Rounds until no slot needs work, each on the smallest static lane buffer that holds
+    every open target (the largest if none does)."""
+    B, R = slots.status.shape
+    sizes = _lane_sizes(B, R)
+    branches = [partial(_round, prob, T_des, n_lanes=M, **kw) for M in sizes]
     sizes_arr = jnp.asarray(sizes, jnp.int32)
 
-    def cond(state):
-        return jnp.any(needs_work(state[3]))
-
-    def body(state):
-        n_open = jnp.sum(jnp.any(needs_work(state[3]), axis=1)).astype(jnp.int32)
-        # The smallest buffer that holds every open target (the largest if none does).
+    def body(s):
+        n_open = jnp.sum(jnp.any(_needs_work(s.status), axis=1)).astype(jnp.int32)
         branch = jnp.clip(jnp.sum(sizes_arr >= n_open) - 1, 0, len(sizes) - 1)
-        return jax.lax.switch(branch, branches, state)
+        return jax.lax.switch(branch, branches, s)
 
-    q, lam, iters, status, cost = jax.lax.while_loop(
-        cond, body, (slot_q, slot_lam, slot_iters, slot_status, slot_cost))
+    return jax.lax.while_loop(lambda s: jnp.any(_needs_work(s.status)), body, slots)
 
-    # Best attempt per target: converged and closest to the start, else least weighted error.
-    conv = status == _CONVERGED
-    dist = jnp.sum((q - seeds[:, :1]) ** 2, -1)
-    score = jnp.where(conv, dist, jnp.inf)
-    started = status != _UNSTARTED
-    fallback = jnp.argmin(jnp.where(started, cost, jnp.inf), axis=1)
-    best = jnp.where(jnp.any(conv, 1), jnp.argmin(score, axis=1), fallback)
-    q_best = jnp.take_along_axis(q, best[:, None, None], 1)[:, 0]
-    R, p, _ = _chain(robot, q_best.T)
-    pos_err = jnp.linalg.norm(T_des[:, :3, 3] - p.T, axis=-1)
-    rot_err = orientation_error(T_des[:, :3, :3], jnp.moveaxis(R, -1, 0))
+
+def _best_attempts(robot: Robot, T_des, seeds, slots: _Slots) -> IKResult:
+    """Per target: the converged attempt closest to its start, else the started attempt
+    with the least weighted error; errors re-evaluated at the chosen configuration."""
+    conv = slots.status == _CONVERGED
+    dist = jnp.sum((slots.q - seeds[:, :1]) ** 2, -1)
+    started = slots.status != _UNSTARTED
+    fallback = jnp.argmin(jnp.where(started, slots.cost, jnp.inf), axis=1)
+    best = jnp.where(jnp.any(conv, 1), jnp.argmin(jnp.where(conv, dist, jnp.inf), axis=1), fallback)
+    q_best = jnp.take_along_axis(slots.q, best[:, None, None], 1)[:, 0]
+    R, p, _ = fk_jacobian_batch_last(robot, q_best.T)
     return IKResult(
         q=q_best,
         success=jnp.any(conv, 1),
-        pos_err=pos_err,
-        rot_err=rot_err,
-        iterations=jnp.sum(iters, 1).astype(jnp.int32),
+        pos_err=jnp.linalg.norm(T_des[:, :3, 3] - p.T, axis=-1),
+        rot_err=orientation_error(T_des[:, :3, :3], jnp.moveaxis(R, -1, 0)),
+        iterations=jnp.sum(slots.iters, 1).astype(jnp.int32),
         attempts=jnp.sum(started, 1).astype(jnp.int32),
     )
+
+
+@partial(jax.jit, static_argnames=("n_restarts", "max_iters", "round_iters", "position_only"))
+def solve_ik_flat(robot: Robot, T_des, q_start, w, tol_pos_m, tol_rot_rad, restart_spread_rad, *, key,
+                  n_restarts: int, max_iters: int, round_iters: int, position_only: bool) -> IKResult:
+    """The jitted core of :func:`solve_ik` for B flat targets, on explicit arrays, for use
+    inside other jitted programs (the joint-path planner's ``lax.scan``).
+
+    Args:
+        robot: the chain. T_des: (B, 4, 4) targets in the base frame. q_start: (B, n)
+            start of each target's first attempt.
+        w: (m,) residual weights (:func:`ik_weights`; m = 3 when ``position_only``, else 6).
+        tol_pos_m, tol_rot_rad, restart_spread_rad: scalars, as in :func:`solve_ik`.
+        key: ``jax.random`` key of the restarts.
+        n_restarts, max_iters, round_iters, position_only: static, as in :func:`solve_ik`.
+
+    Returns:
+        :class:`IKResult` of (B, ...) arrays.
+    """
+    prob = _Problem(robot, w, tol_pos_m, tol_rot_rad)
+    seeds = _restart_seeds(robot, q_start, key, restart_spread_rad, n_restarts)
+    slots = _run_rounds(prob, T_des, _initial_slots(robot, seeds), max_iters=max_iters, round_iters=round_iters,
+                        position_only=position_only)
+    return _best_attempts(robot, T_des, seeds, slots)
 
 
 def _reach(robot: Robot):
@@ -356,8 +391,8 @@ def ik_weights(robot: Robot, dtype, pos_weight=1.0, rot_weight=None, position_on
 
 def solve_ik(robot: Robot, T_target, *, key, q_init=None, n_restarts: int = 16, max_iters: int = 100,
              position_only: bool | None = None, pos_weight: float = 1.0, rot_weight: float | None = None,
-             tol_pos: float = 1e-4, tol_rot: float = 1e-3, round_iters: int = 10,
-             restart_spread: float = 0.0) -> IKResult:
+             tol_pos_m: float = 1e-4, tol_rot_rad: float = 1e-3, round_iters: int = 10,
+             restart_spread_rad: float = 0.0) -> IKResult:
     """Joint configurations that put the tip at ``T_target`` (poses ``T_a_e`` in the base frame).
 
     Args:
@@ -371,10 +406,10 @@ def solve_ik(robot: Robot, T_target, *, key, q_init=None, n_restarts: int = 16, 
         position_only: solve for position alone (default: when the arm has fewer than 6 joints).
         pos_weight, rot_weight: residual weights [1/m-ish, m/rad]; rot_weight defaults to
             :func:`default_rot_weight`.
-        tol_pos, tol_rot: success tolerances [m, rad] (TRAC-IK's 1e-4 m and 1e-3 rad by default;
+        tol_pos_m, tol_rot_rad: success tolerances [m, rad] (TRAC-IK's 1e-4 m and 1e-3 rad by default;
             float32 resolves both with room to spare, see the benchmark).
         round_iters: iterations per scheduling round (a tuning knob, not a result parameter).
-        restart_spread: when > 0 [rad], half of the restarts start near ``q_init`` (normal
+        restart_spread_rad: when > 0 [rad], half of the restarts start near ``q_init`` (normal
             with this deviation) instead of anywhere within the limits.
 
     Returns:
@@ -404,8 +439,8 @@ def solve_ik(robot: Robot, T_target, *, key, q_init=None, n_restarts: int = 16, 
         position_only = n < 6
     w = ik_weights(robot, dtype, pos_weight, rot_weight, position_only)
     B = math.prod(batch)
-    res = _solve_flat(robot, T_target.reshape(B, 4, 4), q0.reshape(B, n), key, w,
-                      jnp.asarray(tol_pos, dtype), jnp.asarray(tol_rot, dtype), jnp.asarray(restart_spread, dtype),
-                      n_restarts=int(n_restarts), max_iters=int(max_iters), round_iters=int(round_iters),
-                      position_only=bool(position_only))
+    res = solve_ik_flat(robot, T_target.reshape(B, 4, 4), q0.reshape(B, n), w, jnp.asarray(tol_pos_m, dtype),
+                        jnp.asarray(tol_rot_rad, dtype), jnp.asarray(restart_spread_rad, dtype), key=key,
+                        n_restarts=int(n_restarts), max_iters=int(max_iters), round_iters=int(round_iters),
+                        position_only=bool(position_only))
     return jax.tree_util.tree_map(lambda x: x.reshape(batch + x.shape[1:]), res)

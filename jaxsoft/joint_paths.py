@@ -25,11 +25,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsoft.errors import InputDataError
-from jaxsoft.ik import _solve_flat, default_rot_weight, ik_weights
+from jaxsoft.ik import default_rot_weight, ik_weights, solve_ik_flat
 from jaxsoft.robot.model import Robot
 
-DEFAULT_MAX_JUMP = math.radians(20.0)  # rad; a larger change between neighbouring poses is a jump
-DEFAULT_RESTART_SPREAD = math.radians(10.0)  # rad; half the restarts start this close to the previous pose's q
+DEFAULT_MAX_JUMP_RAD = math.radians(20.0)  # a larger change between neighbouring poses is a jump
+DEFAULT_RESTART_SPREAD_RAD = math.radians(10.0)  # half the restarts start this close to the previous pose's q
 
 
 class JointPath(NamedTuple):
@@ -41,7 +41,7 @@ class JointPath(NamedTuple):
     rot_err: (..., K) orientation error of FK(q), angle of R_des^T R [rad].
     jump: (..., K) largest |q_k - q_{k-1}| over the joints [rad or m]; at k = 0 from
         ``q_start`` (0 when none was given).
-    smooth: (..., K) bool, ``jump <= max_jump``.
+    smooth: (..., K) bool, ``jump <= max_jump_rad``.
     iterations: (..., K) int32 IK iterations spent at the pose.
     """
 
@@ -54,20 +54,20 @@ class JointPath(NamedTuple):
     iterations: jax.Array
 
 
-def _scan_poses(robot, T_path, q_start, has_start, key, w, tol_pos, tol_rot, max_jump, spread, *, n_restarts,
-                max_iters, round_iters, position_only):
+def _scan_poses(robot, T_path, q_start, has_start, key, w, tol_pos_m, tol_rot_rad, max_jump_rad, spread_rad, *,
+                n_restarts, max_iters, round_iters, position_only):
     """T_path (K, P, 4, 4), q_start (P, n) -> JointPath with (K, P, ...) arrays."""
 
     def step(q_prev, x):
         k, T_k = x
         # The first pose has no previous solution to stay near: restarts anywhere.
-        res = _solve_flat(robot, T_k, q_prev, jax.random.fold_in(key, k), w, tol_pos, tol_rot,
-                          jnp.where((k == 0) & ~has_start, 0.0, spread),
-                          n_restarts=n_restarts, max_iters=max_iters, round_iters=round_iters,
-                          position_only=position_only)
+        res = solve_ik_flat(robot, T_k, q_prev, w, tol_pos_m, tol_rot_rad,
+                            jnp.where((k == 0) & ~has_start, 0.0, spread_rad), key=jax.random.fold_in(key, k),
+                            n_restarts=n_restarts, max_iters=max_iters, round_iters=round_iters,
+                            position_only=position_only)
         jump = jnp.max(jnp.abs(res.q - q_prev), axis=-1)
         jump = jnp.where((k == 0) & ~has_start, 0.0, jump)  # traced flag: one compile either way
-        out = JointPath(res.q, res.success, res.pos_err, res.rot_err, jump, jump <= max_jump, res.iterations)
+        out = JointPath(res.q, res.success, res.pos_err, res.rot_err, jump, jump <= max_jump_rad, res.iterations)
         return res.q, out
 
     K = T_path.shape[0]
@@ -76,8 +76,8 @@ def _scan_poses(robot, T_path, q_start, has_start, key, w, tol_pos, tol_rot, max
 
 
 @partial(jax.jit, static_argnames=("batch", "n_starts", "n_restarts", "max_iters", "round_iters", "position_only"))
-def _plan(robot, T, q_start, has_start, key, pos_weight, rot_weight, tol_pos, tol_rot, max_jump, spread, *, batch,
-          n_starts, n_restarts, max_iters, round_iters, position_only):
+def _plan(robot, T, q_start, has_start, key, pos_weight, rot_weight, tol_pos_m, tol_rot_rad, max_jump_rad, spread_rad,
+          *, batch, n_starts, n_restarts, max_iters, round_iters, position_only):
     """The whole planner in one program (eager steps around it compiled one small program
     each, seconds in all). T (P, K, 4, 4), q_start (P, n) -> JointPath of batch + (K, ...)."""
     P, K = T.shape[:2]
@@ -95,7 +95,7 @@ def _plan(robot, T, q_start, has_start, key, pos_weight, rot_weight, tol_pos, to
         starts = lo_s + jax.random.uniform(k_starts, (P, S, n), dtype) * (hi_s - lo_s)
         q0 = starts.at[:, 0].set(q0).reshape(P * S, n)
     T_kp = jnp.repeat(jnp.moveaxis(T, 1, 0), S, axis=1)  # (K, P * S, 4, 4)
-    path = _scan_poses(robot, T_kp, q0, has_start, key, w, tol_pos, tol_rot, max_jump, spread,
+    path = _scan_poses(robot, T_kp, q0, has_start, key, w, tol_pos_m, tol_rot_rad, max_jump_rad, spread_rad,
                        n_restarts=n_restarts, max_iters=max_iters, round_iters=round_iters,
                        position_only=position_only)
     if S > 1:
@@ -103,11 +103,11 @@ def _plan(robot, T, q_start, has_start, key, pos_weight, rot_weight, tol_pos, to
     return jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, 0, 1).reshape(batch + (K,) + x.shape[2:]), path)
 
 
-def plan_joint_path(robot: Robot, T_a_e_path, q_start=None, *, key, max_jump: float = DEFAULT_MAX_JUMP,
+def plan_joint_path(robot: Robot, T_a_e_path, q_start=None, *, key, max_jump_rad: float = DEFAULT_MAX_JUMP_RAD,
                     n_restarts: int = 16, max_iters: int = 100, position_only: bool | None = None,
-                    pos_weight: float = 1.0, rot_weight: float | None = None, tol_pos: float = 1e-4,
-                    tol_rot: float = 1e-3, round_iters: int = 10,
-                    restart_spread: float = DEFAULT_RESTART_SPREAD, n_starts: int = 32) -> JointPath:
+                    pos_weight: float = 1.0, rot_weight: float | None = None, tol_pos_m: float = 1e-4,
+                    tol_rot_rad: float = 1e-3, round_iters: int = 10,
+                    restart_spread_rad: float = DEFAULT_RESTART_SPREAD_RAD, n_starts: int = 32) -> JointPath:
     """Joint path through tip poses ``T_a_e_path`` (base frame), each IK seeded by the last.
 
     Args:
@@ -121,11 +121,11 @@ def plan_joint_path(robot: Robot, T_a_e_path, q_start=None, *, key, max_jump: fl
             IK branch the path starts on decides whether a joint runs into its limit
             half-way (a wrist roll turning with the object, say).
         key: ``jax.random`` key for the IK restarts.
-        max_jump: bound on the largest joint change between consecutive poses [rad]; larger
+        max_jump_rad: bound on the largest joint change between consecutive poses [rad]; larger
             changes are reported in ``JointPath.smooth``.
-        n_restarts, max_iters, position_only, pos_weight, rot_weight, tol_pos, tol_rot,
+        n_restarts, max_iters, position_only, pos_weight, rot_weight, tol_pos_m, tol_rot_rad,
         round_iters: as :func:`jaxsoft.ik.solve_ik`.
-        restart_spread: half of the restarts at a pose start near the previous pose's
+        restart_spread_rad: half of the restarts at a pose start near the previous pose's
             solution (normal, this deviation [rad]), so a stalled attempt is retried on the
             same branch before anywhere else; 0: all restarts anywhere within the limits.
 
@@ -156,8 +156,8 @@ def plan_joint_path(robot: Robot, T_a_e_path, q_start=None, *, key, max_jump: fl
         position_only = n < 6
     f = partial(jnp.asarray, dtype=dtype)
     return _plan(robot, T.reshape((P, K, 4, 4)), q0, has_start, key, f(pos_weight),
-                 f(-1.0 if rot_weight is None else rot_weight), f(tol_pos), f(tol_rot), f(max_jump),
-                 f(restart_spread), batch=tuple(batch), n_starts=1 if has_start else max(1, int(n_starts)),
+                 f(-1.0 if rot_weight is None else rot_weight), f(tol_pos_m), f(tol_rot_rad),
+                 f(max_jump_rad), f(restart_spread_rad), batch=tuple(batch), n_starts=1 if has_start else max(1, int(n_starts)),
                  n_restarts=int(n_restarts), max_iters=int(max_iters), round_iters=int(round_iters),
                  position_only=bool(position_only))
 
@@ -176,18 +176,3 @@ def _best_start(path: JointPath, P: int, S: int) -> JointPath:
         return jnp.take_along_axis(x, jnp.broadcast_to(idx, (K, P, 1) + x.shape[3:]), axis=2)[:, :, 0]
 
     return jax.tree_util.tree_map(pick, split)
-
-
-def path_report(path: JointPath) -> dict:
-    """Plain-Python summary of one planned path (batch shape (K,)): what went wrong, where."""
-    reached = np.asarray(path.reached)
-    smooth = np.asarray(path.smooth)
-    return {
-        "all_reached": bool(reached.all()),
-        "unreached_poses": [int(k) for k in np.nonzero(~reached)[0]],
-        "continuous": bool(smooth.all()),
-        "jumps_at_poses": [int(k) for k in np.nonzero(~smooth)[0]],
-        "max_jump_deg": float(np.degrees(np.max(np.asarray(path.jump)))),
-        "max_pos_err_m": float(np.max(np.asarray(path.pos_err))),
-        "max_rot_err_deg": float(np.degrees(np.max(np.asarray(path.rot_err)))),
-    }

@@ -4,7 +4,7 @@ base, and how well FK of that path follows (thesis Sec. 4.3, Eq. 4.6 / 5.1).
 This is what the placement's IK check (``jaxsoft.placement.refine``) and ``jaxsoft verify``
 share; it sits below both. For an arm with base ``T_w_a`` and grasp ``T_o_e``, the tip must
 follow ``T_a_e[k] = inv(T_w_a) T_w_o[k] T_o_e``. The joint path comes from
-:func:`jaxsoft.paths.plan_joint_path`; the errors are measured independently of the IK,
+:func:`jaxsoft.joint_paths.plan_joint_path`; the errors are measured independently of the IK,
 from :func:`jaxsoft.kinematics.fk` of the planned configurations composed with the base in
 float64: position ``|p_des - p_act|`` and orientation, the angle of ``R_des^T R_act``.
 """
@@ -12,10 +12,14 @@ float64: position ``|p_des - p_act|`` and orientation, the angle of ``R_des^T R_
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from jaxsoft.robot.model import Robot
+
+if TYPE_CHECKING:
+    from jaxsoft.joint_paths import JointPath
 
 
 @dataclass(frozen=True)
@@ -59,7 +63,8 @@ class PathCheck:
     unreached_poses: poses where IK missed its tolerances; jumps_at_poses: poses entered
     with a joint change above the bound; max/mean position error [m], max/mean orientation
     error [deg] and the largest joint change [deg] of FK of the planned path; the smallest
-    manipulability along it.
+    manipulability along it (None for a bare :class:`~jaxsoft.joint_paths.JointPath`, whose
+    errors are the IK's own).
     """
 
     unreached_poses: tuple
@@ -69,7 +74,7 @@ class PathCheck:
     max_rot_err_deg: float
     mean_rot_err_deg: float
     max_jump_deg: float
-    min_manipulability: float
+    min_manipulability: float | None
 
     @property
     def all_reached(self) -> bool:
@@ -95,24 +100,28 @@ class PathCheck:
     @classmethod
     def from_dict(cls, d: dict) -> PathCheck:
         """Inverse of :meth:`to_dict` (derived keys such as ``follows`` are recomputed)."""
+        w = d.get("min_manipulability")
         return cls(unreached_poses=tuple(int(k) for k in d["unreached_poses"]),
                    jumps_at_poses=tuple(int(k) for k in d["jumps_at_poses"]),
+                   min_manipulability=None if w is None else float(w),
                    **{f: float(d[f]) for f in ("max_pos_err_m", "mean_pos_err_m", "max_rot_err_deg",
-                                               "mean_rot_err_deg", "max_jump_deg", "min_manipulability")})
+                                               "mean_rot_err_deg", "max_jump_deg")})
 
 
-def check_path(t: ArmTracking) -> PathCheck:
-    """The :class:`PathCheck` of a tracking from one base (batch shape (K,))."""
-    if t.reached.ndim != 1:
-        raise ValueError(f"check_path: expected a tracking from one base (K,), got batch shape "
-                         f"{t.reached.shape}; use check_paths")
-    return PathCheck(unreached_poses=tuple(int(k) for k in np.nonzero(~t.reached)[0]),
-                     jumps_at_poses=tuple(int(k) for k in np.nonzero(~t.smooth)[0]),
-                     max_pos_err_m=float(t.pos_err.max()), mean_pos_err_m=float(t.pos_err.mean()),
-                     max_rot_err_deg=float(np.degrees(t.rot_err.max())),
-                     mean_rot_err_deg=float(np.degrees(t.rot_err.mean())),
-                     max_jump_deg=float(np.degrees(t.jump.max())),
-                     min_manipulability=float(t.manipulability.min()))
+def check_path(t: ArmTracking | JointPath) -> PathCheck:
+    """The :class:`PathCheck` of one path (batch shape (K,)): a tracking (errors measured
+    by FK) or a planned :class:`~jaxsoft.joint_paths.JointPath` (the IK's own errors)."""
+    reached, smooth = np.asarray(t.reached), np.asarray(t.smooth)
+    if reached.ndim != 1:
+        raise ValueError(f"check_path: expected one path (K,), got batch shape {reached.shape}; use check_paths")
+    pos, rot, jump = (np.asarray(a, float) for a in (t.pos_err, t.rot_err, t.jump))
+    w = getattr(t, "manipulability", None)
+    return PathCheck(unreached_poses=tuple(int(k) for k in np.nonzero(~reached)[0]),
+                     jumps_at_poses=tuple(int(k) for k in np.nonzero(~smooth)[0]),
+                     max_pos_err_m=float(pos.max()), mean_pos_err_m=float(pos.mean()),
+                     max_rot_err_deg=float(np.degrees(rot.max())), mean_rot_err_deg=float(np.degrees(rot.mean())),
+                     max_jump_deg=float(np.degrees(jump.max())),
+                     min_manipulability=None if w is None else float(np.min(w)))
 
 
 def check_paths(t: ArmTracking) -> list[PathCheck]:
@@ -167,14 +176,15 @@ def track_path(robot: Robot, T_w_a, T_w_o, T_o_e, *, key, **plan_kwargs) -> ArmT
         T_w_a: (..., 4, 4) bases; leading dimensions are independent bases planned together.
         T_w_o: (K, 4, 4) object poses in path order; T_o_e: (4, 4) the grasp.
         key: ``jax.random`` key of the IK restarts.
-        plan_kwargs: passed to :func:`jaxsoft.paths.plan_joint_path` (tolerances, max_jump, ...).
+        plan_kwargs: passed to :func:`jaxsoft.joint_paths.plan_joint_path` (``tol_pos_m``,
+            ``tol_rot_rad``, ``max_jump_rad``, ...).
 
     Returns:
         :class:`ArmTracking` with batch shape (..., K).
     """
     from jaxsoft.kinematics import fk, jacobian
     from jaxsoft.metrics import manipulability
-    from jaxsoft.paths import plan_joint_path
+    from jaxsoft.joint_paths import plan_joint_path
 
     T_w_a = np.asarray(T_w_a, float)
     T_w_o, T_o_e = np.asarray(T_w_o, float), np.asarray(T_o_e, float)

@@ -4,7 +4,7 @@ placed bases and measure how well FK of that path follows it (thesis Sec. 4.3, F
 
 For arm i with base ``T_w_a`` and grasp ``T_o_e``, the tip must follow
 ``T_a_e[k] = inv(T_w_a) T_w_o[k] T_o_e`` (Eq. 4.6 / 5.1). The joint path comes from
-:func:`jaxsoft.paths.plan_joint_path`; the errors are measured independently of the IK,
+:func:`jaxsoft.joint_paths.plan_joint_path`; the errors are measured independently of the IK,
 from :func:`jaxsoft.kinematics.fk` of the planned configurations composed with the base in
 float64: position ``|p_des - p_act|`` and orientation, the angle of ``R_des^T R_act``.
 """

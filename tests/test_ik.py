@@ -15,7 +15,7 @@ import pytest
 import jaxsoft
 from jaxsoft import kinematics as kin
 from jaxsoft.errors import InputDataError
-from jaxsoft.ik import _chain, solve_ik
+from jaxsoft.ik import fk_jacobian_batch_last, solve_ik
 from jaxsoft.robot.registry import robot_urdf
 from jaxsoft.robot.urdf import pin_model_from_urdf
 
@@ -108,7 +108,7 @@ def test_seed_at_solution_needs_no_iterations_and_batch_shapes(kaa):
 
 def test_same_key_same_result(kaa):
     # (Tracing under an outer jit is covered by plan_joint_path, which calls the solver
-    # inside a jitted lax.scan: tests/test_paths.py.)
+    # inside a jitted lax.scan: tests/test_joint_paths.py.)
     T = np.asarray(kin.fk(kaa, random_q(kaa, B, seed=7).astype(np.float32)))
     a = solve_ik(kaa, T, key=jax.random.PRNGKey(5))
     b = solve_ik(kaa, T, key=jax.random.PRNGKey(5))
@@ -121,7 +121,7 @@ def test_float64_path_meets_tight_tolerances(baxter):
         robot = baxter.astype(jnp.float64)
         q_true = random_q(baxter, B, seed=8)
         T = kin.fk(robot, jnp.asarray(q_true))
-        res = solve_ik(robot, T, key=jax.random.PRNGKey(6), tol_pos=1e-9, tol_rot=1e-9)
+        res = solve_ik(robot, T, key=jax.random.PRNGKey(6), tol_pos_m=1e-9, tol_rot_rad=1e-9)
         assert res.q.dtype == jnp.float64
         assert bool(np.all(res.success))
         ref = _pin(baxter, "baxter_left")
@@ -134,7 +134,7 @@ def test_float64_path_meets_tight_tolerances(baxter):
 def test_chain_matches_kinematics(name):
     robot = jaxsoft.load_robot(name)
     q = jnp.asarray(random_q(robot, B, seed=9), jnp.float32)  # B: FK already compiled
-    R, p, J = jax.jit(lambda r, q: _chain(r, q.T))(robot, q)
+    R, p, J = jax.jit(lambda r, q: fk_jacobian_batch_last(r, q.T))(robot, q)
     T = kin.fk(robot, q)
     np.testing.assert_allclose(np.moveaxis(np.asarray(R), -1, 0), T[:, :3, :3], atol=2e-6)
     np.testing.assert_allclose(np.asarray(p).T, T[:, :3, 3], atol=2e-6)

@@ -11,9 +11,10 @@ import pytest
 
 from jaxsoft import kinematics as kin
 from jaxsoft.errors import InputDataError
-from jaxsoft.paths import JointPath, path_report, plan_joint_path
+from jaxsoft.joint_paths import JointPath, plan_joint_path
 from jaxsoft.robot.registry import robot_urdf
 from jaxsoft.robot.urdf import pin_model_from_urdf
+from jaxsoft.tracking import check_path
 
 from pin_reference import PinChain
 
@@ -40,7 +41,7 @@ def test_straight_line_is_continuous_and_within_limits(kaa):
     ref = PinChain(pin_model_from_urdf("kaa", xml=robot_urdf("kaa")), kaa.base_link, kaa.tip_link)
     T_pin = np.stack([ref.fk(qk) for qk in q])
     assert np.max(np.linalg.norm(T_pin[:, :3, 3] - T[:, :3, 3], axis=-1)) <= 1.05e-4
-    rep = path_report(path)
+    rep = check_path(path).to_dict()
     assert rep["all_reached"] and rep["continuous"] and rep["unreached_poses"] == []
     # Seeded by the previous solution, each step needs only a few iterations.
     assert float(np.mean(path.iterations[1:])) < 15
@@ -54,7 +55,7 @@ def test_unreachable_poses_are_reported(kaa):
     assert not reached[5] and not reached[6]
     assert reached[:5].all() and reached[7:].all()
     assert np.all(np.asarray(path.pos_err)[5:7] > 1.0)
-    rep = path_report(path)
+    rep = check_path(path).to_dict()
     assert rep["unreached_poses"] == [5, 6] and not rep["all_reached"]
     q = np.asarray(path.q, float)
     assert np.all(q >= kaa.q_min - 1e-6) and np.all(q <= kaa.q_max + 1e-6)
@@ -71,7 +72,7 @@ def test_jumps_are_reported_and_q_start_counts(kaa):
     assert jump[0] < 1e-3  # q_start is already a solution of the first pose
     k = K // 2
     assert jump[k] > math.radians(20) and not bool(path.smooth[k])
-    assert path_report(path)["jumps_at_poses"] == [k]
+    assert check_path(path).to_dict()["jumps_at_poses"] == [k]
 
 
 def test_batch_of_paths_and_position_only(kaa, king_louie):
@@ -103,7 +104,7 @@ def test_bad_input(kaa):
 
 
 def test_best_start_prefers_fewest_failures_then_least_travel():
-    from jaxsoft.paths import _best_start
+    from jaxsoft.joint_paths import _best_start
 
     # 2 poses, 1 path, 3 plans: plan 0 misses a pose, plans 1 and 2 do not; plan 2 travels less.
     K, P, S, n = 2, 1, 3, 2

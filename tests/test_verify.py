@@ -40,7 +40,7 @@ def _write_result(tmp_path, kaa, far_arm=True):
     T_a_e0 = np.array(kin.fk(kaa, np.array([0.2, 0.5, -0.4, 0.6, 0.3, -0.2], np.float32)), float)
     T_w_o0 = T_w_a @ T_a_e0 @ np.linalg.inv(T_o_e)
     poses = np.repeat(T_w_o0[None], K, 0)
-    # The line of test_paths in Kaa's base frame (offset in the world by R_w_a d).
+    # The line of test_joint_paths in Kaa's base frame (offset in the world by R_w_a d).
     poses[:, :3, 3] += np.linspace(-0.5, 0.5, K)[:, None] * (T_w_a[:3, :3] @ np.array([0.0, 0.2, 0.15]))
     arms = [{"name": "kaa", "robot": "kaa", "limits": "sim", "T_o_e": T_o_e.tolist()}]
     bases = [{"arm": "kaa", "xyz": T_w_a[:3, 3].tolist(), "euler_xzx_deg": [0.0, 30.0, 0.0],

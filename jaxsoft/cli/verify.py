@@ -43,7 +43,7 @@ def run(args) -> int:
         raise ConfigError("--restarts", "N", f"must be >= 1, got {args.restarts}")
     report = verify_dir(args.dir, seed=args.seed, perturb=args.perturb, perturb_m=args.perturb_m,
                         perturb_deg=args.perturb_deg, plots=not args.no_plots,
-                        progress=not (args.quiet or args.json), max_jump=math.radians(args.max_jump_deg),
+                        progress=not (args.quiet or args.json), max_jump_rad=math.radians(args.max_jump_deg),
                         n_restarts=args.restarts, rot_weight=args.rot_weight)
     if args.json:
         print(json.dumps(report, indent=1))

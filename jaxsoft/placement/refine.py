@@ -135,19 +135,19 @@ def refine_design(task, obj: PlacementObjective, x, lower, upper, perturb, *, ke
         rounds: search rounds per failing arm (the sampling box doubles every round).
         n_sampled: candidates scored by the tables per round; n_checked: of those, the
             best-scoring ones whose paths are planned.
-        jump_margin: the check bounds joint jumps by this fraction of ``max_jump``.
-        plan_kwargs: passed to :func:`jaxsoft.paths.plan_joint_path` (tolerances, max_jump).
+        jump_margin: the check bounds joint jumps by this fraction of ``max_jump_rad``.
+        plan_kwargs: passed to :func:`jaxsoft.joint_paths.plan_joint_path` (tolerances, max_jump_rad).
 
     Returns:
         :class:`Refinement` (the refined design and what happened to each arm).
     """
-    from jaxsoft.paths import DEFAULT_MAX_JUMP
+    from jaxsoft.joint_paths import DEFAULT_MAX_JUMP_RAD
     from jaxsoft.verify import track_arm
 
     t0 = time.perf_counter()
     # A margin on the jump bound: the planner's restarts are random, and ``jaxsoft verify``
     # draws other numbers than this check, so a path that only just passes here may not there.
-    plan_kwargs = {"max_jump": jump_margin * plan_kwargs.pop("max_jump", DEFAULT_MAX_JUMP)} | plan_kwargs
+    plan_kwargs = {"max_jump_rad": jump_margin * plan_kwargs.pop("max_jump_rad", DEFAULT_MAX_JUMP_RAD)} | plan_kwargs
     x = np.asarray(x, np.float64).copy()
     lower, upper, perturb = (np.asarray(a, np.float64) for a in (lower, upper, perturb))
     free = np.asarray(obj.free).reshape(obj.n_arms, 6)
