@@ -62,3 +62,12 @@ class AgentUnreachableError(BridgeError):
 
 class ArmBackendError(BridgeError):
     """An arm backend cannot start: a missing package (rospy), no joint state, a bad mode."""
+
+
+class StudyDatabaseError(JaxsoftError):
+    """A study database (SQLite) that is not one, was written by an incompatible version,
+    or stayed locked by another writer for too long."""
+
+
+class ExecutorError(JaxsoftError):
+    """A study executor cannot run: an unknown name, Ray not installed or not reachable."""
