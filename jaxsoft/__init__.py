@@ -60,6 +60,9 @@ _API = {
     "track_arm": "jaxsoft.verify",
     "perturb_bases": "jaxsoft.verify",
     "verify_dir": "jaxsoft.verify",
+    "verify_placement": "jaxsoft.verify",
+    "placement_from_result": "jaxsoft.verify",
+    "VerifyReport": "jaxsoft.verify",
     "refine_design": "jaxsoft.placement.refine",
     # calibration
     "calibrate_sensors": "jaxsoft.calibration",

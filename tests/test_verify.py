@@ -16,7 +16,8 @@ from jaxsoft.cli.main import main
 from jaxsoft.errors import InputDataError
 from jaxsoft.robot.registry import robot_urdf
 from jaxsoft.robot.urdf import pin_model_from_urdf
-from jaxsoft.verify import perturb_bases, read_placement, tip_targets, verify_dir
+from jaxsoft.tracking import tip_targets
+from jaxsoft.verify import VerifyReport, perturb_bases, read_placement, verify_dir
 
 from pin_reference import PinChain
 
@@ -65,8 +66,14 @@ def _write_result(tmp_path, kaa, far_arm=True):
 
 def test_verify_dir_reports_errors_perturbation_and_plots(tmp_path, kaa):
     T_w_a, T_o_e, poses = _write_result(tmp_path, kaa)
-    report = verify_dir(tmp_path, perturb=3, progress=False)
+    events = []
+    typed = verify_dir(tmp_path, perturb=3, progress=events.append)
+    report = typed.to_dict()
     on_disk = json.loads((tmp_path / "verify.json").read_text())
+    assert on_disk == json.loads(json.dumps(report))
+    # verify.json reads back into the same report (and the same summary).
+    assert VerifyReport.from_dict(on_disk).summary() == typed.summary()
+    assert [e.stage for e in events if e.finished] == ["verify", "verify_perturb"]
     assert on_disk["arms"][0]["max_pos_err_m"] == report["arms"][0]["max_pos_err_m"]
     kaa_rep, far_rep = report["arms"]
     assert kaa_rep["all_reached"] and kaa_rep["continuous"] and len(kaa_rep["poses"]) == K
@@ -125,6 +132,11 @@ def test_cli_exit_codes_and_errors(tmp_path, kaa, capsys):
     _write_result(good, kaa, far_arm=False)
     assert main(["verify", str(good), "--no-plots", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["arms"][0]["all_reached"]
+    # The success path as a user sees it: the summary on stdout, progress on stderr.
+    assert main(["verify", str(good), "--no-plots"]) == 0
+    cap = capsys.readouterr()
+    assert f"{K}/{K}" in cap.out and "NOT REACHED" not in cap.out
+    assert "jaxsoft verify: planning the joint path of arm 'kaa'" in cap.err
     # Bad input: one line, exit code 2, naming the file and the field.
     assert main(["verify", str(tmp_path / "missing")]) == 2
     assert "no such file" in capsys.readouterr().err

@@ -32,8 +32,9 @@ def register(sub):
 
 
 def run(args) -> int:
+    from jaxsoft.cli.progress_view import progress_output
     from jaxsoft.errors import ConfigError
-    from jaxsoft.verify import summary_text, verify_dir
+    from jaxsoft.verify import verify_dir
 
     if args.perturb < 0:
         raise ConfigError("--perturb", "N", f"must be >= 0, got {args.perturb}")
@@ -41,13 +42,14 @@ def run(args) -> int:
         raise ConfigError("--rot-weight", "M_PER_RAD", f"must be > 0, got {args.rot_weight}")
     if args.restarts < 1:
         raise ConfigError("--restarts", "N", f"must be >= 1, got {args.restarts}")
-    report = verify_dir(args.dir, seed=args.seed, perturb=args.perturb, perturb_m=args.perturb_m,
-                        perturb_deg=args.perturb_deg, plots=not args.no_plots,
-                        progress=not (args.quiet or args.json), max_jump_rad=math.radians(args.max_jump_deg),
-                        n_restarts=args.restarts, rot_weight=args.rot_weight)
+    with progress_output("verify", quiet=args.quiet or args.json) as progress:
+        report = verify_dir(args.dir, seed=args.seed, perturb=args.perturb, perturb_m=args.perturb_m,
+                            perturb_deg=args.perturb_deg, plots=not args.no_plots, progress=progress,
+                            max_jump_rad=math.radians(args.max_jump_deg), n_restarts=args.restarts,
+                            rot_weight=args.rot_weight)
     if args.json:
-        print(json.dumps(report, indent=1))
+        print(json.dumps(report.to_dict(), indent=1))
     else:
-        print(summary_text(report))
-        print(f"wrote {args.dir.rstrip('/')}/verify.json" + "".join(f", {p}" for p in report.get("plots", [])))
-    return 1 if report["max_pos_err_m"] > args.max_pos_err_m else 0
+        print(report.summary())
+        print(f"wrote {args.dir.rstrip('/')}/verify.json" + "".join(f", {p}" for p in report.plots))
+    return 1 if report.max_pos_err_m > args.max_pos_err_m else 0

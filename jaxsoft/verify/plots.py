@@ -9,9 +9,11 @@ from pathlib import Path
 import numpy as np
 
 from jaxsoft.plotting import equal_axes_3d, pyplot, save_figure
+from jaxsoft.tracking import ArmTracking
+from jaxsoft.verify.report import VerifyReport
 
 
-def plot_arm_path(name: str, track, path) -> Path:
+def plot_arm_path(name: str, track: ArmTracking, path) -> Path:
     """3D tip path desired (line) vs achieved (dots; red where IK missed its tolerance), and
     the position [mm] and orientation [deg] error at every pose."""
     plt = pyplot()
@@ -47,16 +49,19 @@ def plot_arm_path(name: str, track, path) -> Path:
     return path
 
 
-def plot_perturbation(names, optimum, perturbed, path) -> Path:
+def plot_perturbation(report: VerifyReport, path) -> Path:
     """Per arm: distribution over the perturbed designs of the worst position and
     orientation error along the path (box plots), with the optimum marked."""
     plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10, 4.2))
-    pos = [1e3 * p.pos_err.max(-1) for p in perturbed]
-    rot = [np.degrees(p.rot_err.max(-1)) for p in perturbed]
+    study = report.perturbation
+    names = [a.arm for a in study.arms]
+    checks = [a.check for a in report.arms]
+    pos = [1e3 * a.max_pos_err_m for a in study.arms]
+    rot = [a.max_rot_err_deg for a in study.arms]
     for ax, data, opt, label in (
-            (axes[0], pos, [1e3 * o.pos_err.max() for o in optimum], "worst position error [mm]"),
-            (axes[1], rot, [np.degrees(o.rot_err.max()) for o in optimum], "worst orientation error [deg]")):
+            (axes[0], pos, [1e3 * c.max_pos_err_m for c in checks], "worst position error [mm]"),
+            (axes[1], rot, [c.max_rot_err_deg for c in checks], "worst orientation error [deg]")):
         ax.boxplot(data, showfliers=True)
         ax.set_xticks(range(1, len(names) + 1), names)
         ax.scatter(range(1, len(names) + 1), opt, marker="*", s=140, color="tab:red", zorder=3, label="optimum")
@@ -64,18 +69,17 @@ def plot_perturbation(names, optimum, perturbed, path) -> Path:
         if max(float(np.max(d)) for d in data) > 100 * max(min(float(np.min(d)) for d in data), 1e-9):
             ax.set_yscale("log")
         ax.legend(fontsize=8)
-    n = perturbed[0].pos_err.shape[0]
-    fig.suptitle(f"tracking from the optimum vs {n} perturbed placements")
+    fig.suptitle(f"tracking from the optimum vs {study.n} perturbed placements")
     fig.tight_layout()
     path = Path(path)
     save_figure(fig, path)
     return path
 
 
-def write_plots(out_dir, names, tracks, perturbed=None) -> list[Path]:
+def write_plots(out_dir, report: VerifyReport) -> list[Path]:
     """``verify_path_<arm>.png`` for each arm and ``verify_perturb.png`` with a study."""
     out_dir = Path(out_dir)
-    paths = [plot_arm_path(n, t, out_dir / f"verify_path_{n}.png") for n, t in zip(names, tracks)]
-    if perturbed:
-        paths.append(plot_perturbation(names, tracks, perturbed, out_dir / "verify_perturb.png"))
+    paths = [plot_arm_path(a.arm, a.tracking, out_dir / f"verify_path_{a.arm}.png") for a in report.arms]
+    if report.perturbation is not None:
+        paths.append(plot_perturbation(report, out_dir / "verify_perturb.png"))
     return paths

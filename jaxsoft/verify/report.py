@@ -1,0 +1,147 @@
+"""The result of verifying a placement: per arm its tracking along the path and its check,
+optionally the perturbation study; ``verify.json`` is :meth:`VerifyReport.to_dict`."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from jaxsoft.tracking import ArmTracking, PathCheck, check_path
+from jaxsoft.verify.perturb import PerturbationStudy
+
+
+@dataclass(frozen=True)
+class ArmReport:
+    """One arm: its name, its tracking from the placed base (batch shape (K,)) and the
+    :class:`~jaxsoft.tracking.PathCheck` of that tracking."""
+
+    arm: str
+    tracking: ArmTracking
+
+    @property
+    def robot(self) -> str:
+        return self.tracking.robot
+
+    @property
+    def check(self) -> PathCheck:
+        return check_path(self.tracking)
+
+    def pose_rows(self) -> list[dict]:
+        t = self.tracking
+        return [{"index": k, "reached": bool(t.reached[k]), "pos_err_m": float(t.pos_err[k]),
+                 "rot_err_deg": float(np.degrees(t.rot_err[k])), "jump_deg": float(np.degrees(t.jump[k])),
+                 "manipulability": float(t.manipulability[k]), "q": [float(x) for x in t.q[k]],
+                 "p_desired": [float(x) for x in t.p_des[k]], "p_achieved": [float(x) for x in t.p_act[k]]}
+                for k in range(t.q.shape[0])]
+
+    def to_dict(self) -> dict:
+        return {"arm": self.arm, "robot": self.robot} | self.check.to_dict() | {"poses": self.pose_rows()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> ArmReport:
+        """Inverse of :meth:`to_dict`: the tracking from the pose rows."""
+        rows = d["poses"]
+        col = lambda key: np.asarray([r[key] for r in rows], float)  # noqa: E731
+        jumps = set(d["jumps_at_poses"])
+        t = ArmTracking(robot=d["robot"], q=col("q"), reached=np.asarray([r["reached"] for r in rows], bool),
+                        smooth=np.asarray([k not in jumps for k in range(len(rows))], bool),
+                        jump=np.radians(col("jump_deg")), pos_err=col("pos_err_m"), rot_err=np.radians(col("rot_err_deg")),
+                        manipulability=col("manipulability"), p_des=col("p_desired"), p_act=col("p_achieved"))
+        return cls(arm=d["arm"], tracking=t)
+
+
+@dataclass(frozen=True)
+class VerifyReport:
+    """Verification of a placement (:func:`jaxsoft.verify.verify_placement`).
+
+    source: the placement's file or name; n_poses: K; settings: the seed and the joint-path
+    planner's options; arms: one :class:`ArmReport` per arm; timings [s]; perturbation:
+    the study, if one was run; plots: the PNG files written.
+    """
+
+    source: str
+    n_poses: int
+    settings: dict
+    arms: tuple
+    timings: dict
+    perturbation: PerturbationStudy | None = None
+    plots: tuple = field(default=())
+
+    @property
+    def max_pos_err_m(self) -> float:
+        return max(a.check.max_pos_err_m for a in self.arms)
+
+    @property
+    def max_rot_err_deg(self) -> float:
+        return max(a.check.max_rot_err_deg for a in self.arms)
+
+    @property
+    def all_reached(self) -> bool:
+        return all(a.check.all_reached for a in self.arms)
+
+    @property
+    def follows(self) -> bool:
+        """Every arm reaches every pose without a joint jump."""
+        return all(a.check.follows for a in self.arms)
+
+    def to_dict(self) -> dict:
+        out = {"source": self.source, "n_poses": self.n_poses, "settings": dict(self.settings),
+               "arms": [a.to_dict() for a in self.arms], "max_pos_err_m": self.max_pos_err_m,
+               "max_rot_err_deg": self.max_rot_err_deg, "all_reached": self.all_reached, "follows": self.follows}
+        if self.perturbation is not None:
+            out["perturb"] = self.perturbation.to_dict([a.check for a in self.arms])
+        out["timings"] = {k: float(v) for k, v in self.timings.items()}
+        if self.plots:
+            out["plots"] = [str(p) for p in self.plots]
+        return out
+
+    @classmethod
+    def from_dict(cls, d: dict) -> VerifyReport:
+        """Inverse of :meth:`to_dict` (e.g. of a ``verify.json``)."""
+        return cls(source=d["source"], n_poses=int(d["n_poses"]), settings=dict(d.get("settings", {})),
+                   arms=tuple(ArmReport.from_dict(a) for a in d["arms"]), timings=dict(d.get("timings", {})),
+                   perturbation=PerturbationStudy.from_dict(d["perturb"]) if d.get("perturb") else None,
+                   plots=tuple(d.get("plots", ())))
+
+    def summary(self) -> str:
+        """Human-readable summary: a table per arm, the perturbation study, timings."""
+        K = self.n_poses
+        lines = [f"verify {self.source}: {K} poses",
+                 f"{'arm':<12}{'robot':<14}{'reached':>9}{'max pos mm':>12}{'mean pos mm':>13}"
+                 f"{'max rot deg':>13}{'max jump deg':>14}{'min w':>9}"]
+        for a in self.arms:
+            c = a.check
+            lines.append(f"{a.arm:<12}{a.robot:<14}{K - len(c.unreached_poses):>5}/{K:<3}{1e3 * c.max_pos_err_m:>12.3f}"
+                         f"{1e3 * c.mean_pos_err_m:>13.3f}{c.max_rot_err_deg:>13.3f}{c.max_jump_deg:>14.1f}"
+                         f"{c.min_manipulability:>9.4f}")
+            if c.unreached_poses:
+                lines.append(f"  NOT REACHED (IK tolerance) at poses {list(c.unreached_poses)}")
+            if c.jumps_at_poses:
+                lines.append(f"  joint jumps above the bound at poses {list(c.jumps_at_poses)}")
+        if self.perturbation is not None:
+            lines.extend(self._perturbation_lines())
+        t = self.timings
+        lines.append(f"time: plan {t['plan_s']:.1f} s" + (f", perturbation {t['perturb_s']:.1f} s" if "perturb_s" in t
+                                                          else ""))
+        return "\n".join(lines)
+
+    def _perturbation_lines(self) -> list[str]:
+        p = self.perturbation.to_dict([a.check for a in self.arms])
+        al = p["all_arms"]
+
+        def dist(d, scale=1.0):
+            return f"{scale * d['median']:.3f}", f"{scale * d['p10']:.3f}", f"{scale * d['p90']:.3f}"
+
+        pm, p10, p90 = dist(al["perturbed_max_pos_err_m"], 1e3)
+        rm, r10, r90 = dist(al["perturbed_max_rot_err_deg"])
+        lines = [f"perturbation study: {p['n']} designs, offsets up to {p['max_m']:g} m and {p['max_deg']:g} deg",
+                 f"  worst position error: optimum {1e3 * al['optimum_max_pos_err_m']:.3f} mm, perturbed median "
+                 f"{pm} mm (p10 {p10}, p90 {p90})",
+                 f"  worst orientation error: optimum {al['optimum_max_rot_err_deg']:.3f} deg, perturbed median "
+                 f"{rm} deg (p10 {r10}, p90 {r90})"]
+        for name, a in p["arms"].items():
+            lines.append(f"  {name}: min manipulability optimum {a['optimum']['min_manipulability']:.4f}, perturbed "
+                         f"median {a['perturbed']['min_manipulability']['median']:.4f}; unreached poses optimum "
+                         f"{a['optimum']['unreached_poses']}, perturbed median {a['perturbed']['unreached_poses']['median']:g}")
+        return lines
