@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from jaxsoft.geometry_np import orientation_error, se3_inverse
 from jaxsoft.robot.model import Robot
 
 if TYPE_CHECKING:
@@ -139,32 +140,13 @@ def load_arm_robot(robot: str, limits: str | None) -> Robot:
     return load_robot(robot, limits=None if limits in (None, "urdf") else limits)
 
 
-def _inverse(T) -> np.ndarray:
-    """Inverse of rigid transforms (..., 4, 4), float64."""
-    R_t = np.swapaxes(T[..., :3, :3], -1, -2)
-    inv = np.zeros_like(T)
-    inv[..., :3, :3] = R_t
-    inv[..., :3, 3] = -np.einsum("...ij,...j->...i", R_t, T[..., :3, 3])
-    inv[..., 3, 3] = 1.0
-    return inv
-
-
-def _rotation_angle(R_a, R_b) -> np.ndarray:
-    """Angle of ``R_a^T R_b`` [rad] for rotations (..., 3, 3)."""
-    Rd = np.einsum("...ji,...jk->...ik", R_a, R_b)
-    # The angle from the trace alone is ill-conditioned near 0: atan2(|skew part|, trace part).
-    skew = np.stack([Rd[..., 2, 1] - Rd[..., 1, 2], Rd[..., 0, 2] - Rd[..., 2, 0], Rd[..., 1, 0] - Rd[..., 0, 1]], -1)
-    return np.arctan2(0.5 * np.linalg.norm(skew, axis=-1), 0.5 * (np.trace(Rd, axis1=-2, axis2=-1) - 1.0))
-
-
 def tip_targets(T_w_a, T_w_o, T_o_e) -> np.ndarray:
     """Eq. 4.6 / 5.1: ``T_a_e[k] = inv(T_w_a) T_w_o[k] T_o_e``, float64.
 
     T_w_a (..., 4, 4) bases, T_w_o (K, 4, 4) object poses, T_o_e (4, 4) grasp ->
     (..., K, 4, 4) tip poses in each base's frame.
     """
-    inv = _inverse(np.asarray(T_w_a, float))
-    return np.einsum("...ij,kjl,lm->...kim", inv, np.asarray(T_w_o, float), np.asarray(T_o_e, float))
+    return np.einsum("...ij,kjl,lm->...kim", se3_inverse(T_w_a), np.asarray(T_w_o, float), np.asarray(T_o_e, float))
 
 
 def track_path(robot: Robot, T_w_a, T_w_o, T_o_e, *, key, **plan_kwargs) -> ArmTracking:
@@ -195,7 +177,7 @@ def track_path(robot: Robot, T_w_a, T_w_o, T_o_e, *, key, **plan_kwargs) -> ArmT
     T_w_act = np.einsum("...ij,...kjl->...kil", T_w_a, np.asarray(fk(robot, q), float))
     T_w_des = np.broadcast_to(np.einsum("kij,jl->kil", T_w_o, T_o_e), T_w_act.shape)
     pos_err = np.linalg.norm(T_w_des[..., :3, 3] - T_w_act[..., :3, 3], axis=-1)
-    rot_err = _rotation_angle(T_w_des[..., :3, :3], T_w_act[..., :3, :3])
+    rot_err = orientation_error(T_w_des[..., :3, :3], T_w_act[..., :3, :3])
     w = np.asarray(manipulability(jacobian(robot, q)), float)
     return ArmTracking(robot=robot.name, q=q, reached=np.asarray(path.reached), smooth=np.asarray(path.smooth),
                        jump=np.asarray(path.jump, float), pos_err=pos_err, rot_err=rot_err, manipulability=w,
