@@ -13,7 +13,7 @@ def register(sub):
     p.add_argument("--robot", default="all", help="robot name or URDF path (default: every shipped robot)")
     p.add_argument("--base-link", help="base link (URDF only)")
     p.add_argument("--tip-link", help="tip link (URDF only)")
-    p.add_argument("-n", type=int, default=1000, help="number of random configurations (default 1000)")
+    p.add_argument("-n", type=int, default=1000, metavar="N", help="number of random configurations (default 1000)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=run)
 
@@ -53,8 +53,11 @@ def check_robot(name: str, base_link, tip_link, n: int, seed: int) -> dict:
 
 
 def run(args) -> int:
+    from jaxsoft.errors import ConfigError
     from jaxsoft.robot.registry import shipped_robots
 
+    if args.n < 1:
+        raise ConfigError("-n", "N", f"must be >= 1 (configurations to compare), got {args.n}")
     names = sorted(shipped_robots()) if args.robot == "all" else [args.robot]
     print(f"FK and Jacobian vs Pinocchio on {args.n} random configurations (float32):")
     worst = 0.0
