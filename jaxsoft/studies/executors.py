@@ -1,0 +1,49 @@
+"""Where a study's runs execute: the executor registry (the extension point).
+
+An executor is a function ``execute(runs, ctx, emit)``: it runs every
+:class:`~jaxsoft.studies.spec.RunSpec` in ``runs`` somewhere (each through
+:func:`jaxsoft.studies.run.execute_run`) and calls ``emit(record)`` in the calling
+process as each run finishes, in any order; :func:`jaxsoft.run_study` writes the records.
+``ctx`` is an :class:`Execution`. A new backend (a batch queue, a process pool) is one
+module with such a function and one line in :data:`EXECUTORS`.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass, field
+
+from jaxsoft.errors import ExecutorError
+
+# name -> "module:function", imported only when chosen (Ray is an optional dependency)
+EXECUTORS = {
+    "local": "jaxsoft.studies.local:run_local",
+    "ray": "jaxsoft.studies.ray_executor:run_ray",
+}
+
+
+@dataclass
+class Execution:
+    """What an executor gets besides the runs.
+
+    base_tasks: {task path: PlacementTask, or the error loading it}; tables: {table key:
+    Table} already read for the runs (executors may add to it); cache_dir: the table cache;
+    workers: how many runs at once (None: the executor's default); ray_address: a Ray
+    cluster to join (None: start a local one); cancel: a flag (``is_set()``) checked
+    between runs.
+    """
+
+    base_tasks: dict
+    tables: dict = field(default_factory=dict)
+    cache_dir: str | None = None
+    workers: int | None = None
+    ray_address: str | None = None
+    cancel: object = None
+
+
+def get_executor(name: str):
+    """The executor function registered as ``name``."""
+    if name not in EXECUTORS:
+        raise ExecutorError(f"unknown executor {name!r}: choose one of {', '.join(EXECUTORS)}")
+    module, func = EXECUTORS[name].split(":")
+    return getattr(importlib.import_module(module), func)

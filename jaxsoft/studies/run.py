@@ -1,0 +1,234 @@
+"""One run of a study: a task with its overrides and seed, placed (and verified) into a record.
+
+The executors call :func:`execute_run` wherever the run happens (this process, a Ray
+worker); it never raises for a run that fails: a bad task config, an override the task
+cannot take, an unreachable task or an error inside the placement all become a failed
+:class:`~jaxsoft.studies.record.RunRecord` with the error, so the rest of the study goes
+on. Only an interrupt (or a killed process) stops it, and then nothing is recorded: the
+run is redone when the study resumes.
+
+Workspace tables come from a dict shared by all runs of the executor ({table key: Table},
+filled on first use), so a table is read or built once per process, not per run; the
+GA's compiled program is cached by shape inside :func:`jaxsoft.place`, so runs that differ
+only in seed, perturbation sizes, mutation probability or object mass never recompile.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import hashlib
+import json
+import logging
+import os
+import socket
+import tempfile
+import time
+
+import numpy as np
+
+from jaxsoft.errors import Cancelled, ConfigError, JaxsoftError
+from jaxsoft.studies.record import FAILED, OK, RunRecord
+from jaxsoft.studies.spec import Overrides, RunSpec
+
+log = logging.getLogger(__name__)
+
+
+def load_base_tasks(runs) -> dict:
+    """{task path: PlacementTask, or the one-line error that stopped it from loading}."""
+    from jaxsoft.placement import load_task
+
+    out = {}
+    for r in runs:
+        if r.task.path not in out:
+            try:
+                out[r.task.path] = load_task(r.task.path)
+            except JaxsoftError as exc:
+                out[r.task.path] = str(exc)
+    return out
+
+
+def apply_overrides(task, overrides: Overrides, seed: int):
+    """The task with a run's overrides (GA settings, seed, object mass, arm mix) applied."""
+    task = task.with_settings(seed=seed, **overrides.settings)
+    src = task.source or task.name
+    if overrides.arms:
+        arms = list(task.arms)
+        names = [a.name for a in arms]
+        for swap in overrides.arms:
+            if swap.arm not in names:
+                raise ConfigError(src, "arms", f"the study overrides arm {swap.arm!r}, but the task has no such arm: "
+                                               f"its arms are {', '.join(names)}")
+            i = names.index(swap.arm)
+            robot = swap.robot or arms[i].robot
+            # Another robot without a limit set named: its default set (the old one may not exist there).
+            limits = swap.limits if swap.limits else (arms[i].limits if robot == arms[i].robot else None)
+            arms[i] = dataclasses.replace(arms[i], robot=robot, limits=limits)
+        task = dataclasses.replace(task, arms=tuple(arms))
+    if overrides.object_mass_kg is not None:
+        task = dataclasses.replace(task, object_mass_kg=float(overrides.object_mass_kg))
+        if task.object_mass_kg > 0:
+            for a in task.arms:
+                if a.tilts and not a.allow_tilt:
+                    raise ConfigError(src, "object_mass_kg",
+                                      f"the study sets object_mass_kg = {task.object_mass_kg:g} but arm {a.name!r} can "
+                                      "tilt its base: the tables' payload assumes an upright base")
+    return task
+
+
+def arm_tables(task, shared: dict, *, cache_dir=None, progress=None) -> dict:
+    """The tables ``task``'s arms need, from ``shared`` ({key: Table}) or read/built into it."""
+    from jaxsoft.placement.optimize import load_arm_tables
+
+    tables, _ = load_arm_tables(task, cache_dir=cache_dir, progress=progress, tables=shared)
+    for k, v in tables.items():
+        shared.setdefault(k, v)
+    return tables
+
+
+def prepare_tables(runs, base_tasks: dict, shared: dict, *, cache_dir=None, progress=None) -> None:
+    """Read (or build) into ``shared`` every table the runs need, once each.
+
+    A run whose task or overrides cannot give tables is left alone here: it fails the
+    same way when it runs, and is recorded then.
+    """
+    seen = set()
+    for run in runs:
+        base = base_tasks[run.task.path]
+        key = (run.task.path, run.overrides.arms)
+        if isinstance(base, str) or key in seen:
+            continue
+        seen.add(key)
+        try:
+            arm_tables(apply_overrides(base, run.overrides, run.seed), shared, cache_dir=cache_dir, progress=progress)
+        except JaxsoftError as exc:
+            log.info("tables for %s not loaded: %s", run.task.label, exc)
+
+
+def _identity(run: RunSpec, base_task) -> dict:
+    import jax
+
+    import jaxsoft
+
+    return dict(study=run.study, sweep=run.sweep, run_key=run.run_key, setting_key=run.setting_key,
+                task_name=base_task.name if not isinstance(base_task, str) else run.task.path.stem,
+                task_path=run.task.label, task_hash=run.task_hash, overrides=run.overrides.to_dict(), seed=run.seed,
+                jaxsoft_version=jaxsoft.__version__, jax_version=jax.__version__, host=socket.gethostname(),
+                pid=os.getpid())
+
+
+def failed_record(run: RunSpec, base_task, error: str, *, started_at: str = "", run_s: float = 0.0,
+                  **fields) -> RunRecord:
+    """The record of a run that failed with ``error`` (one line)."""
+    return RunRecord(**_identity(run, base_task), status=FAILED, error=error, started_at=started_at or _now(),
+                     finished_at=_now(), run_s=run_s, **fields)
+
+
+def execute_run(run: RunSpec, base_task, tables: dict, *, cache_dir=None) -> RunRecord:
+    """Place (and verify) one run; ``base_task`` is its loaded task (or the error loading it).
+
+    ``tables`` is the executor's shared table dict (see :func:`arm_tables`).
+    """
+    import jaxsoft
+
+    started = _now()
+    t0 = time.perf_counter()
+    settings = {}
+    try:
+        if isinstance(base_task, str):
+            raise ConfigError(str(run.task.path), "<task>", base_task)
+        task = apply_overrides(base_task, run.overrides, run.seed)
+        settings = _effective(task, run.overrides)
+        t_tab = time.perf_counter()
+        tabs = arm_tables(task, tables, cache_dir=cache_dir)
+        tables_s = time.perf_counter() - t_tab
+        result = jaxsoft.place(task, tables=tabs, cache_dir=cache_dir, progress=None,
+                               ik_check=run.overrides.run_ik_check)
+    except (KeyboardInterrupt, Cancelled):
+        raise
+    except Exception as exc:  # noqa: BLE001 - a failing run is recorded, the study goes on
+        return failed_record(run, base_task, _one_line(exc), started_at=started, run_s=time.perf_counter() - t0,
+                             **settings)
+    d = result.to_dict()
+    timings = {k: float(v) for k, v in d["timings"].items()} | {"tables_s": tables_s}
+    fields = dict(settings, score=float(d["score"]), feasible=bool(d["feasible"]),
+                  bases=[{k: b[k] for k in ("arm", "xyz", "euler_xzx_deg")} for b in d["bases"]],
+                  history_max=d["history"]["max"], history_mean=d["history"]["mean"],
+                  result={k: d[k] for k in ("fractions", "never_reached", "ik_check", "warnings", "n_evaluated")},
+                  ik_follows=None if d["ik_check"] is None else bool(d["ik_check"]["follows"]))
+    status, error = OK, None
+    if d["never_reached"]:
+        status = FAILED
+        error = ("unreachable: no evaluated design reaches " +
+                 ", ".join(f"arm {p['arm']!r} pose {p['index']}" for p in d["never_reached"][:6]) +
+                 (" ..." if len(d["never_reached"]) > 6 else ""))
+    elif run.overrides.run_verify:
+        t_ver = time.perf_counter()
+        try:
+            fields |= _verify(result, run.seed, run.overrides.verify_perturb or 0)
+        except (KeyboardInterrupt, Cancelled):
+            raise
+        except Exception as exc:  # noqa: BLE001
+            status, error = FAILED, "verify: " + _one_line(exc)
+        timings["verify_s"] = time.perf_counter() - t_ver
+    return RunRecord(**_identity(run, base_task), status=status, error=error, timings=timings,
+                     run_s=time.perf_counter() - t0, started_at=started, finished_at=_now(), **fields)
+
+
+def problem_key(task) -> str:
+    """Hash of what a task asks, without its GA settings, name or description."""
+    arms = [[a.name, a.robot, a.limits, np.round(a.T_o_e, 9).tolist(),
+             [[v.name, round(v.lower, 9), round(v.upper, 9), v.free] for v in a.base], [list(t) for t in a.table],
+             a.allow_tilt] for a in task.arms]
+    data = [arms, np.round(task.object_poses, 9).tolist(), task.object_mass_kg, task.settings.penalty,
+            task.settings.center_rule]
+    return hashlib.sha256(json.dumps(data, default=str).encode()).hexdigest()[:16]
+
+
+def _effective(task, overrides: Overrides) -> dict:
+    s = task.settings
+    return dict(problem_key=problem_key(task), population=int(s.population), generations=int(s.generations), perturb_m=float(s.perturb_m),
+                perturb_deg=float(s.perturb_deg), mutation_prob=float(s.mutation_prob),
+                object_mass_kg=float(task.object_mass_kg),
+                arms=[{"name": a.name, "robot": a.robot, "limits": a.limits} for a in task.arms],
+                ik_check=overrides.run_ik_check,
+                verify_perturb=(overrides.verify_perturb or 0) if overrides.run_verify else None)
+
+
+def _verify(result, seed: int, n_perturb: int) -> dict:
+    """The verification report of a result (``jaxsoft verify``'s), condensed for a row."""
+    import jaxsoft
+
+    with tempfile.TemporaryDirectory(prefix="jaxsoft-study-") as d:
+        jaxsoft.write_result(result, d)
+        rep = jaxsoft.verify_dir(d, seed=seed, perturb=n_perturb, plots=False, progress=False)
+    out = {"arms": [{k: v for k, v in a.items() if k != "poses"} for a in rep["arms"]],
+           "max_pos_err_m": rep["max_pos_err_m"], "max_rot_err_deg": rep["max_rot_err_deg"],
+           "all_reached": rep["all_reached"], "timings": rep["timings"]}
+    fields = {"verify_pos_err_m": float(rep["max_pos_err_m"]), "verify_rot_err_deg": float(rep["max_rot_err_deg"])}
+    p = rep.get("perturb")
+    if p:
+        out["perturb"] = {k: v for k, v in p.items() if k != "bases"}
+        fields["perturbed_pos_err_m"] = float(p["all_arms"]["perturbed_max_pos_err_m"]["median"])
+        fields["perturbed_rot_err_deg"] = float(p["all_arms"]["perturbed_max_rot_err_deg"]["median"])
+    return fields | {"verify": _plain(out)}
+
+
+def _plain(x):
+    """JSON-safe copy (NumPy scalars to Python numbers)."""
+    if isinstance(x, dict):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    if isinstance(x, np.generic):
+        return x.item()
+    return x
+
+
+def _one_line(exc: BaseException) -> str:
+    msg = " ".join(str(exc).split())
+    return msg if isinstance(exc, JaxsoftError) else f"{type(exc).__name__}: {msg}"
+
+
+def _now() -> str:
+    return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="milliseconds")
