@@ -86,6 +86,11 @@ _API = {
     "make_rollout": "jaxsoft.sim.batch",
     "run_in_chunks": "jaxsoft.sim.batch",
     "robot_mjcf": "jaxsoft.sim.mjcf",
+    # batch studies
+    "run_study": "jaxsoft.studies.api",
+    "load_study": "jaxsoft.studies.spec",
+    "StudyStore": "jaxsoft.studies.store",
+    "study_report": "jaxsoft.studies.report",
 }
 
 __all__ = sorted(_API)
