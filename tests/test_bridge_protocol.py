@@ -60,6 +60,19 @@ def test_codec_round_trip_and_every_rejection():
         codec.encode(MsgType.COMMAND, 7, 46, 1, bytes(MAX_DATAGRAM))
 
 
+def test_the_test_vector_of_protocol_md():
+    from pathlib import Path
+
+    import jaxsoft.bridge
+
+    text = (Path(jaxsoft.bridge.__file__).parent / "PROTOCOL.md").read_text()
+    block = text.split("### Test vector", 1)[1].split("```", 2)[1]
+    data = bytes.fromhex("".join(block.split()))
+    codec = Codec(b"example-key-0123456789")
+    assert data == codec.encode(MsgType.COMMAND, 0x0123456789ABCDEF, 2, 1_000_000_000, pack_command([0.5, -0.25]))
+    assert unpack_command(codec.decode(data).payload) == (0.5, -0.25)
+
+
 def test_payloads_round_trip():
     ack = unpack_ack(pack_ack(9, 3, (0.1, 0.2, 0.3)))
     assert ack == (9, 3, (0.1, 0.2, 0.3))

@@ -245,9 +245,8 @@ class Agent:
             self.counters["requests"] += 1
             self._reply(addr, MsgType.PONG, pkt.session, pack_pong(pkt.seq, pkt.payload))
         else:  # STOP, BYE
-            controlled = self._controller is not None
-            if controlled and (pkt.type == MsgType.STOP or self._controller == s.id):
-                self.counters["stops"] += 1
+            self.counters["stops"] += 1
+            if self._controller is not None and (pkt.type == MsgType.STOP or self._controller == s.id):
                 self._stop_arm(f"{MsgType(pkt.type).name} from session {s.id:016x}")
             if pkt.type == MsgType.BYE:
                 del self._sessions[s.id]

@@ -78,7 +78,7 @@ COUNTERS = (
     "clamped",  # accepted commands with a joint clamped to its limits
     "rate_limited",  # accepted commands slowed to the velocity limit
     "watchdog_trips",  # no valid command for watchdog_s: the arm was stopped
-    "stops",  # STOP / BYE from the controlling session
+    "stops",  # STOP / BYE messages (the arm stops if someone controlled it)
     "sessions",  # HELLOs answered
     "backend_errors",  # the backend raised on send / stop / read
     "requests",  # STATE, STATUS and PING answered
