@@ -140,7 +140,7 @@ def run_robot(name: str, n_arms: int, duration: float, seed: int, plots: bool, c
 
     import jaxsoft
     from jaxsoft.control.gains import load_servo_config
-    from jaxsoft.control.servo import PHASE_NAMES
+    from jaxsoft.control.laws import law_names
     from jaxsoft.ik import solve_ik
     from jaxsoft.sim.batch import make_rollout, run_in_chunks
     from jaxsoft.sim.error_model import ModelError, perturb_robots
@@ -149,8 +149,9 @@ def run_robot(name: str, n_arms: int, duration: float, seed: int, plots: bool, c
     robot = jaxsoft.load_robot(name)
     plant = default_plant(robot)
     error = ModelError()
-    configs = {m: load_servo_config(robot, m) for m in ("transpose", "dls")}
-    position_only = configs["dls"].position_only
+    methods = law_names()
+    configs = {m: load_servo_config(robot, m) for m in methods}
+    position_only = configs[methods[0]].position_only
     key = jax.random.key(seed)
     k_arms, k_q, k_ik, k_sim = jax.random.split(key, 4)
     true = perturb_robots(robot, error, k_arms, n_arms)
@@ -165,13 +166,12 @@ def run_robot(name: str, n_arms: int, duration: float, seed: int, plots: bool, c
     log(f"{name}: IK for {n_arms} targets in {t_ik:.1f} s, success {float(ik.success.mean()):.2f}")
 
     rollout = make_rollout(robot, plant, duration)
-    # One rollout: IK-only, J^T and DLS worlds side by side on the same arms and targets.
-    methods = ("transpose", "dls")
+    # One rollout: IK-only and every servo law's worlds side by side on the same arms and targets.
     cfgs = tuple(configs[m] for m in methods)
-    three = lambda x: jnp.concatenate([x, x, x])  # noqa: E731
-    arms = jax.tree_util.tree_map(three, true)
+    copies = lambda x: jnp.concatenate([x] * (len(methods) + 1))  # noqa: E731
+    arms = jax.tree_util.tree_map(copies, true)
     mode = jnp.repeat(jnp.arange(-1, len(methods)), n_arms)
-    out, chunked = run_in_chunks(rollout, cfgs, arms, three(T_des), three(q0), three(ik.q), mode, k_sim,
+    out, chunked = run_in_chunks(rollout, cfgs, arms, copies(T_des), copies(q0), copies(ik.q), mode, k_sim,
                                  chunk=chunk, progress=True)
     t_compile, t_run = chunked["compile_s"], chunked["run_s"]
     worlds = int(mode.shape[0])
@@ -183,7 +183,8 @@ def run_robot(name: str, n_arms: int, duration: float, seed: int, plots: bool, c
         f"({worlds * duration / t_run:.1f} x real time), load {os.getloadavg()}")
     out = jax.tree_util.tree_map(np.asarray, out)
     raw = {"t": out.t, "p_tip": out.p_tip, "r_tip": out.r_tip, "pos_err": out.pos_err, "rot_err": out.rot_err,
-           "phase": out.phase, "mode": np.asarray(mode), "T_des": np.asarray(T_des),
+           "phase": out.phase, "mode": np.asarray(mode), "modes": np.asarray(("ik_only",) + methods),
+           "T_des": np.asarray(T_des),
            "p_start": np.asarray(jax.vmap(jaxsoft.fk)(true, q0))[:, :3, 3]}
     # The raw series first, so the summary can be redone (--from-raw) without simulating again.
     raw_path = RESULTS / f"servo_{name}_raw.npz"
@@ -196,7 +197,7 @@ def run_robot(name: str, n_arms: int, duration: float, seed: int, plots: bool, c
                      "nominal_pos_err_mm": stats(np.asarray(ik.pos_err) * 1e3)},
               "model_error": vars(error), "plant": {k: v for k, v in vars(plant).items()
                                                     if not isinstance(v, np.ndarray)},
-              "gains": {m: {"kp": c.kp.tolist(), "kd": c.kd.tolist(), "kq": c.kq.tolist()} for m, c in configs.items()},
+              "gains": {m: {k: np.asarray(v).tolist() for k, v in vars(c.gains).items()} for m, c in configs.items()},
               "timings": timings, "plain_mujoco": time_plain_mujoco(name),
               "servo_step": {meth: time_servo_step(robot, c, 200) for meth, c in configs.items()}}
     _write(result, RESULTS / f"servo_{name}_meta.json")
@@ -215,7 +216,8 @@ def summarize(name: str, result: dict, raw: dict, plots: bool) -> dict:
             for f in ("p_tip", "r_tip", "pos_err", "rot_err", "phase"):
                 setattr(self, f, raw[f][sl])
 
-    runs = {"ik_only": Run(-1), "transpose": Run(0), "dls": Run(1)}
+    names = [str(x) for x in raw["modes"]] if "modes" in raw else ["ik_only", "transpose", "dls"]
+    runs = {name: Run(k) for k, name in enumerate(names, -1)}
     T_des_np = raw["T_des"]
     p_des = T_des_np[:, :3, 3]
     p_start = raw["p_start"]
@@ -245,15 +247,11 @@ def summarize(name: str, result: dict, raw: dict, plots: bool) -> dict:
         result["modes"][mode] = entry
     m = result["modes"]
     tg = TARGETS[name]
-    checks = {"servo_median_mm": m["dls"]["final_pos_err_mm"]["median"] <= tg["servo_median_mm"]}
-    if "servo_p90_mm" in tg:
-        checks["servo_p90_mm"] = m["dls"]["final_pos_err_mm"]["p90"] <= tg["servo_p90_mm"]
-    if "servo_median_deg" in tg:
-        checks["servo_median_deg"] = m["dls"]["final_rot_err_deg"]["median"] <= tg["servo_median_deg"]
-    checks_jt = {k: (m["transpose"]["final_pos_err_mm"]["median" if "median" in k else "p90"] <= v if k.endswith("mm")
-                     else m["transpose"]["final_rot_err_deg"]["median"] <= v) for k, v in tg.items()}
+    # target key -> (error, statistic): servo_median_mm, servo_p90_mm, servo_median_deg
+    where = {"mm": "final_pos_err_mm", "deg": "final_rot_err_deg"}
     result["targets"] = tg
-    result["targets_met"] = {"dls": checks, "transpose": checks_jt}
+    result["targets_met"] = {law: {k: m[law][where[k.rsplit("_", 1)[1]]][k.split("_")[1]] <= v for k, v in tg.items()}
+                             for law in m if law != "ik_only"}
     result["thesis"] = THESIS[name]
     if plots:
         result["plots"] = write_plots(name, runs, t, p_des, T_des_np, position_only)
@@ -269,7 +267,7 @@ def write_plots(name, runs, t, p_des, T_des, position_only) -> list[str]:
     e = runs["transpose"].pos_err[:, -1]
     i = int(np.argsort(e)[len(e) // 2])
     paths = []
-    for mode in ("transpose", "dls"):
+    for mode in [m for m in runs if m != "ik_only"]:
         r = runs[mode]
         ph = r.phase[i]
         t_servo = float(t[np.argmax(ph > 0)]) if (ph > 0).any() else None
@@ -283,7 +281,7 @@ def write_plots(name, runs, t, p_des, T_des, position_only) -> list[str]:
                                       title=f"{name}: arm {i}, {mode} servo, tip axis-angle")
             paths.append(p.name)
     p = RESULTS / f"servo_{name}_final_errors.png"
-    plot_error_distributions(p, {k: runs[k].pos_err[:, -1] * 1e3 for k in ("ik_only", "transpose", "dls")},
+    plot_error_distributions(p, {k: r.pos_err[:, -1] * 1e3 for k, r in runs.items()},
                              title=f"{name}: final position error over {len(e)} perturbed arms")
     paths.append(p.name)
     return paths

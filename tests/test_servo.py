@@ -44,8 +44,8 @@ def loose(config):
     slowly): test it to 3 mm / 0.5 deg (the thesis reached 2.2 mm on King Louie) with a
     longer timeout. Kaa's J^T gains are small, since larger ones make its strong directions
     oscillate: from a 3 deg error on every joint it takes about 100 s."""
-    if config.method == "transpose":
-        return config.replace(tol_pos=3e-3, tol_rot=float(np.deg2rad(0.5)), timeout_s=115.0)
+    if config.law == "transpose":
+        return config.replace(tol_pos_m=3e-3, tol_rot_rad=float(np.deg2rad(0.5)), timeout_s=115.0)
     return config
 
 
@@ -59,9 +59,9 @@ def test_converges_on_exact_model(name, method):
     q0 = q_t + np.deg2rad(3.0) * np.sign(np.sin(np.arange(robot.n_joints) + 1.0))  # a wrong start
     state, T = kinematic_servo(robot, robot, config, q0, T_des)
     assert int(state.phase) == CONVERGED
-    assert np.linalg.norm(T[:3, 3] - T_des[:3, 3]) <= config.tol_pos * 1.01
+    assert np.linalg.norm(T[:3, 3] - T_des[:3, 3]) <= config.tol_pos_m * 1.01
     if not config.position_only:
-        assert float(orientation_error(T_des[:3, :3], T[:3, :3])) <= config.tol_rot * 1.01
+        assert float(orientation_error(T_des[:3, :3], T[:3, :3])) <= config.tol_rot_rad * 1.01
 
 
 @pytest.mark.parametrize("method", ["transpose", "dls"])
@@ -85,8 +85,8 @@ def test_converges_on_perturbed_kaa(kaa, method):
         # removed most of the error within the test's 60 s, not all.
         assert after < before / 5
         return
-    assert int(state.phase) == CONVERGED and after <= config.tol_pos * 1.01
-    assert float(orientation_error(T_des[:3, :3], T[:3, :3])) <= config.tol_rot * 1.01
+    assert int(state.phase) == CONVERGED and after <= config.tol_pos_m * 1.01
+    assert float(orientation_error(T_des[:3, :3], T[:3, :3])) <= config.tol_rot_rad * 1.01
 
 
 def test_hybrid_servo_with_ik_on_perturbed_king_louie(king_louie):
@@ -109,7 +109,7 @@ def test_hybrid_servo_with_ik_on_perturbed_king_louie(king_louie):
             break
     err = np.linalg.norm(np.asarray(jaxsoft.fk(true, q))[:3, 3] - p_des)
     assert servo.phase == "converged" and {"joint", "servo"} <= phases
-    assert ik_err > 0.01 and err <= config.tol_pos * 1.2
+    assert ik_err > 0.01 and err <= config.tol_pos_m * 1.2
 
 
 def test_command_clamped_at_joint_limits(king_louie):
@@ -200,10 +200,12 @@ def test_task_error_rotation_takes_actual_to_desired():
 
 
 def test_gains_file_validation(tmp_path, kaa, king_louie):
+    from jaxsoft.control.laws import law_names
+
     for robot in (kaa, king_louie):
-        for method in ("transpose", "dls"):
+        for method in law_names():
             c = load_servo_config(robot, method)
-            assert c.method == method and c.position_only == (robot.n_joints < 6)
+            assert c.law == method and c.position_only == (robot.n_joints < 6)
     good = (tmp_path / "g.toml")
     good.write_text("[kaa]\nrate_hz = 20.0\n[kaa.dls]\nkp = [1,1,1,1,1,1]\nkd = [0,0,0,0,0,0]\nkq = [1,1,1,1,1,1]\n")
     assert load_servo_config(kaa, "dls", good).rate_hz == 20.0

@@ -137,3 +137,30 @@ def test_zero_error_zero_noise_arm_settles_on_nominal_fk(king_louie):
     for _ in range(15):
         fresh.tick(q_cmd)
     assert np.abs(fresh.q_true - q_cmd).max() > np.deg2rad(5)
+
+
+def test_mjx_rollout_smoke(king_louie):
+    """make_rollout on 2 worlds for a few servo ticks (one compile): shapes, finite logs,
+    IK-only worlds hold their command, and a world follows the config its mode names
+    whatever that config's place in the tuple (the other config's state does not leak)."""
+    from jaxsoft.control.gains import load_servo_config
+    from jaxsoft.sim.batch import make_rollout
+
+    rollout = make_rollout(king_louie, default_plant(king_louie), duration_s=0.15)  # 3 servo ticks
+    arms = perturb_robots(king_louie, ModelError(), jax.random.key(0), 2)
+    q_start = jnp.zeros((2, 4), jnp.float32)
+    q_ik = jnp.full((2, 4), 0.2, jnp.float32)
+    T_des = jax.vmap(jaxsoft.fk)(arms, q_ik)
+    fast = load_servo_config(king_louie, "dls").replace(joint_wait_s=0.05)
+    slow = fast.replace_gains(kp=fast.gains.kp / 4)  # traced gains: the same compiled rollout
+    key = jax.random.key(1)
+    log = rollout((fast, slow), arms, T_des, q_start, q_ik, jnp.array([-1, 1]), key)
+    swapped = rollout((slow, fast), arms, T_des, q_start, q_ik, jnp.array([1, 0]), key)
+    assert log.t.shape == (3,) and log.p_tip.shape == (2, 3, 3) and log.q_cmd.shape == (2, 3, 4)
+    assert len(log.final) == 2 and log.final[1].q_cmd.shape == (2, 4)
+    assert np.all(np.isfinite(np.asarray(log.pos_err))) and np.all(np.isfinite(np.asarray(log.rot_err)))
+    np.testing.assert_array_equal(np.asarray(log.q_cmd[0]), np.broadcast_to(q_ik[0], (3, 4)))  # IK only holds
+    assert not np.array_equal(np.asarray(log.q_cmd[1, -1]), np.asarray(q_ik[1]))  # the servo moved the command
+    np.testing.assert_array_equal(np.asarray(swapped.q_cmd[1]), np.asarray(log.q_cmd[1]))
+    np.testing.assert_array_equal(np.asarray(swapped.p_tip[1]), np.asarray(log.p_tip[1]))
+    assert not np.array_equal(np.asarray(swapped.q_cmd[0]), np.asarray(log.q_cmd[0]))  # world 0 now servos (fast)

@@ -5,6 +5,22 @@ from __future__ import annotations
 import sys
 
 
+class _LawNames:
+    """The registered servo laws as argparse ``choices``, read only when needed (the
+    registry imports JAX; building the parser of every command must not)."""
+
+    def _names(self):
+        from jaxsoft.control.laws import law_names
+
+        return law_names()
+
+    def __contains__(self, name):
+        return name in self._names()
+
+    def __iter__(self):
+        return iter(self._names())
+
+
 def register(sub):
     p = sub.add_parser("servo", help="servo a simulated soft arm to a target (hybrid task-space servo)",
                        description="IK on the nominal model, joint control at 300 Hz, then the hybrid task-space "
@@ -19,8 +35,8 @@ def register(sub):
                         "(default 0.02,2,2; 'none' for the exact model; or length=..,offset=..,tilt=..)")
     p.add_argument("--noise", default="0.001,0.5,0.2", metavar="POS_M,ROT_DEG,JOINT_DEG",
                    help="tip sensor position/rotation RMS noise and joint-estimate sigma (default 0.001,0.5,0.2)")
-    p.add_argument("--method", choices=("transpose", "dls"), default="dls",
-                   help="J^T (thesis) or damped least squares (default dls)")
+    p.add_argument("--method", choices=_LawNames(), default="dls", metavar="LAW",
+                   help="servo law, one of %(choices)s (jaxsoft.control.laws; default %(default)s)")
     p.add_argument("--no-servo", action="store_true", help="IK and joint control only (the thesis's baseline)")
     p.add_argument("--duration", type=float, default=20.0, help="simulated seconds (default 20)")
     p.add_argument("--gains", help="gains file (default configs/servo_gains.toml)")
@@ -71,8 +87,8 @@ def run(args) -> int:
     if not position_only and robot.n_joints < 6:
         raise InputDataError(f"--target: {robot.name} has {robot.n_joints} joints and servos position only; "
                              "give x,y,z")
-    if position_only and not config.position_only:
-        config = config.replace(position_only=True, kp=config.kp[:3], kd=config.kd[:3])
+    if position_only:
+        config = config.position_only_version()
     T_des = target_pose(target)
     plant = default_plant(robot, pos_noise_m=pos_noise, rot_noise_deg=rot_noise, joint_noise_deg=joint_noise)
     key = jax.random.key(args.seed)

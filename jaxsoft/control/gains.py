@@ -1,29 +1,35 @@
-"""Servo gains per robot from ``configs/servo_gains.toml`` (validated, unknown fields refused).
+"""Servo gains per robot from a gains file (validated, unknown fields refused).
 
-Layout: a table per robot with the shared settings, and a sub-table per method
-(``transpose``, ``dls``) with ``kp``, ``kd``, ``kq`` (and ``dls_damping_m``). Angles in
-the file are in degrees (fields ending in ``_deg``); :class:`ServoConfig` is SI.
+Layout: a table per robot with the settings every law shares, and a sub-table per servo
+law (its name in :mod:`jaxsoft.control.laws`) with that law's gains, named as the law's
+gains class declares them (for ``transpose`` and ``dls``: ``kp``, ``kd``, ``kq``, and
+``damping_m`` for ``dls``). Angles in the file are in degrees (fields ending in
+``_deg``); :class:`ServoConfig` is SI with units in its field names.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import tomllib
 from pathlib import Path
 
 import numpy as np
 
-from jaxsoft.control.servo import METHODS, ServoConfig
+from jaxsoft.control.laws import gain_specs, get_law, law_names
+from jaxsoft.control.servo import ServoConfig
 from jaxsoft.errors import ConfigError
 
 DEFAULT_GAINS = Path(__file__).resolve().parents[2] / "configs" / "servo_gains.toml"
 
-_SHARED = {"position_only": bool, "rate_hz": float, "joint_tol_deg": float, "joint_wait_s": float,
-           "tol_pos_m": float, "tol_rot_deg": float, "settle_samples": int, "timeout_s": float,
-           "dq_max_deg": float}
-_METHOD = {"kp": list, "kd": list, "kq": list, "dls_damping_m": float}
+# Shared settings: file key -> (ServoConfig field, type, scale to SI; None keeps the value).
+_SHARED = {"position_only": ("position_only", bool, None), "rate_hz": ("rate_hz", float, 1.0),
+           "joint_tol_deg": ("joint_tol_rad", float, np.pi / 180), "joint_wait_s": ("joint_wait_s", float, 1.0),
+           "tol_pos_m": ("tol_pos_m", float, 1.0), "tol_rot_deg": ("tol_rot_rad", float, np.pi / 180),
+           "settle_samples": ("settle_samples", int, None), "timeout_s": ("timeout_s", float, 1.0),
+           "dq_max_deg": ("dq_max_rad", float, np.pi / 180)}
 
 
-def _typed(source, where, key, value, kind):
+def _typed(source, where, value, kind):
     if kind is bool:
         ok = isinstance(value, bool)
     elif kind is int:
@@ -33,53 +39,66 @@ def _typed(source, where, key, value, kind):
     else:
         ok = isinstance(value, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
     if not ok:
-        raise ConfigError(source, f"{where}.{key}", f"expected {kind.__name__}, got {value!r}")
+        raise ConfigError(source, where, f"expected {'a list of numbers' if kind is list else kind.__name__}, "
+                          f"got {value!r}")
     return value
 
 
-def load_servo_config(robot, method: str = "transpose", path: str | Path | None = None) -> ServoConfig:
-    """The :class:`ServoConfig` of ``robot`` (by its name) and ``method`` from the gains file."""
-    path = Path(path) if path is not None else DEFAULT_GAINS
-    source = str(path)
+def read_gains_file(path: str | Path) -> dict:
+    """The parsed TOML of a gains file (errors name the file)."""
+    path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text())
     except FileNotFoundError:
-        raise ConfigError(source, "-", "file not found") from None
+        raise ConfigError(str(path), "-", "file not found") from None
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(source, "-", f"not valid TOML ({exc})") from None
-    if method not in METHODS:
-        raise ConfigError(source, "method", f"expected one of {', '.join(METHODS)}, got {method!r}")
-    name = robot.name
-    if name not in data:
-        raise ConfigError(source, name, f"no gains for this robot; the file has {', '.join(sorted(data))}")
-    table = data[name]
-    kw = {}
+        raise ConfigError(str(path), "-", f"not valid TOML ({exc})") from None
+
+
+def config_from_table(robot, law: str, table: dict, source: str, where: str) -> ServoConfig:
+    """The :class:`ServoConfig` of ``robot`` and ``law`` from one robot's gains table
+    (``where`` is the table's name in ``source``, for errors)."""
+    spec = get_law(law, source, "method")
+    laws = law_names()
+    settings = {}
     for key, value in table.items():
-        if key in METHODS:
+        if key in laws:
             continue
         if key not in _SHARED:
-            raise ConfigError(source, f"{name}.{key}", f"unknown field; expected one of {', '.join(sorted(_SHARED))}, "
-                              f"{', '.join(METHODS)}")
-        kw[key] = _typed(source, name, key, value, _SHARED[key])
-    if method not in table:
-        raise ConfigError(source, f"{name}.{method}", "missing: gains for this method")
-    sub = table[method]
+            raise ConfigError(source, f"{where}.{key}", f"unknown field; expected one of {', '.join(sorted(_SHARED))}, "
+                              f"or a servo law's table ({', '.join(laws)})")
+        name, kind, scale = _SHARED[key]
+        value = _typed(source, f"{where}.{key}", value, kind)
+        settings[name] = value if scale is None else float(value) * scale
+    settings.setdefault("position_only", robot.n_joints < 6)
+    if law not in table:
+        raise ConfigError(source, f"{where}.{law}", "missing: gains for this servo law")
+    fields = gain_specs(spec.gains)
+    sub = table[law]
+    if not isinstance(sub, dict):
+        raise ConfigError(source, f"{where}.{law}", f"expected a table of gains, got {sub!r}")
+    gains = {}
     for key, value in sub.items():
-        if key not in _METHOD:
-            raise ConfigError(source, f"{name}.{method}.{key}", f"unknown field; expected one of {', '.join(_METHOD)}")
-        _typed(source, f"{name}.{method}", key, value, _METHOD[key])
-    for key in ("kp", "kd", "kq"):
-        if key not in sub:
-            raise ConfigError(source, f"{name}.{method}.{key}", "missing")
-    settings = dict(
-        kp=np.asarray(sub["kp"], np.float32), kd=np.asarray(sub["kd"], np.float32), kq=np.asarray(sub["kq"], np.float32),
-        method=method, position_only=kw.get("position_only", robot.n_joints < 6))
-    conv = {"rate_hz": ("rate_hz", 1.0), "joint_tol_deg": ("joint_tol", np.pi / 180), "joint_wait_s": ("joint_wait_s", 1.0),
-            "tol_pos_m": ("tol_pos", 1.0), "tol_rot_deg": ("tol_rot", np.pi / 180), "settle_samples": ("settle_samples", None),
-            "timeout_s": ("timeout_s", 1.0), "dq_max_deg": ("dq_max", np.pi / 180)}
-    for key, (field, scale) in conv.items():
-        if key in kw:
-            settings[field] = kw[key] if scale is None else float(kw[key]) * scale
-    if "dls_damping_m" in sub:
-        settings["dls_damping"] = float(sub["dls_damping_m"])
-    return ServoConfig(**settings).validate(robot, f"{source} [{name}.{method}]")
+        if key not in fields:
+            raise ConfigError(source, f"{where}.{law}.{key}", "unknown field; expected one of "
+                              + ", ".join(f"{k} [{s.unit}]" for k, s in fields.items()))
+        g = fields[key]
+        kind = list if g.size != "scalar" else (int if g.integer else float)
+        value = _typed(source, f"{where}.{law}.{key}", value, kind)
+        gains[key] = value if g.static else np.asarray(value, np.float32)
+    for key in (f.name for f in dataclasses.fields(spec.gains) if f.default is dataclasses.MISSING):
+        if key not in gains:
+            raise ConfigError(source, f"{where}.{law}.{key}", f"missing ({fields[key].doc} [{fields[key].unit}])")
+    config = ServoConfig(gains=spec.gains(**gains), law=law, **settings)
+    return config.validate(robot, f"{source} [{where}.{law}]")
+
+
+def load_servo_config(robot, method: str = "transpose", path: str | Path | None = None) -> ServoConfig:
+    """The :class:`ServoConfig` of ``robot`` (by its name) and servo law ``method`` from a gains file."""
+    path = Path(path) if path is not None else DEFAULT_GAINS
+    source = str(path)
+    data = read_gains_file(path)
+    get_law(method, source, "method")
+    if robot.name not in data:
+        raise ConfigError(source, robot.name, f"no gains for this robot; the file has {', '.join(sorted(data))}")
+    return config_from_table(robot, method, data[robot.name], source, robot.name)

@@ -8,17 +8,12 @@ tolerance of it, every servo tick (20 Hz) measures the tip pose and moves the co
     dq     = K_q J^T (K_p dx + K_d dx_dot)          (Eq. 3.15, J: nominal geometric Jacobian)
     q_cmd  = clamp(q_cmd + dq)                      (Eq. 3.16, clamped to the joint limits)
 
-Sign of the damper: Eq. 3.13 writes ``F = K_p dx - K_d dx_dot`` and calls F a virtual
-spring *and damper* pulling the tip to the target. With ``dx = x_des - x_act`` and a fixed
-target, ``dx_dot = -x_act_dot``, so ``-K_d dx_dot`` would push the tip along its own
-velocity (anti-damping; summed by Eq. 3.16 it is a negative proportional term on the
-command). A damper opposes the tip's velocity: ``F = K_p dx - K_d x_act_dot = K_p dx +
-K_d dx_dot``, which is what we implement (``kd >= 0``).
-
 until the error is within tolerance (Algorithm 3, line 10: the loop runs *while* the error
 exceeds it) or the servo times out. Arms with fewer than six joints servo position only
-(3x3 gains, the top three rows of J). ``method="dls"`` replaces ``J^T`` by the damped
-least-squares inverse ``J^T (J J^T + lambda^2 I)^-1``.
+(3x3 gains, the top three rows of J). The line computing ``dq`` is a *servo law*, chosen
+by name from :mod:`jaxsoft.control.laws`: ``transpose`` (Eq. 3.15 above, the thesis) or
+``dls`` (``J^T`` replaced by the damped least-squares inverse); this module owns the rest
+of Algorithm 3 for every law (phases, errors, tolerances, the step limit, joint limits).
 
 The controller knows nothing of the simulator: :func:`servo_step` maps (state, target,
 measured tip pose, estimated joints) to a new state holding the joint command. It is pure
@@ -31,53 +26,50 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxsoft.control.laws import LawInput, gain_specs, get_law
+from jaxsoft.control.laws.base import gain_problem
 from jaxsoft.errors import ConfigError, InputDataError
 from jaxsoft.geometry import rotation_error_vector
-from jaxsoft.kinematics import clamp_to_limits, jacobian
-from jaxsoft.linalg import spd_solve
+from jaxsoft.kinematics import clamp_to_limits
 from jaxsoft.robot.model import Robot
 
 # Phases of Algorithm 3.
 JOINT, SERVO, CONVERGED, TIMEOUT = 0, 1, 2, 3
 PHASE_NAMES = ("joint", "servo", "converged", "timeout")
-METHODS = ("transpose", "dls")
 
 
 @dataclass(frozen=True)
 class ServoConfig:
-    """Gains and settings of the hybrid servo for one robot (a pytree: gains are leaves).
+    """A servo law, its gains and the settings of Algorithm 3 for one robot (a pytree:
+    the law's traced gains are its leaves, everything else is static).
 
-    kp, kd: (m,) diagonals of K_p and K_d (m = 6, or 3 when position_only); with
-        ``transpose`` they are virtual spring [N/m, N m/rad] and damper gains, with ``dls``
-        kp is the fraction of the error corrected per tick [-] and kd [s].
-    kq: (n,) diagonal of K_q, the weight of each joint.
-    Static: method, position_only, rate_hz (servo ticks per second, 20 in the thesis),
-    joint_tol (rad: the joints' error to the command before servoing starts), joint_wait_s
-    (servo anyway after this long), tol_pos [m], tol_rot [rad], settle_samples (ticks in a
-    row within tolerance that end the servo), timeout_s (of the servo phase), dls_damping
-    (lambda [m]), dq_max (rad per tick, a safety limit on the command's step).
+    law: name of a registered servo law (:func:`jaxsoft.control.laws.law_names`);
+    gains: that law's gains (its ``gains`` class: K_p, K_d, K_q, ... with m = 6 task
+    axes, or 3 when position_only, and n joints).
+    Static: position_only, rate_hz (servo ticks per second, 20 in the thesis),
+    joint_tol_rad (the joints' error to the command before servoing starts),
+    joint_wait_s (servo anyway after this long), tol_pos_m, tol_rot_rad, settle_samples
+    (ticks in a row within tolerance that end the servo), timeout_s (of the servo phase),
+    dq_max_rad (per tick: a safety limit on the command's step, whatever the law).
     """
 
-    kp: jax.Array
-    kd: jax.Array
-    kq: jax.Array
-    method: str = field(default="transpose", metadata=dict(static=True))
+    gains: Any
+    law: str = field(default="dls", metadata=dict(static=True))
     position_only: bool = field(default=False, metadata=dict(static=True))
     rate_hz: float = field(default=20.0, metadata=dict(static=True))
-    joint_tol: float = field(default=float(np.deg2rad(1.5)), metadata=dict(static=True))
+    joint_tol_rad: float = field(default=float(np.deg2rad(1.5)), metadata=dict(static=True))
     joint_wait_s: float = field(default=5.0, metadata=dict(static=True))
-    tol_pos: float = field(default=1e-3, metadata=dict(static=True))
-    tol_rot: float = field(default=float(np.deg2rad(0.3)), metadata=dict(static=True))
+    tol_pos_m: float = field(default=1e-3, metadata=dict(static=True))
+    tol_rot_rad: float = field(default=float(np.deg2rad(0.3)), metadata=dict(static=True))
     settle_samples: int = field(default=3, metadata=dict(static=True))
     timeout_s: float = field(default=30.0, metadata=dict(static=True))
-    dls_damping: float = field(default=0.02, metadata=dict(static=True))
-    dq_max: float = field(default=float(np.deg2rad(2.0)), metadata=dict(static=True))
+    dq_max_rad: float = field(default=float(np.deg2rad(2.0)), metadata=dict(static=True))
 
     @property
     def dt(self) -> float:
@@ -90,18 +82,31 @@ class ServoConfig:
     def replace(self, **changes) -> "ServoConfig":
         return dataclasses.replace(self, **changes)
 
+    def replace_gains(self, **changes) -> "ServoConfig":
+        """A copy with some of the law's gains changed (``config.replace_gains(kp=...)``)."""
+        return dataclasses.replace(self, gains=dataclasses.replace(self.gains, **changes))
+
+    def position_only_version(self) -> "ServoConfig":
+        """The same servo on position alone: the task-sized gains cut to their position rows."""
+        if self.position_only:
+            return self
+        cut = {k: getattr(self.gains, k)[:3] for k, s in gain_specs(type(self.gains)).items() if s.size == "task"}
+        return self.replace(position_only=True).replace_gains(**cut)
+
     def validate(self, robot: Robot, source: str = "servo config") -> "ServoConfig":
-        """Shapes against the robot, signs, method; returns self. Raises ConfigError."""
+        """Law, gains (shapes against the robot, signs) and settings; returns self. Raises ConfigError."""
         m, n = self.task_dim, robot.n_joints
-        if self.method not in METHODS:
-            raise ConfigError(source, "method", f"expected one of {', '.join(METHODS)}, got {self.method!r}")
+        law = get_law(self.law, source)
+        if not isinstance(self.gains, law.gains):
+            raise ConfigError(source, "gains", f"expected {law.gains.__name__} for the {law.name} law, "
+                              f"got {type(self.gains).__name__}")
         if not self.position_only and n < 6:
             raise ConfigError(source, "position_only", f"{robot.name} has {n} < 6 joints: it can servo position only")
-        for name, size in (("kp", m), ("kd", m), ("kq", n)):
-            v = np.asarray(getattr(self, name))
-            if v.shape != (size,) or not np.all(np.isfinite(v)) or np.any(v < 0):
-                raise ConfigError(source, name, f"expected {size} finite numbers >= 0 for {robot.name}, got {v.tolist()}")
-        for name in ("rate_hz", "joint_tol", "tol_pos", "tol_rot", "timeout_s", "dq_max"):
+        for name, spec in gain_specs(law.gains).items():
+            problem = gain_problem(spec, getattr(self.gains, name), m, n)
+            if problem:
+                raise ConfigError(source, name, f"{problem} for {robot.name}")
+        for name in ("rate_hz", "joint_tol_rad", "tol_pos_m", "tol_rot_rad", "timeout_s", "dq_max_rad"):
             v = getattr(self, name)
             if not np.isfinite(v) or v <= 0:
                 raise ConfigError(source, name, f"expected a positive number, got {v!r}")
@@ -111,7 +116,7 @@ class ServoConfig:
 
 
 jax.tree_util.register_dataclass(
-    ServoConfig, data_fields=["kp", "kd", "kq"],
+    ServoConfig, data_fields=["gains"],
     meta_fields=[f.name for f in dataclasses.fields(ServoConfig) if f.metadata.get("static")])
 
 
@@ -121,7 +126,8 @@ class ServoState(NamedTuple):
     q_cmd: (n,) joint command; dx: (m,) last task-space error; dx_prev_valid: () bool;
     phase: () int32 (JOINT, SERVO, CONVERGED, TIMEOUT); in_tol: () int32 ticks in a row
     within tolerance; t: () time since start [s]; t_servo: () time in the servo phase [s];
-    faults: () int32 ticks skipped for non-finite feedback.
+    faults: () int32 ticks skipped for non-finite feedback; law: the servo law's own
+    state (``()`` for the stateless laws).
     """
 
     q_cmd: jax.Array
@@ -132,6 +138,7 @@ class ServoState(NamedTuple):
     t: jax.Array
     t_servo: jax.Array
     faults: jax.Array
+    law: Any = ()
 
 
 def servo_init(config: ServoConfig, q_cmd) -> ServoState:
@@ -140,7 +147,7 @@ def servo_init(config: ServoConfig, q_cmd) -> ServoState:
     z = jnp.zeros((), q_cmd.dtype)
     return ServoState(q_cmd=q_cmd, dx=jnp.zeros(config.task_dim, q_cmd.dtype), dx_prev_valid=jnp.array(False),
                       phase=jnp.array(JOINT, jnp.int32), in_tol=jnp.array(0, jnp.int32), t=z, t_servo=z,
-                      faults=jnp.array(0, jnp.int32))
+                      faults=jnp.array(0, jnp.int32), law=get_law(config.law).init(config, q_cmd))
 
 
 def task_error(T_des, T_act, position_only: bool):
@@ -154,20 +161,7 @@ def task_error(T_des, T_act, position_only: bool):
     return jnp.concatenate([dp, rotation_error_vector(T_des[..., :3, :3], T_act[..., :3, :3])], -1)
 
 
-def servo_delta(robot: Robot, config: ServoConfig, q, dx, dx_dot):
-    """dq of Eq. 3.15 (or its damped-least-squares form) at joint angles ``q`` (n,)."""
-    m = config.task_dim
-    J = jacobian(robot, q)[:m]
-    F = config.kp * dx + config.kd * dx_dot  # Eq. 3.13 as a damper (module docstring)
-    if config.method == "dls":
-        lam2 = config.dls_damping**2
-        A = J @ J.T + lam2 * jnp.eye(m, dtype=J.dtype)
-        F = spd_solve(A[..., None], F[:, None])[:, 0]  # not jnp.linalg.solve: see spd_solve
-    dq = config.kq * (J.T @ F)
-    return jnp.clip(dq, -config.dq_max, config.dq_max)
-
-
-def servo_step(robot: Robot, config: ServoConfig, state: ServoState, T_des, T_meas, q_est) -> ServoState:
+def servo_step(robot: Robot, config: ServoConfig, state: ServoState, T_des, T_meas, q_est, T_ref=None) -> ServoState:
     """One servo tick of Algorithm 3 (lines 5-17). Pure; jit and vmap it.
 
     Args:
@@ -175,6 +169,8 @@ def servo_step(robot: Robot, config: ServoConfig, state: ServoState, T_des, T_me
         T_des: (4, 4) target tip pose in the base frame.
         T_meas: (4, 4) measured tip pose (the pose sensor, in the base frame).
         q_est: (n,) estimated joint angles.
+        T_ref: (H, 4, 4) the reference at the next H servo ticks, for laws that predict
+            (default: the fixed target, ``T_des[None]``).
     Non-finite feedback skips the tick (the command is held) and counts a fault; the
     :class:`HybridServo` wrapper refuses it outright.
     """
@@ -185,18 +181,21 @@ def servo_step(robot: Robot, config: ServoConfig, state: ServoState, T_des, T_me
     t = state.t + dt
 
     # Line 5: wait for the joints (or give up waiting after joint_wait_s).
-    joints_ready = (jnp.max(jnp.abs(q_est - state.q_cmd)) <= config.joint_tol) | (t >= config.joint_wait_s)
+    joints_ready = (jnp.max(jnp.abs(q_est - state.q_cmd)) <= config.joint_tol_rad) | (t >= config.joint_wait_s)
     phase = jnp.where((state.phase == JOINT) & joints_ready & finite, SERVO, state.phase)
     servoing = phase == SERVO
 
     # Lines 6-8 / 15-17: the task-space error and its finite difference.
     dx = task_error(T_des, T_meas, config.position_only)
     dx_dot = jnp.where(state.dx_prev_valid, (dx - state.dx) / dt, 0.0)
-    in_tol = jnp.linalg.norm(dx[:3]) <= config.tol_pos
+    in_tol = jnp.linalg.norm(dx[:3]) <= config.tol_pos_m
     if not config.position_only:
-        in_tol &= jnp.linalg.norm(dx[3:]) <= config.tol_rot
-    # Lines 10-14: move only while the error exceeds the tolerance.
-    dq = servo_delta(robot, config, q_est, dx, dx_dot)
+        in_tol &= jnp.linalg.norm(dx[3:]) <= config.tol_rot_rad
+    # Lines 10-14: the law's step, limited; move only while the error exceeds the tolerance.
+    T_ref = T_des[None] if T_ref is None else T_ref
+    dq, law_state = get_law(config.law).step(robot, config, state.law,
+                                             LawInput(q_est, state.q_cmd, dx, dx_dot, T_des, T_meas, T_ref))
+    dq = jnp.clip(dq, -config.dq_max_rad, config.dq_max_rad)
     move = servoing & finite & ~in_tol
     q_cmd = jnp.where(move, clamp_to_limits(robot, state.q_cmd + dq), state.q_cmd)
 
@@ -214,6 +213,7 @@ def servo_step(robot: Robot, config: ServoConfig, state: ServoState, T_des, T_me
         t=t,
         t_servo=t_servo,
         faults=state.faults + (~finite).astype(jnp.int32),
+        law=jax.tree_util.tree_map(lambda new, old: jnp.where(keep, new, old), law_state, state.law),
     )
 
 

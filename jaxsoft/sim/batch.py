@@ -8,10 +8,11 @@ joint ticks, :func:`~jaxsoft.sim.plant.joint_tick` and ``physics_substeps`` MJX 
 each) and then runs one :func:`jaxsoft.control.servo.servo_step`
 on the nominal model, fed by the held tip sensor sample and the joint estimates. Worlds
 run the servo config their ``mode`` names, or (mode -1) keep the IK command: IK plus
-joint control only, the thesis's baseline. Several configs (J^T and DLS) share one
-rollout: every world computes each config's step (cheap next to the physics) and keeps
-its own, so one compile serves all. Shapes are static; one compile per (robot, plant,
-the configs' static settings, duration).
+joint control only, the thesis's baseline. Several configs (servo laws: J^T and DLS)
+share one rollout: every world carries a servo state per config (each law its own state)
+and steps them all (cheap next to the physics); the command of the config its mode names
+drives the joints, the others hold theirs. One compile serves all. Shapes are static;
+one compile per (robot, plant, the configs' static settings, duration).
 """
 
 from __future__ import annotations
@@ -36,7 +37,8 @@ class RolloutLog(NamedTuple):
     t: (K,) time at the end of each tick [s]; p_tip: (B, K, 3) true tip position;
     r_tip: (B, K, 3) true tip rotation vector; pos_err: (B, K) |p_des - p| [m];
     rot_err: (B, K) angle of R_des^T R [rad]; phase: (B, K) servo phase;
-    q_cmd: (B, K, n) joint command; final: the servo state at the end (leaves (B, ...)).
+    q_cmd: (B, K, n) joint command; final: per config, its servo state at the end
+    (leaves (B, ...); meaningful in the worlds whose mode ran it).
     """
 
     t: jax.Array
@@ -46,7 +48,7 @@ class RolloutLog(NamedTuple):
     rot_err: jax.Array
     phase: jax.Array
     q_cmd: jax.Array
-    final: ServoState
+    final: tuple[ServoState, ...]
 
 
 # XLA's CPU loop fusion evaluates each output element of a fused kernel from scratch; in
@@ -71,7 +73,7 @@ def make_rollout(nominal: Robot, plant: SoftArmPlant, duration_s: float):
     """A jitted ``rollout(configs, true_arms, T_des, q_start, q_ik, mode, key) -> RolloutLog``.
 
     configs: a tuple of :class:`ServoConfig` with the same rate and task dimension (gains
-    are traced: new gains do not recompile, a new method or rate does); true_arms: Robot
+    are traced: new gains do not recompile, a new law or rate does); true_arms: Robot
     with leaves (B, ...) (:func:`jaxsoft.sim.error_model.perturb_robots`); T_des (B, 4, 4);
     q_start, q_ik (B, n); mode (B,) int: index into configs, or -1 for IK only; key: one
     jax.random key.
@@ -114,7 +116,14 @@ def _rollout(mx, nominal, plant, substeps, duration_s, configs, true_arms, T_des
         d = mjx.make_data(m).replace(qpos=q_start, ctrl=q_start)
         d = mjx.forward(m, d)
         ps = plant_init(q_start, _tip(d))
-        ss = servo_init(config, q_ik)
+        ss = tuple(servo_init(c, q_ik) for c in configs)
+        active = jnp.maximum(mode, 0)  # whose phase and command a world logs (mode -1: config 0's)
+
+        def select(states):
+            out = states[0]
+            for i, other in enumerate(states[1:], 1):
+                out = jax.tree_util.tree_map(lambda a, b: jnp.where(active == i, b, a), out, other)
+            return out
 
         def servo_tick(carry, k):
             d, ps, ss = carry
@@ -122,6 +131,7 @@ def _rollout(mx, nominal, plant, substeps, duration_s, configs, true_arms, T_des
             # All of this servo period's noise at once (fewer, larger RNG calls).
             q_noise = jax.random.normal(k_q, (samples_per_servo, per_sample) + q_start.shape, q_start.dtype)
             T_keys = jax.random.split(k_T, samples_per_servo)
+            q_cmd = select(tuple(s.q_cmd for s in ss))
 
             def sensor_period(c, xs):
                 d, ps = c
@@ -130,7 +140,7 @@ def _rollout(mx, nominal, plant, substeps, duration_s, configs, true_arms, T_des
 
                 def joint(c, z):
                     d, ps = c
-                    ps = joint_tick(plant, ps, ss.q_cmd, d.qpos, z)
+                    ps = joint_tick(plant, ps, q_cmd, d.qpos, z)
                     d = d.replace(ctrl=ps.theta_p)
                     for _ in range(substeps):
                         d = mjx.step(m, d)
@@ -139,16 +149,16 @@ def _rollout(mx, nominal, plant, substeps, duration_s, configs, true_arms, T_des
                 return jax.lax.scan(joint, (d, ps), noise)[0], None
 
             (d, ps), _ = jax.lax.scan(sensor_period, (d, ps), (T_keys, q_noise))
-            steps = [servo_step(nominal, c, ss, T_des, ps.T_sensor, ps.q_est) for c in configs]
-            new = steps[0]
-            for i, other in enumerate(steps[1:], 1):
-                new = jax.tree_util.tree_map(lambda a, b: jnp.where(mode == i, b, a), new, other)
-            # IK only (mode -1): the servo's bookkeeping runs, the command stays.
-            ss = new._replace(q_cmd=jnp.where(mode >= 0, new.q_cmd, ss.q_cmd))
+            steps = [servo_step(nominal, c, s, T_des, ps.T_sensor, ps.q_est) for c, s in zip(configs, ss)]
+            # A config moves its command only in the worlds it drives; IK only (mode -1):
+            # config 0's bookkeeping runs, the command stays.
+            ss = tuple(new._replace(q_cmd=jnp.where(mode == i, new.q_cmd, old.q_cmd))
+                       for i, (new, old) in enumerate(zip(steps, ss)))
+            shown = select(tuple((s.phase, s.q_cmd) for s in ss))
             # site_x* lag the integration by one physics step; the log uses fresh kinematics.
             T = _tip(mjx.kinematics(m, d))
             out = (T[:3, 3], so3_log(T[:3, :3]), jnp.linalg.norm(T_des[:3, 3] - T[:3, 3]),
-                   orientation_error(T_des[:3, :3], T[:3, :3]), ss.phase, ss.q_cmd)
+                   orientation_error(T_des[:3, :3], T[:3, :3])) + shown
             return (d, ps, ss), out
 
         (d, ps, ss), out = jax.lax.scan(servo_tick, (d, ps, ss), jnp.arange(n_servo))
