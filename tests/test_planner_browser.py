@@ -1,0 +1,305 @@
+"""The planner in a real browser: Playwright driving Debian's Chromium headless.
+
+One planner process (``jaxsoft planner CONFIG --port 0 --state-file F``) serves a small
+Kaa + Baxter task with coarse tables (built in seconds from an empty cache) for the whole
+module; the tests run in file order against it. The planner writes what it shows to the
+state file, which the tests poll (GUI callbacks run in a thread pool: never assert at
+once). Flags, selectors and pitfalls: shared/docs/browser-tests.md.
+
+Artifacts: screenshots in ``$JAXSOFT_ARTIFACTS`` (default ``runs/test-artifacts/``), the last
+one, after optimising and moving the time slider, as ``planner.png``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+CHROMIUM = "/usr/bin/chromium"
+FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+         "--disable-background-networking", "--disable-component-update", "--disable-sync",
+         "--enable-unsafe-swiftshader"]
+ROOT = Path(__file__).resolve().parents[1]
+ARTIFACTS = Path(os.environ.get("JAXSOFT_ARTIFACTS", ROOT / "runs" / "test-artifacts"))  # runs/ is git-ignored
+
+try:
+    from playwright.sync_api import sync_playwright
+except ImportError:  # pragma: no cover - depends on the environment
+    sync_playwright = None
+
+pytestmark = [
+    pytest.mark.skipif(sync_playwright is None, reason="playwright is not installed (pip install playwright)"),
+    pytest.mark.skipif(not os.access(CHROMIUM, os.X_OK),
+                       reason=f"no Chromium at {CHROMIUM} (apt-get install chromium)"),
+]
+
+SMALL_TASK = """
+name = "planner_small"
+description = "Kaa + Baxter, a short path, coarse tables (the planner's browser tests)"
+object_mass_kg = 0.5
+seed = 3
+
+[poses]
+kind = "path"
+n = 5
+start = { xyz = [0.0, 0.0, -0.1], euler_xzx_deg = [0.0, 0.0, 0.0] }
+end = { xyz = [0.3, 0.0, 0.2], euler_xzx_deg = [0.0, 0.0, 0.0] }
+
+[optimizer]
+population = 64
+generations = 24
+
+[[arms]]
+name = "kaa"
+robot = "kaa"
+limits = "sim"
+grasp = { xyz = [0.0, -0.25, 0.0], euler_xzx_deg = [0.0, 90.0, 0.0] }
+[arms.base]
+x = [-2.0, 0.0]
+y = [-2.0, 0.0]
+z = 0.0
+b_deg = [-180.0, 180.0]
+[arms.table]
+d_rot_deg = 60.0
+dq_deg = 30.0
+
+[[arms]]
+name = "baxter"
+robot = "baxter_left"
+grasp = { xyz = [0.0, 0.25, 0.0], euler_xzx_deg = [180.0, 0.0, 0.0] }
+[arms.base]
+x = [-1.5, 1.5]
+y = [0.0, 1.5]
+z = 0.0
+b_deg = [-180.0, 180.0]
+[arms.table]
+d_rot_deg = 60.0
+sampling = "random"
+n_samples = 50000
+"""
+
+
+class Planner:
+    """The planner process and its state file."""
+
+    def __init__(self, proc, state_file: Path, log_file: Path):
+        self.proc, self.state_file, self.log_file = proc, state_file, log_file
+
+    def state(self) -> dict:
+        try:
+            return json.loads(self.state_file.read_text())
+        except (FileNotFoundError, json.JSONDecodeError):
+            return {}
+
+    def wait(self, pred, timeout: float, what: str) -> dict:
+        """Poll the state until ``pred(state)`` holds; fail with the last state otherwise."""
+        t_end = time.monotonic() + timeout
+        st = {}
+        while time.monotonic() < t_end:
+            if self.proc.poll() is not None:
+                pytest.fail(f"the planner exited ({self.proc.returncode}) while waiting for {what}:\n{self.log()}")
+            st = self.state()
+            try:
+                if st and pred(st):
+                    return st
+            except (KeyError, TypeError, IndexError):
+                pass
+            time.sleep(0.1)
+        st.pop("config", None)
+        pytest.fail(f"timed out after {timeout:.0f} s waiting for {what}; last state {st}\n{self.log()}")
+
+    def log(self) -> str:
+        return self.log_file.read_text()[-3000:] if self.log_file.exists() else ""
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("planner")
+    (d / "small.toml").write_text(SMALL_TASK)
+    return d
+
+
+@pytest.fixture(scope="module")
+def env(workdir):
+    e = dict(os.environ)
+    e.update(JAX_PLATFORMS="cpu", JAXSOFT_CACHE=str(workdir / "tables"), PYTHONUNBUFFERED="1")
+    return e
+
+
+@pytest.fixture(scope="module")
+def planner(workdir, env):
+    state_file, log_file = workdir / "state.json", workdir / "planner.log"
+    t0 = time.perf_counter()
+    with open(log_file, "w") as log:
+        proc = subprocess.Popen([sys.executable, "-m", "jaxsoft.cli.main", "planner", str(workdir / "small.toml"),
+                                 "--port", "0", "--state-file", str(state_file)],
+                                cwd=workdir, env=env, stdout=log, stderr=subprocess.STDOUT)
+    p = Planner(proc, state_file, log_file)
+    try:
+        st = p.wait(lambda s: s.get("task") == "planner_small", 90, "the planner to load the task")
+        p.startup_s = time.perf_counter() - t0
+        p.url = st["url"]
+        yield p
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+@pytest.fixture(scope="module")
+def page(planner):
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
+        pg = browser.new_page(viewport={"width": 1400, "height": 860})
+        pg.set_default_timeout(30000)
+        t0 = time.perf_counter()
+        pg.goto(planner.url)
+        pg.get_by_text("Connected", exact=True).wait_for(timeout=30000)
+        pg.connect_s = time.perf_counter() - t0
+        yield pg
+        browser.close()
+
+
+def row(page, label):
+    """The input row of a viser control, found from its label (browser-tests.md)."""
+    return page.get_by_text(label, exact=True).locator("xpath=ancestor::p/parent::div/following-sibling::div")
+
+
+def fill(page, label, value, index=0):
+    box = row(page, label).locator("input").nth(index)
+    box.fill(str(value))
+    box.press("Enter")
+
+
+def shot(page, name):
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    notice = page.locator(".mantine-Notification-root").filter(has_text="Software WebGL")
+    if notice.count():  # expected in headless Chromium; keep it out of the artifact
+        notice.locator("button").first.click()
+    path = ARTIFACTS / name
+    page.screenshot(path=str(path))
+    return path
+
+
+def test_page_loads_connects_and_renders(planner, page):
+    st = planner.state()
+    assert st["port"] == int(planner.url.rsplit(":", 1)[1]) and st["url"].startswith("http://127.0.0.1:")
+    assert st["n_poses"] == 5 and not st["has_result"]
+    # The panel shows the task and the two arms' controls; the 3D canvas is there.
+    page.get_by_text("planner_small", exact=False).first.wait_for()
+    assert row(page, "kaa: x [m]").locator("input").count() == 2
+    assert page.locator("canvas").count() >= 1
+    shot(page, "planner_first_frame.png")  # the first frame stalls ~5 s in software WebGL
+    time.sleep(1.0)
+    path = shot(page, "planner_loaded.png")
+    assert path.stat().st_size > 10_000
+    print(f"planner start-up {planner.startup_s:.1f} s, page connected in {page.connect_s:.1f} s")
+
+
+def test_invalid_edits_show_the_message_and_change_nothing(planner, page):
+    before = planner.state()["config"]
+    fill(page, "Mass [kg]", -1)
+    st = planner.wait(lambda s: s["message_kind"] == "error", 10, "the negative-mass message")
+    assert "object_mass_kg" in st["message"] and ">= 0" in st["message"]
+    assert st["config"] == before
+    page.get_by_text("must be >= 0", exact=False).first.wait_for()
+    # The field goes back to the task's value.
+    assert float(row(page, "Mass [kg]").locator("input").first.input_value()) == before["object_mass_kg"]
+    # Inverted bounds: kaa's x lower bound above its upper bound.
+    fill(page, "kaa: x [m]", 0.5, index=0)
+    st = planner.wait(lambda s: s["message_kind"] == "error" and "min > max" in s["message"], 10,
+                      "the inverted-bounds message")
+    assert "arms[0].base.x" in st["message"]
+    assert st["config"] == before
+
+
+def test_gui_edits_change_the_saved_config(planner, page, workdir):
+    from jaxsoft.placement.task import load_task
+
+    fill(page, "Mass [kg]", 0.8)
+    planner.wait(lambda s: s["config"]["object_mass_kg"] == 0.8 and s["message_kind"] != "error", 10, "the mass")
+    fill(page, "kaa: x [m]", -0.3, index=1)  # kaa's x upper bound: 0 -> -0.3
+    planner.wait(lambda s: s["config"]["arms"][0]["base"]["x"] == [-2.0, -0.3], 10, "kaa's x bound")
+    out = workdir / "edited.toml"
+    fill(page, "Config to", out)
+    page.get_by_role("button", name="Save config").click()
+    planner.wait(lambda s: s["saved"].get("config") == str(out), 10, "the saved config")
+    task = load_task(out)
+    assert task.object_mass_kg == 0.8
+    assert (task.arms[0].base[0].lower, task.arms[0].base[0].upper) == (-2.0, -0.3)
+    assert task.arms[1].base[0].free and task.settings.seed == 3
+
+
+def test_optimize_runs_live_and_matches_the_command_line(planner, page, workdir, env):
+    config = workdir / "edited.toml"  # written by the previous test: the task as edited
+    assert config.exists()
+    # The command line on the same config and seed, in parallel with the browser run.
+    cli = subprocess.Popen([sys.executable, "-m", "jaxsoft.cli.main", "place", str(config), "--json", "--no-plots",
+                            "--no-ik-check", "--out", str(workdir / "cli")], env=env, stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True)
+    row(page, "IK check").locator("input").first.click()
+    page.get_by_role("button", name="Optimize").click()
+    t0 = time.perf_counter()
+    seen, worst_roundtrip = set(), 0.0
+    while time.perf_counter() - t0 < 240:
+        st = planner.state()
+        if st.get("progress"):
+            seen.add(st["progress"]["stage"])
+        if st.get("score") is not None and not st.get("busy"):
+            break
+        r0 = time.perf_counter()
+        page.evaluate("() => new Promise(r => requestAnimationFrame(() => r(1)))")  # a frame gets drawn
+        worst_roundtrip = max(worst_roundtrip, time.perf_counter() - r0)
+        time.sleep(0.2)
+    else:
+        pytest.fail(f"optimize did not finish: {planner.state().get('progress')}\n{planner.log()}")
+    st = planner.state()
+    assert st["message_kind"] != "error", st["message"]
+    assert "optimize" in seen
+    out, err = cli.communicate(timeout=240)
+    assert cli.returncode in (0, 1), err[-2000:]
+    cli_score = json.loads(out)["score"]
+    assert st["score"] == pytest.approx(cli_score, abs=1e-6)
+    page.get_by_text(f"Score {cli_score:.3f}", exact=False).first.wait_for(timeout=10000)
+    # The page kept drawing frames while the GA ran off the GUI thread.
+    assert worst_roundtrip < 5.0, f"a frame took {worst_roundtrip:.1f} s"
+    print(f"optimize wall {st['optimize']['wall_s']:.1f} s in the planner; worst frame {worst_roundtrip:.2f} s")
+
+
+def test_time_slider_moves_the_arms(planner, page, workdir):
+    st = planner.wait(lambda s: s["has_paths"] and not s["busy"], 240, "the joint paths of the result")
+    q0 = st["q"]
+    assert set(q0) == {"kaa", "baxter"}
+    slider = row(page, "Pose").locator("input[inputmode=decimal]")
+    slider.fill("3")
+    slider.press("Enter")
+    st = planner.wait(lambda s: abs(s["t"] - 3.0) < 1e-9, 10, "the slider at pose 3")
+    moved = {k: float(np.max(np.abs(np.subtract(st["q"][k], q0[k])))) for k in q0}
+    assert max(moved.values()) > 1e-3, moved
+    page.get_by_text("Pose 3", exact=False).first.wait_for()
+    # The result saves as a result.json that jaxsoft verify reads.
+    from jaxsoft.verify import read_placement
+
+    out = workdir / "result"
+    fill(page, "Result folder", out)
+    page.get_by_role("button", name="Save result").click()
+    planner.wait(lambda s: s["saved"].get("result") == str(out / "result.json"), 10, "the saved result")
+    placed = read_placement(out)
+    assert [a.name for a in placed.arms] == ["kaa", "baxter"]
+    np.testing.assert_allclose([a.base_vars for a in placed.arms], st["design"], atol=1e-9)
+    time.sleep(1.0)
+    path = shot(page, "planner.png")
+    if os.environ.get("JAXSOFT_PLANNER_SCREENSHOT"):
+        shutil.copyfile(path, os.environ["JAXSOFT_PLANNER_SCREENSHOT"])
