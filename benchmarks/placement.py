@@ -6,7 +6,9 @@ For each experiment: population 3000, 200 generations, compile and optimise time
 also the folded objective's scoring rate against the obvious alternative (Algorithm 5
 evaluated per pose with its 26 neighbour gathers, no folding), measured in the same
 process, and the GA with its population sharded over two CPU host devices against one.
-Writes benchmarks/results/placement.json. ``--quick`` runs a reduced version.
+The GA in chunks of generations (with progress events) is timed against one call.
+Writes benchmarks/results/placement.json. ``--quick`` runs a reduced version,
+``--ga-only`` only experiment 1's timings (printed, nothing written).
 """
 
 from __future__ import annotations
@@ -120,6 +122,22 @@ def bench_experiment(name: str, tables: dict, population: int, generations: int,
     print(f"  scoring {P} designs: folded {t_fold * 1e3:.1f} ms, unfolded {t_unf * 1e3:.1f} ms "
           f"({t_unf / t_fold:.1f}x), {evals / t_fold / 1e6:.0f} M pose-evals/s", flush=True)
 
+    # The GA in chunks of generations (progress and cancel points) against one call, same
+    # process, alternating; the results must be identical.
+    from jaxsoft.placement.optimize import GA_CHUNK
+
+    runs = {"one_call": [], f"chunks_of_{GA_CHUNK}": []}
+    for _ in range(3):
+        for label, c in (("one_call", None), (f"chunks_of_{GA_CHUNK}", GA_CHUNK)):
+            r = place(task, tables=tables, ik_check=False, chunk_generations=c,
+                      progress=(lambda e: None) if c else None)
+            assert r.score == res.score and np.array_equal(r.best_x, res.best_x), "chunked GA differs"
+            runs[label].append(r.timings["optimize_s"])
+    out["chunked_ga"] = {"optimize_s": runs, "min_ratio_chunked_vs_one_call":
+                         min(runs[f"chunks_of_{GA_CHUNK}"]) / min(runs["one_call"]), "loadavg": list(os.getloadavg())}
+    print(f"  GA in chunks of {GA_CHUNK} generations: optimize min {min(runs[f'chunks_of_{GA_CHUNK}']):.2f} s vs "
+          f"{min(runs['one_call']):.2f} s in one call (same result)", flush=True)
+
     if mesh_compare and len(jax.devices()) >= 2:
         mesh = population_mesh(jax.devices()[:2])
         r2 = place(task, tables=tables, mesh=mesh, ik_check=False)
@@ -194,6 +212,7 @@ def memory(populations, generations: int) -> dict:
 
 def main(argv) -> int:
     quick = "--quick" in argv
+    ga_only = "--ga-only" in argv  # exp. 1's GA part only (timings, scoring, chunked GA); writes nothing
     import jax
 
     from jaxsoft.cli.progress_view import ProgressPrinter
@@ -202,12 +221,15 @@ def main(argv) -> int:
     print_progress = ProgressPrinter("benchmarks/placement")
     t0 = time.perf_counter()
     tables = {}
-    for name in ("exp1_kaa_baxter", "exp4_four_kaa", "exp6_workspace"):
+    for name in ("exp1_kaa_baxter",) if ga_only else ("exp1_kaa_baxter", "exp4_four_kaa", "exp6_workspace"):
         tables, _ = load_arm_tables(load(name), tables=tables, progress=print_progress)
     t_tables = time.perf_counter() - t0
     print(f"tables ready in {t_tables:.1f} s (from the cache or built)", flush=True)
     gens = 20 if quick else 200
     out = {"machine": machine(), "quick": quick, "tables_s": t_tables, "experiments": {}}
+    if ga_only:
+        print(json.dumps(bench_experiment("exp1_kaa_baxter", tables, 3000, gens, mesh_compare=False), indent=1))
+        return 0
     for name in ("exp1_kaa_baxter", "exp4_four_kaa", "exp6_workspace"):
         out["experiments"][name] = bench_experiment(name, tables, 3000, gens, mesh_compare=True)
     out["quality"] = quality(tables, seeds=3 if quick else 10, generations=gens)

@@ -86,3 +86,44 @@ def test_ga_sharded_over_two_cpu_devices_matches(two_var_task):
             jnp.full(2, 0.1, jnp.float32), jnp.float32(1 / 3))
     text = f.lower(*args).as_text()
     assert "32x2xf32" in text  # each device scores 32 of the 64 designs
+
+
+@pytest.mark.parametrize("chunk", [1, 3, 8])  # 3 leaves a padded last chunk
+def test_ga_in_chunks_is_bit_identical_to_one_run(two_var_task, chunk):
+    obj, lo, hi = two_var_task
+    kw = dict(population=64, generations=8, key=jax.random.key(3))
+    one = run_ga(score_population, obj, lo, hi, np.array([0.1, 0.1]), **kw)
+    events = []
+    res = run_ga(score_population, obj, lo, hi, np.array([0.1, 0.1]), chunk_generations=chunk,
+                 progress=events.append, **kw)
+    for name in ("best_x", "best_score", "max_history", "mean_history", "population", "scores", "flags"):
+        np.testing.assert_array_equal(np.asarray(getattr(res, name)), np.asarray(getattr(one, name)), err_msg=name)
+    # one event per chunk, with the generations done and that generation's best and mean
+    done = [e.done for e in events]
+    assert done == sorted(set(min(g, 8) for g in range(chunk, 8 + chunk, chunk))) and done[-1] == 8
+    assert all(e.stage == "optimize" and e.total == 8 for e in events)
+    for e in events:
+        assert e.best == float(one.max_history[e.done - 1]) and e.mean == float(one.mean_history[e.done - 1])
+
+
+def test_ga_cancel_between_chunks(two_var_task):
+    import threading
+
+    from jaxsoft.errors import Cancelled
+
+    obj, lo, hi = two_var_task
+    stop, seen = threading.Event(), []
+
+    def progress(e):  # the caller (e.g. a planner's stop button) sets the flag after 2 generations
+        seen.append(e.done)
+        if e.done >= 2:
+            stop.set()
+
+    with pytest.raises(Cancelled, match="after 2 of 8 generations"):
+        run_ga(score_population, obj, lo, hi, np.array([0.1, 0.1]), key=jax.random.key(3), population=64,
+               generations=8, chunk_generations=1, progress=progress, cancel=stop)
+    assert seen == [1, 2]
+    # a flag already set stops the run before anything is computed
+    with pytest.raises(Cancelled):
+        run_ga(score_population, obj, lo, hi, np.array([0.1, 0.1]), key=jax.random.key(3), population=64,
+               generations=8, cancel=stop)

@@ -1,4 +1,4 @@
-"""The genetic algorithm of thesis Sec. 4.2.3, as one jitted ``lax.scan`` over generations.
+"""The genetic algorithm of thesis Sec. 4.2.3, as jitted ``lax.scan`` s over chunks of generations.
 
 Generic over a population scoring function ``score_fn(params, x (P, D)) -> (scores (P,),
 flags)`` where ``flags`` is any int32 array that is OR-accumulated (max) over every
@@ -19,7 +19,9 @@ Each generation (thesis Sec. 4.2.3):
    passed on).
 
 Everything is explicit data: a ``jax.random`` key in, the same result out for the same key
-(and, up to floating-point reduction order, for any sharding). With a ``mesh``, the
+(and, up to floating-point reduction order, for any sharding). The generations run in
+chunks (:class:`GAState` carried from one call to the next), so that a caller sees the
+progress and can cancel between chunks; every chunk size gives the same result. With a ``mesh``, the
 population axis is split over its devices (``jax.shard_map`` around the scoring, the only
 expensive step); the selection runs on the global arrays.
 """
@@ -32,6 +34,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from jaxsoft.progress import CancelFlag, ProgressFn, check_cancelled, report
 
 
 class GAResult(NamedTuple):
@@ -67,19 +71,61 @@ def _sharded(score_fn, mesh):
     return jax.shard_map(local, mesh=mesh, in_specs=(P(), P(axis)), out_specs=(P(axis), P()), check_vma=False)
 
 
+class GAState(NamedTuple):
+    """Everything the GA carries from one generation to the next (a pytree): the
+    ``jax.random`` key, population (P, D), its scores (P,), the OR-accumulated flags and
+    the number of generations run so far (int32 ())."""
+
+    key: jax.Array
+    population: jax.Array
+    scores: jax.Array
+    flags: jax.Array
+    generation: jax.Array
+
+
+class GAProgram(NamedTuple):
+    """The jitted GA for one scoring function and sizes: ``advance(params, state, lower,
+    upper, perturb, mutation_prob) -> (state, max (C,), mean (C,))`` runs the next
+    C = ``chunk`` generations (past ``generations`` a padded chunk leaves the state as
+    it is); from the state of :meth:`start` (generation 0) it first draws and scores the
+    random first generation. One program serves every chunk, so the chunked GA compiles
+    what the one-shot GA compiles."""
+
+    advance: object
+    score_fn: object
+    population: int
+    generations: int
+    chunk: int
+
+    def start(self, params, key, lower) -> GAState:
+        """The state before the first generation is drawn: only its key is set."""
+        P, D = self.population, int(np.shape(lower)[0])
+        pop = jax.ShapeDtypeStruct((P, D), jnp.float32)
+        scores, flags = jax.eval_shape(self.score_fn, params, pop)
+        return GAState(key, jnp.zeros(pop.shape, pop.dtype), jnp.zeros(scores.shape, scores.dtype),
+                       jnp.zeros(flags.shape, flags.dtype), jnp.zeros((), jnp.int32))
+
+
 @functools.lru_cache(maxsize=32)
-def ga_function(score_fn, population: int, generations: int, mesh=None):
-    """The jitted GA ``f(params, key, lower, upper, perturb, mutation_prob) -> GAResult``
-    for one scoring function and population/generation counts (cached, so repeated runs
-    with new values never recompile)."""
+def ga_program(score_fn, population: int, generations: int, chunk: int | None = None, mesh=None) -> GAProgram:
+    """The jitted GA for one scoring function and population/generation/chunk sizes
+    (cached, so repeated runs with new values never recompile). ``chunk`` generations run
+    per call of ``advance`` (default all of them: one call)."""
     P, G = int(population), int(generations)
+    C = G if chunk is None else max(1, min(int(chunk), G))
+    padded = G % C != 0  # the last chunk runs past G: those generations are skipped
     score = _sharded(score_fn, mesh)
 
-    def run(params, key, lower, upper, perturb, mutation_prob):
-        D = lower.shape[0]
-        k_init, key = jax.random.split(key)
-        pop = jax.random.uniform(k_init, (P, D), lower.dtype, lower, upper)
+    def first_generation(params, state, lower, upper):
+        k_init, key = jax.random.split(state.key)
+        pop = jax.random.uniform(k_init, state.population.shape, lower.dtype, lower, upper)
         scores, flags = score(params, pop)
+        return GAState(key, pop, scores, flags, state.generation)
+
+    def advance(params, state, lower, upper, perturb, mutation_prob):
+        D = lower.shape[0]
+        state = jax.lax.cond(state.generation == 0, lambda s: first_generation(params, s, lower, upper),
+                             lambda s: s, state)
 
         def generation(carry, g):
             key, pop, scores, flags = carry
@@ -104,12 +150,46 @@ def ga_function(score_fn, population: int, generations: int, mesh=None):
             new_scores = jnp.concatenate([top_s, c_scores[P - 1:]])
             return (key, new_pop, new_scores, flags), (new_scores.max(), new_scores.mean())
 
-        (key, pop, scores, flags), (mx, mean) = jax.lax.scan(
-            generation, (key, pop, scores, flags), jnp.arange(G, dtype=lower.dtype))
-        ib = jnp.argmax(scores)
-        return GAResult(pop[ib], scores[ib], mx, mean, pop, scores, flags, P * (G + 1))
+        def skip(carry, g):
+            return carry, (carry[2].max(), carry[2].mean())
+
+        def step(carry, g):
+            if not padded:
+                return generation(carry, g)
+            return jax.lax.cond(g < G, generation, skip, carry, g)
+
+        g = (state.generation + jnp.arange(C, dtype=jnp.int32)).astype(lower.dtype)
+        carry, (mx, mean) = jax.lax.scan(step, state[:4], g)
+        return GAState(*carry, jnp.minimum(state.generation + C, G)), mx, mean
+
+    return GAProgram(jax.jit(advance), score_fn, P, G, C)
+
+
+def compile_program(prog: GAProgram, params, lower, upper, perturb, mutation_prob) -> GAProgram:
+    """``prog`` with ``advance`` compiled ahead of time for these arguments' shapes (so
+    that a caller can time the compile apart from the run)."""
+    state = prog.start(params, jax.random.key(0), lower)
+    return prog._replace(advance=prog.advance.lower(params, state, lower, upper, perturb, mutation_prob).compile())
+
+
+def ga_function(score_fn, population: int, generations: int, mesh=None):
+    """The whole GA as one jitted function ``f(params, key, lower, upper, perturb,
+    mutation_prob) -> GAResult`` (all generations in one call)."""
+    prog = ga_program(score_fn, population, generations, None, mesh)
+
+    def run(params, key, lower, upper, perturb, mutation_prob):
+        state = prog.start(params, key, lower)
+        state, mx, mean = prog.advance(params, state, lower, upper, perturb, mutation_prob)
+        return _result(prog, state, mx, mean)
 
     return jax.jit(run)
+
+
+def _result(prog: GAProgram, state: GAState, max_history, mean_history) -> GAResult:
+    ib = jnp.argmax(state.scores)
+    return GAResult(state.population[ib], state.scores[ib], max_history[:prog.generations],
+                    mean_history[:prog.generations], state.population, state.scores, state.flags,
+                    prog.population * (prog.generations + 1))
 
 
 def population_for(mesh, population: int) -> int:
@@ -129,14 +209,37 @@ def population_mesh(devices=None):
 
 
 def run_ga(score_fn, params, lower, upper, perturb, *, key, population: int, generations: int,
-           mutation_prob: float = 1.0 / 3.0, mesh=None) -> GAResult:
+           mutation_prob: float = 1.0 / 3.0, mesh=None, chunk_generations: int | None = None,
+           progress: ProgressFn | None = None, cancel: CancelFlag | None = None, program: GAProgram | None = None,
+           ) -> GAResult:
     """Maximise ``score_fn`` over the box [lower, upper] (D,) with the GA above.
 
     perturb (D,): perturbation bounds of the best design's copy (first generation; half by
     the last). Returns a :class:`GAResult`. ``population`` must be >= 4 (a multiple of the
     device count when ``mesh`` is given: see :func:`population_for`).
+
+    The generations run ``chunk_generations`` at a time (default: all in one call); the
+    result is the same for every chunk size. After each chunk ``progress`` gets an
+    "optimize" event (generations done, best and mean score) and ``cancel`` (anything
+    with ``is_set()``) is checked: set, the run stops with :class:`jaxsoft.errors.Cancelled`.
+    ``program`` may give the (already compiled) :func:`ga_program` to use.
     """
-    f = ga_function(score_fn, int(population), int(generations), mesh)
+    prog = program or ga_program(score_fn, int(population), int(generations), chunk_generations, mesh)
     lower = jnp.asarray(lower, jnp.float32)
-    return f(params, key, lower, jnp.asarray(upper, lower.dtype), jnp.asarray(perturb, lower.dtype),
-             jnp.asarray(mutation_prob, lower.dtype))
+    upper, perturb = jnp.asarray(upper, lower.dtype), jnp.asarray(perturb, lower.dtype)
+    mutation_prob = jnp.asarray(mutation_prob, lower.dtype)
+    check_cancelled(cancel, "the GA")
+    state = prog.start(params, key, lower)
+    mx, mean = [], []
+    for done in range(prog.chunk, prog.generations + prog.chunk, prog.chunk):
+        state, m, a = prog.advance(params, state, lower, upper, perturb, mutation_prob)
+        mx.append(m)
+        mean.append(a)
+        done = min(done, prog.generations)
+        if progress is not None:
+            report(progress, "optimize", done, prog.generations, best=float(m[(done - 1) % prog.chunk]),
+                   mean=float(a[(done - 1) % prog.chunk]))
+        if done < prog.generations:
+            check_cancelled(cancel, f"the GA (after {done} of {prog.generations} generations)")
+    cat = (lambda h: h[0]) if len(mx) == 1 else jnp.concatenate
+    return _result(prog, state, cat(mx), cat(mean))

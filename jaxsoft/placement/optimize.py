@@ -11,14 +11,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsoft.placement.ga import ga_function, population_for
+from jaxsoft.placement.ga import compile_program, ga_program, population_for, run_ga
 from jaxsoft.placement.objective import (OUTSIDE_S, PENALTY_S, FoldedTable, fold_bin_scores, make_objective,
                                          pose_bins_of_designs, pose_values, score_population, weight_per_arm)
 from jaxsoft.placement.result import PlacementResult
 from jaxsoft.placement.task import BASE_VARS, PlacementTask
-from jaxsoft.progress import ProgressFn, report
+from jaxsoft.progress import CancelFlag, ProgressFn, check_cancelled, report
 
 log = logging.getLogger(__name__)
+
+GA_CHUNK = 10  # generations per GA call: progress and cancel points (the result does not depend on it)
 
 
 def arm_table_key(arm):
@@ -95,8 +97,9 @@ def design_report(obj, folded: list[FoldedTable], x):
     return status, vals
 
 
-def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = None, tables=None, mesh=None,
-          chunk=None, ik_check: bool = True) -> PlacementResult:
+def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = None,
+          cancel: CancelFlag | None = None, tables=None, mesh=None, chunk=None,
+          chunk_generations: int | None = GA_CHUNK, ik_check: bool = True) -> PlacementResult:
     """Optimise the base poses of a task's arms (Algorithms 4-5 and the GA of Sec. 4.2.3).
 
     With ``ik_check`` (default) every arm's joint path along the object path is then planned
@@ -104,7 +107,11 @@ def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = 
     ones that can (:mod:`jaxsoft.placement.refine`); ``result.ik_check`` says what happened.
 
     ``progress`` receives :class:`jaxsoft.progress.Progress` events for the stages
-    "tables", "fold", "compile", "optimize" and "ik_check".
+    "tables", "fold", "compile", "optimize" (after every ``chunk_generations``
+    generations: the result does not depend on it) and "ik_check"; ``cancel`` (e.g. a
+    ``threading.Event``) is checked between stages and GA chunks and raises
+    :class:`jaxsoft.errors.Cancelled` once set. ``chunk``: designs scored per step of the
+    objective's loop (default: by size).
     """
     s = task.settings
     t0 = time.perf_counter()
@@ -115,18 +122,20 @@ def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = 
     del tables  # the folded scores are all the GA needs: free the raw tables (ours, if loaded here)
     t2 = time.perf_counter()
     report(progress, "fold", 1, 1)
+    check_cancelled(cancel, "place")
     population = population_for(mesh, s.population)
-    f = ga_function(score_population, population, s.generations, mesh)
-    args = (obj, jax.random.key(s.seed), jnp.asarray(lower, jnp.float32), jnp.asarray(upper, jnp.float32),
-            jnp.asarray(perturb, jnp.float32), jnp.asarray(s.mutation_prob, jnp.float32))
+    prog = ga_program(score_population, population, s.generations, chunk_generations, mesh)
+    args = (jnp.asarray(lower, jnp.float32), jnp.asarray(upper, jnp.float32), jnp.asarray(perturb, jnp.float32),
+            jnp.asarray(s.mutation_prob, jnp.float32))
     report(progress, "compile", 0, 1, f"compiling the GA (population {population}, {s.generations} generations, "
                                       f"{task.n_poses} poses x {task.n_arms} arms)")
-    compiled = f.lower(*args).compile()
+    prog = compile_program(prog, obj, *args)
     t3 = time.perf_counter()
+    report(progress, "compile", 1, 1)
     report(progress, "optimize", 0, s.generations, "optimising ...")
-    res = jax.block_until_ready(compiled(*args))
-    report(progress, "optimize", s.generations, s.generations, best=float(res.max_history[-1]),
-           mean=float(res.mean_history[-1]))
+    res = run_ga(score_population, obj, *args[:3], key=jax.random.key(s.seed), population=population,
+                 generations=s.generations, mutation_prob=args[3], program=prog, progress=progress, cancel=cancel)
+    res = jax.block_until_ready(res)
     t4 = time.perf_counter()
     best_x = np.asarray(res.best_x, np.float64)
     score = float(res.best_score)
@@ -134,6 +143,7 @@ def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = 
     if ik_check:
         from jaxsoft.placement.refine import refine_design
 
+        check_cancelled(cancel, "place (before the IK check)")
         report(progress, "ik_check", 0, task.n_arms, "IK check of every arm's joint path ...")
         refinement = refine_design(task, obj, best_x, lower, upper, perturb, key=jax.random.key(s.seed + 1),
                                    progress=progress)
