@@ -102,20 +102,43 @@ finite = st.floats(-10, 10, allow_nan=False)
 
 @settings(max_examples=300, deadline=None)
 @given(q=st.lists(finite, min_size=3, max_size=3), frac=st.lists(st.floats(0, 1), min_size=3, max_size=3),
-       dt=st.floats(0, 0.2))
-def test_limit_command_properties(q, frac, dt):
+       fill=st.lists(st.floats(0, 1), min_size=3, max_size=3), dt=st.floats(0, 0.2), burst=st.floats(0.001, 0.2))
+def test_limit_command_properties(q, frac, fill, dt, burst):
     lo, hi, vmax = (np.asarray(v) for v in (INFO.q_min, INFO.q_max, INFO.dq_max))
     prev = lo + np.asarray(frac) * (hi - lo)  # the arm is within its limits
-    out, clamped, rate_limited = limit_command(INFO, q, prev, dt)
-    out, q = np.asarray(out), np.asarray(q)
+    allowance = np.asarray(fill) * vmax * burst
+    out, clamped, rate_limited, left = limit_command(INFO, q, prev, allowance, dt, burst)
+    out, q, left = np.asarray(out), np.asarray(q), np.asarray(left)
+    a = np.minimum(allowance + vmax * dt, vmax * burst)  # the bucket after dt, never above its size
     assert np.all(out >= lo) and np.all(out <= hi)
-    assert np.all(np.abs(out - prev) <= vmax * dt + 1e-12)
+    assert np.all(np.abs(out - prev) <= a + 1e-12)
     assert clamped == bool(np.any((q < lo) | (q > hi)))
     target = np.clip(q, lo, hi)
-    # The closest command to the clamped target that the velocity limit allows, per joint.
-    np.testing.assert_array_equal(out, np.where(np.abs(target - prev) <= vmax * dt, target,
-                                                prev + np.sign(target - prev) * vmax * dt))
+    # The closest command to the clamped target within each joint's allowance.
+    np.testing.assert_array_equal(out, np.where(np.abs(target - prev) <= a, target, prev + np.sign(target - prev) * a))
     assert rate_limited == bool(np.any(out != target))
+    np.testing.assert_allclose(left, a - np.abs(out - prev), atol=1e-12)
+    assert np.all(left >= 0)
+
+
+def test_limit_command_ramps_a_jump_and_passes_jitter():
+    """A jump of 1 rad on a joint limited to 0.5 rad/s, commanded every 1/300 s, becomes a
+    2 s ramp; a trajectory at 0.4 rad/s whose commands arrive in pairs (0 and 2/300 s
+    apart: jitter within the 50 ms bucket) passes unchanged."""
+    q, allowance, n = (0.0, 0.0, 0.0), (0.0,) * 3, 0
+    while q[1] < 1.0:
+        q, _, limited, allowance = limit_command(INFO, (0.0, 1.0, 0.0), q, allowance, 1 / 300, 0.05)
+        n += 1
+        assert limited or q[1] == 1.0
+    assert n == 600
+    limited_at = []
+    for k in range(1, 901):
+        dt = 1 / 300 if k <= 300 else (0.0 if k % 2 else 2 / 300)  # regular for 1 s, then in pairs
+        target = (0.0, 1.0 - 0.4 * k / 300, 0.0)
+        q, _, limited, allowance = limit_command(INFO, target, q, allowance, dt, 0.05)
+        if limited:
+            limited_at.append(k)
+    assert not [k for k in limited_at if k > 300] and q[1] == pytest.approx(1.0 - 0.4 * 3)
 
 
 # --- key ------------------------------------------------------------------------------

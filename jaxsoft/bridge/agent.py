@@ -12,7 +12,8 @@ specifies each rule):
   stamps must be recent and not go backwards (delayed packets are dropped);
 - one session at a time controls the arm (the first to command it); commands are refused
   when non-finite or of the wrong size, else clamped to the joint limits and velocity
-  limited (:mod:`jaxsoft.bridge.safety`) and counted when that changed them;
+  limited (:mod:`jaxsoft.bridge.safety`; jitter up to ``max_age_s`` passes) and counted
+  when that changed them;
 - a watchdog stops the arm (the backend's ``stop``: hold the last safe command) when the
   controlling session sends no valid command for ``watchdog_s`` (default 100 ms), and
   releases control; the delay is reported;
@@ -121,6 +122,7 @@ class Agent:
         self._last_cmd_ns = 0
         self._holding = False
         self._q_prev = tuple(arm.read().q_cmd)
+        self._allowance = (0.0,) * self.info.n_joints
         self._t_prev_arm = 0.0
         self._reply_seq = 0
         self._started_ns = clock()
@@ -231,6 +233,8 @@ class Agent:
         self._sessions.move_to_end(s.id)
         if pkt.type == MsgType.COMMAND:
             self._command(pkt, s, addr, now)
+        elif pkt.payload and pkt.type != MsgType.PING:  # the other requests have no payload
+            self.counters["drop_malformed"] += 1
         elif pkt.type == MsgType.STATE_REQUEST:
             self._state(pkt, addr)
         elif pkt.type == MsgType.STATUS_REQUEST:
@@ -293,11 +297,12 @@ class Agent:
             except Exception as exc:  # noqa: BLE001 - a backend failure must not kill the agent
                 self._backend_failed(addr, pkt, "read", exc)
                 return
+            self._allowance = (0.0,) * self.info.n_joints
             dt = self.info.dt
             flags |= ACK_RESUMED if self._holding else 0
         else:
-            dt = min(max(t_arm - self._t_prev_arm, 0.0), self.config.watchdog_s)
-        lim = limit_command(self.info, q, self._q_prev, dt)
+            dt = max(t_arm - self._t_prev_arm, 0.0)
+        lim = limit_command(self.info, q, self._q_prev, self._allowance, dt, self.config.max_age_s)
         try:
             self.arm.send(lim.q, (pkt.t_ns + s.offset_ns) / 1e9)
         except Exception as exc:  # noqa: BLE001
@@ -306,7 +311,7 @@ class Agent:
         if self._controller is None:
             log.info("session %016x controls the arm", s.id)
         self._controller, self._holding = s.id, False
-        self._q_prev, self._t_prev_arm, self._last_cmd_ns = lim.q, t_arm, now
+        self._q_prev, self._allowance, self._t_prev_arm, self._last_cmd_ns = lim.q, lim.allowance, t_arm, now
         self.counters["accepted"] += 1
         if lim.clamped:
             self.counters["clamped"] += 1

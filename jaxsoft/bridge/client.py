@@ -203,6 +203,8 @@ class AgentClient:
             if self._wait(lambda: seq in self._replies or self.session is None, self.timeout_s / attempts):
                 if seq in self._replies:
                     got, reply = self._replies.pop(seq)
+                    if got == MsgType.ERROR and reply.code == ErrorCode.STALE:
+                        continue  # it waited too long somewhere: ask again
                     if got == MsgType.ERROR:
                         raise BridgeError(f"agent {self._where} refused {type_.name}: {reply.message}")
                     if got != expect:
