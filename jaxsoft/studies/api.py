@@ -56,7 +56,10 @@ def run_study(study, *, executor: str = "local", db=None, workers: int | None = 
         study = load_study(study)
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise ConfigError("run_study", "workers", f"must be an integer >= 1, got {workers!r}")
-    execute = get_executor(executor)
+    backend = get_executor(executor)
+    ctx = Execution(base_tasks={}, cache_dir=None if cache_dir is None else str(cache_dir), workers=workers,
+                    ray_address=ray_address, cancel=cancel)
+    backend.check(ctx)
     db = Path(db) if db is not None else default_db(study)
     runs = study_runs(study)
     t0 = time.perf_counter()
@@ -70,16 +73,16 @@ def run_study(study, *, executor: str = "local", db=None, workers: int | None = 
         tracker.message(f"{len(runs)} runs, {len(runs) - len(todo)} already in {db}, {len(todo)} to run "
                         f"({executor} executor)")
         if todo:
-            ctx = Execution(base_tasks=load_base_tasks(todo), cache_dir=None if cache_dir is None else str(cache_dir),
-                            workers=workers, ray_address=ray_address, cancel=cancel)
-            prepare_tables(todo, ctx.base_tasks, ctx.tables, cache_dir=ctx.cache_dir, progress=tracker.table_event if progress is not None else None)
+            ctx.base_tasks = load_base_tasks(todo)
+            prepare_tables(todo, ctx.base_tasks, ctx.tables, cache_dir=ctx.cache_dir,
+                           progress=None if progress is None else tracker.table_event)
             tracker.start()
 
             def emit(record):
                 store.insert(record)
                 tracker.finished(record)
 
-            execute(todo, ctx, emit)
+            backend.execute(todo, ctx, emit)
     return StudyOutcome(study=study.name, db=db, total=len(runs), skipped=tracker.skipped, ran=tracker.ran,
                         failed=tracker.failed, best_score=tracker.best, elapsed_s=time.perf_counter() - t0)
 

@@ -1,11 +1,13 @@
 """Where a study's runs execute: the executor registry (the extension point).
 
-An executor is a function ``execute(runs, ctx, emit)``: it runs every
+An executor is a module with two functions: ``check(ctx)`` raises
+:class:`~jaxsoft.errors.ExecutorError` for options it cannot take (called before
+anything runs), and ``execute(runs, ctx, emit)`` runs every
 :class:`~jaxsoft.studies.spec.RunSpec` in ``runs`` somewhere (each through
 :func:`jaxsoft.studies.run.execute_run`) and calls ``emit(record)`` in the calling
 process as each run finishes, in any order; :func:`jaxsoft.run_study` writes the records.
 ``ctx`` is an :class:`Execution`. A new backend (a batch queue, a process pool) is one
-module with such a function and one line in :data:`EXECUTORS`.
+such module and one line in :data:`EXECUTORS`.
 """
 
 from __future__ import annotations
@@ -15,10 +17,10 @@ from dataclasses import dataclass, field
 
 from jaxsoft.errors import ExecutorError
 
-# name -> "module:function", imported only when chosen (Ray is an optional dependency)
+# name -> module, imported only when chosen (Ray is an optional dependency)
 EXECUTORS = {
-    "local": "jaxsoft.studies.local:run_local",
-    "ray": "jaxsoft.studies.ray_executor:run_ray",
+    "local": "jaxsoft.studies.local",
+    "ray": "jaxsoft.studies.ray_executor",
 }
 
 
@@ -42,8 +44,7 @@ class Execution:
 
 
 def get_executor(name: str):
-    """The executor function registered as ``name``."""
+    """The executor module registered as ``name`` (with ``check`` and ``execute``)."""
     if name not in EXECUTORS:
         raise ExecutorError(f"unknown executor {name!r}: choose one of {', '.join(EXECUTORS)}")
-    module, func = EXECUTORS[name].split(":")
-    return getattr(importlib.import_module(module), func)
+    return importlib.import_module(EXECUTORS[name])

@@ -14,11 +14,16 @@ from jaxsoft.progress import check_cancelled
 from jaxsoft.studies.run import execute_run
 
 
-def run_local(runs, ctx, emit) -> None:
-    """Execute ``runs`` here; ``emit(record)`` is called as each finishes."""
+def check(ctx) -> None:
     if ctx.workers not in (None, 1):
         raise ExecutorError(f"the local executor runs one run at a time (it uses every core for it), got "
                             f"workers = {ctx.workers}: use executor 'ray' for several workers")
+    if ctx.ray_address:
+        raise ExecutorError("a Ray address needs executor 'ray'")
+
+
+def execute(runs, ctx, emit) -> None:
+    """Execute ``runs`` here; ``emit(record)`` is called as each finishes."""
     for run in runs:
         check_cancelled(ctx.cancel, f"study {run.study}")
         emit(execute_run(run, ctx.base_tasks[run.task.path], ctx.tables, cache_dir=ctx.cache_dir))

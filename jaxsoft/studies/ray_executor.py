@@ -54,7 +54,11 @@ def _host_arrays(table):
     return jax.tree.map(np.asarray, table)
 
 
-def run_ray(runs, ctx, emit) -> None:
+def check(ctx) -> None:
+    _ray()
+
+
+def execute(runs, ctx, emit) -> None:
     """Execute ``runs`` as Ray tasks; ``emit(record)`` is called (here) as each finishes."""
     import jax
 

@@ -22,7 +22,6 @@ import json
 import logging
 import os
 import socket
-import tempfile
 import time
 
 import numpy as np
@@ -133,10 +132,10 @@ def execute_run(run: RunSpec, base_task, tables: dict, *, cache_dir=None) -> Run
 
     started = _now()
     t0 = time.perf_counter()
+    if isinstance(base_task, str):  # the task config did not load: its error says why
+        return failed_record(run, base_task, base_task, started_at=started)
     settings = {}
     try:
-        if isinstance(base_task, str):
-            raise ConfigError(str(run.task.path), "<task>", base_task)
         task = apply_overrides(base_task, run.overrides, run.seed)
         settings = _effective(task, run.overrides)
         t_tab = time.perf_counter()
@@ -196,17 +195,19 @@ def _effective(task, overrides: Overrides) -> dict:
 
 
 def _verify(result, seed: int, n_perturb: int) -> dict:
-    """The verification report of a result (``jaxsoft verify``'s), condensed for a row."""
-    import jaxsoft
+    """The verification of a result (``jaxsoft verify``'s, in memory), condensed for a row:
+    per-arm checks and the perturbation summary, without the per-pose rows and bases."""
+    import jax
 
-    with tempfile.TemporaryDirectory(prefix="jaxsoft-study-") as d:
-        jaxsoft.write_result(result, d)
-        rep = jaxsoft.verify_dir(d, seed=seed, perturb=n_perturb, plots=False, progress=False)
-    out = {"arms": [{k: v for k, v in a.items() if k != "poses"} for a in rep["arms"]],
-           "max_pos_err_m": rep["max_pos_err_m"], "max_rot_err_deg": rep["max_rot_err_deg"],
-           "all_reached": rep["all_reached"], "timings": rep["timings"]}
-    fields = {"verify_pos_err_m": float(rep["max_pos_err_m"]), "verify_rot_err_deg": float(rep["max_rot_err_deg"])}
-    p = rep.get("perturb")
+    from jaxsoft.verify import placement_from_result, verify_placement
+
+    rep = verify_placement(placement_from_result(result), key=jax.random.key(seed), perturb=n_perturb)
+    d = rep.to_dict()
+    out = {"arms": [{k: v for k, v in a.items() if k != "poses"} for a in d["arms"]],
+           "max_pos_err_m": d["max_pos_err_m"], "max_rot_err_deg": d["max_rot_err_deg"],
+           "all_reached": d["all_reached"], "follows": d.get("follows"), "timings": d["timings"]}
+    fields = {"verify_pos_err_m": float(rep.max_pos_err_m), "verify_rot_err_deg": float(rep.max_rot_err_deg)}
+    p = d.get("perturb")
     if p:
         out["perturb"] = {k: v for k, v in p.items() if k != "bases"}
         fields["perturbed_pos_err_m"] = float(p["all_arms"]["perturbed_max_pos_err_m"]["median"])
