@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 import jaxsoft
-from jaxsoft.robot.registry import package_data_path
+from jaxsoft.robot.registry import package_data_path, shipped_robots
 
-ROBOT_NAMES = ["kaa", "king_louie", "baxter_left", "baxter_right"]
+ROBOT_NAMES = list(shipped_robots())  # every shipped robot: adding a robot file adds it to the tests
 
 
 def panda_urdf():

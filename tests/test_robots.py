@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import jaxsoft
-from jaxsoft.errors import LinkNotFoundError, ModelFileError, RobotNotFoundError
+from jaxsoft.errors import ConfigError, LinkNotFoundError, ModelFileError, RobotNotFoundError
 from jaxsoft.robot.soft_arm import segment_mass_model
 
 from conftest import panda_urdf
@@ -115,3 +115,46 @@ def test_every_public_name_resolves():
 
     for name in jaxsoft.__all__:
         assert getattr(jaxsoft, name) is not None, name
+
+
+def test_robot_files_carry_table_and_servo_defaults():
+    from jaxsoft.control.gains import load_servo_config
+    from jaxsoft.robot.registry import robot_settings, shipped_robots
+    from jaxsoft.tables import default_spec
+
+    for name in shipped_robots():
+        table, source = robot_settings(name, "table")
+        assert table is not None and source.endswith(".toml"), name  # every shipped robot has its table defaults
+        spec = default_spec(name)
+        assert spec.d_xyz == (0.1, 0.1, 0.1) and abs(spec.dq - np.deg2rad(10.0)) < 1e-12
+        if robot_settings(name, "servo")[0] is None:
+            with pytest.raises(ConfigError, match=rf"no servo gains for {name}: add a \[servo\] table"):
+                load_servo_config(jaxsoft.load_robot(name), "dls")
+
+
+def test_adding_a_robot_is_adding_its_file(tmp_path, monkeypatch):
+    """A new robot file is a robot, with its table defaults and servo gains; nothing else changes."""
+    from jaxsoft.control.gains import load_servo_config
+    from jaxsoft.robot import registry
+    from jaxsoft.tables import default_spec
+
+    text = (registry.ROBOTS_DIR / "king_louie.toml").read_text().replace('name = "king_louie"', 'name = "my_arm"')
+    for f in registry.ROBOTS_DIR.glob("*.toml"):
+        (tmp_path / f.name).write_text(f.read_text())
+    (tmp_path / "my_arm.toml").write_text(text.replace("dq_deg = 10.0", "dq_deg = 20.0"))
+    monkeypatch.setattr(registry, "ROBOTS_DIR", tmp_path)
+    assert "my_arm" in registry.shipped_robots()
+    robot = jaxsoft.load_robot("my_arm")
+    assert robot.name == "my_arm" and robot.n_joints == 4
+    assert abs(default_spec("my_arm").dq - np.deg2rad(20.0)) < 1e-12
+    config = load_servo_config(robot, "dls")
+    assert config.position_only and config.gains.kp.shape == (3,)
+    (tmp_path / "my_arm.toml").write_text(text.replace("d_rot_deg = 360.0", "d_rot_deg = 360.0\nbins = 3"))
+    registry._read_params.cache_clear()
+    with pytest.raises(ConfigError, match=r"my_arm\.toml: field 'table\.bins': unknown field"):
+        default_spec("my_arm")
+    (tmp_path / "my_arm.toml").write_text(text.replace("d_rot_deg = 360.0", "d_rot_deg = 7.0"))
+    registry._read_params.cache_clear()
+    with pytest.raises(ConfigError, match=r"my_arm\.toml: field 'table\.d_rot_deg': must divide 2 pi"):
+        default_spec("my_arm")
+    registry._read_params.cache_clear()

@@ -15,9 +15,11 @@ from jaxsoft.control.gains import load_servo_config
 from jaxsoft.control.servo import (CONVERGED, JOINT, SERVO, HybridServo, servo_init, servo_step, task_error)
 from jaxsoft.errors import ConfigError, InputDataError
 from jaxsoft.geometry import orientation_error, so3_exp
+from jaxsoft.robot.registry import robot_settings, shipped_robots
 from jaxsoft.sim.error_model import ModelError, perturb_robot
 
 step = jax.jit(servo_step)
+SERVO_ROBOTS = [name for name in shipped_robots() if robot_settings(name, "servo")[0] is not None]
 
 
 @functools.partial(jax.jit, static_argnames=("ticks",))
@@ -50,7 +52,7 @@ def loose(config):
 
 
 @pytest.mark.parametrize("method", ["transpose", "dls"])
-@pytest.mark.parametrize("name", ["kaa", "king_louie"])
+@pytest.mark.parametrize("name", SERVO_ROBOTS)
 def test_converges_on_exact_model(name, method):
     robot = jaxsoft.load_robot(name)
     config = loose(load_servo_config(robot, method))
@@ -202,7 +204,8 @@ def test_task_error_rotation_takes_actual_to_desired():
 def test_gains_file_validation(tmp_path, kaa, king_louie):
     from jaxsoft.control.laws import law_names
 
-    for robot in (kaa, king_louie):
+    assert {"kaa", "king_louie"} <= set(SERVO_ROBOTS)
+    for robot in map(jaxsoft.load_robot, SERVO_ROBOTS):
         for method in law_names():
             c = load_servo_config(robot, method)
             assert c.law == method and c.position_only == (robot.n_joints < 6)

@@ -39,7 +39,8 @@ def register(sub):
                    help="servo law, one of %(choices)s (jaxsoft.control.laws; default %(default)s)")
     p.add_argument("--no-servo", action="store_true", help="IK and joint control only (the thesis's baseline)")
     p.add_argument("--duration", type=float, default=20.0, help="simulated seconds (default 20)")
-    p.add_argument("--gains", help="gains file (default configs/servo_gains.toml)")
+    p.add_argument("--gains", metavar="FILE",
+                   help="gains file with a [ROBOT] table replacing the robot file's [servo] (default: the robot file)")
     p.add_argument("--seed", type=int, default=0, help="seed of the true arm and the noise")
     p.add_argument("--plot", metavar="DIR", help="write response plots (PNG) and the time series (CSV) to DIR")
     p.set_defaults(func=run)

@@ -1,10 +1,13 @@
-"""Servo gains per robot from a gains file (validated, unknown fields refused).
+"""Servo settings and gains of a robot: its file's ``[servo]`` table, or a gains file.
 
-Layout: a table per robot with the settings every law shares, and a sub-table per servo
-law (its name in :mod:`jaxsoft.control.laws`) with that law's gains, named as the law's
-gains class declares them (for ``transpose`` and ``dls``: ``kp``, ``kd``, ``kq``, and
-``damping_m`` for ``dls``). Angles in the file are in degrees (fields ending in
-``_deg``); :class:`ServoConfig` is SI with units in its field names.
+Layout: the settings every law shares, and a sub-table per servo law (its name in
+:mod:`jaxsoft.control.laws`) with that law's gains, named as the law's gains class
+declares them (for ``transpose`` and ``dls``: ``kp``, ``kd``, ``kq``, and ``damping_m``
+for ``dls``). A robot file (``robots/NAME.toml``) has them as ``[servo]`` and
+``[servo.LAW]``; a user's gains file as ``[NAME]`` and ``[NAME.LAW]`` for each robot it
+tunes, and replaces the robot file's table. Angles are in degrees (fields ending in
+``_deg``); :class:`ServoConfig` is SI with units in its field names. Everything is
+validated; unknown fields are refused with the valid ones listed.
 """
 
 from __future__ import annotations
@@ -18,8 +21,6 @@ import numpy as np
 from jaxsoft.control.laws import gain_specs, get_law, law_names
 from jaxsoft.control.servo import ServoConfig
 from jaxsoft.errors import ConfigError
-
-DEFAULT_GAINS = Path(__file__).resolve().parents[2] / "configs" / "servo_gains.toml"
 
 # Shared settings: file key -> (ServoConfig field, type, scale to SI; None keeps the value).
 _SHARED = {"position_only": ("position_only", bool, None), "rate_hz": ("rate_hz", float, 1.0),
@@ -94,8 +95,17 @@ def config_from_table(robot, law: str, table: dict, source: str, where: str) -> 
 
 
 def load_servo_config(robot, method: str = "transpose", path: str | Path | None = None) -> ServoConfig:
-    """The :class:`ServoConfig` of ``robot`` (by its name) and servo law ``method`` from a gains file."""
-    path = Path(path) if path is not None else DEFAULT_GAINS
+    """The :class:`ServoConfig` of ``robot`` and servo law ``method``: from the robot
+    file's ``[servo]`` table, or from the gains file ``path`` (its ``[robot.name]`` table)."""
+    if path is None:
+        from jaxsoft.robot.registry import robot_settings
+
+        table, source = robot_settings(robot.name, "servo")
+        get_law(method, source or robot.name, "method")
+        if table is None:
+            raise ConfigError(source or robot.name, "servo", f"no servo gains for {robot.name}: add a [servo] table "
+                              f"to its robot file, or give a gains file with a [{robot.name}] table (--gains)")
+        return config_from_table(robot, method, table, source, "servo")
     source = str(path)
     data = read_gains_file(path)
     get_law(method, source, "method")

@@ -1,4 +1,12 @@
-"""The shipped robots (files in ``robots/``) and :func:`load_robot`."""
+"""The shipped robots (files in ``robots/``) and :func:`load_robot`.
+
+A robot's file holds everything jaxsoft knows about it: its model (or the URDF it comes
+from), its joint-limit sets, and the defaults other parts read with
+:func:`robot_settings`: ``[table]`` (the workspace table's bounds, bins, joint step and
+sampling; :func:`jaxsoft.tables.default_spec`) and ``[servo]`` (the hybrid servo's
+settings and each servo law's gains; :func:`jaxsoft.control.gains.load_servo_config`).
+Adding a robot is adding its file.
+"""
 
 from __future__ import annotations
 
@@ -45,6 +53,31 @@ def shipped_robots() -> dict[str, tuple[Path, str | None]]:
         else:
             out[params.get("name", stem)] = (path, None)
     return out
+
+
+def robot_settings(name: str, section: str) -> tuple[dict | None, str]:
+    """A shipped robot's ``[section]`` table and the file it is in (for error messages).
+
+    ``name`` is a shipped robot (a URDF variant reads ``[variants.NAME.section]`` if the
+    file has one, else the file's ``[section]``) or the ``name`` of a robot file. Returns
+    ``(None, "")`` for a robot that is not shipped and ``(None, path)`` for a file without
+    that section.
+    """
+    shipped = shipped_robots()
+    if name in shipped:
+        path, variant = shipped[name]
+    else:
+        by_file = {_read_params(p).get("name", stem): p for stem, p in _robot_files().items()}
+        if name not in by_file:
+            return None, ""
+        path, variant = by_file[name], None
+    params = _read_params(path)
+    table = params.get(section)
+    if variant is not None:
+        table = params["variants"][variant].get(section, table)
+    if table is not None and not isinstance(table, dict):
+        raise ConfigError(str(path), section, f"expected a table [{section}], got {table!r}")
+    return table, str(path)
 
 
 def package_data_path(package: str, relative: str) -> Path:

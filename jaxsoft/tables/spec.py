@@ -139,42 +139,58 @@ class TableSpec:
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-# Baxter's full 10 deg grid is ~5.8e9 configurations (20x19x35x16x36x21x36); the default
-# table evaluates this many configurations of a product design instead (sampling
-# "product"), chosen so that the Kaa and Baxter defaults together build from an empty
-# cache in well under 90 s on a 2-core CPU (benchmarks/tables.py measures it).
-# `jaxsoft tables build --robot baxter_left --sampling grid` builds the full grid.
-BAXTER_DEFAULT_SAMPLES = 60_000_000
+# Sampled configurations of the product design for an arm whose full 10 deg grid is too
+# large (the size Baxter's file chooses; see robots/baxter.toml).
+PRODUCT_SAMPLES = 60_000_000
+
+# A robot file's [table] keys (units in the names) -> TableSpec fields and scale to SI.
+_ROBOT_TABLE = {"lower_m": ("lower", 1.0), "upper_m": ("upper", 1.0), "d_xyz_m": ("d_xyz", 1.0),
+                "d_rot_deg": ("d_rot", math.pi / 180), "dq_deg": ("dq", math.pi / 180),
+                "sampling": ("sampling", None), "n_samples": ("n_samples", None), "seed": ("seed", None)}
+
+
+def spec_from_robot_table(table: dict, source: str, where: str = "table") -> TableSpec:
+    """A :class:`TableSpec` from a robot file's ``[table]`` (errors name the file and field)."""
+    kw = {}
+    for key, value in table.items():
+        if key not in _ROBOT_TABLE:
+            raise ConfigError(source, f"{where}.{key}", f"unknown field; expected one of {', '.join(_ROBOT_TABLE)}")
+        name, scale = _ROBOT_TABLE[key]
+        if scale is not None:
+            try:
+                value = np.asarray(value, dtype=float) * scale
+            except (TypeError, ValueError):
+                raise ConfigError(source, f"{where}.{key}", f"expected numbers, got {value!r}") from None
+            value = tuple(value) if value.ndim else float(value)
+        kw[name] = value
+    try:
+        return TableSpec(**kw)
+    except ConfigError as exc:
+        key = next((k for k, (name, _) in _ROBOT_TABLE.items() if name == exc.field), exc.field)
+        raise ConfigError(source, f"{where}.{key}", exc.problem) from None
 
 
 def default_spec(robot_name: str, robot=None) -> TableSpec:
-    """The table spec for a shipped robot.
+    """The table spec of a robot: its file's ``[table]`` for a shipped robot (Table 4.1
+    for Kaa and Baxter; see ``robots/*.toml``).
 
-    kaa, baxter_left/right: Table 4.1 (bounds, 0.1 m, 30 deg, 10 deg), Kaa as the full joint
-    grid, Baxter as a product design of Sobol points (see ``BAXTER_DEFAULT_SAMPLES``).
-    king_louie: our choice (the thesis gives none): a +-1.1 m cube around the shoulder
-    (the arm is ~1 m long), 0.1 m bins, 10 deg joint grid, and a single orientation bin
-    (d_rot = 2 pi) because the arm is controlled in position only (3 rows of J).
     Any other robot (given as ``robot``): a cube of the robot's reach rounded up to 0.1 m,
-    the 10 deg grid, or Baxter's product design where that grid exceeds 120 M configurations.
+    the 10 deg grid, or a product design of ``PRODUCT_SAMPLES`` configurations where that
+    grid exceeds twice as many; position-only arms (fewer than 6 joints) get a single
+    orientation bin.
     """
+    from jaxsoft.robot.registry import robot_settings
+
+    table, source = robot_settings(robot_name, "table")
+    if table is not None:
+        return spec_from_robot_table(table, source)
     deg = math.radians
-    if robot_name == "kaa":
-        return TableSpec(lower=(-0.4, -1.5, -1.4), upper=(2.0, 1.5, 1.4), d_xyz=(0.1, 0.1, 0.1),
-                         d_rot=deg(30), dq=deg(10), sampling="grid")
-    if robot_name in ("baxter_left", "baxter_right", "baxter"):
-        return TableSpec(lower=(-0.8, -1.1, -0.7), upper=(1.1, 1.1, 1.3), d_xyz=(0.1, 0.1, 0.1),
-                         d_rot=deg(30), dq=deg(10), sampling="product", n_samples=BAXTER_DEFAULT_SAMPLES)
-    if robot_name == "king_louie":
-        return TableSpec(lower=(-1.1, -1.1, -1.1), upper=(1.1, 1.1, 1.1), d_xyz=(0.1, 0.1, 0.1),
-                         d_rot=2 * math.pi, dq=deg(10), sampling="grid")
     if robot is not None:
         r = math.ceil(robot.reach * 10 + 1e-9) / 10
-        # Position-only arms (n < 6) get one orientation bin, like King Louie.
         rot = deg(30) if robot.n_joints >= 6 else 2 * math.pi
         spec = TableSpec(lower=(-r, -r, -r), upper=(r, r, r), d_rot=rot, dq=deg(10), sampling="grid")
-        if spec.n_configurations(robot) > 2 * BAXTER_DEFAULT_SAMPLES:  # too large a grid: as Baxter
-            spec = dataclasses.replace(spec, sampling="product", n_samples=BAXTER_DEFAULT_SAMPLES)
+        if spec.n_configurations(robot) > 2 * PRODUCT_SAMPLES:  # too large a grid: a product design
+            spec = dataclasses.replace(spec, sampling="product", n_samples=PRODUCT_SAMPLES)
         return spec
-    raise ConfigError("table spec", "robot", f"no default table spec for {robot_name!r}: "
-                      "give a robot (or a full spec) for robots other than kaa, king_louie, baxter_left, baxter_right")
+    raise ConfigError(source or "table spec", "table", f"no default table spec for {robot_name!r}: give its robot "
+                      "(or a full spec), or add a [table] section to its robot file")
