@@ -14,6 +14,7 @@ __version__ = "0.1.0"
 _API = {
     # errors
     "JaxsoftError": "jaxsoft.errors",
+    "DegenerateDataError": "jaxsoft.errors",
     # robots and kinematics
     "Robot": "jaxsoft.robot.model",
     "load_robot": "jaxsoft.robot.registry",

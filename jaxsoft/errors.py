@@ -43,6 +43,11 @@ class InputDataError(JaxsoftError):
     """Numerical input (poses, CSV rows, targets) is invalid; the message names the rows."""
 
 
+class DegenerateDataError(InputDataError):
+    """Calibration data cannot determine the transform (too few, too small or single-axis
+    motions); the message says which and what motion would fix it."""
+
+
 class Cancelled(JaxsoftError):
     """A long call (tables, GA, IK check) was stopped through its ``cancel`` flag."""
 
