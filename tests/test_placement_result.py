@@ -124,3 +124,15 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
     assert cli_main(["place", str(p)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "object_mass_kg" in err and str(p) in err
+
+
+def test_pose_status_names_and_groups():
+    from jaxsoft.placement.status import PoseStatus, is_neighbour, is_penalised
+
+    assert [s.label for s in PoseStatus] == ["direct", "face", "edge", "corner", "penalty", "outside"]
+    assert all(PoseStatus.from_label(s.label) is s for s in PoseStatus)
+    with pytest.raises(ValueError, match="direct, face"):
+        PoseStatus.from_label("reached")
+    st = np.arange(6, dtype=np.int8)
+    assert is_neighbour(st).tolist() == [False, True, True, True, False, False]
+    assert is_penalised(st).tolist() == [False, False, False, False, True, True]

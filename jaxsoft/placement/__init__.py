@@ -2,12 +2,13 @@
 into per-bin scores, a jitted genetic algorithm (Sec. 4.2.3), results and plots."""
 
 from jaxsoft.placement.ga import GAResult, population_mesh, run_ga
-from jaxsoft.placement.objective import (STATUS_NAMES, PlacementObjective, fold_bin_scores, make_objective,
+from jaxsoft.placement.objective import (PlacementObjective, fold_bin_scores, make_objective,
                                          score_designs, score_population, weight_per_arm)
 from jaxsoft.placement.optimize import place
 from jaxsoft.placement.result import PlacementResult, read_result, write_result
+from jaxsoft.placement.status import PoseStatus
 from jaxsoft.placement.task import GASettings, PlacementTask, load_task
 
-__all__ = ["GAResult", "GASettings", "PlacementObjective", "PlacementResult", "PlacementTask", "STATUS_NAMES",
+__all__ = ["GAResult", "GASettings", "PlacementObjective", "PlacementResult", "PlacementTask", "PoseStatus",
            "fold_bin_scores", "load_task", "make_objective", "place", "population_mesh", "read_result", "run_ga",
            "score_designs", "score_population", "weight_per_arm", "write_result"]

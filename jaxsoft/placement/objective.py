@@ -39,19 +39,18 @@ import numpy as np
 
 from jaxsoft.geometry import euler_xzx_to_matrix
 from jaxsoft.kinematics import GRAVITY
+from jaxsoft.placement.status import NEIGHBOURS, PoseStatus
 from jaxsoft.tables.query import bin_index, flat_index, pose_rotvec
 from jaxsoft.tables.spec import TableSpec
 
-STATUS_NAMES = ("direct", "face", "edge", "corner", "penalty", "outside")
-DIRECT, FACE_S, EDGE_S, CORNER_S, PENALTY_S, OUTSIDE_S = range(6)
-RING_FACTORS = (0.75, 0.5, 0.25)  # Algorithm 5: face, edge, corner neighbours
+RING_FACTORS = (0.75, 0.5, 0.25)  # Algorithm 5: face, edge, corner neighbours (NEIGHBOURS order)
 
 
 @dataclass(frozen=True)
 class FoldedTable:
     """One arm's table folded for a task: ``score`` (spec.size,) float32 per-bin score
     (scaled manipulability, neighbour-ring value or the penalty) and ``status`` (spec.size,)
-    int8 (index into STATUS_NAMES, never "outside"). ``w_scale`` is the factor applied
+    int8 (a :class:`PoseStatus` value, never OUTSIDE). ``w_scale`` is the factor applied
     to the table's manipulabilities (1 / its maximum)."""
 
     score: np.ndarray
@@ -101,18 +100,18 @@ def _fold_block(reached, w, payload, weight, penalty, center_rule):
     both = jnp.stack([jnp.where(ok, w, 0.0), ok.astype(jnp.float32)])  # manipulability sums, counts
     rings = _ring_sums(both)
     value = jnp.full(w.shape, penalty, jnp.float32)
-    status = jnp.full(w.shape, PENALTY_S, jnp.int8)
+    status = jnp.full(w.shape, PoseStatus.PENALTY, jnp.int8)
     # Rings from the outermost in, so an inner ring with a qualifying bin overrides.
-    for (sw, cnt), factor, st in reversed(list(zip(rings, RING_FACTORS, (FACE_S, EDGE_S, CORNER_S)))):
+    for (sw, cnt), factor, st in reversed(list(zip(rings, RING_FACTORS, NEIGHBOURS))):
         has = cnt > 0
         value = jnp.where(has, factor * sw / jnp.where(has, cnt, 1.0), value)
         status = jnp.where(has, jnp.int8(st), status)
     value = jnp.where(ok, w, value)
-    status = jnp.where(ok, jnp.int8(DIRECT), status)
+    status = jnp.where(ok, jnp.int8(PoseStatus.DIRECT), status)
     if center_rule == "algorithm5":
         weak = reached & ~ok
         value = jnp.where(weak, penalty, value)
-        status = jnp.where(weak, jnp.int8(PENALTY_S), status)
+        status = jnp.where(weak, jnp.int8(PoseStatus.PENALTY), status)
     return value, status
 
 
@@ -135,7 +134,7 @@ def fold_bin_scores(reached, w_max, payload_at_w, spec: TableSpec, *, weight_per
         w_top = float(w[reached].max()) if reached.any() else 0.0
         w_scale = 1.0 / w_top if w_top > 0 else 1.0
     score = np.full((n_pos, nr, nr, nr), np.float32(penalty), np.float32)
-    status = np.full((n_pos, nr, nr, nr), PENALTY_S, np.int8)
+    status = np.full((n_pos, nr, nr, nr), PoseStatus.PENALTY, np.int8)
     rows = np.flatnonzero(reached.reshape(n_pos, -1).any(axis=1))
     block = max(1, min(block, len(rows)))
     for s in range(0, len(rows), block):

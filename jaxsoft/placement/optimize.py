@@ -12,9 +12,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsoft.placement.ga import compile_program, ga_program, population_for, run_ga
-from jaxsoft.placement.objective import (OUTSIDE_S, PENALTY_S, FoldedTable, fold_bin_scores, make_objective,
-                                         pose_bins_of_designs, pose_values, score_population, weight_per_arm)
+from jaxsoft.placement.objective import (FoldedTable, fold_bin_scores, make_objective, pose_bins_of_designs,
+                                         pose_values, score_population, weight_per_arm)
 from jaxsoft.placement.result import PlacementResult
+from jaxsoft.placement.status import PoseStatus
 from jaxsoft.placement.task import BASE_VARS, PlacementTask
 from jaxsoft.progress import CancelFlag, ProgressFn, check_cancelled, report
 
@@ -86,14 +87,15 @@ def _bins_and_values(obj, x):
 
 
 def design_report(obj, folded: list[FoldedTable], x):
-    """Per pose and arm of one design x (D,): (status (K, A) int, value (K, A) float)."""
+    """Per pose and arm of one design x (D,): (status (K, A) int8 :class:`PoseStatus`
+    values, value (K, A) float)."""
     flat, inside, vals = _bins_and_values(obj, jnp.asarray(x, obj.p_w_e.dtype)[None])
     vals = np.asarray(vals)[0]
     flat, inside = np.asarray(flat)[0], np.asarray(inside)[0]
-    status = np.empty(flat.shape, np.int32)
+    status = np.empty(flat.shape, np.int8)
     for i, t in enumerate(obj.table_of_arm):
         st = folded[t].status[np.where(inside[:, i], flat[:, i], 0)]
-        status[:, i] = np.where(inside[:, i], st, OUTSIDE_S)
+        status[:, i] = np.where(inside[:, i], st, PoseStatus.OUTSIDE)
     return status, vals
 
 
@@ -189,4 +191,4 @@ def _full_vars(task: PlacementTask, x) -> np.ndarray:
     return np.array(out)
 
 
-__all__ = ["place", "build_objective", "load_arm_tables", "design_report", "PENALTY_S"]
+__all__ = ["place", "build_objective", "load_arm_tables", "design_report"]

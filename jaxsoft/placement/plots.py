@@ -8,9 +8,11 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxsoft.placement.status import PoseStatus
 from jaxsoft.plotting import equal_axes_3d, pyplot, save_figure
 
-_STATUS_COLOURS = {0: "tab:green", 1: "gold", 2: "orange", 3: "darkorange", 4: "tab:red", 5: "black"}
+_STATUS_COLOURS = {PoseStatus.DIRECT: "tab:green", PoseStatus.FACE: "gold", PoseStatus.EDGE: "orange",
+                   PoseStatus.CORNER: "darkorange", PoseStatus.PENALTY: "tab:red", PoseStatus.OUTSIDE: "black"}
 
 
 def plot_convergence(result, path) -> Path:
@@ -58,7 +60,7 @@ def plot_scene(result, path) -> Path:
         ax.text(*T_w_a[:3, 3], f"  {arm.name}", fontsize=9)
         T_w_e = T_w_o @ arm.T_o_e
         pts += [T_w_e[:, :3, 3], T_w_a[None, :3, 3]]
-        cols = [_STATUS_COLOURS[int(s)] for s in result.status[:, i]]
+        cols = [_STATUS_COLOURS[PoseStatus(s)] for s in result.status[:, i]]
         ax.scatter(T_w_e[:, 0, 3], T_w_e[:, 1, 3], T_w_e[:, 2, 3], c=cols, s=8)
         for k in range(0, task.n_poses, stride):
             _triad(ax, T_w_e[k], 0.08, lw=0.8, alpha=0.7)

@@ -29,7 +29,7 @@ import numpy as np
 
 from jaxsoft.errors import InputDataError
 from jaxsoft.files import write_json_atomic
-from jaxsoft.placement.objective import STATUS_NAMES
+from jaxsoft.placement.status import PoseStatus, is_neighbour, is_penalised
 from jaxsoft.placement.task import PlacementTask, pose_xyz_euler
 
 REQUIRED_KEYS = ("score", "arms", "bases", "object_poses", "object_mass_kg", "poses", "settings", "seed", "timings")
@@ -38,7 +38,7 @@ REQUIRED_KEYS = ("score", "arms", "bases", "object_poses", "object_mass_kg", "po
 @dataclass(frozen=True)
 class PlacementResult:
     """best_x (D,) free variables of the best design; base_vars (A, 6) its x, y, z [m] and
-    XZX a, b, c [rad] per arm; status (K, A) int (index into STATUS_NAMES) and values
+    XZX a, b, c [rad] per arm; status (K, A) int (:class:`PoseStatus` values) and values
     (K, A) its score terms; max_history, mean_history (G,) per generation; ever_reached
     (K, A) bool: some evaluated design reached pose k with arm i; n_evaluated designs."""
 
@@ -85,9 +85,9 @@ class PlacementResult:
         for i, a in enumerate(self.task.arms):
             st = self.status[:, i]
             K = max(len(st), 1)
-            out[a.name] = {"direct": float(np.mean(st == 0)) if len(st) else 0.0,
-                           "neighbour": float(np.sum((st >= 1) & (st <= 3)) / K),
-                           "penalty": float(np.sum(st >= 4) / K)}
+            out[a.name] = {"direct": float(np.sum(st == PoseStatus.DIRECT) / K),
+                           "neighbour": float(np.sum(is_neighbour(st)) / K),
+                           "penalty": float(np.sum(is_penalised(st)) / K)}
         return out
 
     def to_dict(self) -> dict:
@@ -105,7 +105,7 @@ class PlacementResult:
             "object_poses": [_mat(T) for T in t.object_poses],
             "object_mass_kg": float(t.object_mass_kg),
             "weight_per_arm_n": float(self.weight_per_arm_n),
-            "poses": [{"index": k, "arms": [{"arm": a.name, "status": STATUS_NAMES[int(self.status[k, i])],
+            "poses": [{"index": k, "arms": [{"arm": a.name, "status": PoseStatus(self.status[k, i]).label,
                                              "manipulability": float(manip[k, i]),
                                              "score": float(self.values[k, i])}
                                             for i, a in enumerate(t.arms)]}
