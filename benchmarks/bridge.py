@@ -473,6 +473,7 @@ def main(argv=None) -> int:
     ap.add_argument("--servo-duration", type=float, default=20.0, help="servo run seconds (default 20)")
     ap.add_argument("--noise-draws", type=int, default=4, help="in-process noise draws for the servo (default 4)")
     ap.add_argument("--quick", action="store_true", help="5 s stream, 5,000 fuzz datagrams, 5 s servo")
+    ap.add_argument("--parts", default="stream,fuzz,servo", help="which parts to run (default all three)")
     ap.add_argument("--out", default=str(RESULTS / "bridge.json"))
     args = ap.parse_args(argv)
     if args.quick:
@@ -489,43 +490,57 @@ def main(argv=None) -> int:
                "settings": {"duration_s": args.duration, "rate_hz": args.rate, "fuzz_datagrams": args.fuzz,
                             "servo_duration_s": args.servo_duration, "transport": "UDP over loopback, HMAC-SHA256"}}
     out = Path(args.out)
-    log("starting two agents (Kaa, King Louie; simulated, real time)")
-    agents = [Agent(["--arm", name, "--backend", "sim"], key_file) for name in ("kaa", "king_louie")]
-    try:
-        log(f"streaming to both at {args.rate:g} Hz for {args.duration:g} s")
-        results["stream"] = stream_two_arms(agents, key, args.duration, args.rate)
+    parts = set(args.parts.split(","))
+    if "stream" in parts:
+        log("starting two agents (Kaa, King Louie; simulated, real time)")
+        agents = [Agent(["--arm", name, "--backend", "sim"], key_file) for name in ("kaa", "king_louie")]
+        try:
+            log(f"streaming to both at {args.rate:g} Hz for {args.duration:g} s")
+            results["stream"] = stream_two_arms(agents, key, args.duration, args.rate)
+        finally:
+            for a in agents:
+                a.stop()
         write_json_atomic(results, out)
+    if "fuzz" in parts:
+        # Its own agent, with a 2 s time stamp tolerance: the fuzzer's oracle must not depend
+        # on how long this shared machine keeps a process waiting.
         log(f"fuzzing a King Louie agent with {args.fuzz} datagrams")
         fuzz_agent = Agent(["--arm", "king_louie", "--backend", "sim", "--max-age-ms", "2000"], key_file)
         try:
             results["fuzz"] = fuzz(fuzz_agent, key, args.fuzz)
         finally:
             fuzz_agent.stop()
-    finally:
-        for a in agents:
-            a.stop()
-    write_json_atomic(results, out)
-    log("servo in-process and through agents")
-    results["servo"] = servo_runs(key_file, key, args.servo_duration, args.noise_draws)
+        write_json_atomic(results, out)
+    if "servo" in parts:
+        log("servo in-process and through agents")
+        results["servo"] = servo_runs(key_file, key, args.servo_duration, args.noise_draws)
     results["loadavg_end"] = list(os.getloadavg())
-    s, f, v = results["stream"], results["fuzz"], results["servo"]
-    results["targets_met"] = {"no_loss": s["lost_total"] == 0, "p99_under_2ms": s["one_way_ms_all"]["p99"] < 2.0,
-                              "fuzz_nothing_wrongly_accepted": f["accepted_wrongly"] == 0 and not f["mismatched"],
-                              "fuzz_agent_alive": f["alive"], "servo_within_noise": v["within_noise"]}
+    met = {}
+    if "stream" in results:
+        s = results["stream"]
+        met.update(no_loss=s["lost_total"] == 0, p99_under_2ms=s["one_way_ms_all"]["p99"] < 2.0)
+        for a in s["arms"]:
+            log(f"{a['arm']:11s} sent {a['sent']} acked {a['acked']} accepted {a['accepted_by_agent']} lost "
+                f"{a['lost']}; one-way p50 {a['one_way_ms']['p50']:.3f} p99 {a['one_way_ms']['p99']:.3f} max "
+                f"{a['one_way_ms']['max']:.3f} ms; agent CPU {a['agent_cpu_share'] * 100:.1f} % (network thread "
+                f"{a['agent_network_thread_cpu_share'] * 100:.1f} %)")
+    if "fuzz" in results:
+        f = results["fuzz"]
+        met.update(fuzz_nothing_wrongly_accepted=f["accepted_wrongly"] == 0 and not f["mismatched"],
+                   fuzz_agent_alive=f["alive"])
+        log(f"fuzz: {f['datagrams']} datagrams at {f['per_second']:.0f}/s, wrongly accepted {f['accepted_wrongly']}, "
+            f"valid missed {f['valid_missed']} of {f['valid_sent']}, counter mismatches {f['mismatched'] or 'none'}, "
+            f"alive {f['alive']}")
+    if "servo" in results:
+        v = results["servo"]
+        met["servo_within_noise"] = v["within_noise"]
+        log(f"servo final error: in-process {v['in_process']['pos_err_mm']:.2f} mm / "
+            f"{v['in_process']['rot_err_deg']:.3f} deg; agent lockstep {v['agent_lockstep']['pos_err_mm']:.2f} / "
+            f"{v['agent_lockstep']['rot_err_deg']:.3f}; agent real time {v['agent_realtime']['pos_err_mm']:.2f} / "
+            f"{v['agent_realtime']['rot_err_deg']:.3f}; noise std {v['in_process_other_noise']['pos_err_mm_std']:.2f} mm")
+    results["targets_met"] = met
     write_json_atomic(results, out)
-    for a in s["arms"]:
-        log(f"{a['arm']:11s} sent {a['sent']} acked {a['acked']} accepted {a['accepted_by_agent']} lost {a['lost']}; "
-            f"one-way p50 {a['one_way_ms']['p50']:.3f} p99 {a['one_way_ms']['p99']:.3f} max {a['one_way_ms']['max']:.3f} "
-            f"ms; agent CPU {a['agent_cpu_share'] * 100:.1f} % (network thread "
-            f"{a['agent_network_thread_cpu_share'] * 100:.1f} %)")
-    log(f"fuzz: {f['datagrams']} datagrams at {f['per_second']:.0f}/s, wrongly accepted {f['accepted_wrongly']}, "
-        f"valid missed {f['valid_missed']} of {f['valid_sent']}, counter mismatches {f['mismatched'] or 'none'}, "
-        f"alive {f['alive']}")
-    log(f"servo final error: in-process {v['in_process']['pos_err_mm']:.2f} mm / {v['in_process']['rot_err_deg']:.3f} "
-        f"deg; agent lockstep {v['agent_lockstep']['pos_err_mm']:.2f} / {v['agent_lockstep']['rot_err_deg']:.3f}; "
-        f"agent real time {v['agent_realtime']['pos_err_mm']:.2f} / {v['agent_realtime']['rot_err_deg']:.3f}; noise "
-        f"std {v['in_process_other_noise']['pos_err_mm_std']:.2f} mm")
-    log(f"targets met: {results['targets_met']}")
+    log(f"targets met: {met}")
     return 0 if all(results["targets_met"].values()) else 1
 
 

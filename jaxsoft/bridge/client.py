@@ -2,7 +2,9 @@
 :class:`~jaxsoft.bridge.arm.Arm`.
 
 ``send`` does not wait: it sends one COMMAND datagram and takes in whatever replies have
-arrived (ACKs, ERRORs), so a 300 Hz loop never blocks on the network. ``read``,
+arrived (ACKs, ERRORs), so a 300 Hz loop never blocks on the network. Only on a lockstep
+arm (a simulation that advances one tick per command) it waits for the ACK, so a client
+running as fast as it can never queues more than one command (which would go stale). ``read``,
 ``status``, ``ping`` and ``stop`` wait for their reply (``timeout_s``). When the agent
 says the session is unknown (it restarted) or cannot be reached, the client opens a new
 session by itself: commands sent meanwhile are counted as ``unsent``. Standard library only.
@@ -141,6 +143,8 @@ class AgentClient:
         if len(self._pending) > 4096:  # unanswered ones: forget the oldest
             self._pending.pop(next(iter(self._pending)))
         self.stats.sent += 1
+        if self.info.lockstep:
+            self._wait(lambda: seq not in self._pending or self.session is None, self.timeout_s)
 
     def read(self) -> JointState:
         return self.read_full().state

@@ -72,7 +72,8 @@ class SimArm:
 
         k_arm, k_sim, _ = sim_keys(seed)
         plant = default_plant(robot, **plant_overrides)
-        true = robot if model_error is None else perturb_robot(robot, model_error, k_arm)
+        exact = model_error is None or model_error.is_zero
+        true = robot if exact else perturb_robot(robot, model_error, k_arm)
         q0 = np.zeros(robot.n_joints) if q0 is None else np.asarray(q0, float)
         return cls(SoftArmSim(true, plant, q0, key=k_sim), realtime=realtime, dq_max=dq_max, name=robot.name)
 

@@ -97,7 +97,7 @@ def _make_arm(args):
     if dq is not None and not (math.isfinite(dq) and dq > 0):
         raise InputDataError(f"--dq-max-deg-s: expected a positive velocity, got {dq}")
     error = ModelError.parse(args.model_error)
-    return SimArm.from_seed(load_robot(args.arm), seed=args.seed, model_error=None if error.is_zero else error,
+    return SimArm.from_seed(load_robot(args.arm), seed=args.seed, model_error=error,
                             realtime=not args.lockstep, dq_max=None if dq is None else math.radians(dq),
                             pos_noise_m=pos, rot_noise_deg=rot, joint_noise_deg=joint)
 

@@ -43,6 +43,10 @@ def register(sub):
                    help="gains file with a [ROBOT] table replacing the robot file's [servo] (default: the robot file)")
     p.add_argument("--seed", type=int, default=0, help="seed of the true arm and the noise")
     p.add_argument("--plot", metavar="DIR", help="write response plots (PNG) and the time series (CSV) to DIR")
+    p.add_argument("--agent", metavar="HOST:PORT",
+                   help="servo the arm of this agent (jaxsoft agent ...) instead of one simulated here; the "
+                        "agent's own --seed, --model-error and --noise then make its arm")
+    p.add_argument("--key-file", metavar="F", help="with --agent: the shared key (default: $JAXSOFT_AGENT_KEY)")
     p.set_defaults(func=run)
 
 
@@ -63,17 +67,16 @@ def _numbers(text: str, what: str, sizes) -> list[float]:
 
 
 def run(args) -> int:
-    import jax
     import numpy as np
 
+    from jaxsoft.bridge.servo_loop import run_servo
+    from jaxsoft.bridge.sim_arm import SimArm, sim_keys
     from jaxsoft.control.gains import load_servo_config
     from jaxsoft.control.servo import HybridServo, target_pose
-    from jaxsoft.errors import ConfigError, InputDataError
+    from jaxsoft.errors import InputDataError
     from jaxsoft.geometry import orientation_error, so3_log
     from jaxsoft.robot.registry import load_robot
-    from jaxsoft.sim.error_model import ModelError, perturb_robot
-    from jaxsoft.sim.mujoco_sim import SoftArmSim
-    from jaxsoft.sim.plant import CONTROL_RATE_HZ, default_plant
+    from jaxsoft.sim.error_model import ModelError
 
     target = _numbers(args.target, "--target", (3, 6))
     pos_noise, rot_noise, joint_noise = _numbers(args.noise, "--noise", (3,))
@@ -91,43 +94,51 @@ def run(args) -> int:
     if position_only:
         config = config.position_only_version()
     T_des = target_pose(target)
-    plant = default_plant(robot, pos_noise_m=pos_noise, rot_noise_deg=rot_noise, joint_noise_deg=joint_noise)
-    key = jax.random.key(args.seed)
-    k_arm, k_sim, k_ik = jax.random.split(key, 3)
-    true = perturb_robot(robot, error, k_arm)
-    q0 = np.zeros(robot.n_joints)
-    sim = SoftArmSim(true, plant, q0, key=k_sim)
+    _, _, k_ik = sim_keys(args.seed)
+    if args.agent:  # the same loop, on the agent's arm
+        from jaxsoft.bridge.client import connect
+
+        arm = connect(args.agent, args.key_file, timeout_s=2.0)
+        if arm.info.name != robot.name:
+            arm.close()
+            raise InputDataError(f"--agent {args.agent} drives {arm.info.name}, but --robot is {robot.name}")
+        where = f"the agent at {args.agent}"
+    else:  # lockstep: the simulation advances one 300 Hz tick per command
+        arm = SimArm.from_seed(robot, seed=args.seed, model_error=error, pos_noise_m=pos_noise,
+                               rot_noise_deg=rot_noise, joint_noise_deg=joint_noise)
+        where = f"model error {error}"
     servo = HybridServo(robot, config)
-    print(f"{robot.name}: {args.method} servo, model error {error}, target {target}", file=sys.stderr)
-    q_cmd = servo.start(T_des, sim.q_est, key=k_ik)
-    if not bool(servo.ik.success):
-        print(f"warning: IK on the nominal model missed the target by {float(servo.ik.pos_err) * 1e3:.1f} mm "
-              "(outside the model's reach?); servoing anyway", file=sys.stderr)
-    ticks_per_servo = int(round(CONTROL_RATE_HZ / config.rate_hz))
-    n_servo = int(np.ceil(args.duration * config.rate_hz))
+    print(f"{robot.name}: {args.method} servo, {where}, target {target}", file=sys.stderr)
     rows = []
-    t_servo = None
+    t_servo = []
     print(f"{'t [s]':>7} {'phase':>10} {'pos err [mm]':>13}" + ("" if position_only else f" {'rot err [deg]':>14}"))
-    for k in range(n_servo):
-        for _ in range(ticks_per_servo):
-            sim.tick(q_cmd)
-        if not args.no_servo:
-            q_cmd = servo.update(sim.T_sensor, sim.q_est)
-            if t_servo is None and servo.phase != "joint":
-                t_servo = sim.time
-        T = sim.T_true
+
+    def show(sample) -> None:
+        if not rows and servo.ik is not None and not bool(servo.ik.success):
+            print(f"warning: IK on the nominal model missed the target by {float(servo.ik.pos_err) * 1e3:.1f} mm "
+                  "(outside the model's reach?); servoing anyway", file=sys.stderr)
+        if not t_servo and not args.no_servo and sample.phase != "joint":
+            t_servo.append(sample.t)
+        # the true tip where the arm is simulated, else the tracker's
+        T = np.asarray(sample.state.T_true if sample.state.T_true is not None else sample.state.T_tip)
         pe = float(np.linalg.norm(T[:3, 3] - T_des[:3, 3]))
         re = float(orientation_error(T_des[:3, :3], T[:3, :3]))
-        rows.append((sim.time, *T[:3, 3], *np.asarray(so3_log(T[:3, :3])), pe, re))
-        if (k + 1) % int(config.rate_hz / 2) == 0 or k == n_servo - 1:
-            phase = "ik-only" if args.no_servo else servo.phase
-            line = f"{sim.time:7.2f} {phase:>10} {pe * 1e3:13.2f}"
+        rows.append((sample.t, *T[:3, 3], *np.asarray(so3_log(T[:3, :3])), pe, re))
+        if len(rows) % int(config.rate_hz / 2) == 0 or len(rows) == n_servo:
+            line = f"{sample.t:7.2f} {sample.phase:>10} {pe * 1e3:13.2f}"
             print(line if position_only else line + f" {np.degrees(re):14.3f}", flush=True)
+
+    n_servo = int(np.ceil(args.duration * config.rate_hz))
+    try:
+        run_servo(arm, servo, T_des, key=k_ik, duration_s=args.duration, servo_rate_hz=config.rate_hz,
+                  servo=not args.no_servo, on_sample=show, idle=arm.poll if args.agent else None)
+    finally:
+        arm.close()
     final = rows[-1]
     print(f"final: {final[-2] * 1e3:.2f} mm" + ("" if position_only else f", {np.degrees(final[-1]):.3f} deg")
           + (f" after {final[0]:.1f} s ({servo.phase})" if not args.no_servo else " (IK + joint control only)"))
     if args.plot:
-        _write_plots(args, rows, T_des, t_servo, position_only, robot.name)
+        _write_plots(args, rows, T_des, t_servo[0] if t_servo else None, position_only, robot.name)
     return 0
 
 
