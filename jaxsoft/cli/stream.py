@@ -47,7 +47,11 @@ def run(args) -> int:
         before = client.status().counters
         rate = args.rate or info.rate_hz
         print(f"streaming {traj.duration_s:.2f} s to {info.name} at {args.agent}, {rate:g} Hz", file=sys.stderr)
-        played = play_trajectory(client, traj, rate_hz=rate, idle=client.poll)
+        from tqdm import tqdm
+
+        with tqdm(total=int(traj.duration_s * rate) + 1, desc="jaxsoft stream", unit="cmd", file=sys.stderr,
+                  mininterval=0.5, leave=False) as bar:
+            played = play_trajectory(client, traj, rate_hz=rate, idle=client.poll, on_tick=lambda k, t: bar.update())
         client.flush(0.2)
         client.stop()  # hold the last point now, rather than through the watchdog
         after = client.status().counters
