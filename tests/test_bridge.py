@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 from jaxsoft.bridge.client import AgentClient
-from jaxsoft.bridge.protocol import (ACK_CLAMPED, HEADER, MAGIC, NONCE_SIZE, VERSION, Codec, MsgType, pack_command,
+from jaxsoft.bridge.protocol import (HEADER, MAGIC, NONCE_SIZE, VERSION, Codec, MsgType, pack_command,
                                      unpack_hello_ack)
 from jaxsoft.bridge.stream import play_trajectory
 from jaxsoft.bridge.trajectory import JointTrajectory

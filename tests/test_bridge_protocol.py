@@ -4,7 +4,6 @@ the arm file, trajectory files, addresses, the standard-library-only rule, CLI e
 from __future__ import annotations
 
 import math
-import os
 import subprocess
 import sys
 

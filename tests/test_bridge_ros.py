@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 from jaxsoft.bridge.client import AgentClient
-from test_bridge import ROOT, AgentProcess, agent_env
+from test_bridge import AgentProcess, agent_env
 
 ROS_PYTHON = os.environ.get("JAXSOFT_ROS_PYTHON", "/usr/bin/python3")
 APT = "apt-get install ros-core python3-rospy python3-std-msgs python3-sensor-msgs"

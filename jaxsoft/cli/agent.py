@@ -64,20 +64,6 @@ def configure(p: argparse.ArgumentParser) -> None:
     kg.set_defaults(func=run_keygen)
 
 
-def _number_list(text: str, what: str, size: int) -> list:
-    import math
-
-    from jaxsoft.errors import InputDataError
-
-    try:
-        values = [float(v) for v in text.split(",")]
-    except ValueError:
-        raise InputDataError(f"{what}: expected {size} comma-separated numbers, got {text!r}") from None
-    if len(values) != size or not all(math.isfinite(v) and v >= 0 for v in values):
-        raise InputDataError(f"{what}: expected {size} finite numbers >= 0, got {text!r}")
-    return values
-
-
 def _make_arm(args):
     from jaxsoft.errors import InputDataError
 
@@ -89,10 +75,13 @@ def _make_arm(args):
     import math
 
     from jaxsoft.bridge.sim_arm import SimArm
+    from jaxsoft.cli.servo import _numbers  # the same --noise as jaxsoft servo
     from jaxsoft.robot.registry import load_robot
     from jaxsoft.sim.error_model import ModelError
 
-    pos, rot, joint = _number_list(args.noise, "--noise", 3)
+    pos, rot, joint = _numbers(args.noise, "--noise", (3,))
+    if min(pos, rot, joint) < 0:
+        raise InputDataError(f"--noise: expected values >= 0, got {args.noise!r}")
     dq = args.dq_max_deg_s
     if dq is not None and not (math.isfinite(dq) and dq > 0):
         raise InputDataError(f"--dq-max-deg-s: expected a positive velocity, got {dq}")
