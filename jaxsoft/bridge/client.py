@@ -302,7 +302,7 @@ class AgentClient:
             self._replies.pop(next(iter(self._replies)))
 
 
-def connect(address: str, key_file=None, *, timeout_s: float = 1.0, **kwargs) -> AgentClient:
+def connect_agent(address: str, key_file=None, *, timeout_s: float = 1.0, **kwargs) -> AgentClient:
     """An :class:`AgentClient` for ``"HOST:PORT"`` with the key from ``key_file`` or the
     environment (:func:`~jaxsoft.bridge.keys.load_key`)."""
     from jaxsoft.bridge.keys import load_key

@@ -184,9 +184,9 @@ def _rerun_under_ros_python(args) -> int:
 def run_status(args) -> int:
     import math
 
-    from jaxsoft.bridge.client import connect
+    from jaxsoft.bridge.client import connect_agent
 
-    with connect(args.address, args.key_file) as client:
+    with connect_agent(args.address, args.key_file) as client:
         st = client.status()
         info = client.info
     state = "holding (stopped)" if st.holding else "commanded" if st.controlled else "idle"

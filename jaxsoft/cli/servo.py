@@ -96,9 +96,9 @@ def run(args) -> int:
     T_des = target_pose(target)
     _, _, k_ik = sim_keys(args.seed)
     if args.agent:  # the same loop, on the agent's arm
-        from jaxsoft.bridge.client import connect
+        from jaxsoft.bridge.client import connect_agent
 
-        arm = connect(args.agent, args.key_file, timeout_s=2.0)
+        arm = connect_agent(args.agent, args.key_file, timeout_s=2.0)
         if arm.info.name != robot.name:
             arm.close()
             raise InputDataError(f"--agent {args.agent} drives {arm.info.name}, but --robot is {robot.name}")

@@ -23,7 +23,7 @@ def run(args) -> int:
 
     import numpy as np
 
-    from jaxsoft.bridge.client import connect
+    from jaxsoft.bridge.client import connect_agent
     from jaxsoft.bridge.stream import play_trajectory
     from jaxsoft.bridge.trajectory import read_trajectory_csv
     from jaxsoft.errors import InputDataError
@@ -31,7 +31,7 @@ def run(args) -> int:
     traj = read_trajectory_csv(args.trajectory)
     if args.rate is not None and not (math.isfinite(args.rate) and 0 < args.rate <= 10000):
         raise InputDataError(f"--rate: expected 0 < Hz <= 10000, got {args.rate}")
-    with connect(args.agent, args.key_file, record_latency=True) as client:
+    with connect_agent(args.agent, args.key_file, record_latency=True) as client:
         info = client.info
         if traj.n_joints != info.n_joints:
             raise InputDataError(f"{args.trajectory}: {traj.n_joints} joint columns, but {info.name} at {args.agent} "
