@@ -27,6 +27,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxsoft.geometry_np import orientation_error  # atan2 form: accurate near 0, unlike arccos of the trace
+
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "tests"))
 
@@ -45,15 +47,7 @@ def _pin_errors(name, robot, q, T_des):
     ref = PinChain(model, robot.base_link, robot.tip_link)
     T = np.stack([ref.fk(np.asarray(qi, float)) for qi in q])
     pos = np.linalg.norm(T[:, :3, 3] - T_des[:, :3, 3], axis=-1)
-    return pos, _angle(T_des[:, :3, :3], T[:, :3, :3]), T
-
-
-def _angle(R_a, R_b):
-    """Angle of R_a^T R_b from atan2(|skew part|, trace part): accurate near 0, where
-    arccos((trace - 1) / 2) turns float32 rounding (1e-7) into 5e-4 rad."""
-    Rd = np.einsum("kji,kjl->kil", R_a, R_b)
-    skew = np.stack([Rd[:, 2, 1] - Rd[:, 1, 2], Rd[:, 0, 2] - Rd[:, 2, 0], Rd[:, 1, 0] - Rd[:, 0, 1]], -1)
-    return np.arctan2(0.5 * np.linalg.norm(skew, axis=-1), 0.5 * (np.trace(Rd, axis1=1, axis2=2) - 1.0))
+    return pos, orientation_error(T_des[:, :3, :3], T[:, :3, :3]), T
 
 
 def _timed(f, cpu=None):
@@ -78,7 +72,7 @@ def bench_robot(name: str) -> dict:
     # What float32 resolves: float32 FK of the exact configuration vs the float64 pose.
     T_fk32 = np.asarray(kin.fk(robot, q_true.astype(np.float32)), float)
     floor_pos = np.linalg.norm(T_fk32[:, :3, 3] - T64[:, :3, 3], axis=-1)
-    floor_rot = _angle(T64[:, :3, :3], T_fk32[:, :3, :3])
+    floor_rot = orientation_error(T64[:, :3, :3], T_fk32[:, :3, :3])
 
     key = jax.random.PRNGKey(0)
     _, compile_s = _timed(lambda: solve_ik(robot, T32[:BATCH], key=key))
