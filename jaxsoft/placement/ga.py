@@ -221,25 +221,33 @@ def run_ga(score_fn, params, lower, upper, perturb, *, key, population: int, gen
     The generations run ``chunk_generations`` at a time (default: all in one call); the
     result is the same for every chunk size. After each chunk ``progress`` gets an
     "optimize" event (generations done, best and mean score) and ``cancel`` (anything
-    with ``is_set()``) is checked: set, the run stops with :class:`jaxsoft.errors.Cancelled`.
+    with ``is_set()``) is checked before the next is started: set, the run stops with
+    :class:`jaxsoft.errors.Cancelled`. (The next chunk is queued before the last one's
+    event is sent, so a flag set from the callback stops the run one chunk later.)
     ``program`` may give the (already compiled) :func:`ga_program` to use.
     """
     prog = program or ga_program(score_fn, int(population), int(generations), chunk_generations, mesh)
     lower = jnp.asarray(lower, jnp.float32)
     upper, perturb = jnp.asarray(upper, lower.dtype), jnp.asarray(perturb, lower.dtype)
     mutation_prob = jnp.asarray(mutation_prob, lower.dtype)
-    check_cancelled(cancel, "the GA")
     state = prog.start(params, key, lower)
     mx, mean = [], []
     for done in range(prog.chunk, prog.generations + prog.chunk, prog.chunk):
+        check_cancelled(cancel, f"the GA (after {done - prog.chunk} of {prog.generations} generations)")
+        # Dispatch the next chunk before reading the last one's scores, so that the
+        # device never waits for the host (reading them waits for that chunk only).
         state, m, a = prog.advance(params, state, lower, upper, perturb, mutation_prob)
+        if progress is not None and mx:
+            _report_chunk(progress, prog, mx[-1], mean[-1], done - prog.chunk)
         mx.append(m)
         mean.append(a)
-        done = min(done, prog.generations)
-        if progress is not None:
-            report(progress, "optimize", done, prog.generations, best=float(m[(done - 1) % prog.chunk]),
-                   mean=float(a[(done - 1) % prog.chunk]))
-        if done < prog.generations:
-            check_cancelled(cancel, f"the GA (after {done} of {prog.generations} generations)")
+    if progress is not None:
+        _report_chunk(progress, prog, mx[-1], mean[-1], prog.generations)
     cat = (lambda h: h[0]) if len(mx) == 1 else jnp.concatenate
     return _result(prog, state, cat(mx), cat(mean))
+
+
+def _report_chunk(progress, prog: GAProgram, mx, mean, done: int) -> None:
+    """An "optimize" event for a finished chunk (histories (C,)) that ends at generation ``done``."""
+    i = (done - 1) % prog.chunk
+    report(progress, "optimize", done, prog.generations, best=float(mx[i]), mean=float(mean[i]))
