@@ -17,7 +17,7 @@ def _subcommand_modules() -> list[str]:
 
     import jaxsoft.cli as pkg
 
-    found = {m.name for m in pkgutil.iter_modules(pkg.__path__) if m.name not in ("main", "__init__")}
+    found = {m.name for m in pkgutil.iter_modules(pkg.__path__) if m.name not in ("main", "__init__", "progress_view")}
     return [n for n in ORDER if n in found] + sorted(found - set(ORDER))
 
 
