@@ -9,10 +9,10 @@ import pytest
 
 from jaxsoft.calibration import pair_by_time, read_pose_csv, write_pose_csv
 from jaxsoft.calibration.csv_io import PoseStream
-from jaxsoft.geometry_np import matrix_to_quat, quat_to_matrix, random_rotation, rotation_angle
 from jaxsoft.calibration.simulate import opencv_protocol
 from jaxsoft.cli.main import main
 from jaxsoft.errors import InputDataError
+from jaxsoft.geometry_np import matrix_to_quat, quat_to_matrix, random_rotation, rotation_angle
 
 
 def write(tmp_path, name, text):
@@ -163,3 +163,29 @@ def test_cli_degenerate(tmp_path, capsys):
     assert "parallel" in capsys.readouterr().err
     assert main(["calibrate", str(tmp_path / "a.csv"), str(tmp_path / "b.csv"), "--allow-degenerate"]) == 1
     assert "status             degenerate" in capsys.readouterr().out
+
+
+def test_result_serialises_one_way():
+    """to_dict is JSON; from_dict reads it back to the same result; summary() is text."""
+    import dataclasses
+
+    from jaxsoft.calibration import CalibrationResult, calibrate_sensors
+
+    d = opencv_protocol(np.random.default_rng(4))
+    r = calibrate_sensors(d.T_A_a, d.T_B_b, n_restarts=4)
+    back = CalibrationResult.from_dict(json.loads(json.dumps(r.to_dict())))
+    for f in dataclasses.fields(CalibrationResult):
+        a, b = getattr(r, f.name), getattr(back, f.name)
+        if isinstance(a, np.ndarray):
+            np.testing.assert_array_equal(a, b, err_msg=f.name)
+            assert a.dtype.kind == b.dtype.kind, f.name
+        else:
+            assert a == b, f.name
+    text = r.summary()
+    assert isinstance(text, str) and "X = T_a_b" in text and f"status             {r.status}" in text
+    assert "warning: clock skew" in r.summary(["clock skew"]) and "status             warning" in r.summary(["x"])
+    # without the per-motion list (the default beyond MAX_JSON_MOTIONS motions)
+    assert r.to_dict(motions=False)["motions"] is None
+    brief = CalibrationResult.from_dict(r.to_dict(motions=False))
+    assert brief.pairs.shape == (0, 2) and brief.motion_used.shape == (0,)
+    np.testing.assert_array_equal(brief.X, r.X)

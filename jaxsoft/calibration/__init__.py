@@ -5,11 +5,12 @@ rigid body from their pose streams in unrelated frames, AX = XB (and AX = YB).
 recorded streams into its input.
 """
 
-from jaxsoft.calibration.api import calibrate_sensors
+from jaxsoft.calibration.calibrate import calibrate_sensors
 from jaxsoft.calibration.csv_io import PairedStreams, PoseStream, pair_by_time, read_pose_csv, write_pose_csv
-from jaxsoft.calibration.diagnostics import DegenerateDataError, Observability
-from jaxsoft.calibration.result import CalibrationResult
+from jaxsoft.calibration.diagnostics import Observability
 from jaxsoft.calibration.noise import SensorNoise
+from jaxsoft.calibration.result import CalibrationResult
+from jaxsoft.errors import DegenerateDataError  # re-exported: it is raised here
 
 __all__ = ["CalibrationResult", "DegenerateDataError", "Observability", "PairedStreams", "PoseStream",
            "SensorNoise", "calibrate_sensors", "pair_by_time", "read_pose_csv", "write_pose_csv"]

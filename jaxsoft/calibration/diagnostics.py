@@ -20,13 +20,9 @@ from typing import NamedTuple
 import numpy as np
 
 from jaxsoft.geometry_np import RIGID_ATOL, rigidity_defect, rotation_axis
-from jaxsoft.errors import InputDataError
+from jaxsoft.errors import DegenerateDataError, InputDataError
 
 MIN_POSES = 3
-
-
-class DegenerateDataError(InputDataError):
-    """The data cannot determine X (too few, too small or single-axis motions)."""
 
 
 class Observability(NamedTuple):
@@ -42,8 +38,13 @@ class Observability(NamedTuple):
     n_small: int  # motions below the minimum rotation
     n_outliers: int  # motions rejected by the screw-angle check
 
-    def to_json(self) -> dict:
+    def to_dict(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self._asdict().items()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Observability":
+        return cls(**{k: (tuple(float(x) for x in d[k]) if k.endswith("singular_values") else d[k])
+                      for k in cls._fields})
 
 
 def format_rows(rows, limit: int = 8) -> str:

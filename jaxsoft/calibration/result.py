@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from jaxsoft.calibration.diagnostics import Observability
-from jaxsoft.geometry_np import matrix_to_euler_xyz, orthonormalise, rotation_angle
+from jaxsoft.geometry_np import matrix_to_euler_xyz, rotation_angle
 
 MAX_JSON_MOTIONS = 2000
 
@@ -42,12 +42,18 @@ class CalibrationResult:
     restart_costs: np.ndarray = field(repr=False)  # (n_restarts,) final cost of each start
     X_closed_form: np.ndarray = field(repr=False)  # (4, 4) the Park-Martin start
 
-    def to_json(self) -> dict:
-        """Stable-key JSON form (the CLI's ``--json``)."""
+    def to_dict(self, *, motions: bool | None = None) -> dict:
+        """Stable-key JSON form (the CLI's ``--json``); :meth:`from_dict` reads it back.
+
+        ``motions``: list each motion (``True``), none (``False``), or (``None``, default)
+        up to ``MAX_JSON_MOTIONS`` of them (all pairs of 400 samples are 79 800 motions);
+        without them ``from_dict`` restores a result with no per-motion arrays.
+        """
         def euler_deg(T):
             return np.degrees(matrix_to_euler_xyz(T[:3, :3])).tolist()
 
         used = self.motion_used
+        listed = used.shape[0] <= MAX_JSON_MOTIONS if motions is None else motions
         return {
             "status": self.status,
             "warnings": list(self.warnings),
@@ -64,19 +70,64 @@ class CalibrationResult:
             "n_samples": int(self.sample_rot_err_deg.shape[0]),
             "n_motions": int(used.shape[0]),
             "n_motions_used": int(np.sum(used)),
-            "diagnostic": self.diagnostic.to_json(),
+            "diagnostic": self.diagnostic.to_dict(),
             "model": self.model,
             "pairing": self.pairing,
             "robust": self.robust,
             "best_restart": self.best_restart,
             "weighting": self.weighting,
             "noise_sigma": self.noise_sigma,
-            # per motion (the arrays stay in the result; JSON lists them up to MAX_JSON_MOTIONS)
+            "sample_rot_err_deg": self.sample_rot_err_deg.tolist(),
+            "sample_trans_err_mm": self.sample_trans_err_mm.tolist(),
+            "restart_costs": self.restart_costs.tolist(),
+            "X_closed_form": self.X_closed_form.tolist(),
             "motions": [
                 {"i": int(i), "j": int(j), "used": bool(u), "rot_err_deg": float(r), "trans_err_mm": float(t)}
                 for (i, j), u, r, t in zip(self.pairs, used, self.motion_rot_err_deg, self.motion_trans_err_mm)
-            ] if used.shape[0] <= MAX_JSON_MOTIONS else None,
+            ] if listed else None,
         }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "CalibrationResult":
+        """The result of :meth:`to_dict` (per-motion arrays empty where it left them out)."""
+        m = d.get("motions") or []
+        col = lambda k, dtype=float: np.asarray([x[k] for x in m], dtype)  # noqa: E731
+        return cls(
+            X=np.asarray(d["X"], float), T_A_B=np.asarray(d["T_A_B"], float),
+            pairs=np.stack([col("i", int), col("j", int)], -1).reshape(-1, 2), motion_used=col("used", bool),
+            motion_rot_err_deg=col("rot_err_deg"), motion_trans_err_mm=col("trans_err_mm"),
+            rms_rot_deg=float(d["rms_rot_deg"]), rms_trans_mm=float(d["rms_trans_mm"]),
+            sample_rot_err_deg=np.asarray(d["sample_rot_err_deg"], float),
+            sample_trans_err_mm=np.asarray(d["sample_trans_err_mm"], float),
+            diagnostic=Observability.from_dict(d["diagnostic"]), status=d["status"], warnings=tuple(d["warnings"]),
+            model=d["model"], pairing=d["pairing"], robust=d["robust"], best_restart=int(d["best_restart"]),
+            weighting=d["weighting"], noise_sigma=d["noise_sigma"],
+            restart_costs=np.asarray(d["restart_costs"], float), X_closed_form=np.asarray(d["X_closed_form"], float))
+
+    def summary(self, extra_warnings=()) -> str:
+        """The result as a few lines of text (the CLI's report); ``extra_warnings`` (e.g.
+        from reading the files) are listed too and turn an "ok" status into "warning"."""
+        def pose_line(T):
+            e = np.degrees(matrix_to_euler_xyz(T[:3, :3]))
+            return (f"xyz [{T[0, 3]:+.4f} {T[1, 3]:+.4f} {T[2, 3]:+.4f}] m   "
+                    f"euler xyz [{e[0]:+.3f} {e[1]:+.3f} {e[2]:+.3f}] deg")
+
+        d = self.diagnostic
+        warnings = list(extra_warnings) + list(self.warnings)
+        status = "warning" if self.status == "ok" and warnings else self.status
+        lines = [
+            f"X = T_a_b          {pose_line(self.X)}",
+            f"T_A_B (Eq. 3.3)    {pose_line(self.T_A_B)}",
+            f"motion residuals   RMS {self.rms_rot_deg:.4f} deg, {self.rms_trans_mm:.3f} mm "
+            f"({d.n_used} of {d.n_motions} motions, {self.pairing} pairs)",
+            f"sample agreement   mean {np.mean(self.sample_rot_err_deg):.4f} deg, "
+            f"{np.mean(self.sample_trans_err_mm):.3f} mm (T_A_a vs T_A_B T_B_b inv(X))",
+            f"observability      rotation axes s = {' '.join(f'{v:.3g}' for v in d.axis_singular_values)} "
+            f"(condition {d.rotation_condition:.3g}, spread {d.axis_spread_deg:.3g} deg); "
+            f"translation condition {d.translation_condition:.3g}",
+            f"status             {status}",
+        ]
+        return "\n".join(lines + [f"  warning: {w}" for w in warnings])
 
 
 def motion_residuals(A, B, X):

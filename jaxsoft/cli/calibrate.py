@@ -10,8 +10,6 @@ from __future__ import annotations
 import json
 import sys
 
-import numpy as np
-
 
 def register(sub):
     p = sub.add_parser(
@@ -68,35 +66,12 @@ def run(args) -> int:
                         f"{paired.dropped_b} of {len(b.t)} in {args.b_csv} (tolerance {args.tolerance:g} s)")
     status = res.status if res.status != "ok" or not warnings else "warning"
     if args.json:
-        out = res.to_json()
+        out = res.to_dict()
         out.update(status=status, warnings=warnings + out["warnings"], paired=n,
                    dropped={"a": paired.dropped_a, "b": paired.dropped_b},
                    files={"a": args.a_csv, "b": args.b_csv})
         print(json.dumps(out, indent=2))
     else:
-        _print_report(res, status, warnings + list(res.warnings), n, args)
+        print(f"paired samples     {n} ({args.a_csv}, {args.b_csv})")
+        print(res.summary(warnings))
     return 1 if res.status == "degenerate" else 0
-
-
-def _print_report(res, status, warnings, n, args) -> None:
-    from jaxsoft.geometry import matrix_to_euler_xyz
-
-    def pose_line(T):
-        e = np.degrees(np.asarray(matrix_to_euler_xyz(np.asarray(T[:3, :3])), float))
-        return (f"xyz [{T[0, 3]:+.4f} {T[1, 3]:+.4f} {T[2, 3]:+.4f}] m   "
-                f"euler xyz [{e[0]:+.3f} {e[1]:+.3f} {e[2]:+.3f}] deg")
-
-    d = res.diagnostic
-    print(f"paired samples     {n} ({args.a_csv}, {args.b_csv})")
-    print(f"X = T_a_b          {pose_line(res.X)}")
-    print(f"T_A_B (Eq. 3.3)    {pose_line(res.T_A_B)}")
-    print(f"motion residuals   RMS {res.rms_rot_deg:.4f} deg, {res.rms_trans_mm:.3f} mm "
-          f"({d.n_used} of {d.n_motions} motions, {res.pairing} pairs)")
-    print(f"sample agreement   mean {np.mean(res.sample_rot_err_deg):.4f} deg, "
-          f"{np.mean(res.sample_trans_err_mm):.3f} mm (T_A_a vs T_A_B T_B_b inv(X))")
-    print(f"observability      rotation axes s = {' '.join(f'{v:.3g}' for v in d.axis_singular_values)} "
-          f"(condition {d.rotation_condition:.3g}, spread {d.axis_spread_deg:.3g} deg); "
-          f"translation condition {d.translation_condition:.3g}")
-    print(f"status             {status}")
-    for w in warnings:
-        print(f"  warning: {w}", file=sys.stdout)

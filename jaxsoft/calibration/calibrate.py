@@ -1,0 +1,329 @@
+"""``calibrate_sensors``: the fixed transform between two pose sensors on one rigid body.
+
+Sec. 3.1 of the thesis (Algorithms 1-2, Eqs. 3.3-3.7), in named steps:
+
+1. :func:`check_options` and the input check (rigid, finite, paired);
+2. :func:`select_motions`: the delta transforms (Eq. 3.5), minus motions too small to
+   carry information and, optionally, outliers by the screw-angle check;
+3. :func:`assess`: observability, warnings, and refusal of degenerate data;
+4. :func:`solve`: closed-form start (Park-Martin rotation, then translation: the thesis's
+   order) and joint refinement of rotation and translation by Levenberg-Marquardt on
+   ``jax.jacfwd`` Jacobians from the closed-form start and ``n_restarts - 1`` random
+   rotations, all in one vmapped, jitted call (the thesis ran BFGS from 50 random
+   starts), then for ``"poses"`` the noise-weighted polish;
+5. :func:`make_result`: float64 residuals and the :class:`CalibrationResult`.
+
+Steps 1-3 and 5 are NumPy float64 on small arrays; step 4 is jitted functions of static
+shape (they recompile only when the number of samples changes).
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import NamedTuple
+
+import numpy as np
+
+from jaxsoft.calibration.deltas import delta_transforms, motion_pairs, resolve_pairing, screw_angle_gap
+from jaxsoft.calibration.diagnostics import Observability, check_pair, format_rows, observability
+from jaxsoft.calibration.noise import NOISE_COMPONENTS, NOISE_FRAMES, SensorNoise, estimate_noise, noise_variances
+from jaxsoft.calibration.refine import MODELS, ROBUST_LOSSES
+from jaxsoft.calibration.result import CalibrationResult, motion_residuals, sample_residuals
+from jaxsoft.errors import DegenerateDataError, InputDataError
+from jaxsoft.geometry_np import orthonormalise, rotation_angle
+
+DEGENERATE_AXIS_RATIO = 0.05  # s2/s1 of the rotation axes: axes within ~5.7 deg are "parallel"
+WARN_AXIS_RATIO = 0.1  # within ~11.4 deg: still solvable but poorly conditioned
+WARN_TRANSLATION_CONDITION = 1e3
+WARN_SMALL_FRACTION = 0.1  # warn when this fraction of the motions is too small to use
+MIN_SAMPLES_NOISE_ESTIMATE = 6  # 5 variances from 6 n residuals after 12 parameters
+NOISE_ROUNDS = 2  # estimate the noise, weigh, re-estimate at the new estimate, weigh again
+
+
+def _jit_core():
+    """The jitted closed form + restarts + refinement (built on first use: import stays light)."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxsoft.calibration import closed_form as cf
+    from jaxsoft.calibration import noise as nz
+    from jaxsoft.calibration import refine as rf
+    from jaxsoft.geometry import make_transform, se3_inverse
+
+    @partial(jax.jit, static_argnames=("model", "n_restarts", "iters", "polish_iters", "loss"))
+    def core(T_A_a, T_B_b, i, j, w_motion, w_sample, key, c, *, model, n_restarts, iters, polish_iters, loss):
+        A = delta_transforms(T_A_a, i, j)
+        B = delta_transforms(T_B_b, i, j)
+        # Both directions of every motion: the same rotation (logs change sign together), and
+        # translation residuals that no longer depend on which sample of a pair comes first
+        # (A X = X B and inv(A) X = X inv(B) weigh noise differently), so the start, the
+        # fit and the result ignore sample order.
+        A = jnp.concatenate([A, se3_inverse(A)])
+        B = jnp.concatenate([B, se3_inverse(B)])
+        w_motion = jnp.concatenate([w_motion, w_motion])
+        X0 = cf.park_martin(A, B, w_motion)
+        Y0 = cf.frame_relation(T_A_a, T_B_b, X0, w_sample)
+        R_r = rf.random_rotations(key, n_restarts - 1, T_A_a.dtype)
+        zero = jnp.zeros(3, T_A_a.dtype)
+        if model == "deltas":
+            t_r = jax.vmap(lambda R: cf.axxb_translation(A, B, R, w_motion))(R_r)
+            X_r = make_transform(R_r, t_r)
+            Y_r = jnp.broadcast_to(Y0, X_r.shape)
+            w_rows = w_motion
+        else:
+            def start(R):
+                R_Y = cf.frame_relation(T_A_a, T_B_b, make_transform(R, zero), w_sample)[:3, :3]
+                t_X, t_Y = cf.axyb_translations(T_A_a, T_B_b, R, R_Y, w_sample)
+                return make_transform(R, t_X), make_transform(R_Y, t_Y)
+            X_r, Y_r = jax.vmap(start)(R_r)
+            w_rows = w_sample
+        X_s = jnp.concatenate([X0[None], X_r], 0)
+        Y_s = jnp.concatenate([Y0[None], Y_r], 0)
+        out = rf.refine(model, T_A_a, T_B_b, A, B, w_rows, X_s, Y_s, iters=iters,
+                        polish_iters=polish_iters, loss=loss, c=c)
+        if model == "poses" and polish_iters == 0:  # a weighted polish follows: its noise estimate
+            return out, X0, nz.noise_components(out.X, out.Y, T_A_a, T_B_b)
+        return out, X0, None
+
+    weighted = jax.jit(nz.polish_weighted, static_argnames=("iters", "loss"))
+    return core, weighted
+
+
+_JITTED = None
+
+
+def _jitted():
+    global _JITTED  # a cache of compiled functions, not state: results never depend on it
+    if _JITTED is None:
+        _JITTED = _jit_core()
+    return _JITTED
+
+
+class Motions(NamedTuple):
+    """The motions of a calibration (m of them) and which samples and motions it uses.
+
+    i, j: (m,) sample indices of each motion; A, B: (m, 4, 4) delta transforms of sensors
+    a and b (Eq. 3.5); small: (m,) rotating less than the minimum; outlier: (m,) rejected
+    by the screw-angle check; used: (m,) neither; sample_used: (n,) samples kept.
+    """
+
+    i: np.ndarray
+    j: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+    small: np.ndarray
+    outlier: np.ndarray
+    used: np.ndarray
+    sample_used: np.ndarray
+
+
+class Assessment(NamedTuple):
+    """What the data can determine: the diagnostic, warnings, and why it is degenerate (if)."""
+
+    diagnostic: Observability
+    warnings: list
+    degenerate: list
+
+
+class Solution(NamedTuple):
+    """The jitted solve's answer (float64): X, Y = T_A_B, the Park-Martin start, the best
+    restart and each restart's cost, the weighting used and its variance components."""
+
+    X: np.ndarray
+    Y: np.ndarray
+    X_closed_form: np.ndarray
+    best_restart: int
+    restart_costs: np.ndarray
+    weighting: str
+    variances: np.ndarray | None
+
+
+def check_options(model, robust, noise, n_restarts):
+    """Validate the options of :func:`calibrate_sensors`; returns ``noise`` normalised."""
+    if model not in MODELS:
+        raise InputDataError(f"model must be one of {', '.join(MODELS)}, not {model!r}")
+    if robust not in ROBUST_LOSSES:
+        raise InputDataError(f"robust must be one of {', '.join(ROBUST_LOSSES)}, not {robust!r}")
+    if noise is not None and noise != "auto":
+        if model != "poses" or isinstance(noise, str):
+            raise InputDataError("noise must be 'auto', None or two SensorNoise (model='poses' only), "
+                                 f"not {noise!r} with model={model!r}")
+        noise = tuple(SensorNoise(*m) for m in noise)
+        if len(noise) != 2 or any(m.frame not in NOISE_FRAMES or not (m.sigma_rot > 0 and m.sigma_trans > 0)
+                                  for m in noise):
+            raise InputDataError("noise must be two SensorNoise(sigma_rot > 0, sigma_trans > 0, frame) "
+                                 f"with frame one of {', '.join(NOISE_FRAMES)}, not {noise!r}")
+    if n_restarts < 1:
+        raise InputDataError(f"n_restarts must be at least 1, not {n_restarts}")
+    return noise
+
+
+def select_motions(T_A_a, T_B_b, pairs: str, min_motion_deg: float, screw_tol_deg: float | None) -> Motions:
+    """Step 2: the motions between the ``pairs`` of samples, and those worth using."""
+    n = T_A_a.shape[0]
+    i, j = motion_pairs(n, pairs)
+    A = delta_transforms(T_A_a, i, j)
+    B = delta_transforms(T_B_b, i, j)
+    angle = np.maximum(rotation_angle(A[:, :3, :3]), rotation_angle(B[:, :3, :3]))
+    small = angle < np.radians(min_motion_deg)
+    outlier = np.zeros_like(small)
+    if screw_tol_deg is not None:
+        outlier = screw_angle_gap(A, B) > np.radians(screw_tol_deg)
+    sample_used = np.ones(n, bool)
+    if outlier.any():
+        # a sample is an outlier when at least half of the motions it takes part in are
+        n_in = np.bincount(i, minlength=n) + np.bincount(j, minlength=n)
+        n_bad = np.bincount(i[outlier], minlength=n) + np.bincount(j[outlier], minlength=n)
+        sample_used = ~((n_bad > 0) & (2 * n_bad >= n_in))
+    return Motions(i, j, A, B, small, outlier, ~small & ~outlier, sample_used)
+
+
+def assess(mo: Motions, model: str, min_motion_deg: float, screw_tol_deg: float | None) -> Assessment:
+    """Step 3: observability of the used motions, warnings, and reasons the data is degenerate."""
+    warnings: list[str] = []
+    degenerate: list[str] = []
+    small, outlier = mo.small, mo.outlier
+    if small.mean() >= WARN_SMALL_FRACTION:  # fewer are only counted (diagnostic.n_small)
+        rows = format_rows(np.unique(np.r_[mo.i[small], mo.j[small]]))
+        warnings.append(f"{int(small.sum())} of {small.size} motions rotate less than {min_motion_deg:g} deg "
+                        f"and are not used (motions between {rows})")
+    if outlier.any():
+        warnings.append(f"{int(outlier.sum())} motions rejected by the screw-angle check "
+                        f"(|angle(A) - angle(B)| > {screw_tol_deg:g} deg)"
+                        + (f"; samples dropped: {format_rows(np.nonzero(~mo.sample_used)[0])}"
+                           if model == "poses" and not mo.sample_used.all() else ""))
+    diag = observability(mo.A, mo.used, int(small.sum()), int(outlier.sum()))
+    s = diag.axis_singular_values
+    if diag.n_used < 2:
+        degenerate.append(f"motions too small: only {diag.n_used} of {diag.n_motions} motions rotate "
+                          f"at least {min_motion_deg:g} deg; AX = XB needs two about different axes")
+    elif s[1] < DEGENERATE_AXIS_RATIO * s[0]:
+        degenerate.append(
+            f"all rotation axes parallel (spread {diag.axis_spread_deg:.2g} deg): the rotation about "
+            "that axis and the translation along it are unobservable; rotate about another axis too")
+    elif s[1] < WARN_AXIS_RATIO * s[0]:
+        warnings.append(f"rotation axes nearly parallel (spread {diag.axis_spread_deg:.2g} deg, "
+                        f"condition {diag.rotation_condition:.3g}): X is poorly determined")
+    if not degenerate and diag.translation_condition > WARN_TRANSLATION_CONDITION:
+        warnings.append(f"translation poorly conditioned (condition {diag.translation_condition:.3g})")
+    if model == "poses" and mo.sample_used.sum() < 3:
+        degenerate.append(f"only {int(mo.sample_used.sum())} samples left after outlier rejection")
+    return Assessment(diag, warnings, degenerate)
+
+
+def solve(T_A_a, T_B_b, mo: Motions, *, model, n_restarts, key, robust, robust_scale, noise, iters,
+          polish_iters) -> Solution:
+    """Step 4: closed form, restarts and refinement in one jitted call, then (``"poses"``
+    with a noise model) the weighted polish; in JAX's default float precision."""
+    import jax
+    import jax.numpy as jnp
+
+    dtype = jnp.result_type(float)  # float32, or float64 under jax_enable_x64
+    core, weighted = _jitted()
+    args = (jnp.asarray(T_A_a, dtype), jnp.asarray(T_B_b, dtype))
+    weigh = model == "poses" and noise is not None and not (
+        noise == "auto" and mo.sample_used.sum() < MIN_SAMPLES_NOISE_ESTIMATE)
+    out, X0, comps = core(
+        *args, jnp.asarray(mo.i), jnp.asarray(mo.j), jnp.asarray(mo.used, dtype), jnp.asarray(mo.sample_used, dtype),
+        key, jnp.asarray(robust_scale, dtype), model=model, n_restarts=int(n_restarts), iters=int(iters),
+        polish_iters=0 if weigh else int(polish_iters), loss=robust)
+    Xj, Yj = out.X, out.Y
+    r_k, G_k = comps if comps is not None else (None, None)
+    weighting, v = "scales", None
+    if weigh:
+        w_s = jnp.asarray(mo.sample_used, dtype)
+        tiny = float(10.0 * np.finfo(np.dtype(dtype)).eps) ** 2
+        for _ in range(NOISE_ROUNDS if noise == "auto" else 1):
+            if noise == "auto":
+                v = estimate_noise(np.asarray(r_k), np.asarray(G_k), mo.sample_used)
+                weighting = "estimated noise"
+            else:
+                v = np.asarray(noise_variances(*noise))
+                weighting = "noise model"
+            v = np.maximum(v, 0.0)
+            v[0] = max(v[0], tiny) if v[:4].sum() <= tiny else v[0]
+            v[4] = max(v[4], tiny)
+            Xj, Yj, _, r_k, G_k = weighted(*args, w_s, Xj, Yj, jnp.asarray(v, dtype), iters=int(polish_iters),
+                                           loss=robust, c=jnp.asarray(robust_scale, dtype))
+    return Solution(orthonormalise(np.asarray(Xj, np.float64)), orthonormalise(np.asarray(Yj, np.float64)),
+                    np.asarray(X0, np.float64), int(out.best), np.asarray(out.restart_costs, np.float64),
+                    weighting, v)
+
+
+def make_result(T_A_a, T_B_b, mo: Motions, ev: Assessment, sol: Solution, *, model, pairing, robust
+                ) -> CalibrationResult:
+    """Step 5: the float64 residuals of the solution and the result."""
+    rot_m, trans_m = motion_residuals(mo.A, mo.B, sol.X)
+    rot_s, trans_s = sample_residuals(T_A_a, T_B_b, sol.X, sol.Y)
+    status = "degenerate" if ev.degenerate else ("warning" if ev.warnings else "ok")
+    u = mo.used
+    v = sol.variances
+    return CalibrationResult(
+        X=sol.X, T_A_B=sol.Y, pairs=np.stack([mo.i, mo.j], -1), motion_used=mo.used,
+        motion_rot_err_deg=np.degrees(rot_m), motion_trans_err_mm=1e3 * trans_m,
+        rms_rot_deg=float(np.degrees(np.sqrt(np.mean(rot_m[u] ** 2)))),
+        rms_trans_mm=float(1e3 * np.sqrt(np.mean(trans_m[u] ** 2))),
+        sample_rot_err_deg=np.degrees(rot_s), sample_trans_err_mm=1e3 * trans_s,
+        diagnostic=ev.diagnostic, status=status, warnings=tuple(ev.degenerate + ev.warnings), model=model,
+        pairing=pairing, robust=robust, best_restart=sol.best_restart, weighting=sol.weighting,
+        noise_sigma=None if v is None else {k: float(np.sqrt(x)) for k, x in zip(NOISE_COMPONENTS, v)},
+        restart_costs=sol.restart_costs, X_closed_form=sol.X_closed_form)
+
+
+def calibrate_sensors(
+    T_A_a,
+    T_B_b,
+    *,
+    model: str = "poses",
+    pairs: str = "auto",
+    n_restarts: int = 50,
+    key=None,
+    robust: str = "none",
+    robust_scale: float = 3.0,
+    screw_tol_deg: float | None = None,
+    min_motion_deg: float = 1.0,
+    noise: tuple[SensorNoise, SensorNoise] | str | None = "auto",
+    iters: int = 10,
+    polish_iters: int = 10,
+    strict: bool = True,
+) -> CalibrationResult:
+    """Find ``X = T_a_b`` from poses of sensor a in frame A and of sensor b in frame B.
+
+    T_A_a, T_B_b: (n, 4, 4) rigid transforms sampled at the same instants, n >= 3.
+    model: ``"poses"`` (AX = YB on the samples, X and T_A_B jointly; default) or
+        ``"deltas"`` (AX = XB on the motions, as the thesis, then T_A_B by Eq. 3.3).
+    pairs: motions between ``"all"`` pairs of samples or ``"consecutive"`` ones (thesis);
+        they feed the closed-form start, the diagnostics and, for ``"deltas"``, the fit.
+        ``"auto"`` (default): all pairs up to 400 samples, else all pairs of 400 evenly
+        spaced samples (``"all-subsampled"``); the ``"poses"`` fit always uses every sample.
+    n_restarts: starts of the refinement (the closed form plus n_restarts - 1 random
+        rotations), solved in one vmapped call; key: ``jax.random`` key (default key(0)).
+    robust: ``"none"``, ``"huber"`` or ``"cauchy"`` loss on each row's scaled residual,
+        ``robust_scale`` its threshold in units of the estimated residual scale.
+    screw_tol_deg: if set, motions with ``|angle(A_i) - angle(B_i)|`` above it are
+        rejected (and, for ``"poses"``, the samples at least half of whose motions are).
+    min_motion_deg: motions rotating less than this are not used (poor conditioning).
+    noise: how the ``"poses"`` residuals are weighted after the restarts: ``"auto"``
+        (default) by their covariance propagated from a noise model whose variance
+        components are estimated from the residuals themselves; ``(SensorNoise of a,
+        SensorNoise of b)`` by the covariance of that known noise model (generalised least
+        squares); ``None`` only by the rotation/translation scales of the data.
+    strict: raise :class:`DegenerateDataError` on unobservable data; if False, return a
+        result with ``status == "degenerate"`` and the reason in ``warnings``.
+    """
+    noise = check_options(model, robust, noise, n_restarts)
+    T_A_a, T_B_b = check_pair(T_A_a, T_B_b)
+    mo = select_motions(T_A_a, T_B_b, pairs, min_motion_deg, screw_tol_deg)
+    ev = assess(mo, model, min_motion_deg, screw_tol_deg)
+    if ev.degenerate and strict:
+        raise DegenerateDataError("; ".join(ev.degenerate))
+    if not mo.used.any():  # non-strict and nothing usable: fit every motion, to stay finite
+        mo = mo._replace(used=np.ones_like(mo.used))
+    if key is None:
+        import jax
+
+        key = jax.random.key(0)
+    sol = solve(T_A_a, T_B_b, mo, model=model, n_restarts=n_restarts, key=key, robust=robust,
+                robust_scale=robust_scale, noise=noise, iters=iters, polish_iters=polish_iters)
+    return make_result(T_A_a, T_B_b, mo, ev, sol, model=model, pairing=resolve_pairing(T_A_a.shape[0], pairs),
+                       robust=robust)
