@@ -113,3 +113,16 @@ def test_file_level_errors(folder):
         load_study(write_study(folder, "[[sweeps]]\nname='a'\ntasks=['a.toml']\n[[sweeps]]\nname='a'\ntasks=['b.toml']\n"))
     with pytest.raises(ConfigError, match="field 'colour': unknown"):
         load_study(write_study(folder, "colour = 1\n[[sweeps]]\ntasks=['a.toml']\n"))
+
+
+def test_shipped_thesis_study():
+    from pathlib import Path
+
+    study = load_study(Path(__file__).resolve().parents[1] / "studies" / "thesis_parameters.toml")
+    assert [s.name for s in study.sweeps] == ["table_4_2", "population", "perturbation"]
+    assert all(s.seeds == tuple(range(10)) for s in study.sweeps)
+    assert [o.population for o in study.sweeps[1].settings] == [30, 100, 300, 1000, 3000, 10000, 30000, 100000]
+    assert all(o.ik_check is False and o.run_verify for s in study.sweeps for o in s.settings)
+    assert [t.path.name for t in study.sweeps[0].tasks] == ["exp1_kaa_baxter.toml", "exp2_small_population.toml",
+                                                           "exp3_large_perturbation.toml"]
+    assert study.n_runs == len(study_runs(study)) == 30 + 80 + 50
