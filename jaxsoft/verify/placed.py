@@ -40,10 +40,6 @@ class Placement:
     perturb_m: float | None = None
     perturb_deg: float | None = None
 
-    @property
-    def names(self) -> list[str]:
-        return [a.name for a in self.arms]
-
 
 def track_arm(arm: PlacedArm, T_w_o, *, key, T_w_a=None, **plan_kwargs) -> ArmTracking:
     """:func:`jaxsoft.tracking.track_path` of a placed arm from base(s) ``T_w_a`` (..., 4, 4)
