@@ -3,7 +3,7 @@ result and the planned joint paths, and every operation the GUI offers on them.
 
 The task is edited in its config form (the dict that a task TOML parses to), and every
 edit is validated by the library itself: the edited dict goes through
-:func:`jaxsoft.placement.task.task_from_dict`, exactly as a config file would, so a bad
+:func:`jaxsoft.placement.config.task_from_dict`, exactly as a config file would, so a bad
 edit raises the same :class:`jaxsoft.errors.ConfigError` that ``jaxsoft place`` would
 print, and the session keeps its previous task. Nothing here talks to viser, so the
 whole model is tested without a browser.
@@ -139,7 +139,7 @@ class PlannerSession:
 
     def load(self, name_or_path) -> None:
         """Load a task config (a path or a shipped config's name)."""
-        from jaxsoft.placement.task import load_task
+        from jaxsoft.placement.config import load_task
 
         path = resolve_config(str(name_or_path))
         task = load_task(path)
@@ -163,7 +163,7 @@ class PlannerSession:
         """Apply ``change(config)`` (a function that mutates a copy of the config dict) and
         validate the result as a task config; on any error the session is unchanged and the
         library's :class:`ConfigError` propagates."""
-        from jaxsoft.placement.task import task_from_dict
+        from jaxsoft.placement.config import task_from_dict
 
         with self.lock:
             cfg = copy.deepcopy(self.config)

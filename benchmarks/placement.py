@@ -40,7 +40,7 @@ def machine() -> dict:
 
 
 def load(name: str):
-    from jaxsoft.placement.task import load_task
+    from jaxsoft.placement.config import load_task
 
     return load_task(ROOT / "configs" / f"{name}.toml")
 
@@ -182,7 +182,7 @@ MEM_CHILD = r"""
 import os, sys, resource, time
 os.environ["XLA_FLAGS"] = ""
 import jax, jax.numpy as jnp
-from jaxsoft.placement.task import load_task
+from jaxsoft.placement.config import load_task
 from jaxsoft.placement.optimize import place
 task = load_task(sys.argv[1]).with_settings(population=int(sys.argv[2]), generations=int(sys.argv[3]))
 r = place(task, ik_check=False)

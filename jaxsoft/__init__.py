@@ -38,7 +38,10 @@ _API = {
     "lookup": "jaxsoft.tables.query",
     # placement
     "PlacementTask": "jaxsoft.placement.task",
-    "load_task": "jaxsoft.placement.task",
+    "load_task": "jaxsoft.placement.config",
+    "save_task": "jaxsoft.placement.config",
+    "task_from_dict": "jaxsoft.placement.config",
+    "task_to_dict": "jaxsoft.placement.config",
     "place": "jaxsoft.placement.optimize",
     "PlacementResult": "jaxsoft.placement.result",
     "read_result": "jaxsoft.placement.result",

@@ -13,7 +13,7 @@ import numpy as np
 from jaxsoft.kinematics import fk
 from jaxsoft.placement.objective import FoldedTable, make_objective
 from jaxsoft.placement.refine import refine_design, refinement_text
-from jaxsoft.placement.task import task_from_dict
+from jaxsoft.placement.config import task_from_dict
 from jaxsoft.tables import TableSpec
 from jaxsoft.verify import PlacedArm, track_arm
 

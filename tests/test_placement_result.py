@@ -13,7 +13,7 @@ from jaxsoft.cli.main import main as cli_main
 from jaxsoft.placement.optimize import arm_table_key, place
 from jaxsoft.placement.plots import write_plots
 from jaxsoft.placement.result import read_result, write_result
-from jaxsoft.placement.task import task_from_dict
+from jaxsoft.placement.config import task_from_dict
 from jaxsoft.tables import Table, TableSpec
 
 SPEC = TableSpec(lower=(-1.0, -1.0, -1.0), upper=(1.0, 1.0, 1.0), d_xyz=(0.1, 0.1, 0.1), d_rot=2 * math.pi)

@@ -11,8 +11,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from jaxsoft.errors import ConfigError
-from jaxsoft.geometry_np import is_rigid
-from jaxsoft.placement.task import grid_poses, load_task, path_poses, pose_xyz_euler
+from jaxsoft.geometry_np import is_rigid, pose_xyz_euler
+from jaxsoft.placement.config import load_task
+from jaxsoft.placement.poses import grid_poses, path_poses
 
 _CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
 # The placement configs: thesis experiments 1-6 (Table 4.2) and the Ch. 5 board trajectories.
@@ -164,3 +165,62 @@ def test_path_poses_properties(p0, e0, p1, e1, n):
     steps = [Rotation.from_matrix(a[:3, :3].T @ b[:3, :3]).magnitude() for a, b in zip(T[:-1], T[1:])]
     total = Rotation.from_matrix(T0[:3, :3].T @ T1[:3, :3]).magnitude()
     np.testing.assert_allclose(steps, total / (n - 1), atol=1e-6)
+
+
+def assert_same_task(a, b):
+    """Field by field, exactly (arrays bit for bit), but for the source file."""
+    import dataclasses
+
+    assert (a.name, a.description, a.object_mass_kg, a.settings, a.poses_kind) == \
+           (b.name, b.description, b.object_mass_kg, b.settings, b.poses_kind)
+    np.testing.assert_array_equal(a.object_poses, b.object_poses)
+    assert len(a.arms) == len(b.arms)
+    for x, y in zip(a.arms, b.arms):
+        np.testing.assert_array_equal(x.T_o_e, y.T_o_e)
+        assert dataclasses.replace(x, T_o_e=None) == dataclasses.replace(y, T_o_e=None)
+
+
+POSES_PATH = GOOD[GOOD.index("[poses]"):GOOD.index("[[arms]]")]
+
+
+@pytest.mark.parametrize("config", CONFIGS, ids=[p.stem for p in CONFIGS])
+def test_save_task_round_trips_every_shipped_config(config, tmp_path):
+    from jaxsoft.placement.config import save_task, task_from_dict, task_to_dict
+
+    task = load_task(config)
+    saved = load_task(save_task(task, tmp_path / "saved.toml"))
+    assert_same_task(task, saved)
+    assert saved.pose_set.kind == task.pose_set.kind  # a path stays a path (start, end, n), not K matrices
+    assert task_to_dict(saved) == task_to_dict(task)
+    assert_same_task(task_from_dict(task_to_dict(task)), task)
+
+
+def test_save_task_round_trips_odd_values(tmp_path):
+    from jaxsoft.placement.config import save_task, task_to_dict
+
+    text = (GOOD.replace("b_deg = [-180.0, 180.0]", "b_deg = [-33.3, 71.7]\nc_deg = 0.1")
+            .replace("object_mass_kg = 1.0", "object_mass_kg = 0.0")
+            .replace('name = "kaa"', 'name = "kaa \\"left\\" ünï"')
+            + "[arms.table]\nd_xyz_m = 0.2\nd_rot_deg = 45.0\nlower_m = [-1.0, -1.0, -1.0]\n")
+    task = load_task(write(tmp_path, text))
+    assert dict(task.arms[0].table)["d_xyz"] == (0.2, 0.2, 0.2)  # one size serves x, y and z
+    saved = load_task(save_task(task, tmp_path / "out" / "saved.toml"))
+    assert_same_task(task, saved)
+    # explicit lists and grids too
+    grid = text.replace(POSES_PATH, '[poses]\nkind = "grid"\ncenter = { xyz = [1.0, 0.0, 0.5] }\n'
+                                    'size_m = [0.5, 0.3, 0.0]\nn = [3, 2, 1]\n')
+    listed = text.replace(POSES_PATH, '[poses]\nkind = "list"\nposes = [{ xyz = [0.1, 0.2, 0.3] }, '
+                                      '{ matrix = [[0, -1, 0, 0], [1, 0, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]] }]\n')
+    for t in (grid, listed):
+        task = load_task(write(tmp_path, t))
+        assert_same_task(task, load_task(save_task(task, tmp_path / "saved.toml")))
+    assert task_to_dict(task)["poses"]["kind"] == "list"
+
+
+def test_table_d_xyz_m_one_or_three(tmp_path):
+    one = load_task(write(tmp_path, GOOD + "[arms.table]\nd_xyz_m = 0.2\n"))
+    three = load_task(write(tmp_path, GOOD + "[arms.table]\nd_xyz_m = [0.2, 0.1, 0.3]\n"))
+    assert dict(one.arms[0].table)["d_xyz"] == (0.2, 0.2, 0.2)
+    assert dict(three.arms[0].table)["d_xyz"] == (0.2, 0.1, 0.3)
+    with pytest.raises(ConfigError, match=r"arms\[0\]\.table\.d_xyz_m"):
+        load_task(write(tmp_path, GOOD + "[arms.table]\nd_xyz_m = [0.2, 0.0, 0.1]\n"))

@@ -226,7 +226,7 @@ def test_invalid_edits_show_the_message_and_change_nothing(planner, page):
 
 
 def test_gui_edits_change_the_saved_config(planner, page, workdir):
-    from jaxsoft.placement.task import load_task
+    from jaxsoft.placement.config import load_task
 
     fill(page, "Mass [kg]", 0.8)
     planner.wait(lambda s: s["config"]["object_mass_kg"] == 0.8 and s["message_kind"] != "error", 10, "the mass")

@@ -113,7 +113,7 @@ def test_perturb_bases_changes_only_free_variables(tmp_path, kaa):
 
 def test_tip_targets_is_eq_4_6(kaa):
     rng = np.random.default_rng(0)
-    from jaxsoft.placement.task import pose_xyz_euler
+    from jaxsoft.geometry_np import pose_xyz_euler
 
     T_w_a = pose_xyz_euler(rng.normal(size=3), rng.normal(size=3))
     T_w_o = np.stack([pose_xyz_euler(rng.normal(size=3), rng.normal(size=3)) for _ in range(4)])

@@ -32,7 +32,7 @@ def run(args) -> int:
     from jaxsoft.cli.progress_view import progress_output
     from jaxsoft.placement.optimize import place
     from jaxsoft.placement.result import write_result
-    from jaxsoft.placement.task import load_task
+    from jaxsoft.placement.config import load_task
 
     task = load_task(args.config).with_settings(
         population=args.population, generations=args.generations, seed=args.seed, perturb_m=args.perturb_m,

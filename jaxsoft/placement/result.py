@@ -30,7 +30,8 @@ import numpy as np
 from jaxsoft.errors import InputDataError
 from jaxsoft.files import write_json_atomic
 from jaxsoft.placement.status import PoseStatus, is_neighbour, is_penalised
-from jaxsoft.placement.task import PlacementTask, pose_xyz_euler
+from jaxsoft.geometry_np import pose_xyz_euler
+from jaxsoft.placement.task import PlacementTask
 
 REQUIRED_KEYS = ("score", "arms", "bases", "object_poses", "object_mass_kg", "poses", "settings", "seed", "timings")
 

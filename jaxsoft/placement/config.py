@@ -1,0 +1,466 @@
+"""The placement task config format (TOML): read (:func:`load_task`, :func:`task_from_dict`)
+and written (:func:`task_to_dict`, :func:`save_task`; load, save, load gives the same task).
+
+A task names its arms (robot, joint-limit set, optional table-spec overrides), each arm's
+six base variables (x, y, z [m] and intrinsic XZX Euler angles a, b, c [deg in the file,
+rad here]; each fixed to a value or free within bounds), the grasp ``T_o_e`` of each arm,
+the object mass and the object poses ``T_w_o`` (an explicit list, a start-to-end path,
+or a workspace grid), plus the genetic algorithm's settings. Configs are parsed once,
+here, into the frozen dataclasses of :mod:`jaxsoft.placement.task`; the library never
+reads TOML elsewhere. Every error names the file and the field
+(:class:`jaxsoft.errors.ConfigError`).
+
+The file format (all sections but ``[optimizer]`` and ``[[arms]].table`` required)::
+
+    name = "exp1_kaa_baxter"          # optional (default: the file's stem)
+    description = "..."               # optional
+    object_mass_kg = 1.0
+    seed = 0                          # optional (default 0)
+
+    [poses]                           # the object poses T_w_o
+    kind = "path"                     # "path" | "list" | "grid"
+    start = { xyz = [0.0, 0.0, 0.3], euler_xzx_deg = [0, 0, 0] }
+    end   = { xyz = [0.4, 0.0, 0.8], euler_xzx_deg = [0, 0, 0] }
+    n = 19
+    # kind = "list":  poses = [ { xyz = [...], euler_xzx_deg = [...] } or { matrix = 4x4 }, ... ]
+    # kind = "grid":  center = { xyz, euler_xzx_deg }, size_m = [0.5, 0.5, 0.5], n = [11, 11, 11]
+
+    [optimizer]                       # optional; every key optional
+    population = 3000
+    generations = 200
+    perturb_m = 0.1                   # perturbation bound of x, y, z (Table 4.2)
+    perturb_deg = 10.0                # perturbation bound of the Euler angles
+    mutation_prob = 0.3333333         # per variable
+    penalty = -100.0
+    center_rule = "algorithm5"        # or "fallthrough" (see objective.py)
+
+    [[arms]]
+    name = "kaa"
+    robot = "kaa"                     # a load_robot name or a URDF path
+    limits = "sim"                    # optional joint-limit set
+    grasp = { xyz = [0, -0.25, 0], euler_xzx_deg = [0, 90, 0] }   # T_o_e (or { matrix = 4x4 })
+    [arms.base]                       # each: a number (fixed) or [min, max] (free)
+    x = [-2.0, 0.0]
+    y = [-2.0, 0.0]
+    z = 0.0
+    a_deg = 0.0
+    b_deg = [-180.0, 180.0]           # with a = c = 0, b is the yaw about the vertical
+    c_deg = 0.0
+    allow_tilt = false                # see below
+    [arms.table]                      # optional overrides of the robot's default TableSpec
+    d_xyz_m = 0.1                     # or [dx, dy, dz]
+    d_rot_deg = 30.0
+    dq_deg = 10.0
+    sampling = "grid"
+    n_samples = 1000000
+    seed = 0
+    lower_m = [-0.4, -1.5, -1.4]
+    upper_m = [2.0, 1.5, 1.4]
+
+The tables' payload assumes gravity along -z of the arm base. A base that can tilt (a or
+c free, or fixed so that the base z axis is not vertical) together with a nonzero object
+mass is refused unless ``allow_tilt = true``, in which case the result is flagged.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from jaxsoft.errors import ConfigError
+from jaxsoft.files import atomic_open
+from jaxsoft.geometry_np import is_rigid, matrix_to_euler_xzx, pose_xyz_euler
+from jaxsoft.placement.poses import PoseGrid, PoseList, PosePath
+from jaxsoft.placement.task import BASE_VARS, ArmSpec, BaseVariable, GASettings, PlacementTask, check_settings
+
+BASE_KEYS = ("x", "y", "z", "a_deg", "b_deg", "c_deg")  # config keys of BASE_VARS (angles in degrees)
+
+_TOP = {"name", "description", "object_mass_kg", "seed", "poses", "optimizer", "arms"}
+_OPT = tuple(f.name for f in dataclasses.fields(GASettings) if f.name != "seed")  # seed is top-level
+_ARM = {"name", "robot", "limits", "grasp", "base", "table"}
+_BASE = set(BASE_KEYS) | {"allow_tilt"}
+_TABLE = {"d_xyz_m": "d_xyz", "d_rot_deg": "d_rot", "dq_deg": "dq", "sampling": "sampling",
+          "n_samples": "n_samples", "seed": "seed", "lower_m": "lower", "upper_m": "upper"}
+
+
+def load_task(path: str | Path) -> PlacementTask:
+    """Parse and validate a task config file (TOML)."""
+    path = Path(path)
+    src = str(path)
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+    except FileNotFoundError:
+        raise ConfigError(src, "<file>", "no such file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(src, "<file>", f"not valid TOML ({exc})") from None
+    return task_from_dict(data, source=src, default_name=path.stem)
+
+
+def task_from_dict(data: dict, source: str = "<dict>", default_name: str = "task") -> PlacementTask:
+    """Build a validated :class:`PlacementTask` from parsed TOML data."""
+    _no_unknown(data, _TOP, source, "")
+    name = _get(data, "name", str, source, "name", default_name)
+    description = _get(data, "description", str, source, "description", "")
+    mass = _number(data, "object_mass_kg", source, "object_mass_kg")
+    if mass < 0:
+        raise ConfigError(source, "object_mass_kg", f"must be >= 0, got {mass}")
+    seed = _get(data, "seed", int, source, "seed", 0)
+    settings = _parse_optimizer(data.get("optimizer", {}), source, seed)
+    if "poses" not in data:
+        raise ConfigError(source, "poses", "missing: give the object poses ([poses] with kind = path|list|grid)")
+    pose_set = _parse_poses(data["poses"], source)
+    arms_data = data.get("arms")
+    if not isinstance(arms_data, list) or not arms_data:
+        raise ConfigError(source, "arms", "missing: give at least one [[arms]] table")
+    arms = tuple(_parse_arm(a, source, i) for i, a in enumerate(arms_data))
+    names = [a.name for a in arms]
+    for i, n in enumerate(names):
+        if n in names[:i]:
+            raise ConfigError(source, f"arms[{i}].name", f"duplicate arm name {n!r}")
+    if not any(a.free_mask.any() for a in arms):
+        raise ConfigError(source, "arms[*].base", "no free base variable: give at least one as [min, max]")
+    if mass > 0:
+        for i, a in enumerate(arms):
+            if a.tilts and not a.allow_tilt:
+                raise ConfigError(
+                    source, f"arms[{i}].base.a_deg/c_deg",
+                    f"arm {a.name!r} can tilt its base (a or c free or nonzero) while object_mass_kg > 0: the "
+                    "tables' payload assumes an upright base (gravity along -z); fix a_deg = c_deg = 0, set "
+                    "object_mass_kg = 0 to score manipulability only, or set allow_tilt = true to accept a "
+                    "flagged result")
+    return PlacementTask(name=name, arms=arms, object_poses=pose_set.poses(), object_mass_kg=float(mass),
+                         settings=settings, description=description, source=source, pose_set=pose_set)
+
+
+def _no_unknown(d, allowed, source, prefix):
+    if not isinstance(d, dict):
+        raise ConfigError(source, prefix.rstrip(".") or "<top>", f"expected a table, got {type(d).__name__}")
+    for k in d:
+        if k not in allowed:
+            raise ConfigError(source, f"{prefix}{k}", f"unknown field: expected one of {', '.join(sorted(allowed))}")
+
+
+def _get(d, key, typ, source, fieldname, default=None):
+    if key not in d:
+        if default is None:
+            raise ConfigError(source, fieldname, "missing")
+        return default
+    v = d[key]
+    if typ is int and (isinstance(v, bool) or not isinstance(v, int)):
+        raise ConfigError(source, fieldname, f"expected an integer, got {v!r}")
+    if typ is bool and not isinstance(v, bool):
+        raise ConfigError(source, fieldname, f"expected true or false, got {v!r}")
+    if typ is str and not isinstance(v, str):
+        raise ConfigError(source, fieldname, f"expected a string, got {v!r}")
+    return v
+
+
+def _as_float(v, source, fieldname) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ConfigError(source, fieldname, f"expected a finite number, got {v!r}")
+    return float(v)
+
+
+def _number(d, key, source, fieldname, default=None) -> float:
+    if key not in d:
+        if default is None:
+            raise ConfigError(source, fieldname, "missing")
+        return float(default)
+    return _as_float(d[key], source, fieldname)
+
+
+def _vector(v, n, source, fieldname) -> np.ndarray:
+    if not isinstance(v, list) or len(v) != n:
+        raise ConfigError(source, fieldname, f"expected a list of {n} numbers, got {v!r}")
+    return np.array([_as_float(x, source, f"{fieldname}[{i}]") for i, x in enumerate(v)])
+
+
+def _parse_optimizer(d, source, seed) -> GASettings:
+    _no_unknown(d, _OPT, source, "optimizer.")
+    dflt = GASettings()
+    kw = {}
+    for k in ("population", "generations"):
+        kw[k] = _get(d, k, int, source, f"optimizer.{k}", getattr(dflt, k))
+    for k in ("perturb_m", "perturb_deg", "mutation_prob", "penalty"):
+        kw[k] = _number(d, k, source, f"optimizer.{k}", getattr(dflt, k))
+    kw["center_rule"] = _get(d, "center_rule", str, source, "optimizer.center_rule", dflt.center_rule)
+    s = GASettings(seed=seed, **kw)
+    check_settings(s, source)
+    return s
+
+
+def _parse_pose(d, source, fieldname) -> np.ndarray:
+    """A pose given as ``{xyz, euler_xzx_deg}`` or ``{matrix}`` -> (4, 4) rigid transform."""
+    if not isinstance(d, dict):
+        raise ConfigError(source, fieldname, f"expected a table {{xyz, euler_xzx_deg}} or {{matrix}}, got {d!r}")
+    if "matrix" in d:
+        _no_unknown(d, {"matrix"}, source, fieldname + ".")
+        m = d["matrix"]
+        if not isinstance(m, list) or len(m) != 4:
+            raise ConfigError(source, fieldname + ".matrix", "expected 4 rows of 4 numbers")
+        T = np.stack([_vector(r, 4, source, f"{fieldname}.matrix[{i}]") for i, r in enumerate(m)])
+        if not is_rigid(T):
+            raise ConfigError(source, fieldname + ".matrix",
+                              "not a rigid transform (needs an orthonormal rotation with det +1 and last row 0 0 0 1)")
+        return T
+    _no_unknown(d, {"xyz", "euler_xzx_deg"}, source, fieldname + ".")
+    xyz = _vector(d.get("xyz", [0.0, 0.0, 0.0]), 3, source, fieldname + ".xyz")
+    eul = np.deg2rad(_vector(d.get("euler_xzx_deg", [0.0, 0.0, 0.0]), 3, source, fieldname + ".euler_xzx_deg"))
+    return pose_xyz_euler(xyz, eul)
+
+
+def _parse_poses(d, source):
+    _no_unknown(d, {"kind", "start", "end", "n", "poses", "center", "size_m"}, source, "poses.")
+    kind = _get(d, "kind", str, source, "poses.kind", "")
+    if kind == "path":
+        _no_unknown(d, {"kind", "start", "end", "n"}, source, "poses.")
+        for k in ("start", "end", "n"):
+            if k not in d:
+                raise ConfigError(source, f"poses.{k}", "missing (a path needs start, end and n)")
+        n = _get(d, "n", int, source, "poses.n")
+        if n < 1:
+            raise ConfigError(source, "poses.n", f"must be >= 1, got {n}")
+        return PosePath(_parse_pose(d["start"], source, "poses.start"), _parse_pose(d["end"], source, "poses.end"), n)
+    if kind == "list":
+        _no_unknown(d, {"kind", "poses"}, source, "poses.")
+        lst = d.get("poses")
+        if not isinstance(lst, list) or not lst:
+            raise ConfigError(source, "poses.poses", "expected a non-empty list of poses")
+        return PoseList(np.stack([_parse_pose(p, source, f"poses.poses[{i}]") for i, p in enumerate(lst)]))
+    if kind == "grid":
+        _no_unknown(d, {"kind", "center", "size_m", "n"}, source, "poses.")
+        for k in ("center", "size_m", "n"):
+            if k not in d:
+                raise ConfigError(source, f"poses.{k}", "missing (a grid needs center, size_m and n)")
+        center = _parse_pose(d["center"], source, "poses.center")
+        size = _vector(d["size_m"], 3, source, "poses.size_m")
+        if np.any(size < 0):
+            raise ConfigError(source, "poses.size_m", f"sizes must be >= 0, got {size.tolist()}")
+        n = d["n"]
+        if not (isinstance(n, list) and len(n) == 3 and all(isinstance(v, int) and not isinstance(v, bool)
+                                                             and v >= 1 for v in n)):
+            raise ConfigError(source, "poses.n", f"expected 3 integers >= 1, got {n!r}")
+        return PoseGrid(center, tuple(size.tolist()), tuple(n))
+    raise ConfigError(source, "poses.kind", f"expected one of path, list, grid, got {kind!r}")
+
+
+def _parse_arm(d, source, i) -> ArmSpec:
+    p = f"arms[{i}]."
+    _no_unknown(d, _ARM, source, p)
+    robot = _get(d, "robot", str, source, p + "robot")
+    _check_robot_name(robot, source, p + "robot")
+    name = _get(d, "name", str, source, p + "name", robot)
+    limits = d.get("limits")
+    if limits is not None and not isinstance(limits, str):
+        raise ConfigError(source, p + "limits", f"expected a string, got {limits!r}")
+    if "grasp" not in d:
+        raise ConfigError(source, p + "grasp", "missing: give T_o_e as { xyz, euler_xzx_deg } or { matrix }")
+    T_o_e = _parse_pose(d["grasp"], source, p + "grasp")
+    if "base" not in d:
+        raise ConfigError(source, p + "base", "missing: give x, y, z, a_deg, b_deg, c_deg (number = fixed, "
+                                              "[min, max] = free)")
+    b = d["base"]
+    _no_unknown(b, _BASE, source, p + "base.")
+    base = []
+    for var, key in zip(BASE_VARS, BASE_KEYS):
+        f = f"{p}base.{key}"
+        v = b.get(key, 0.0)
+        to_si = math.radians if key.endswith("_deg") else float
+        if isinstance(v, list):
+            lo, hi = _vector(v, 2, source, f)
+            if lo > hi:
+                raise ConfigError(source, f, f"bounds [min, max] with min > max: [{lo:g}, {hi:g}]")
+            base.append(BaseVariable(var, to_si(lo), to_si(hi), lo < hi))
+        else:
+            x = to_si(_as_float(v, source, f))
+            base.append(BaseVariable(var, x, x, False))
+    allow_tilt = _get(b, "allow_tilt", bool, source, p + "base.allow_tilt", False)
+    table = []
+    t = d.get("table", {})
+    _no_unknown(t, set(_TABLE), source, p + "table.")
+    for key, spec_field in _TABLE.items():
+        if key not in t:
+            continue
+        f = f"{p}table.{key}"
+        v = t[key]
+        if key in ("lower_m", "upper_m"):
+            v = tuple(_vector(v, 3, source, f).tolist())
+        elif key == "d_xyz_m":  # one size for x, y, z, or three
+            v = tuple(_vector(v, 3, source, f).tolist()) if isinstance(v, list) else (_as_float(v, source, f),) * 3
+            if min(v) <= 0:
+                raise ConfigError(source, f, f"bin sizes must be > 0 m, got {list(v)}")
+        elif key in ("n_samples", "seed"):
+            v = _get(t, key, int, source, f)
+        elif key == "sampling":
+            v = _get(t, key, str, source, f)
+        else:
+            v = _as_float(v, source, f)
+            if v <= 0:
+                raise ConfigError(source, f, f"must be > 0, got {v}")
+            if key.endswith("_deg"):
+                v = math.radians(v)
+        table.append((spec_field, v))
+    return ArmSpec(name=name, robot=robot, limits=limits, T_o_e=T_o_e, base=tuple(base),
+                   table=tuple(table), allow_tilt=allow_tilt)
+
+
+def _check_robot_name(robot, source, fieldname):
+    from jaxsoft.robot.registry import shipped_robots
+
+    names = shipped_robots()
+    if robot in names or robot.lower().endswith(".urdf"):
+        return
+    raise ConfigError(source, fieldname, f"unknown robot {robot!r}: choose one of {', '.join(sorted(names))} "
+                                         "or give a path to a URDF file")
+
+
+# ---------------------------------------------------------------------------- writing
+
+def task_to_dict(task: PlacementTask) -> dict:
+    """The config dict of ``task``: what :func:`task_from_dict` parses back to the same task
+    (poses and grasps as exact matrices, angles in degrees that convert back exactly)."""
+    s = task.settings
+    d = {"name": task.name}
+    if task.description:
+        d["description"] = task.description
+    d |= {"object_mass_kg": float(task.object_mass_kg), "seed": int(s.seed), "poses": _poses_dict(task),
+          "optimizer": {k: getattr(s, k) for k in _OPT}}
+    d["arms"] = [_arm_dict(a) for a in task.arms]
+    return d
+
+
+def save_task(task: PlacementTask, path) -> Path:
+    """Write ``task`` as a TOML config to ``path`` atomically; :func:`load_task` reads it
+    back to the same task (but for its ``source``). Returns the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_open(path, "w") as f:
+        f.write(to_toml(task_to_dict(task)))
+    return path
+
+
+def _pose_dict(T) -> dict:
+    """{xyz, euler_xzx_deg} where those parse back to exactly T (the usual case for poses
+    that were given so), else {matrix}."""
+    T = np.asarray(T, float)
+    xyz = [float(x) for x in T[:3, 3]]
+    deg = [float(np.round(math.degrees(e), 9)) for e in matrix_to_euler_xzx(T[:3, :3])]
+    if np.array_equal(pose_xyz_euler(np.array(xyz), np.deg2rad(deg)), T):
+        return {"xyz": xyz, "euler_xzx_deg": deg}
+    return {"matrix": [[float(x) for x in row] for row in T]}
+
+
+def _poses_dict(task: PlacementTask) -> dict:
+    ps = task.pose_set
+    if ps is None or not np.array_equal(ps.poses(), task.object_poses):  # poses given (or changed) as a list
+        ps = PoseList(task.object_poses)
+    if isinstance(ps, PosePath):
+        return {"kind": "path", "start": _pose_dict(ps.T_start), "end": _pose_dict(ps.T_end), "n": int(ps.n)}
+    if isinstance(ps, PoseGrid):
+        return {"kind": "grid", "center": _pose_dict(ps.T_center), "size_m": [float(v) for v in ps.size_m],
+                "n": [int(v) for v in ps.n]}
+    return {"kind": "list", "poses": [_pose_dict(T) for T in ps.T_w_o]}
+
+
+def _degrees(rad: float) -> float:
+    """Degrees that ``math.radians`` turns back into exactly ``rad`` (the parser's conversion),
+    so that a saved task loads as it was."""
+    d = math.degrees(rad)
+    for c in (d, *_float_neighbours(d, 8)):
+        if math.radians(c) == rad:
+            return c
+    return d
+
+
+def _float_neighbours(x: float, n: int):
+    up = down = x
+    for _ in range(n):
+        up, down = math.nextafter(up, math.inf), math.nextafter(down, -math.inf)
+        yield up
+        yield down
+
+
+def _arm_dict(a: ArmSpec) -> dict:
+    d = {"name": a.name, "robot": a.robot}
+    if a.limits is not None:
+        d["limits"] = a.limits
+    d["grasp"] = _pose_dict(a.T_o_e)
+    base = {}
+    for v, key in zip(a.base, BASE_KEYS):
+        conv = _degrees if key.endswith("_deg") else float
+        base[key] = [conv(v.lower), conv(v.upper)] if v.free else conv(v.value)
+    if a.allow_tilt:
+        base["allow_tilt"] = True
+    d["base"] = base
+    field_key = {f: k for k, f in _TABLE.items()}
+    table = {}
+    for f, v in a.table:
+        key = field_key[f]
+        if key.endswith("_deg"):
+            v = _degrees(v)
+        elif isinstance(v, tuple):
+            v = [float(x) for x in v]
+        table[key] = v
+    if table:
+        d["table"] = table
+    return d
+
+
+_INLINE_KEYS = {"matrix", "xyz", "euler_xzx_deg"}  # a pose: written inline, { matrix = [...] }
+
+
+def to_toml(data: dict) -> str:
+    """TOML text of a config dict (tables, arrays of tables, inline poses; the subset of TOML
+    that task configs use). tomllib reads it back to ``data``."""
+    lines: list[str] = []
+    _toml_table(lines, data, ())
+    return "\n".join(lines).lstrip("\n") + "\n"
+
+
+def _is_table(v) -> bool:
+    return isinstance(v, dict) and not set(v) <= _INLINE_KEYS
+
+
+def _is_table_array(v) -> bool:
+    return isinstance(v, list) and bool(v) and all(_is_table(x) for x in v)
+
+
+def _toml_table(lines, d: dict, path: tuple, header: str | None = None) -> None:
+    if header:
+        lines.extend(["", header])
+    for k, v in d.items():
+        if not (_is_table(v) or _is_table_array(v)):
+            lines.append(f"{k} = {_toml_value(v)}")
+    for k, v in d.items():
+        name = ".".join((*path, k))
+        if _is_table(v):
+            _toml_table(lines, v, (*path, k), f"[{name}]")
+        elif _is_table_array(v):
+            for item in v:
+                _toml_table(lines, item, (*path, k), f"[[{name}]]")
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        if not math.isfinite(v):
+            raise ValueError(f"cannot write the non-finite number {v} to a task config")
+        return repr(float(v))
+    if isinstance(v, str):
+        return json.dumps(v, ensure_ascii=False)  # a JSON string is a TOML basic string
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    if isinstance(v, (list, tuple)):
+        if v and all(isinstance(x, dict) for x in v):  # inline poses: one per line
+            return "[\n" + "".join(f"  {_toml_value(x)},\n" for x in v) + "]"
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} to a task config")
