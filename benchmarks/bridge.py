@@ -417,7 +417,7 @@ def servo_runs(key_file: Path, key: bytes, duration_s: float, noise_draws: int) 
     from jaxsoft.control.gains import load_servo_config
     from jaxsoft.control.servo import HybridServo
     from jaxsoft.geometry import orientation_error
-    from jaxsoft.sim.error_model import ModelError, perturb_robot
+    from jaxsoft.sim.error_model import ModelPerturbation, perturb_robot
     from jaxsoft.sim.mujoco_sim import SoftArmSim
     from jaxsoft.sim.plant import default_plant
 
@@ -437,9 +437,9 @@ def servo_runs(key_file: Path, key: bytes, duration_s: float, noise_draws: int) 
 
     out = {"robot": "kaa", "method": "dls", "seed": 0, "duration_s": duration_s, "target_q_deg": SERVO_Q_DEG}
     log("  servo in-process (lockstep)")
-    arm = SimArm.from_seed(robot, seed=0, model_error=ModelError())
+    arm = SimArm.from_seed(robot, seed=0, model_error=ModelPerturbation())
     out["in_process"] = final_error(arm)
-    true = perturb_robot(robot, ModelError(), k_arm)
+    true = perturb_robot(robot, ModelPerturbation(), k_arm)
     draws = []
     for i in range(noise_draws):  # the same true arm, other sensor noise
         log(f"  servo in-process, noise draw {i + 1}")

@@ -143,12 +143,12 @@ def run_robot(name: str, n_arms: int, duration: float, seed: int, plots: bool, c
     from jaxsoft.control.laws import law_names
     from jaxsoft.ik import solve_ik
     from jaxsoft.sim.batch import make_rollout, run_in_chunks
-    from jaxsoft.sim.error_model import ModelError, perturb_robots
+    from jaxsoft.sim.error_model import ModelPerturbation, perturb_robots
     from jaxsoft.sim.plant import default_plant
 
     robot = jaxsoft.load_robot(name)
     plant = default_plant(robot)
-    error = ModelError()
+    error = ModelPerturbation()
     methods = law_names()
     configs = {m: load_servo_config(robot, m) for m in methods}
     position_only = configs[methods[0]].position_only
@@ -172,7 +172,7 @@ def run_robot(name: str, n_arms: int, duration: float, seed: int, plots: bool, c
     arms = jax.tree_util.tree_map(copies, true)
     mode = jnp.repeat(jnp.arange(-1, len(methods)), n_arms)
     out, chunked = run_in_chunks(rollout, cfgs, arms, copies(T_des), copies(q0), copies(ik.q), mode, k_sim,
-                                 chunk=chunk, progress=True)
+                                 chunk=chunk, progress=lambda p: log(f"{name}: {p.stage} {p.message}"))
     t_compile, t_run = chunked["compile_s"], chunked["run_s"]
     worlds = int(mode.shape[0])
     timings = {"compile_s": t_compile, "run_s": t_run, "worlds": worlds, "chunk": chunked["chunk"],

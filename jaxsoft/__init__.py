@@ -81,7 +81,7 @@ _API = {
     "servo_init": "jaxsoft.control.servo",
     "servo_step": "jaxsoft.control.servo",
     "load_servo_config": "jaxsoft.control.gains",
-    "ModelError": "jaxsoft.sim.error_model",
+    "ModelPerturbation": "jaxsoft.sim.error_model",
     "perturb_robot": "jaxsoft.sim.error_model",
     "perturb_robots": "jaxsoft.sim.error_model",
     "SoftArmPlant": "jaxsoft.sim.plant",

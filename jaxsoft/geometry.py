@@ -125,7 +125,7 @@ def rotation_angle(R):
 
 
 def orientation_error(R_a, R_b):
-    """Angle of ``R_a^T R_b`` (the conventions' orientation error). (..., 3, 3) x2 -> (...)."""
+    """Angle of ``R_a^T R_b``, the orientation error everywhere in jaxsoft. (..., 3, 3) x2 -> (...)."""
     return rotation_angle(jnp.swapaxes(R_a, -1, -2) @ R_b)
 
 

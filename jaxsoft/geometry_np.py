@@ -91,7 +91,7 @@ def rotation_angle(R) -> np.ndarray:
 
 
 def orientation_error(R_a, R_b) -> np.ndarray:
-    """Angle of ``R_a^T R_b`` (the conventions' orientation error). (..., 3, 3) x2 -> (...)."""
+    """Angle of ``R_a^T R_b``, the orientation error everywhere in jaxsoft. (..., 3, 3) x2 -> (...)."""
     return rotation_angle(np.swapaxes(_f64(R_a), -1, -2) @ _f64(R_b))
 
 

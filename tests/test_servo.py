@@ -16,7 +16,7 @@ from jaxsoft.control.servo import (CONVERGED, JOINT, SERVO, HybridServo, servo_i
 from jaxsoft.errors import ConfigError, InputDataError
 from jaxsoft.geometry import orientation_error, so3_exp
 from jaxsoft.robot.registry import robot_settings, shipped_robots
-from jaxsoft.sim.error_model import ModelError, perturb_robot
+from jaxsoft.sim.error_model import ModelPerturbation, perturb_robot
 
 step = jax.jit(servo_step)
 SERVO_ROBOTS = [name for name in shipped_robots() if robot_settings(name, "servo")[0] is not None]
@@ -69,7 +69,7 @@ def test_converges_on_exact_model(name, method):
 @pytest.mark.parametrize("method", ["transpose", "dls"])
 def test_converges_on_perturbed_kaa(kaa, method):
     config = loose(load_servo_config(kaa, method))
-    true = perturb_robot(kaa, ModelError(), jax.random.key(5))
+    true = perturb_robot(kaa, ModelPerturbation(), jax.random.key(5))
     q_t = random_q(kaa, 1, seed=4)[0] * 0.5
     T_des = np.asarray(jaxsoft.fk(true, q_t))
     # Start where the nominal model puts the tip on the target (IK's answer; exact here):
@@ -94,7 +94,7 @@ def test_converges_on_perturbed_kaa(kaa, method):
 def test_hybrid_servo_with_ik_on_perturbed_king_louie(king_louie):
     """The whole object: IK on the nominal model, wait for the joints, servo, stop."""
     config = load_servo_config(king_louie, "dls")
-    true = perturb_robot(king_louie, ModelError(), jax.random.key(1))
+    true = perturb_robot(king_louie, ModelPerturbation(), jax.random.key(1))
     q_t = random_q(king_louie, 1, seed=2)[0] * 0.5
     p_des = np.asarray(jaxsoft.fk(true, q_t))[:3, 3]
     servo = HybridServo(king_louie, config)
@@ -242,3 +242,20 @@ def test_cli_refuses_bad_input(argv, message, capsys):
     assert main(["servo", *argv]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0]
+
+
+def test_cli_servo_success_path(tmp_path, capsys):
+    """``jaxsoft servo`` end to end on a short run: IK, joint control, the servo, the report and the plots."""
+    from jaxsoft.cli.main import main
+
+    out = tmp_path / "plots"
+    rc = main(["servo", "--robot", "king_louie", "--target", "0.6,0.2,0.1", "--duration", "1.0", "--method", "dls",
+               "--plot", str(out)])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    lines = captured.out.strip().splitlines()
+    assert lines[0].split() == ["t", "[s]", "phase", "pos", "err", "[mm]"] and lines[-1].startswith("final: ")
+    assert "king_louie: dls servo" in captured.err
+    rows = np.loadtxt(out / "servo_response.csv", delimiter=",", skiprows=1)
+    assert rows.shape == (20, 9) and np.all(np.isfinite(rows))  # 1 s at 20 Hz
+    assert (out / "servo_position.png").stat().st_size > 0 and not list(out.glob("*.tmp*"))

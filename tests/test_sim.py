@@ -15,7 +15,7 @@ from conftest import random_q
 from jaxsoft.errors import ConfigError
 from jaxsoft.geometry import orientation_error, rotation_angle
 from jaxsoft.sim.batch import compiler_options
-from jaxsoft.sim.error_model import ModelError, perturb_robot, perturb_robots
+from jaxsoft.sim.error_model import ModelPerturbation, perturb_robot, perturb_robots
 from jaxsoft.sim.mjcf import geometry_fields, mj_model
 from jaxsoft.sim.mujoco_sim import SoftArmSim
 from jaxsoft.sim.plant import default_plant, noisy_pose
@@ -33,7 +33,7 @@ def test_mujoco_model_matches_fk(name):
     import mujoco
 
     robot = jaxsoft.load_robot(name)
-    for arm in (robot, perturb_robot(robot, ModelError(), jax.random.key(3))):
+    for arm in (robot, perturb_robot(robot, ModelPerturbation(), jax.random.key(3))):
         model = mj_model(arm, default_plant(robot))
         data = mujoco.MjData(model)
         for q in random_q(robot, 5, seed=1):
@@ -47,7 +47,7 @@ def test_mjx_batched_geometry_matches_fk(kaa):
     """Each MJX world carries its own true geometry (the fields the rollout replaces)."""
     from mujoco import mjx
 
-    arms = perturb_robots(kaa, ModelError(), jax.random.key(0), 4)
+    arms = perturb_robots(kaa, ModelPerturbation(), jax.random.key(0), 4)
     mx = mjx.put_model(mj_model(kaa, default_plant(kaa)))
     q = jnp.asarray(random_q(kaa, 4, seed=2), jnp.float32)
 
@@ -64,10 +64,10 @@ def test_mjx_batched_geometry_matches_fk(kaa):
 
 
 def test_error_model_statistics_and_seed(kaa):
-    same = perturb_robot(kaa, ModelError(0, 0, 0), jax.random.key(0))
+    same = perturb_robot(kaa, ModelPerturbation(0, 0, 0), jax.random.key(0))
     for x, y in zip(jax.tree_util.tree_leaves(same), jax.tree_util.tree_leaves(kaa)):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), atol=1e-7)
-    err = ModelError(0.02, 2.0, 3.0)
+    err = ModelPerturbation(0.02, 2.0, 3.0)
     a, b = (perturb_robots(kaa, err, jax.random.key(7), 400) for _ in range(2))
     assert a.fingerprint() == b.fingerprint()  # same seed, same arms
     axis = np.asarray(a.axis)
@@ -80,19 +80,19 @@ def test_error_model_statistics_and_seed(kaa):
     assert abs((lengths - nominal).std() - 0.02) < 0.002
     np.testing.assert_allclose(np.asarray(a.T_prev_joint)[:, 0, :3, 3], 0.0, atol=1e-7)  # base placement kept
     # A zero offset at joint i equals commanding q_i + offset on the nominal geometry.
-    only_offset = perturb_robot(kaa, ModelError(0, 2.0, 0), jax.random.key(1))
+    only_offset = perturb_robot(kaa, ModelPerturbation(0, 2.0, 0), jax.random.key(1))
     R = np.asarray(only_offset.T_prev_joint)[:, :3, :3] @ np.swapaxes(np.asarray(kaa.T_prev_joint)[:, :3, :3], -1, -2)
     offsets = np.asarray(rotation_angle(jnp.asarray(R)))
     assert np.all(offsets > 0) and np.all(offsets < np.deg2rad(10))
 
 
 def test_model_error_parse():
-    assert ModelError.parse("none").is_zero
-    assert ModelError.parse("0.01,1,2") == ModelError(0.01, 1.0, 2.0)
-    assert ModelError.parse("tilt=4") == ModelError(axis_tilt_sigma_deg=4.0)
+    assert ModelPerturbation.parse("none").is_zero
+    assert ModelPerturbation.parse("0.01,1,2") == ModelPerturbation(0.01, 1.0, 2.0)
+    assert ModelPerturbation.parse("tilt=4") == ModelPerturbation(axis_tilt_sigma_deg=4.0)
     for bad in ("1,2", "width=3", "a,b,c", "-1,0,0"):
         with pytest.raises(ConfigError):
-            ModelError.parse(bad)
+            ModelPerturbation.parse(bad)
 
 
 def test_plant_validation(kaa):
@@ -147,7 +147,7 @@ def test_mjx_rollout_smoke(king_louie):
     from jaxsoft.sim.batch import make_rollout
 
     rollout = make_rollout(king_louie, default_plant(king_louie), duration_s=0.15)  # 3 servo ticks
-    arms = perturb_robots(king_louie, ModelError(), jax.random.key(0), 2)
+    arms = perturb_robots(king_louie, ModelPerturbation(), jax.random.key(0), 2)
     q_start = jnp.zeros((2, 4), jnp.float32)
     q_ik = jnp.full((2, 4), 0.2, jnp.float32)
     T_des = jax.vmap(jaxsoft.fk)(arms, q_ik)
@@ -164,3 +164,35 @@ def test_mjx_rollout_smoke(king_louie):
     np.testing.assert_array_equal(np.asarray(swapped.q_cmd[1]), np.asarray(log.q_cmd[1]))
     np.testing.assert_array_equal(np.asarray(swapped.p_tip[1]), np.asarray(log.p_tip[1]))
     assert not np.array_equal(np.asarray(swapped.q_cmd[0]), np.asarray(log.q_cmd[0]))  # world 0 now servos (fast)
+
+
+def test_run_in_chunks_pads_joins_and_reports():
+    """run_in_chunks with a stand-in rollout (no MJX): 5 worlds in chunks of 2 (the last
+    padded), the log joined in world order, one compile, progress events instead of prints."""
+    from jaxsoft.sim.batch import RolloutLog, run_in_chunks
+
+    compiles = []
+
+    class Rollout:
+        def lower(self, configs, arms, T_des, q_start, q_ik, mode, key):
+            compiles.append(T_des.shape)
+            return self
+
+        def compile(self):
+            def run(configs, arms, T_des, q_start, q_ik, mode, key):
+                k = T_des.shape[0]
+                z = jnp.zeros((k, 1))
+                return RolloutLog(jnp.arange(1.0), T_des[:, None, :3, 3], z[..., None], z + mode[:, None], z, z,
+                                  q_ik[:, None], ())
+            return run
+
+    events = []
+    T_des = jnp.broadcast_to(jnp.eye(4), (5, 4, 4)).at[:, 0, 3].set(jnp.arange(5.0))
+    log, timing = run_in_chunks(Rollout(), (), jnp.zeros(5), T_des, jnp.zeros((5, 2)), jnp.ones((5, 2)),
+                                jnp.arange(5), jax.random.key(0), chunk=2, progress=events.append)
+    assert compiles == [(2, 4, 4)] and timing["chunks"] == 3 and timing["chunk"] == 2
+    np.testing.assert_array_equal(np.asarray(log.p_tip[:, 0, 0]), np.arange(5.0))
+    np.testing.assert_array_equal(np.asarray(log.pos_err[:, 0]), np.arange(5.0))
+    assert [(e.stage, e.done, e.total) for e in events] == [("compile", 0, 0), ("rollout", 1, 3), ("rollout", 2, 3),
+                                                            ("rollout", 3, 3)]
+    assert events[-1].message == "5 of 5 worlds"

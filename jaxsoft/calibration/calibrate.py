@@ -149,9 +149,9 @@ def check_options(model, robust, noise, n_restarts):
             raise InputDataError("noise must be 'auto', None or two SensorNoise (model='poses' only), "
                                  f"not {noise!r} with model={model!r}")
         noise = tuple(SensorNoise(*m) for m in noise)
-        if len(noise) != 2 or any(m.frame not in NOISE_FRAMES or not (m.sigma_rot > 0 and m.sigma_trans > 0)
+        if len(noise) != 2 or any(m.frame not in NOISE_FRAMES or not (m.sigma_rot_rad > 0 and m.sigma_trans_m > 0)
                                   for m in noise):
-            raise InputDataError("noise must be two SensorNoise(sigma_rot > 0, sigma_trans > 0, frame) "
+            raise InputDataError("noise must be two SensorNoise(sigma_rot_rad > 0, sigma_trans_m > 0, frame) "
                                  f"with frame one of {', '.join(NOISE_FRAMES)}, not {noise!r}")
     if n_restarts < 1:
         raise InputDataError(f"n_restarts must be at least 1, not {n_restarts}")

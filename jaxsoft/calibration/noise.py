@@ -20,16 +20,16 @@ NOISE_FRAMES = ("reference", "sensor")
 class SensorNoise(NamedTuple):
     """Measurement noise of one sensor, for the weighted ("poses") model.
 
-    ``sigma_rot`` (rad per axis) perturbs the measured rotation, ``sigma_trans`` (m per
+    ``sigma_rot_rad`` (rad per axis) perturbs the measured rotation, ``sigma_trans_m`` (m per
     axis) the measured translation, of ``T_ref_sensor`` when ``frame == "reference"`` (a
     tracker reporting its position in the room: Vive, motion capture) or of its inverse
     ``T_sensor_ref`` when ``frame == "sensor"`` (a camera measuring a target's pose in the
     camera frame). The two differ when the sensor is far from its reference: rotation
-    noise of the inverse moves the position by ``sigma_rot * distance``.
+    noise of the inverse moves the position by ``sigma_rot_rad * distance``.
     """
 
-    sigma_rot: float
-    sigma_trans: float
+    sigma_rot_rad: float
+    sigma_trans_m: float
     frame: str = "reference"
 
 
@@ -72,9 +72,9 @@ def noise_components(X, Y, T_A_a, T_B_b):
 def noise_variances(noise_a: SensorNoise, noise_b: SensorNoise):
     """Variance components (5,) of two :class:`SensorNoise` models."""
     v = [0.0] * 5
-    v[0 if noise_a.frame == "reference" else 1] = noise_a.sigma_rot**2
-    v[2 if noise_b.frame == "reference" else 3] = noise_b.sigma_rot**2
-    v[4] = noise_a.sigma_trans**2 + noise_b.sigma_trans**2
+    v[0 if noise_a.frame == "reference" else 1] = noise_a.sigma_rot_rad**2
+    v[2 if noise_b.frame == "reference" else 3] = noise_b.sigma_rot_rad**2
+    v[4] = noise_a.sigma_trans_m**2 + noise_b.sigma_trans_m**2
     return v
 
 

@@ -77,7 +77,7 @@ def _make_arm(args):
     from jaxsoft.bridge.sim_arm import SimArm
     from jaxsoft.cli.servo import _numbers  # the same --noise as jaxsoft servo
     from jaxsoft.robot.registry import load_robot
-    from jaxsoft.sim.error_model import ModelError
+    from jaxsoft.sim.error_model import ModelPerturbation
 
     pos, rot, joint = _numbers(args.noise, "--noise", (3,))
     if min(pos, rot, joint) < 0:
@@ -85,7 +85,7 @@ def _make_arm(args):
     dq = args.dq_max_deg_s
     if dq is not None and not (math.isfinite(dq) and dq > 0):
         raise InputDataError(f"--dq-max-deg-s: expected a positive velocity, got {dq}")
-    error = ModelError.parse(args.model_error)
+    error = ModelPerturbation.parse(args.model_error)
     return SimArm.from_seed(load_robot(args.arm), seed=args.seed, model_error=error,
                             realtime=not args.lockstep, dq_max=None if dq is None else math.radians(dq),
                             pos_noise_m=pos, rot_noise_deg=rot, joint_noise_deg=joint)

@@ -76,7 +76,7 @@ def run(args) -> int:
     from jaxsoft.errors import InputDataError
     from jaxsoft.geometry import orientation_error, so3_log
     from jaxsoft.robot.registry import load_robot
-    from jaxsoft.sim.error_model import ModelError
+    from jaxsoft.sim.error_model import ModelPerturbation
 
     target = _numbers(args.target, "--target", (3, 6))
     pos_noise, rot_noise, joint_noise = _numbers(args.noise, "--noise", (3,))
@@ -84,7 +84,7 @@ def run(args) -> int:
         raise InputDataError(f"--noise: expected values >= 0, got {args.noise!r}")
     if not (0 < args.duration <= 600):
         raise InputDataError(f"--duration: expected 0 < seconds <= 600, got {args.duration}")
-    error = ModelError.parse(args.model_error)
+    error = ModelPerturbation.parse(args.model_error)
     robot = load_robot(args.robot)
     config = load_servo_config(robot, args.method, args.gains)
     position_only = len(target) == 3

@@ -26,6 +26,7 @@ import numpy as np
 
 from jaxsoft.control.servo import ServoConfig, ServoState, servo_init, servo_step
 from jaxsoft.geometry import make_transform, orientation_error, so3_log
+from jaxsoft.progress import ProgressFn, report
 from jaxsoft.robot.model import Robot
 from jaxsoft.sim.mjcf import geometry_fields, mj_model
 from jaxsoft.sim.plant import CONTROL_RATE_HZ, SoftArmPlant, joint_tick, plant_init, sample_tip
@@ -53,10 +54,11 @@ class RolloutLog(NamedTuple):
 
 # XLA's CPU loop fusion evaluates each output element of a fused kernel from scratch; in
 # MJX's kinematics every body's pose reads all components of its parent's, so on a chain
-# with a traced (per-world) geometry the recomputation grows geometrically with depth:
-# Kaa's 6 bodies ran at 1.8 ms per world-step and took 55 s to compile, King Louie's 4 at
-# 22 us. Without the fusion pass Kaa's physics runs 40x faster (19.5k against 489
-# world-steps/s) and compiles in 7 s. GPU compiles keep their fusion.
+# with a traced (per-world) geometry the recomputation grows geometrically with depth (Kaa's
+# 6 bodies far more than King Louie's 4), in run time and in compile time. Without the
+# fusion pass Kaa's rollout runs tens of times faster and compiles in tens of seconds where it
+# did not finish; benchmarks/servo.py measures it (the README's servo section has the
+# figures). GPU compiles keep their fusion.
 CPU_COMPILER_OPTIONS = {"xla_disable_hlo_passes": "fusion"}
 
 
@@ -172,20 +174,18 @@ def _rollout(mx, nominal, plant, substeps, duration_s, configs, true_arms, T_des
 
 
 def run_in_chunks(rollout, configs: tuple, true_arms, T_des, q_start, q_ik, mode, key, *, chunk: int = 24,
-                  progress: bool = False):
+                  progress: ProgressFn | None = None):
     """Run ``rollout`` (from :func:`make_rollout`) over B worlds, ``chunk`` at a time.
 
     Chunks of one static size (the last one padded by repeating its final world) compile
-    once and bound the memory; before the fusion pass was
-    turned off, XLA's CPU compile time also grew with the batch (Kaa: 151 s for 12 worlds,
-    more than 20 min for 300). World keys
-    come from ``fold_in(key, chunk index)``, so results depend on ``chunk``.
+    once and bound the memory (with XLA's CPU fusion pass on, compile time also grew with
+    the batch: see ``CPU_COMPILER_OPTIONS``). World keys come from ``fold_in(key, chunk
+    index)``, so results depend on ``chunk``.
 
+    ``progress`` gets a ``"compile"`` event, then a ``"rollout"`` event after each chunk.
     Returns (RolloutLog with leaves (B, ...), timings {compile_s, run_s, chunks, chunk}).
     """
     import time
-
-    from tqdm import tqdm
 
     B = int(T_des.shape[0])
     chunk = max(1, min(int(chunk), B))
@@ -199,11 +199,13 @@ def run_in_chunks(rollout, configs: tuple, true_arms, T_des, q_start, q_ik, mode
         return jax.tree_util.tree_map(lambda x: x[c * chunk:(c + 1) * chunk], worlds)
 
     t0 = time.perf_counter()
+    report(progress, "compile", 0, 0, f"compiling the rollout ({chunk} worlds per chunk)")
     compiled = rollout.lower(configs, *part(0), jax.random.fold_in(key, 0)).compile()
     t1 = time.perf_counter()
     logs = []
-    for c in tqdm(range(n), desc="rollout chunks", disable=not progress, leave=False):
+    for c in range(n):
         logs.append(jax.block_until_ready(compiled(configs, *part(c), jax.random.fold_in(key, c))))
+        report(progress, "rollout", c + 1, n, f"{min((c + 1) * chunk, B)} of {B} worlds")
     t2 = time.perf_counter()
     t = logs[0].t
     joined = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs)[:B], *(log._replace(t=None) for log in logs))

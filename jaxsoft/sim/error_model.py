@@ -26,7 +26,7 @@ from jaxsoft.robot.model import Robot
 
 
 @dataclass(frozen=True)
-class ModelError:
+class ModelPerturbation:
     """Standard deviations of the true-vs-nominal differences (defaults: a few cm and degrees)."""
 
     link_length_sigma_m: float = 0.02
@@ -44,7 +44,7 @@ class ModelError:
         return self.link_length_sigma_m == 0 and self.joint_offset_sigma_deg == 0 and self.axis_tilt_sigma_deg == 0
 
     @classmethod
-    def parse(cls, text: str) -> "ModelError":
+    def parse(cls, text: str) -> "ModelPerturbation":
         """From ``"length_m,offset_deg,tilt_deg"`` or ``"key=value,..."`` (CLI), or ``"0"``/``"none"``."""
         text = text.strip()
         if text.lower() in ("0", "none", "zero"):
@@ -82,7 +82,7 @@ def _stretch(p, d):
 
 
 @functools.partial(jax.jit, static_argnums=1)
-def perturb_robot(robot: Robot, error: ModelError, key) -> Robot:
+def perturb_robot(robot: Robot, error: ModelPerturbation, key) -> Robot:
     """A true arm drawn around ``robot`` (same topology, limits and mass model).
 
     One robot per key; ``jax.vmap(perturb_robot, (None, None, 0))`` over a (B, 2) stack of
@@ -109,6 +109,6 @@ def perturb_robot(robot: Robot, error: ModelError, key) -> Robot:
 
 
 @functools.partial(jax.jit, static_argnums=(1, 3))
-def perturb_robots(robot: Robot, error: ModelError, key, n_arms: int) -> Robot:
+def perturb_robots(robot: Robot, error: ModelPerturbation, key, n_arms: int) -> Robot:
     """``n_arms`` true arms from one key: a Robot with leaves of leading shape (n_arms,)."""
     return jax.vmap(perturb_robot, (None, None, 0))(robot, error, jax.random.split(key, n_arms))

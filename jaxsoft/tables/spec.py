@@ -3,7 +3,7 @@
 A table bins the tip pose ``T_a_e`` of every sampled configuration into a dense 6-D grid:
 position bins of size ``d_xyz`` centred on ``lower, lower + d, ..., upper`` and
 orientation bins of size ``d_rot`` centred on ``-pi, -pi + d_rot, ...`` for each component
-of the canonical rotation vector, wrapped to [-pi, pi) (conventions); see
+of the canonical rotation vector, wrapped to [-pi, pi); see
 ``jaxsoft.tables.query.bin_index``.
 """
 
