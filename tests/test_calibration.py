@@ -4,34 +4,16 @@ noise, outliers (the comparisons with OpenCV are in test_calibration_opencv.py).
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from calibration_data import clean, noisy, rot_err, trans_err  # noqa: F401 (fixtures)
 from jaxsoft.calibration import DegenerateDataError, SensorNoise, calibrate_sensors
 from jaxsoft.calibration.simulate import opencv_protocol, tracked_body
 from jaxsoft.errors import InputDataError
-from jaxsoft.geometry_np import make_transform, rotation_angle, se3_inverse, so3_exp
-
-
-def rot_err(X, X_true):
-    return float(rotation_angle(X[:3, :3].T @ X_true[:3, :3]))
-
-
-def trans_err(X, X_true):
-    return float(np.linalg.norm(X[:3, 3] - X_true[:3, 3]))
-
-
-@pytest.fixture(scope="module")
-def clean():
-    return [opencv_protocol(np.random.default_rng(s), noise=False) for s in range(3)]
-
-
-@pytest.fixture(scope="module")
-def noisy():
-    return [opencv_protocol(np.random.default_rng(100 + s)) for s in range(3)]
+from jaxsoft.geometry_np import make_transform, se3_inverse, so3_exp
 
 
 @pytest.mark.parametrize("model,pairs", [("poses", "all"), ("deltas", "consecutive")])

@@ -10,21 +10,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from calibration_data import clean, noisy, rot_err, trans_err  # noqa: F401 (fixtures)
 from jaxsoft.calibration import calibrate_sensors
 from jaxsoft.calibration.closed_form import park_martin
 from jaxsoft.calibration.deltas import delta_transforms, motion_pairs
 from jaxsoft.calibration.simulate import opencv_protocol
-from jaxsoft.geometry_np import make_transform, rotation_angle, se3_inverse
+from jaxsoft.geometry_np import make_transform, se3_inverse
 
 cv2 = pytest.importorskip("cv2")
-
-
-def rot_err(X, X_true):
-    return float(rotation_angle(X[:3, :3].T @ X_true[:3, :3]))
-
-
-def trans_err(X, X_true):
-    return float(np.linalg.norm(X[:3, 3] - X_true[:3, 3]))
 
 
 def cv2_hand_eye(d, method):
@@ -33,16 +26,6 @@ def cv2_hand_eye(d, method):
     R, t = cv2.calibrateHandEye([T[:3, :3] for T in d.T_A_a], [T[:3, 3] for T in d.T_A_a],
                                 [T[:3, :3] for T in t2c], [T[:3, 3] for T in t2c], method=method)
     return make_transform(R, t[:, 0])
-
-
-@pytest.fixture(scope="module")
-def clean():
-    return [opencv_protocol(np.random.default_rng(s), noise=False) for s in range(3)]
-
-
-@pytest.fixture(scope="module")
-def noisy():
-    return [opencv_protocol(np.random.default_rng(100 + s)) for s in range(3)]
 
 
 def test_closed_form_matches_opencv_park(noisy):
