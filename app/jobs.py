@@ -63,9 +63,7 @@ class JobRunner:
     def _run(self, name, fn, cancel):
         value, error = None, None
         try:
-            value = fn(cancel)
-            if cancel.is_set():
-                error = "cancelled"
+            value = fn(cancel)  # a job that stops early raises Cancelled
         except Cancelled:
             error = "cancelled"
         except JaxsoftError as exc:

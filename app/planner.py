@@ -113,6 +113,9 @@ class Planner:
                 scales={"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(auto=True)},
                 title="Convergence", aspect=1.8)
             self.md_result = gui.add_markdown("")
+            from app.scene import STATUS_LEGEND
+
+            gui.add_markdown(f"_{STATUS_LEGEND}_")
         with gui.add_folder("Workspace table", expand_by_default=False):
             self.dd_table_arm = gui.add_dropdown("Table of arm", ["-"])
             self.cb_table = gui.add_checkbox("Show table", False)
@@ -187,6 +190,7 @@ class Planner:
                 self._sync_scene()
                 return False
             self._message("", "info")
+            self._reset_result_views()  # an edit drops the result, its paths and studies
             self._after_task_change()
             return True
 
@@ -377,8 +381,10 @@ class Planner:
             self._show_result()
             self._after_task_change()
         # The joint paths of the result, for Play (same planner and key as jaxsoft verify).
+        if cancel.is_set():
+            return result
         self._progress_text("planning the joint paths of the result ...")
-        self.session.plan_paths(cancel=cancel)
+        self.session.plan_paths(progress=self._progress)
         self._state["optimize"] |= {"paths_s": time.perf_counter() - t1}
         return result
 
@@ -468,6 +474,7 @@ class Planner:
         self.md_errors.content = ""
         self.md_perturb.content = ""
         self.view.set_moves([])
+        self.view.set_perturbed(None)
         self.plot.data = (np.array([0.0, 1.0]), np.array([np.nan, np.nan]), np.array([np.nan, np.nan]))
 
     def _set_busy(self, name):
@@ -498,7 +505,7 @@ class Planner:
     def start_plan(self):
         if self.session.task is None:
             raise JaxsoftError("load a task first")
-        if not self.jobs.start("plan", lambda cancel: self.session.plan_paths(cancel=cancel)):
+        if not self.jobs.start("plan", lambda cancel: self.session.plan_paths(progress=self._progress)):
             raise JaxsoftError(f"busy ({self.jobs.busy}): wait or cancel first")
         self._set_busy("plan")
         self._progress_text("planning joint paths ...")
@@ -511,7 +518,7 @@ class Planner:
             raise JaxsoftError(f"perturbed designs: must be >= 1, got {n}")
 
         def job(cancel):
-            study = self.session.perturbation_study(n, cancel=cancel)
+            study = self.session.perturbation_study(n, progress=self._progress)
             with self._ui:
                 self._show_perturbation(study)
             return study
@@ -533,6 +540,7 @@ class Planner:
                          f"({100 * a['fraction_perturbed_worse_pos']:.0f} % worse); max orientation error "
                          f"{o['max_rot_err_deg']:.2f} deg, median {p['max_rot_err_deg']['median']:.2f} deg perturbed")
         self.md_perturb.content = "\n".join(lines)
+        self.view.set_perturbed(rep.perturbation.bases)
         self._state["perturbation"] = d["all_arms"] | {"n": d["n"]}
 
     # ============================================================ time / play

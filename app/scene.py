@@ -21,9 +21,15 @@ import numpy as np
 
 from jaxsoft.geometry_np import matrix_to_quat, se3_inverse
 
-# Pose status colours (index = jaxsoft's status: direct, face, edge, corner, penalty, outside).
-STATUS_COLORS = np.array([(40, 170, 70), (235, 190, 40), (240, 150, 30), (235, 110, 40), (210, 40, 40),
-                          (150, 30, 30)], np.uint8)
+from jaxsoft.placement import PoseStatus
+
+# Pose status colours: reached directly green, through neighbours amber (lighter for the
+# inner ring), penalised red (darker outside the table).
+_COLORS = {PoseStatus.DIRECT: (40, 170, 70), PoseStatus.FACE: (235, 190, 40), PoseStatus.EDGE: (240, 150, 30),
+           PoseStatus.CORNER: (235, 110, 40), PoseStatus.PENALTY: (210, 40, 40), PoseStatus.OUTSIDE: (150, 30, 30)}
+STATUS_COLORS = np.array([_COLORS[s] for s in sorted(PoseStatus)], np.uint8)
+STATUS_LEGEND = ("tip targets: green reached directly, amber through neighbour bins (face, edge, corner), "
+                 "red penalised, grey not optimised yet")
 UNKNOWN_COLOR = (120, 130, 150)  # no result yet
 ARM_ACCENTS = [(30, 120, 220), (220, 90, 30), (130, 60, 200), (20, 160, 160), (200, 40, 120), (90, 140, 40)]
 OBJECT_COLOR = (110, 80, 50)
@@ -72,10 +78,12 @@ class SceneView:
         self._nodes, self._path_nodes = [], []
         self.task = None
         self.object = None
+        self._perturbed = None
 
     # ------------------------------------------------------------------ building
 
     def clear(self):
+        self.set_perturbed(None)
         for h in self._path_nodes + self.targets + self.moves + list(self.clouds.values()) + self._nodes:
             if h is None:
                 continue
@@ -235,6 +243,18 @@ class SceneView:
         if points is not None and len(points):
             self.clouds[i] = self.scene.add_point_cloud(f"/arms/{i}/table", np.asarray(points, np.float32),
                                                         colors, point_size=point_size, point_shape="square")
+
+    def set_perturbed(self, bases):
+        """Frames at the perturbed bases (N, A, 4, 4) of a perturbation study; None clears."""
+        old = getattr(self, "_perturbed", None)
+        if old is not None:
+            old.remove()
+        self._perturbed = None
+        if bases is None:
+            return
+        B = np.asarray(bases, float).reshape(-1, 4, 4)
+        self._perturbed = self.scene.add_batched_axes("/perturbed", np.stack([wxyz(T) for T in B]), B[:, :3, 3],
+                                                      axes_length=0.08, axes_radius=0.004)
 
     def set_moves(self, moves):
         """IK check moves: list of (arm index, T_from, T_to, text) drawn as an arrow line

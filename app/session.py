@@ -3,7 +3,7 @@ result and the planned joint paths, and every operation the GUI offers on them.
 
 The task is edited in its config form (the dict that a task TOML parses to), and every
 edit is validated by the library itself: the edited dict goes through
-:func:`jaxsoft.placement.config.task_from_dict`, exactly as a config file would, so a bad
+:func:`jaxsoft.task_from_dict`, exactly as a config file would, so a bad
 edit raises the same :class:`jaxsoft.errors.ConfigError` that ``jaxsoft place`` would
 print, and the session keeps its previous task. Nothing here talks to viser, so the
 whole model is tested without a browser.
@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxsoft.errors import ConfigError, JaxsoftError
+from jaxsoft.errors import Cancelled, ConfigError, JaxsoftError
 
 EDIT_SOURCE = "planner"  # the "file" named in the messages of edits made in the GUI
 BASE_KEYS = ("x", "y", "z", "a_deg", "b_deg", "c_deg")  # config keys, in design-vector order
@@ -139,7 +139,7 @@ class PlannerSession:
 
     def load(self, name_or_path) -> None:
         """Load a task config (a path or a shipped config's name)."""
-        from jaxsoft.placement.config import load_task
+        from jaxsoft import load_task
 
         path = resolve_config(str(name_or_path))
         task = load_task(path)
@@ -163,7 +163,7 @@ class PlannerSession:
         """Apply ``change(config)`` (a function that mutates a copy of the config dict) and
         validate the result as a task config; on any error the session is unchanged and the
         library's :class:`ConfigError` propagates."""
-        from jaxsoft.placement.config import task_from_dict
+        from jaxsoft import task_from_dict
 
         with self.lock:
             cfg = copy.deepcopy(self.config)
@@ -267,6 +267,8 @@ class PlannerSession:
         if cancel is not None and _accepts(jaxsoft.place, "cancel"):
             kwargs["cancel"] = cancel
         result = jaxsoft.place(task, **kwargs)
+        if cancel is not None and cancel.is_set():  # asked to stop: the result is not taken
+            raise Cancelled("optimize: cancelled")
         with self.lock:
             if self.task is not task:
                 return None
@@ -291,7 +293,7 @@ class PlannerSession:
         return Placement(arms=arms, object_poses=np.asarray(task.object_poses, float), source=task.name,
                          perturb_m=task.settings.perturb_m, perturb_deg=task.settings.perturb_deg)
 
-    def plan_paths(self, *, seed: int = 0, cancel=None, progress=None):
+    def plan_paths(self, *, seed: int = 0, progress=None):
         """Plan every arm's joint path along the object poses from the design shown, as
         ``jaxsoft verify`` does (same planner, same key for the same seed). Returns
         {arm name: ArmTracking} (also kept as ``tracks``)."""
@@ -309,7 +311,7 @@ class PlannerSession:
                 self.version += 1
         return tracks
 
-    def perturbation_study(self, n: int, *, seed: int = 0, cancel=None, progress=None):
+    def perturbation_study(self, n: int, *, seed: int = 0, progress=None):
         """The perturbation study of ``jaxsoft verify --perturb n`` for the design shown:
         a :class:`jaxsoft.verify.VerifyReport` with its ``perturbation``."""
         import jax
@@ -330,14 +332,15 @@ class PlannerSession:
 
     def table_key(self, arm: int):
         """Arms with the same key share one workspace table."""
-        a = self.task.arms[arm]
-        return (a.robot, a.limits, a.table)
+        from jaxsoft.placement import arm_table_key
+
+        return arm_table_key(self.task.arms[arm])
 
     def workspace_cloud(self, arm: int, *, cache_dir=None, progress=None, cancel=None):
         """The point-cloud projection (:func:`app.workspace.workspace_cloud`) of arm
         ``arm``'s workspace table, from the cache or built (the table itself is dropped)."""
         from app.workspace import workspace_cloud
-        from jaxsoft.placement.optimize import load_arm_tables
+        from jaxsoft.placement import load_arm_tables
 
         with self.lock:
             task = self.task
@@ -350,16 +353,10 @@ class PlannerSession:
 
     def save_config(self, path) -> Path:
         """Write the edited task as a TOML config (loadable by ``jaxsoft place``)."""
-        with self.lock:
-            task, cfg = self.task, copy.deepcopy(self.config)
-        try:
-            from jaxsoft.placement.config import save_task
-        except ImportError:  # TODO(planner): temporary until placement/config.py lands (issue 11)
-            from jaxsoft.files import atomic_open
+        from jaxsoft import save_task
 
-            with atomic_open(path) as f:
-                f.write(_toml(cfg))
-            return Path(path)
+        with self.lock:
+            task = self.task
         return Path(save_task(task, path))
 
     def save_result(self, out_dir) -> Path:
@@ -398,44 +395,9 @@ class PlannerSession:
 
 def config_of(task) -> dict:
     """The config dict of a task (what ``task_from_dict`` parses)."""
-    try:
-        from jaxsoft.placement.config import task_to_dict
-    except ImportError:  # TODO(planner): until placement/config.py lands (issue 11)
-        import tomllib
+    from jaxsoft import task_to_dict
 
-        with open(task.source, "rb") as f:
-            return tomllib.load(f)
     return task_to_dict(task)
-
-
-def _toml(d, prefix="") -> str:  # TODO(planner): temporary, replaced by save_task
-    def val(v):
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, (int, float)):
-            return repr(v)
-        if isinstance(v, str):
-            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-        if isinstance(v, list):
-            return "[" + ", ".join(val(x) for x in v) + "]"
-        if isinstance(v, dict):
-            return "{ " + ", ".join(f"{k} = {val(x)}" for k, x in v.items()) + " }"
-        raise TypeError(v)
-
-    out = [f"{k} = {val(v)}" for k, v in d.items() if not isinstance(v, dict) and not (
-        isinstance(v, list) and v and isinstance(v[0], dict) and k == "arms")]
-    for k, v in d.items():
-        if isinstance(v, dict) and prefix == "" and k in ("poses", "optimizer"):
-            out.append(f"\n[{k}]")
-            out += [f"{kk} = {val(x)}" for kk, x in v.items()]
-    for arm in d.get("arms", []) if prefix == "" else []:
-        out.append("\n[[arms]]")
-        out += [f"{k} = {val(v)}" for k, v in arm.items() if k not in ("base", "table")]
-        for sec in ("base", "table"):
-            if sec in arm:
-                out.append(f"[arms.{sec}]")
-                out += [f"{k} = {val(v)}" for k, v in arm[sec].items()]
-    return "\n".join(out) + "\n"
 
 
 def full_base_vars(task, x) -> np.ndarray:

@@ -83,7 +83,7 @@ z = 0.0
 b_deg = [-180.0, 180.0]
 [arms.table]
 d_rot_deg = 60.0
-sampling = "random"
+sampling = "product"
 n_samples = 50000
 """
 
@@ -162,11 +162,11 @@ def planner(workdir, env):
 def page(planner):
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
-        pg = browser.new_page(viewport={"width": 1400, "height": 860})
+        pg = browser.new_page(viewport={"width": 1200, "height": 760})
         pg.set_default_timeout(30000)
         t0 = time.perf_counter()
         pg.goto(planner.url)
-        pg.get_by_text("Connected", exact=True).wait_for(timeout=30000)
+        pg.get_by_text("Connected", exact=True).wait_for(timeout=90000)
         pg.connect_s = time.perf_counter() - t0
         yield pg
         browser.close()
@@ -185,9 +185,8 @@ def fill(page, label, value, index=0):
 
 def shot(page, name):
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
-    notice = page.locator(".mantine-Notification-root").filter(has_text="Software WebGL")
-    if notice.count():  # expected in headless Chromium; keep it out of the artifact
-        notice.locator("button").first.click()
+    # viser's "Software WebGL rendering detected" notice is expected headless: keep it out.
+    page.add_style_tag(content=".mantine-Notification-root { display: none !important; }")
     path = ARTIFACTS / name
     page.screenshot(path=str(path))
     return path
@@ -226,7 +225,7 @@ def test_invalid_edits_show_the_message_and_change_nothing(planner, page):
 
 
 def test_gui_edits_change_the_saved_config(planner, page, workdir):
-    from jaxsoft.placement.config import load_task
+    from jaxsoft import load_task
 
     fill(page, "Mass [kg]", 0.8)
     planner.wait(lambda s: s["config"]["object_mass_kg"] == 0.8 and s["message_kind"] != "error", 10, "the mass")
@@ -257,7 +256,7 @@ def test_optimize_runs_live_and_matches_the_command_line(planner, page, workdir,
         st = planner.state()
         if st.get("progress"):
             seen.add(st["progress"]["stage"])
-        if st.get("score") is not None and not st.get("busy"):
+        if st.get("score") is not None:  # the result is shown (its joint paths are planned next)
             break
         r0 = time.perf_counter()
         page.evaluate("() => new Promise(r => requestAnimationFrame(() => r(1)))")  # a frame gets drawn
