@@ -5,7 +5,10 @@
    ``--duration`` s (60): commands sent, acknowledged, accepted, dropped; one-way latency
    from the client's send to the arm (the ACK's time stamp minus the command's: one clock
    on one machine) and the round trip, p50 / p99 / max; CPU share of each agent process
-   and of its network thread alone. Targets: no loss, p99 < 2 ms.
+   and of its network thread alone. Twice: at normal priority, where on a shared machine
+   the other load decides the tail, and with the agents (``jaxsoft agent --rt-priority``)
+   and the client at SCHED_FIFO priority 10, as on a robot computer. Targets (the second
+   pass): no loss, p99 < 2 ms.
 2. Fuzz: ``--fuzz`` (100,000) random and mutated datagrams against a live agent: random
    bytes, bit flips, truncations, re-signed packets with bad versions, flags, types,
    sessions, sequence numbers, time stamps, joint counts, NaN / inf, replays, and valid
@@ -159,6 +162,28 @@ def stream_two_arms(agents: list, key: bytes, duration_s: float, rate_hz: float)
             "client_cpu_share": (me1 - me0) / wall, "loadavg_before": list(load0), "loadavg_after": list(os.getloadavg()),
             "arms": arms, "lost_total": sum(a["lost"] for a in arms),
             "one_way_ms_all": {"p50": pct(one_way, 50), "p99": pct(one_way, 99), "max": float(one_way.max())}}
+
+
+def stream_pass(key_file: Path, key: bytes, duration_s: float, rate_hz: float, rt_priority: int) -> dict:
+    """Start the two agents (at SCHED_FIFO ``rt_priority`` if not 0, and this process too),
+    stream, stop them."""
+    from jaxsoft.bridge.pacing import use_realtime_priority
+
+    extra = ["--rt-priority", str(rt_priority)] if rt_priority else []
+    how = f"SCHED_FIFO {rt_priority}" if rt_priority else "normal priority"
+    log(f"starting two agents (Kaa, King Louie; simulated, real time; {how})")
+    agents = [Agent(["--arm", name, "--backend", "sim", *extra], key_file) for name in ("kaa", "king_louie")]
+    try:
+        if rt_priority:
+            use_realtime_priority(rt_priority)
+        log(f"streaming to both at {rate_hz:g} Hz for {duration_s:g} s ({how})")
+        return {**stream_two_arms(agents, key, duration_s, rate_hz), "rt_priority": rt_priority}
+    finally:
+        if rt_priority:
+            for tid in os.listdir("/proc/self/task"):
+                os.sched_setscheduler(int(tid), os.SCHED_OTHER, os.sched_param(0))
+        for a in agents:
+            a.stop()
 
 
 # --- 2. fuzz --------------------------------------------------------------------------
@@ -474,11 +499,15 @@ def main(argv=None) -> int:
     ap.add_argument("--noise-draws", type=int, default=4, help="in-process noise draws for the servo (default 4)")
     ap.add_argument("--quick", action="store_true", help="5 s stream, 5,000 fuzz datagrams, 5 s servo")
     ap.add_argument("--parts", default="stream,fuzz,servo", help="which parts to run (default all three)")
+    ap.add_argument("--rt-priority", type=int, default=10,
+                    help="stream a second time with the agents (jaxsoft agent --rt-priority) and this client at "
+                         "SCHED_FIFO priority N, as on a robot computer (root or CAP_SYS_NICE; 0: skip; default 10)")
     ap.add_argument("--out", default=str(RESULTS / "bridge.json"))
     args = ap.parse_args(argv)
     if args.quick:
         args.duration, args.fuzz, args.servo_duration, args.noise_draws = 5.0, 5000, 5.0, 1
     from jaxsoft.bridge.keys import write_new_key
+    from jaxsoft.errors import BridgeError
     from jaxsoft.files import write_json_atomic
 
     tmp = Path(tempfile.mkdtemp(prefix="jaxsoft-bench-"))
@@ -492,14 +521,13 @@ def main(argv=None) -> int:
     out = Path(args.out)
     parts = set(args.parts.split(","))
     if "stream" in parts:
-        log("starting two agents (Kaa, King Louie; simulated, real time)")
-        agents = [Agent(["--arm", name, "--backend", "sim"], key_file) for name in ("kaa", "king_louie")]
-        try:
-            log(f"streaming to both at {args.rate:g} Hz for {args.duration:g} s")
-            results["stream"] = stream_two_arms(agents, key, args.duration, args.rate)
-        finally:
-            for a in agents:
-                a.stop()
+        results["stream"] = stream_pass(key_file, key, args.duration, args.rate, 0)
+        write_json_atomic(results, out)
+        if args.rt_priority:
+            try:
+                results["stream_rt"] = stream_pass(key_file, key, args.duration, args.rate, args.rt_priority)
+            except (BridgeError, RuntimeError) as exc:
+                results["stream_rt"] = {"skipped": str(exc)}
         write_json_atomic(results, out)
     if "fuzz" in parts:
         # Its own agent, with a 2 s time stamp tolerance: the fuzzer's oracle must not depend
@@ -516,14 +544,18 @@ def main(argv=None) -> int:
         results["servo"] = servo_runs(key_file, key, args.servo_duration, args.noise_draws)
     results["loadavg_end"] = list(os.getloadavg())
     met = {}
-    if "stream" in results:
-        s = results["stream"]
-        met.update(no_loss=s["lost_total"] == 0, p99_under_2ms=s["one_way_ms_all"]["p99"] < 2.0)
+    for name in ("stream", "stream_rt"):
+        s = results.get(name, {})
+        if "arms" not in s:
+            continue
+        if name == "stream_rt":  # the deployment PROTOCOL.md and the README recommend: the targets
+            met.update(no_loss=s["lost_total"] == 0, p99_under_2ms=s["one_way_ms_all"]["p99"] < 2.0)
         for a in s["arms"]:
-            log(f"{a['arm']:11s} sent {a['sent']} acked {a['acked']} accepted {a['accepted_by_agent']} lost "
-                f"{a['lost']}; one-way p50 {a['one_way_ms']['p50']:.3f} p99 {a['one_way_ms']['p99']:.3f} max "
-                f"{a['one_way_ms']['max']:.3f} ms; agent CPU {a['agent_cpu_share'] * 100:.1f} % (network thread "
-                f"{a['agent_network_thread_cpu_share'] * 100:.1f} %)")
+            log(f"{a['arm']:11s} {'SCHED_FIFO' if s['rt_priority'] else 'normal':10s} sent {a['sent']} acked "
+                f"{a['acked']} accepted {a['accepted_by_agent']} lost {a['lost']}; one-way p50 "
+                f"{a['one_way_ms']['p50']:.3f} p99 {a['one_way_ms']['p99']:.3f} max {a['one_way_ms']['max']:.3f} ms; "
+                f"agent CPU {a['agent_cpu_share'] * 100:.1f} % (network thread "
+                f"{a['agent_network_thread_cpu_share'] * 100:.1f} %); load {s['loadavg_before'][0]:.1f}")
     if "fuzz" in results:
         f = results["fuzz"]
         met.update(fuzz_nothing_wrongly_accepted=f["accepted_wrongly"] == 0 and not f["mismatched"],

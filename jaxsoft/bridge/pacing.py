@@ -37,3 +37,26 @@ class Pacer:
             self.next = self._clock()
         self.ticks += 1
         return self.next
+
+
+def use_realtime_priority(priority: int) -> None:
+    """Run every thread of this process under SCHED_FIFO at ``priority`` (1-99), as a
+    robot computer runs its control processes, so other load cannot delay a command by a
+    scheduler time slice. Call it after start-up (JAX compiles must not run at real-time
+    priority). Linux; needs root or CAP_SYS_NICE. Raises BridgeError otherwise."""
+    import os
+
+    from jaxsoft.errors import BridgeError
+
+    if not hasattr(os, "sched_setscheduler") or not os.path.isdir("/proc/self/task"):
+        raise BridgeError("real-time priority needs Linux (SCHED_FIFO)")
+    if not 1 <= priority <= 99:
+        raise BridgeError(f"real-time priority: expected 1 to 99, got {priority}")
+    try:
+        for tid in os.listdir("/proc/self/task"):
+            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError:
+        raise BridgeError("real-time priority needs root or CAP_SYS_NICE (e.g. setcap cap_sys_nice+ep on the "
+                          "Python binary, or run the agent from a systemd unit with CPUSchedulingPolicy=fifo)") from None
+    except ProcessLookupError:  # a thread that just ended
+        pass

@@ -41,6 +41,9 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help="stop the arm after this long without a valid command (default 100)")
     p.add_argument("--max-age-ms", type=float, default=50.0,
                    help="drop commands whose time stamp is older than this (default 50)")
+    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                   help="after start-up, run under SCHED_FIFO priority N (1-99; Linux, root or CAP_SYS_NICE), so "
+                        "other load on the robot computer cannot delay commands (default: normal priority)")
     s = p.add_argument_group("sim backend")
     s.add_argument("--lockstep", action="store_true",
                    help="one control tick per command (as fast as the client sends) instead of real time")
@@ -124,12 +127,22 @@ def run(args) -> int:
         raise
     # A short GIL switch interval: a simulator thread must not hold up a packet for 5 ms.
     sys.setswitchinterval(0.0005)
+    if args.rt_priority:
+        from jaxsoft.bridge.pacing import use_realtime_priority
+
+        try:
+            use_realtime_priority(args.rt_priority)
+        except BaseException:
+            agent.close()
+            arm.close()
+            raise
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: agent.shutdown())
     host, port = agent.address
     if host not in ("127.0.0.1", "::1", "localhost"):
         print(f"jaxsoft agent: warning: listening on {host}, reachable from other machines", file=sys.stderr)
-    mode = "lockstep" if arm.info.lockstep else "real time"
+    mode = ("lockstep" if arm.info.lockstep else "real time") + (f", SCHED_FIFO {args.rt_priority}"
+                                                                  if args.rt_priority else "")
     print(f"jaxsoft agent: {arm.info.name} ({args.backend}, {mode}, {arm.info.n_joints} joints at "
           f"{arm.info.rate_hz:g} Hz), watchdog {args.watchdog_ms:g} ms, listening on {host}:{port}", flush=True)
     try:
@@ -172,7 +185,7 @@ def _rerun_under_ros_python(args) -> int:
                               "python3-std-msgs python3-sensor-msgs")
     argv = [python, "-m", "jaxsoft.cli.agent", "--arm", str(Path(args.arm).resolve()), "--backend", "ros",
             "--bind", args.bind, "--watchdog-ms", str(args.watchdog_ms), "--max-age-ms", str(args.max_age_ms),
-            "--node-name", args.node_name]
+            "--node-name", args.node_name, "--rt-priority", str(args.rt_priority)]
     if args.key_file:
         argv += ["--key-file", str(Path(args.key_file).resolve())]
     sys.stdout.flush()
