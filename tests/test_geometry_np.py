@@ -24,6 +24,12 @@ euler = arrays(np.float64, 3, elements=st.floats(-np.pi, np.pi))
 seed = st.integers(0, 2**32 - 1)
 
 
+# The JAX references, jitted: one dispatch per example instead of dozens of eager ops.
+J = {name: jax.jit(getattr(geo, name)) for name in (
+    "so3_exp", "so3_log", "orientation_error", "matrix_to_quat", "euler_xzx_to_matrix", "matrix_to_euler_xzx",
+    "matrix_to_euler_xyz", "make_transform", "se3_inverse")}
+
+
 def _rotvec(axis, theta):
     return axis / np.linalg.norm(axis) * theta
 
@@ -41,8 +47,8 @@ def test_exp_log_match_jax_and_scipy(axis, theta):
     R = gnp.so3_exp(r)
     np.testing.assert_allclose(R, Rotation.from_rotvec(r).as_matrix(), atol=1e-12)
     with jax.enable_x64(True):
-        np.testing.assert_allclose(R, np.asarray(geo.so3_exp(jnp.asarray(r))), atol=1e-12)
-        assert _same_rotvec(gnp.so3_log(R), np.asarray(geo.so3_log(jnp.asarray(R))), 1e-9)
+        np.testing.assert_allclose(R, np.asarray(J['so3_exp'](jnp.asarray(r))), atol=1e-12)
+        assert _same_rotvec(gnp.so3_log(R), np.asarray(J['so3_log'](jnp.asarray(R))), 1e-9)
     assert _same_rotvec(gnp.so3_log(R), r, 1e-9)
     np.testing.assert_allclose(gnp.so3_exp(gnp.so3_log(R)), R, atol=1e-9)
 
@@ -60,7 +66,7 @@ def test_orientation_error_matches_jax(a1, t1, a2, t2):
     ref = Rotation.from_matrix(Ra.T @ Rb).magnitude()
     assert abs(float(gnp.orientation_error(Ra, Rb)) - ref) < 1e-9
     with jax.enable_x64(True):
-        assert abs(float(geo.orientation_error(jnp.asarray(Ra), jnp.asarray(Rb))) - ref) < 1e-6
+        assert abs(float(J['orientation_error'](jnp.asarray(Ra), jnp.asarray(Rb))) - ref) < 1e-6
 
 
 @given(seed)
@@ -75,7 +81,7 @@ def test_quaternions_match_scipy_and_jax(s):
     np.testing.assert_allclose(gnp.quat_to_matrix(q), R, atol=1e-12)
     np.testing.assert_allclose(gnp.quat_to_matrix(-3.0 * q), R, atol=1e-12)  # either sign, any norm
     with jax.enable_x64(True):
-        np.testing.assert_allclose(q, np.asarray(geo.matrix_to_quat(jnp.asarray(R))), atol=1e-12)
+        np.testing.assert_allclose(q, np.asarray(J['matrix_to_quat'](jnp.asarray(R))), atol=1e-12)
 
 
 @given(seed)
@@ -97,8 +103,8 @@ def test_euler_xzx_matches_scipy_and_jax(e):
     np.testing.assert_allclose(R, Rotation.from_euler("XZX", e).as_matrix(), atol=1e-12)
     np.testing.assert_allclose(gnp.euler_xzx_to_matrix(gnp.matrix_to_euler_xzx(R)), R, atol=1e-9)
     with jax.enable_x64(True):
-        np.testing.assert_allclose(R, np.asarray(geo.euler_xzx_to_matrix(jnp.asarray(e))), atol=1e-12)
-        np.testing.assert_allclose(gnp.matrix_to_euler_xzx(R), np.asarray(geo.matrix_to_euler_xzx(jnp.asarray(R))),
+        np.testing.assert_allclose(R, np.asarray(J['euler_xzx_to_matrix'](jnp.asarray(e))), atol=1e-12)
+        np.testing.assert_allclose(gnp.matrix_to_euler_xzx(R), np.asarray(J['matrix_to_euler_xzx'](jnp.asarray(R))),
                                    atol=1e-9)
     b = gnp.matrix_to_euler_xzx(R)[1]
     assert 0.0 <= b <= np.pi
@@ -110,7 +116,7 @@ def test_euler_xyz_matches_scipy_and_jax(e):
     np.testing.assert_allclose(R, Rotation.from_euler("XYZ", e).as_matrix(), atol=1e-12)
     np.testing.assert_allclose(gnp.euler_xyz_to_matrix(gnp.matrix_to_euler_xyz(R)), R, atol=1e-9)
     with jax.enable_x64(True):
-        np.testing.assert_allclose(gnp.matrix_to_euler_xyz(R), np.asarray(geo.matrix_to_euler_xyz(jnp.asarray(R))),
+        np.testing.assert_allclose(gnp.matrix_to_euler_xyz(R), np.asarray(J['matrix_to_euler_xyz'](jnp.asarray(R))),
                                    atol=1e-9)
 
 
@@ -129,9 +135,9 @@ def test_pose_xyz_euler_and_inverse(p, e):
     np.testing.assert_allclose(T[:3, 3], p)
     np.testing.assert_allclose(gnp.se3_inverse(T) @ T, np.eye(4), atol=1e-12)
     with jax.enable_x64(True):
-        T_j = geo.make_transform(geo.euler_xzx_to_matrix(jnp.asarray(e)), jnp.asarray(p))
+        T_j = J['make_transform'](J['euler_xzx_to_matrix'](jnp.asarray(e)), jnp.asarray(p))
         np.testing.assert_allclose(T, np.asarray(T_j), atol=1e-12)
-        np.testing.assert_allclose(gnp.se3_inverse(T), np.asarray(geo.se3_inverse(T_j)), atol=1e-12)
+        np.testing.assert_allclose(gnp.se3_inverse(T), np.asarray(J['se3_inverse'](T_j)), atol=1e-12)
 
 
 @given(seed, st.floats(1e-7, 1e-2))
