@@ -21,6 +21,7 @@ import pytest
 from test_studies_support import shared_tmp, write_study, write_task
 
 import jaxsoft
+import jaxsoft.placement
 from jaxsoft.cli.main import main
 from jaxsoft.errors import ConfigError
 from jaxsoft.studies import StudyStore, load_study, run_study, study_runs
@@ -101,6 +102,7 @@ def test_every_run_recorded_once_failures_with_their_error(folder, done):
     by = {(r.sweep, r.task_path, str(r.overrides), r.seed): r for r in rows}
     ok = [r for r in rows if r.ok]
     assert len(ok) == 8 and all(math.isfinite(r.score) and r.bases and len(r.history_max) == 6 for r in ok)
+    assert all(r.result["tables_read"] == 0 for r in ok)  # every table read once, before the runs
     assert {r.population for r in rows if r.sweep == "pop"} == {8, 12}
     assert by[("mix", "tiny.toml", str({"object_mass_kg": 0.0, "ik_check": False}), 0)].object_mass_kg == 0.0
     measured = by[("mix", "tiny.toml", str({"ik_check": False, "arms": {"kaa": {"limits": "measured"}}}), 0)]
@@ -204,29 +206,35 @@ def test_apply_overrides(folder):
     base = list(arm.base)
     base[3] = dataclasses.replace(base[3], lower=0.0, upper=1.0, free=True)  # a free: the base may tilt
     tilted = dataclasses.replace(task, object_mass_kg=0.0, arms=(dataclasses.replace(arm, base=tuple(base)),))
-    with pytest.raises(ConfigError, match="can tilt its base"):
+    with pytest.raises(ConfigError, match="can tilt its base.*with the study's overrides object_mass_kg=1"):
         apply_overrides(tilted, Overrides(object_mass_kg=1.0), seed=0)
-    with pytest.raises(ConfigError, match="must be >= 4"):
+    with pytest.raises(ConfigError, match="optimizer.population': must be >= 4"):
         apply_overrides(task, Overrides(population=2), seed=0)
+    with pytest.raises(ConfigError, match="no such arm: its arms are kaa"):
+        apply_overrides(task, Overrides(arms=(ArmSwap("baxter", limits="urdf"),)), seed=0)
+    # Nothing else changes: the overridden task's config is the task's but for the overrides.
+    same = apply_overrides(task, Overrides(), seed=0)
+    assert jaxsoft.placement.task_to_dict(same) == jaxsoft.placement.task_to_dict(task)
 
 
-def test_verify_and_perturbation_recorded(folder, cache, tmp_path):
+def test_verification_recorded(folder, cache, tmp_path):
     path = write_study(folder, """
         name = "verified"
         [[sweeps]]
         tasks = ["tiny.toml"]
-        overrides = { ik_check = false, verify_perturb = 2 }
+        overrides = { ik_check = false, verify = true }
     """, name="verified")
     out = run_study(path, db=tmp_path / "v.sqlite", cache_dir=cache)
     assert out.failed == 0
     with StudyStore(tmp_path / "v.sqlite") as store:
         (r,) = store.records()
-    assert r.verify_perturb == 2 and "verify_s" in r.timings
+    assert r.verify_perturb == 0 and "verify_s" in r.timings and r.perturbed_pos_err_m is None
     arms = r.verify["arms"]
     assert r.verify_pos_err_m == max(a["max_pos_err_m"] for a in arms) and r.verify_pos_err_m >= 0
     assert r.verify_rot_err_deg == max(a["max_rot_err_deg"] for a in arms)
-    assert r.perturbed_pos_err_m == r.verify["perturb"]["all_arms"]["perturbed_max_pos_err_m"]["median"]
-    assert len(r.verify["perturb"]["all_arms"]["perturbed_max_pos_err_m"]["all"]) == 2
+    assert len(r.verify["arms"][0]["unreached_poses"]) < 4 and "poses" not in r.verify["arms"][0]
+    rep = study_report([r])
+    assert rep.settings[0].pos_err_median_m == r.verify_pos_err_m
 
 
 KILL_STUDY = """

@@ -50,21 +50,6 @@ def rows(db):
         return {r.run_key: r for r in store.records()}
 
 
-def test_ray_and_local_give_the_same_rows(local_ray, folder, cache, tmp_path):
-    path = write_study(folder, STUDY.format(name="same", seeds=4, population=8), name="same")
-    out = run_study(path, executor="ray", workers=2, db=tmp_path / "ray.sqlite", cache_dir=cache)
-    assert (out.ran, out.failed) == (4, 0)
-    run_study(path, db=tmp_path / "local.sqlite", cache_dir=cache)
-    a, b = rows(tmp_path / "ray.sqlite"), rows(tmp_path / "local.sqlite")
-    assert set(a) == set(b) and len(a) == 4
-    for k in a:
-        assert a[k].ok and b[k].ok
-        assert (a[k].score, a[k].bases, a[k].history_max, a[k].history_mean) == \
-               (b[k].score, b[k].bases, b[k].history_max, b[k].history_mean)
-    assert {r.pid for r in a.values()}.isdisjoint({os.getpid()})  # they ran in Ray's workers
-    assert all(r.timings["tables_s"] < 1.0 for r in a.values())  # the tables came from the object store
-
-
 def _ray_tasks_running() -> list[int]:
     """PIDs of Ray workers executing a study run (their process title names the task)."""
     pids = []
@@ -78,28 +63,40 @@ def _ray_tasks_running() -> list[int]:
     return pids
 
 
-def test_sigkill_of_a_ray_worker_mid_run(local_ray, folder, cache, tmp_path):
-    # A new population: each worker's first run compiles for seconds, long enough to kill it mid-run.
-    path = write_study(folder, STUDY.format(name="killed", seeds=6, population=12), name="killed")
-    killed = []
+def test_ray_gives_the_local_rows_even_with_a_worker_sigkilled_mid_run(local_ray, folder, cache, tmp_path,
+                                                                        monkeypatch):
+    path = write_study(folder, STUDY.format(name="same", seeds=4, population=8), name="same")
+    puts, killed = [], []
+    put = ray.put
+    monkeypatch.setattr(ray, "put", lambda value, **kw: puts.append(type(value)) or put(value, **kw))
 
-    def killer():
+    def killer():  # a worker's first run compiles the GA for seconds: kill it then, mid-run
         deadline = time.time() + 120
         while time.time() < deadline and not killed:
             for pid in _ray_tasks_running():
                 os.kill(pid, signal.SIGKILL)
                 killed.append(pid)
                 break
-            time.sleep(0.05)
+            time.sleep(0.02)
 
     t = threading.Thread(target=killer)
     t.start()
-    out = run_study(path, executor="ray", db=tmp_path / "k.sqlite", cache_dir=cache)
+    out = run_study(path, executor="ray", workers=2, db=tmp_path / "ray.sqlite", cache_dir=cache)
     t.join()
     assert killed, "no Ray worker was found running a study task"
-    got = rows(tmp_path / "k.sqlite")
-    assert (out.ran, out.failed, len(got)) == (6, 0, 6)  # the killed run was run again
-    assert sorted(r.seed for r in got.values()) == list(range(6)) and all(r.ok for r in got.values())
-    assert killed[0] not in {r.pid for r in got.values()}  # it died before finishing any run
-    with StudyStore(tmp_path / "k.sqlite") as store:
+    assert (out.ran, out.failed) == (4, 0)  # the killed run was run again
+    assert puts == [dict, dict]  # the tables and the tasks, once each for all 4 runs
+    run_study(path, db=tmp_path / "local.sqlite", cache_dir=cache)
+    a, b = rows(tmp_path / "ray.sqlite"), rows(tmp_path / "local.sqlite")
+    assert set(a) == set(b) and len(a) == 4 and sorted(r.seed for r in a.values()) == [0, 1, 2, 3]
+    for k in a:
+        assert a[k].ok and b[k].ok
+        assert (a[k].score, a[k].bases, a[k].history_max, a[k].history_mean) == \
+               (b[k].score, b[k].bases, b[k].history_max, b[k].history_mean)
+    pids = {r.pid for r in a.values()}
+    assert os.getpid() not in pids and killed[0] not in pids  # Ray's workers ran them; the killed one none
+    # No worker read a table itself: they all came from the object store.
+    assert all(r.result["tables_read"] == 0 for r in a.values())
+    assert all(r.result["tables_read"] == 0 for r in b.values())  # the local runs share the tables read once
+    with StudyStore(tmp_path / "ray.sqlite") as store:
         assert store.integrity_check() == "ok"

@@ -31,7 +31,9 @@ class RunRecord:
     Result: ``score`` (Algorithm 5, after the IK check's refinement if it moved a base),
     ``feasible``, ``bases`` ([{arm, xyz, euler_xzx_deg}]), ``history_max`` and
     ``history_mean`` (per generation), ``result`` (the other stable keys of result.json:
-    fractions, never_reached, ik_check, warnings, n_evaluated), ``ik_follows`` (None
+    fractions, never_reached, ik_check, warnings, n_evaluated; and ``tables_read``, how
+    many tables this run read or built itself: 0 when the executor's shared ones served),
+    ``ik_follows`` (None
     without the IK check). Verification: ``verify`` (per arm and perturbation summaries),
     ``verify_pos_err_m`` and ``verify_rot_err_deg`` (worst over arms and poses, from the
     result's bases), ``perturbed_pos_err_m`` and ``perturbed_rot_err_deg`` (median over the

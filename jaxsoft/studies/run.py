@@ -15,7 +15,6 @@ only in seed, perturbation sizes, mutation probability or object mass never reco
 
 from __future__ import annotations
 
-import dataclasses
 import datetime
 import hashlib
 import json
@@ -48,36 +47,40 @@ def load_base_tasks(runs) -> dict:
 
 
 def apply_overrides(task, overrides: Overrides, seed: int):
-    """The task with a run's overrides (GA settings, seed, object mass, arm mix) applied."""
-    task = task.with_settings(seed=seed, **overrides.settings)
-    src = task.source or task.name
-    if overrides.arms:
-        arms = list(task.arms)
-        names = [a.name for a in arms]
-        for swap in overrides.arms:
-            if swap.arm not in names:
-                raise ConfigError(src, "arms", f"the study overrides arm {swap.arm!r}, but the task has no such arm: "
-                                               f"its arms are {', '.join(names)}")
-            i = names.index(swap.arm)
-            robot = swap.robot or arms[i].robot
-            # Another robot without a limit set named: its default set (the old one may not exist there).
-            limits = swap.limits if swap.limits else (arms[i].limits if robot == arms[i].robot else None)
-            arms[i] = dataclasses.replace(arms[i], robot=robot, limits=limits)
-        task = dataclasses.replace(task, arms=tuple(arms))
+    """The task with a run's overrides (GA settings, seed, object mass, arm mix) applied.
+
+    Goes through the task's config dict (``task_to_dict`` / ``task_from_dict``), so the
+    changed task passes every check a task config does (robot names, a base that may tilt
+    under a load, the settings' ranges); an error names the task file and the field.
+    """
+    from jaxsoft.placement import task_from_dict, task_to_dict
+
+    d = task_to_dict(task)
+    d["seed"] = int(seed)
+    d["optimizer"] |= overrides.settings
     if overrides.object_mass_kg is not None:
-        task = dataclasses.replace(task, object_mass_kg=float(overrides.object_mass_kg))
-        if task.object_mass_kg > 0:
-            for a in task.arms:
-                if a.tilts and not a.allow_tilt:
-                    raise ConfigError(src, "object_mass_kg",
-                                      f"the study sets object_mass_kg = {task.object_mass_kg:g} but arm {a.name!r} can "
-                                      "tilt its base: the tables' payload assumes an upright base")
-    return task
+        d["object_mass_kg"] = float(overrides.object_mass_kg)
+    names = [a["name"] for a in d["arms"]]
+    for swap in overrides.arms:
+        if swap.arm not in names:
+            raise ConfigError(task.source or task.name, "arms", f"the study overrides arm {swap.arm!r}, but the task "
+                                                                f"has no such arm: its arms are {', '.join(names)}")
+        arm = d["arms"][names.index(swap.arm)]
+        if swap.robot and swap.robot != arm["robot"]:
+            arm["robot"] = swap.robot
+            arm.pop("limits", None)  # another robot: its default limit set unless one is named
+        if swap.limits:
+            arm["limits"] = swap.limits
+    try:
+        return task_from_dict(d, source=task.source or task.name, default_name=task.name)
+    except ConfigError as exc:
+        raise ConfigError(exc.source, exc.field, f"{exc.problem} (with the study's overrides "
+                                                 f"{overrides.text()})") from None
 
 
 def arm_tables(task, shared: dict, *, cache_dir=None, progress=None) -> dict:
     """The tables ``task``'s arms need, from ``shared`` ({key: Table}) or read/built into it."""
-    from jaxsoft.placement.optimize import load_arm_tables
+    from jaxsoft.placement import load_arm_tables
 
     tables, _ = load_arm_tables(task, cache_dir=cache_dir, progress=progress, tables=shared)
     for k, v in tables.items():
@@ -138,9 +141,9 @@ def execute_run(run: RunSpec, base_task, tables: dict, *, cache_dir=None) -> Run
     try:
         task = apply_overrides(base_task, run.overrides, run.seed)
         settings = _effective(task, run.overrides)
-        t_tab = time.perf_counter()
+        t_tab, n_shared = time.perf_counter(), len(tables)
         tabs = arm_tables(task, tables, cache_dir=cache_dir)
-        tables_s = time.perf_counter() - t_tab
+        tables_s, tables_read = time.perf_counter() - t_tab, len(tables) - n_shared
         result = jaxsoft.place(task, tables=tabs, cache_dir=cache_dir, progress=None,
                                ik_check=run.overrides.run_ik_check)
     except (KeyboardInterrupt, Cancelled):
@@ -153,7 +156,8 @@ def execute_run(run: RunSpec, base_task, tables: dict, *, cache_dir=None) -> Run
     fields = dict(settings, score=float(d["score"]), feasible=bool(d["feasible"]),
                   bases=[{k: b[k] for k in ("arm", "xyz", "euler_xzx_deg")} for b in d["bases"]],
                   history_max=d["history"]["max"], history_mean=d["history"]["mean"],
-                  result={k: d[k] for k in ("fractions", "never_reached", "ik_check", "warnings", "n_evaluated")},
+                  result={k: d[k] for k in ("fractions", "never_reached", "ik_check", "warnings", "n_evaluated")}
+                  | {"tables_read": tables_read},
                   ik_follows=None if d["ik_check"] is None else bool(d["ik_check"]["follows"]))
     status, error = OK, None
     if d["never_reached"]:
@@ -174,14 +178,18 @@ def execute_run(run: RunSpec, base_task, tables: dict, *, cache_dir=None) -> Run
                      run_s=time.perf_counter() - t0, started_at=started, finished_at=_now(), **fields)
 
 
+GA_SETTINGS = ("population", "generations", "perturb_m", "perturb_deg", "mutation_prob")
+
+
 def problem_key(task) -> str:
-    """Hash of what a task asks, without its GA settings, name or description."""
-    arms = [[a.name, a.robot, a.limits, np.round(a.T_o_e, 9).tolist(),
-             [[v.name, round(v.lower, 9), round(v.upper, 9), v.free] for v in a.base], [list(t) for t in a.table],
-             a.allow_tilt] for a in task.arms]
-    data = [arms, np.round(task.object_poses, 9).tolist(), task.object_mass_kg, task.settings.penalty,
-            task.settings.center_rule]
-    return hashlib.sha256(json.dumps(data, default=str).encode()).hexdigest()[:16]
+    """Hash of what a task asks (its config without name, description, seed and GA settings)."""
+    from jaxsoft.placement import task_to_dict
+
+    d = task_to_dict(task)
+    for k in ("name", "description", "seed"):
+        d.pop(k, None)
+    d["optimizer"] = {k: v for k, v in d["optimizer"].items() if k not in GA_SETTINGS}
+    return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
 def _effective(task, overrides: Overrides) -> dict:
