@@ -80,7 +80,7 @@ from jaxsoft.placement.task import BASE_VARS, ArmSpec, BaseVariable, GASettings,
 
 BASE_KEYS = ("x", "y", "z", "a_deg", "b_deg", "c_deg")  # config keys of BASE_VARS (angles in degrees)
 
-_TOP = {"name", "description", "object_mass_kg", "seed", "poses", "optimizer", "arms"}
+_TOP = {"name", "description", "object_mass_kg", "seed", "poses", "optimizer", "arms", "terms"}
 _OPT = tuple(f.name for f in dataclasses.fields(GASettings) if f.name != "seed")  # seed is top-level
 _ARM = {"name", "robot", "limits", "grasp", "base", "table"}
 _BASE = set(BASE_KEYS) | {"allow_tilt"}
@@ -134,8 +134,10 @@ def task_from_dict(data: dict, source: str = "<dict>", default_name: str = "task
                     "tables' payload assumes an upright base (gravity along -z); fix a_deg = c_deg = 0, set "
                     "object_mass_kg = 0 to score manipulability only, or set allow_tilt = true to accept a "
                     "flagged result")
+    terms = _parse_terms(data.get("terms", []), source)
     return PlacementTask(name=name, arms=arms, object_poses=pose_set.poses(), object_mass_kg=float(mass),
-                         settings=settings, description=description, source=source, pose_set=pose_set)
+                         settings=settings, description=description, source=source, pose_set=pose_set,
+                         terms=terms)
 
 
 def _no_unknown(d, allowed, source, prefix):
@@ -310,6 +312,23 @@ def _parse_arm(d, source, i) -> ArmSpec:
                    table=tuple(table), allow_tilt=allow_tilt)
 
 
+def _parse_terms(lst, source) -> tuple:
+    """``[[terms]]``: each a table with the ``kind`` of a registered term and its fields."""
+    from jaxsoft.placement.terms import term_class, term_kinds
+
+    if not isinstance(lst, list) or not all(isinstance(t, dict) for t in lst):
+        raise ConfigError(source, "terms", "expected [[terms]] tables (each with a kind and its fields)")
+    out = []
+    for i, d in enumerate(lst):
+        kind = _get(d, "kind", str, source, f"terms[{i}].kind")
+        cls = term_class(kind)
+        if cls is None:
+            raise ConfigError(source, f"terms[{i}].kind", f"unknown objective term {kind!r}: registered terms are "
+                                                          f"{', '.join(term_kinds()) or '(none)'}")
+        out.append(cls.from_config(d, source, f"terms[{i}]."))
+    return tuple(out)
+
+
 def _check_robot_name(robot, source, fieldname):
     from jaxsoft.robot.registry import shipped_robots
 
@@ -332,6 +351,8 @@ def task_to_dict(task: PlacementTask) -> dict:
     d |= {"object_mass_kg": float(task.object_mass_kg), "seed": int(s.seed), "poses": _poses_dict(task),
           "optimizer": {k: getattr(s, k) for k in _OPT}}
     d["arms"] = [_arm_dict(a) for a in task.arms]
+    if task.terms:
+        d["terms"] = [t.to_config() for t in task.terms]
     return d
 
 

@@ -2,36 +2,22 @@
 
 For every design (the base poses ``T_w_a`` of all arms), object pose k and arm i the
 desired tip pose in the arm's base frame is ``T_a_e = inv(T_w_a) T_w_o[k] T_o_e[i]``
-(Eq. 4.6); its bin in the arm's workspace table decides the score:
+(Eq. 4.6); its bin in the arm's workspace table gives the pose's score term. The score
+of a design is the sum of its objective terms (:mod:`jaxsoft.placement.terms`): the
+per-bin terms (Algorithm 5, :mod:`~jaxsoft.placement.terms.algorithm5`, and any others)
+summed over poses and arms, plus the per-design terms.
 
-- outside the table's Cartesian bounds: the penalty (default -100);
-- the bin is reached and holds the load: its (scaled) manipulability;
-- else the first ring of orientation neighbours (Fig. 4.5: 6 face, 12 edge, 8 corner)
-  with a bin that is reached and holds the load: 3/4, 1/2 or 1/4 times the mean
-  manipulability of those bins;
-- else the penalty.
-
-"Holds the load" is ``F_max > m g / n_arms``: Algorithm 5 compares F_max [N] with the
-object *mass* over the number of arms, which mixes units; we use the weight (each arm
-shares it equally). F_max is the payload of the bin's stored configuration (the one of
-maximum manipulability, Algorithm 4). A bin that is reached but cannot hold the load
-scores the penalty directly (Algorithm 5, lines 11-12 and Procedure 21:
-``center_rule="algorithm5"``); ``center_rule="fallthrough"`` treats it like an unreached
-bin and tries its neighbours. Each arm's manipulabilities are divided by the largest in
-its table, so every arm's maximum is 1 and all arms weigh equally; the penalty must then
-be <= -10 (an order of magnitude above the largest manipulability).
-
-Speed: the neighbour rule and the load check depend only on the bin, the weight and the
-number of arms, so :func:`fold_bin_scores` folds them, once per task, into one dense score
-per bin; the inner loop is then one gather per pose and arm. Rotations are binned once per
-distinct object orientation (one for a workspace grid or a translation-only path).
+Speed: the per-bin terms depend only on the bin, the weight and the number of arms, so
+:func:`fold_bin_scores` folds them, once per task, into one dense score per bin; the inner
+loop is then one gather per pose and arm. Rotations are binned once per distinct object
+orientation (one for a workspace grid or a translation-only path). With no design terms
+(the thesis's objective) nothing else is evaluated.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -39,11 +25,10 @@ import numpy as np
 
 from jaxsoft.geometry import euler_xzx_to_matrix
 from jaxsoft.kinematics import GRAVITY
-from jaxsoft.placement.status import NEIGHBOURS, PoseStatus
+from jaxsoft.placement.terms.algorithm5 import Algorithm5
+from jaxsoft.placement.terms.base import BinInputs, BinTerm, Design, DesignTerm
 from jaxsoft.tables.query import bin_index, flat_index, pose_rotvec
 from jaxsoft.tables.spec import TableSpec
-
-RING_FACTORS = (0.75, 0.5, 0.25)  # Algorithm 5: face, edge, corner neighbours (NEIGHBOURS order)
 
 
 @dataclass(frozen=True)
@@ -60,92 +45,21 @@ class FoldedTable:
     weight_per_arm_n: float
 
 
-def _ring_sums(a):
-    """Sums of ``a`` (..., nr, nr, nr) over the face, edge and corner orientation
-    neighbours of every bin (Fig. 4.5), each component wrapping at +-pi (index mod nr).
-
-    Separable: with S_j a = a[j + 1] + a[j - 1] along axis j, the 26 offsets of the 3x3x3
-    cube split by how many axes they move along: face = (S_x + S_y + S_z) a, edge =
-    (S_x S_y + S_x S_z + S_y S_z) a, corner = S_x S_y S_z a. On an array padded once by
-    wrapping (so every shift is a static slice, which XLA fuses; rolls were 5x slower) this
-    is exactly the sum over the offsets modulo nr, duplicates included when nr < 3.
-    """
-    lead = a.ndim - 3
-    p = jnp.pad(a, [(0, 0)] * lead + [(1, 1)] * 3, mode="wrap")
-
-    def sl(x, ax, lo, hi):
-        idx = [slice(None)] * x.ndim
-        idx[lead + ax] = slice(lo, x.shape[lead + ax] + hi)
-        return x[tuple(idx)]
-
-    def s(x, ax):  # shift-sum along one axis; that axis loses its padding
-        return sl(x, ax, 2, 0) + sl(x, ax, 0, -2)
-
-    def core(x, axes):  # drop the padding of the given axes
-        for ax in axes:
-            x = sl(x, ax, 1, -1)
-        return x
-
-    sx, sy, sz = s(p, 0), s(p, 1), s(p, 2)
-    face = core(sx, (1, 2)) + core(sy, (0, 2)) + core(sz, (0, 1))
-    sxy = s(sx, 1)
-    edge = core(sxy, (2,)) + core(s(sx, 2), (1,)) + core(s(sy, 2), (0,))
-    return face, edge, s(sxy, 2)
-
-
-@partial(jax.jit, static_argnames=("center_rule",))
-def _fold_block(reached, w, payload, weight, penalty, center_rule):
-    """Fold a block of position bins (b, nr, nr, nr) into per-bin scores and statuses."""
-    ok = reached & (payload > weight)
-    both = jnp.stack([jnp.where(ok, w, 0.0), ok.astype(jnp.float32)])  # manipulability sums, counts
-    rings = _ring_sums(both)
-    value = jnp.full(w.shape, penalty, jnp.float32)
-    status = jnp.full(w.shape, PoseStatus.PENALTY, jnp.int8)
-    # Rings from the outermost in, so an inner ring with a qualifying bin overrides.
-    for (sw, cnt), factor, st in reversed(list(zip(rings, RING_FACTORS, NEIGHBOURS))):
-        has = cnt > 0
-        value = jnp.where(has, factor * sw / jnp.where(has, cnt, 1.0), value)
-        status = jnp.where(has, jnp.int8(st), status)
-    value = jnp.where(ok, w, value)
-    status = jnp.where(ok, jnp.int8(PoseStatus.DIRECT), status)
-    if center_rule == "algorithm5":
-        weak = reached & ~ok
-        value = jnp.where(weak, penalty, value)
-        status = jnp.where(weak, jnp.int8(PoseStatus.PENALTY), status)
-    return value, status
-
-
 def fold_bin_scores(reached, w_max, payload_at_w, spec: TableSpec, *, weight_per_arm_n: float,
                     penalty: float = -100.0, center_rule: str = "algorithm5", w_scale: float | None = None,
-                    block: int = 1024) -> FoldedTable:
-    """Fold Algorithm 5's per-bin decisions into one score per bin (done once per task).
+                    block: int = 1024, terms: tuple[BinTerm, ...] = ()) -> FoldedTable:
+    """Fold the per-bin terms into one score per bin (done once per task): Algorithm 5
+    (:class:`~jaxsoft.placement.terms.algorithm5.Algorithm5` with ``penalty``,
+    ``center_rule``, ``w_scale`` and ``block``) plus the values of ``terms``.
 
-    reached (spec.size,) bool, w_max and payload_at_w (spec.size,) float: a table's
-    arrays. ``w_scale`` defaults to 1 / max(w_max over reached bins). Only position bins
-    with some reached orientation are folded (the others score the penalty throughout),
-    ``block`` of them at a time to bound memory.
+    reached (spec.size,) bool, w_max and payload_at_w (spec.size,) float: a table's arrays.
     """
-    nr = spec.n_rot
-    n_pos = int(np.prod(spec.n_pos))
-    reached = np.asarray(reached, bool).reshape(n_pos, nr, nr, nr)
-    w = np.asarray(w_max, np.float32).reshape(n_pos, nr, nr, nr)
-    f = np.asarray(payload_at_w, np.float32).reshape(n_pos, nr, nr, nr)
-    if w_scale is None:
-        w_top = float(w[reached].max()) if reached.any() else 0.0
-        w_scale = 1.0 / w_top if w_top > 0 else 1.0
-    score = np.full((n_pos, nr, nr, nr), np.float32(penalty), np.float32)
-    status = np.full((n_pos, nr, nr, nr), PoseStatus.PENALTY, np.int8)
-    rows = np.flatnonzero(reached.reshape(n_pos, -1).any(axis=1))
-    block = max(1, min(block, len(rows)))
-    for s in range(0, len(rows), block):
-        r = rows[s:s + block]
-        pad = block - len(r)  # pad the last block so one compiled shape serves all
-        rp = np.concatenate([r, np.full(pad, r[0])]) if pad else r
-        v, st = _fold_block(jnp.asarray(reached[rp]), jnp.asarray(w[rp] * np.float32(w_scale)),
-                            jnp.asarray(f[rp]), jnp.float32(weight_per_arm_n), jnp.float32(penalty),
-                            center_rule)
-        score[r], status[r] = np.asarray(v)[:len(r)], np.asarray(st)[:len(r)]
-    return FoldedTable(score.reshape(-1), status.reshape(-1), spec, float(w_scale), float(weight_per_arm_n))
+    table = BinInputs(reached, w_max, payload_at_w, spec, float(weight_per_arm_n))
+    base = Algorithm5(penalty, center_rule, w_scale, block).fold(table)
+    score = base.value
+    for term in terms:
+        score = score + np.asarray(term.fold(table).value, np.float32)
+    return FoldedTable(score, base.status, spec, float(base.w_scale), float(weight_per_arm_n))
 
 
 # ------------------------------------------------------------------------ the objective
@@ -165,7 +79,8 @@ class PlacementObjective:
         src: (A*6,) int32, for a free variable its index in the design vector (else 0).
         penalty: () float32.
     Static: specs (A TableSpecs), table_of_arm (A,), free (A*6,) bools, chunk (designs
-    scored per step of the chunked loop).
+    scored per step of the chunked loop), design_terms (the task's
+    :class:`~jaxsoft.placement.terms.base.DesignTerm` s, hashable: a change recompiles).
     """
 
     scores: tuple
@@ -179,6 +94,7 @@ class PlacementObjective:
     table_of_arm: tuple = field(metadata=dict(static=True), default=())
     free: tuple = field(metadata=dict(static=True), default=())
     chunk: int = field(metadata=dict(static=True), default=256)
+    design_terms: tuple = field(metadata=dict(static=True), default=())
 
     @property
     def n_arms(self) -> int:
@@ -199,7 +115,7 @@ class PlacementObjective:
 jax.tree_util.register_dataclass(
     PlacementObjective,
     data_fields=["scores", "R_w_e", "p_w_e", "rot_of_pose", "fixed", "src", "penalty"],
-    meta_fields=["specs", "table_of_arm", "free", "chunk"],
+    meta_fields=["specs", "table_of_arm", "free", "chunk", "design_terms"],
 )
 
 
@@ -219,12 +135,14 @@ def unique_rotations(R, tol: float = 1e-9):
 
 
 def make_objective(folded: list[FoldedTable], table_of_arm, T_w_o, T_o_e, fixed, free, *,
-                   penalty: float = -100.0, chunk: int | None = None, dtype=jnp.float32) -> PlacementObjective:
+                   penalty: float = -100.0, chunk: int | None = None, dtype=jnp.float32,
+                   design_terms: tuple[DesignTerm, ...] = ()) -> PlacementObjective:
     """Assemble a :class:`PlacementObjective`.
 
     folded: the distinct folded tables; table_of_arm (A,) which one each arm uses;
     T_w_o (K, 4, 4) object poses; T_o_e (A, 4, 4) grasps; fixed (A, 6) base variable
-    values (used where not free); free (A, 6) bool.
+    values (used where not free); free (A, 6) bool; design_terms: evaluated per design
+    and added to the folded tables' score.
     """
     T_w_o = np.asarray(T_w_o, np.float64)
     T_o_e = np.asarray(T_o_e, np.float64)
@@ -245,7 +163,8 @@ def make_objective(folded: list[FoldedTable], table_of_arm, T_w_o, T_o_e, fixed,
         rot_of_pose=jnp.asarray(rot_of_pose), fixed=jnp.asarray(np.asarray(fixed, np.float64).reshape(-1), dtype),
         src=jnp.asarray(src), penalty=jnp.asarray(penalty, jnp.float32),
         specs=tuple(f.spec for f in (folded[t] for t in table_of_arm)),
-        table_of_arm=tuple(int(t) for t in table_of_arm), free=tuple(bool(b) for b in free), chunk=chunk)
+        table_of_arm=tuple(int(t) for t in table_of_arm), free=tuple(bool(b) for b in free), chunk=chunk,
+        design_terms=tuple(design_terms))
 
 
 def design_variables(obj: PlacementObjective, x):
@@ -302,9 +221,50 @@ def pose_values(obj: PlacementObjective, x):
     return jnp.stack(vals, -1)
 
 
+def design_inputs(obj: PlacementObjective, x) -> Design:
+    """What the design terms see of designs x (P, D)."""
+    v = design_variables(obj, x)
+    return Design(x, v, euler_xzx_to_matrix(v[..., 3:]), obj.p_w_e, obj.R_w_e, obj.rot_of_pose)
+
+
+def design_term_values(obj: PlacementObjective, x):
+    """The design terms of designs x (P, D), summed by kind: (per arm (P, A) of the
+    separable terms, per design (P,) of the others)."""
+    d = design_inputs(obj, x)
+    per_arm = jnp.zeros(x.shape[:-1] + (obj.n_arms,), jnp.float32)
+    coupled = jnp.zeros(x.shape[:-1], jnp.float32)
+    for term in obj.design_terms:
+        v = jnp.asarray(term.values(d), jnp.float32)
+        if term.separable:
+            per_arm = per_arm + v
+        else:
+            coupled = coupled + v
+    return per_arm, coupled
+
+
+def _add_design_terms(obj: PlacementObjective, x, scores):
+    if not obj.design_terms:  # the thesis's objective: nothing to add (same program as before)
+        return scores
+    per_arm, coupled = design_term_values(obj, x)
+    return scores + per_arm.sum(-1) + coupled
+
+
 def score_designs(obj: PlacementObjective, x):
-    """Algorithm 5 total score (P,) of designs x (P, D) (no chunking)."""
-    return pose_values(obj, x).sum(axis=(-2, -1))
+    """Total score (P,) of designs x (P, D) (no chunking): the folded per-bin terms over
+    poses and arms plus the design terms."""
+    return _add_design_terms(obj, x, pose_values(obj, x).sum(axis=(-2, -1)))
+
+
+def arm_scores(obj: PlacementObjective, x, arm: int):
+    """The part of the score that arm ``arm``'s base changes, (P,), and the number of its
+    penalised poses (P,), for designs x (P, D): its pose values and separable design
+    terms, plus the whole of every coupled design term (moving one arm changes those)."""
+    v = pose_values(obj, x)[..., arm]
+    score = v.sum(-1)
+    if obj.design_terms:
+        per_arm, coupled = design_term_values(obj, x)
+        score = score + per_arm[..., arm] + coupled
+    return score, (v < 0).sum(-1)
 
 
 def score_population(obj: PlacementObjective, x):
@@ -323,7 +283,7 @@ def score_population(obj: PlacementObjective, x):
         xc, vc = args
         vals = pose_values(obj, xc)  # (b, K, A)
         good = (vals >= 0) & vc[:, None, None]
-        return ok | jnp.any(good, axis=0), vals.sum(axis=(-2, -1))
+        return ok | jnp.any(good, axis=0), _add_design_terms(obj, xc, vals.sum(axis=(-2, -1)))
 
     ok0 = jnp.zeros((obj.n_poses, obj.n_arms), bool)
     ok, scores = jax.lax.scan(step, ok0, (xs, valid))

@@ -12,11 +12,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsoft.placement.ga import compile_program, ga_program, population_for, run_ga
-from jaxsoft.placement.objective import (FoldedTable, fold_bin_scores, make_objective, pose_bins_of_designs,
-                                         pose_values, score_population, weight_per_arm)
+from jaxsoft.placement.objective import (FoldedTable, design_term_values, fold_bin_scores, make_objective,
+                                         pose_bins_of_designs, pose_values, score_population, weight_per_arm)
 from jaxsoft.placement.result import PlacementResult
 from jaxsoft.placement.status import PoseStatus
 from jaxsoft.placement.task import BASE_VARS, PlacementTask
+from jaxsoft.placement.terms import BinTerm, DesignTerm
 from jaxsoft.progress import CancelFlag, ProgressFn, check_cancelled, report
 
 log = logging.getLogger(__name__)
@@ -53,7 +54,8 @@ def load_arm_tables(task: PlacementTask, *, cache_dir=None, progress: ProgressFn
 
 
 def build_objective(task: PlacementTask, tables: dict, *, chunk=None):
-    """Fold the tables for the task's load and assemble the objective.
+    """Fold the tables for the task's load and assemble the objective (Algorithm 5 and the
+    task's other terms: bin terms folded into the tables, design terms in the objective).
 
     Returns (objective, folded tables in objective order, lower (D,), upper (D,), perturb (D,)).
     """
@@ -67,17 +69,30 @@ def build_objective(task: PlacementTask, tables: dict, *, chunk=None):
     for key in keys:
         t = tables[key]
         folded.append(fold_bin_scores(t.reached, t.w_max, t.payload_at_w, t.spec, weight_per_arm_n=weight,
-                                      penalty=s.penalty, center_rule=s.center_rule))
+                                      penalty=s.penalty, center_rule=s.center_rule,
+                                      terms=tuple(x for x in task.terms if isinstance(x, BinTerm))))
     table_of_arm = [keys.index(arm_table_key(a)) for a in task.arms]
     fixed = np.array([[v.value for v in a.base] for a in task.arms])
     free = np.array([a.free_mask for a in task.arms])
     obj = make_objective(folded, table_of_arm, task.object_poses, np.stack([a.T_o_e for a in task.arms]),
-                         fixed, free, penalty=s.penalty, chunk=chunk)
+                         fixed, free, penalty=s.penalty, chunk=chunk,
+                         design_terms=tuple(x for x in task.terms if isinstance(x, DesignTerm)))
     lower = np.array([v.lower for a in task.arms for v in a.base if v.free])
     upper = np.array([v.upper for a in task.arms for v in a.base if v.free])
     perturb = np.array([s.perturb_m if v.name in "xyz" else math.radians(s.perturb_deg)
                         for a in task.arms for v in a.base if v.free])
     return obj, folded, lower, upper, perturb
+
+
+def design_terms_total(obj, x) -> float:
+    """The design terms' sum for one design x (D,) (0 without design terms)."""
+    if not obj.design_terms:
+        return 0.0
+    per_arm, coupled = _design_terms(obj, jnp.asarray(x, obj.p_w_e.dtype)[None])
+    return float(per_arm.sum() + coupled.sum())
+
+
+_design_terms = jax.jit(design_term_values)
 
 
 @jax.jit
@@ -153,8 +168,8 @@ def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = 
         best_x = refinement.x
     t5 = time.perf_counter()
     status, values = design_report(obj, folded, best_x)
-    if refinement is not None and moved:
-        score = float(values.sum())  # the refined design's Algorithm 5 score
+    if refinement is not None and moved:  # the refined design's score, from its per-pose values
+        score = float(values.sum()) + design_terms_total(obj, best_x)
     warnings = []
     if task.object_mass_kg > 0:
         for a in task.arms:

@@ -26,13 +26,12 @@ import logging
 import math
 import time
 from dataclasses import dataclass
-from functools import partial
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsoft.placement.objective import PlacementObjective, design_bases, pose_values
+from jaxsoft.placement.objective import PlacementObjective, arm_scores, design_bases
 from jaxsoft.placement.task import BASE_VARS
 from jaxsoft.progress import ProgressFn, report
 
@@ -96,11 +95,7 @@ class Refinement:
         return {"follows": self.follows, "time_s": self.time_s, "arms": [a.to_dict() for a in self.arms]}
 
 
-@partial(jax.jit, static_argnames=("arm",))
-def _arm_scores(obj: PlacementObjective, X, arm: int):
-    """Table score of one arm (P,) and its number of penalised poses (P,) for designs X (P, D)."""
-    v = pose_values(obj, X)[..., arm]
-    return v.sum(-1), (v < 0).sum(-1)
+_arm_scores = jax.jit(arm_scores, static_argnames=("arm",))
 
 
 def _checks(tracking) -> list:

@@ -99,6 +99,7 @@ class PlacementTask:
     description: str = ""
     source: str = ""
     pose_set: PoseSet | None = None  # how the config gave the poses (path, grid, list); None: a list
+    terms: tuple = ()  # objective terms beyond Algorithm 5 (jaxsoft.placement.terms), in config order
 
     @property
     def poses_kind(self) -> str:
