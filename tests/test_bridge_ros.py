@@ -179,5 +179,8 @@ def test_ros_backend_publishes_commands_and_reads_joint_state(ros_env, tmp_path)
             agent.stop()
         out, err = node.communicate(input="", timeout=30)
     got = [json.loads(line[4:]) for line in out.splitlines() if line.startswith("cmd ")]
-    assert got[:50] == sent, f"{len(got)} commands received"
-    assert got[50:] == [sent[-1]]  # the stop: hold the last command
+    # Every stop (the BYE at the end; the watchdog too, if this machine kept the client
+    # from sending for 100 ms) re-publishes the last command: a repeat, nothing else.
+    collapsed = [q for k, q in enumerate(got) if k == 0 or q != got[k - 1]]
+    assert collapsed == sent, f"{len(got)} commands received"
+    assert len(got) > len(sent) and got[-1] == sent[-1]
