@@ -442,9 +442,7 @@ class Planner:
                          f"{100 * f['neighbour']:.0f} %, penalised {100 * f['penalty']:.0f} %")
         moves = []
         if r.ik_check is not None:
-            from jaxsoft.placement.refine import refinement_text
-
-            lines += [f"- {line}" for line in refinement_text(r.ik_check)]
+            lines += [f"- {line}" for line in r.ik_check.summary().splitlines()]
             moves = self._ik_moves(r)
         for w in r.warnings:
             lines.append(f"- warning: {w}")

@@ -67,7 +67,9 @@ _API = {
     "verify_placement": "jaxsoft.verify",
     "placement_from_result": "jaxsoft.verify",
     "VerifyReport": "jaxsoft.verify",
-    "refine_design": "jaxsoft.placement.refine",
+    "check_ik": "jaxsoft.placement.ik_check",
+    "IKCheck": "jaxsoft.placement.result",
+    "ArmIKCheck": "jaxsoft.placement.result",
     # calibration
     "calibrate_sensors": "jaxsoft.calibration",
     "CalibrationResult": "jaxsoft.calibration",

@@ -1,7 +1,7 @@
 """Tracking an object path with one arm: its tip targets, the planned joint path from a
 base, and how well FK of that path follows (thesis Sec. 4.3, Eq. 4.6 / 5.1).
 
-This is what the placement's IK check (``jaxsoft.placement.refine``) and ``jaxsoft verify``
+This is what the placement's IK check (``jaxsoft.placement.ik_check``) and ``jaxsoft verify``
 share; it sits below both. For an arm with base ``T_w_a`` and grasp ``T_o_e``, the tip must
 follow ``T_a_e[k] = inv(T_w_a) T_w_o[k] T_o_e``. The joint path comes from
 :func:`jaxsoft.joint_paths.plan_joint_path`; the errors are measured independently of the IK,

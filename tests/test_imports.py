@@ -183,8 +183,8 @@ def test_imports_follow_the_layers():
 
 
 @pytest.mark.parametrize("source, expect", [
-    ("from jaxsoft.placement import refine", {"jaxsoft.placement.refine"}),
-    ("from jaxsoft.placement.refine import refine_design", {"jaxsoft.placement.refine"}),
+    ("from jaxsoft.placement import ik_check", {"jaxsoft.placement.ik_check"}),
+    ("from jaxsoft.placement.ik_check import check_ik", {"jaxsoft.placement.ik_check"}),
     ("import jaxsoft.verify.run as r", {"jaxsoft.verify.run"}),
     ("def f():\n    from .objective import pose_values", {"jaxsoft.placement.objective"}),
     ("from . import ga, task", {"jaxsoft.placement.ga", "jaxsoft.placement.task"}),

@@ -121,7 +121,7 @@ def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = 
 
     With ``ik_check`` (default) every arm's joint path along the object path is then planned
     from the best design, and the bases of arms that cannot follow it are moved to nearby
-    ones that can (:mod:`jaxsoft.placement.refine`); ``result.ik_check`` says what happened.
+    ones that can (:mod:`jaxsoft.placement.ik_check`); ``result.ik_check`` says what happened.
 
     ``progress`` receives :class:`jaxsoft.progress.Progress` events for the stages
     "tables", "fold", "compile", "optimize" (after every ``chunk_generations``
@@ -156,19 +156,18 @@ def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = 
     t4 = time.perf_counter()
     best_x = np.asarray(res.best_x, np.float64)
     score = float(res.best_score)
-    refinement = None
+    checked = None
     if ik_check:
-        from jaxsoft.placement.refine import refine_design
+        from jaxsoft.placement.ik_check import check_ik
 
         check_cancelled(cancel, "place (before the IK check)")
         report(progress, "ik_check", 0, task.n_arms, "IK check of every arm's joint path ...")
-        refinement = refine_design(task, obj, best_x, lower, upper, perturb, key=jax.random.key(s.seed + 1),
-                                   progress=progress)
-        moved = not np.array_equal(refinement.x, best_x)
-        best_x = refinement.x
+        checked = check_ik(task, obj, best_x, lower, upper, perturb, key=jax.random.key(s.seed + 1),
+                           progress=progress, cancel=cancel)
+        best_x = checked.x
     t5 = time.perf_counter()
     status, values = design_report(obj, folded, best_x)
-    if refinement is not None and moved:  # the refined design's score, from its per-pose values
+    if checked is not None and checked.moved:  # the refined design's score, from its per-pose values
         score = float(values.sum()) + design_terms_total(obj, best_x)
     warnings = []
     if task.object_mass_kg > 0:
@@ -187,7 +186,7 @@ def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = 
         | ({"ik_check_s": t5 - t4} if ik_check else {}),
         w_scale=[folded[t].w_scale for t in obj.table_of_arm],
         weight_per_arm_n=weight_per_arm(task.object_mass_kg, task.n_arms),
-        warnings=tuple(warnings), ik_check=refinement)
+        warnings=tuple(warnings), ik_check=checked)
 
 
 def _full_vars(task: PlacementTask, x) -> np.ndarray:

@@ -32,8 +32,107 @@ from jaxsoft.files import write_json_atomic
 from jaxsoft.placement.status import PoseStatus, is_neighbour, is_penalised
 from jaxsoft.geometry_np import pose_xyz_euler
 from jaxsoft.placement.task import PlacementTask
+from jaxsoft.tracking import PathCheck
 
 REQUIRED_KEYS = ("score", "arms", "bases", "object_poses", "object_mass_kg", "poses", "settings", "seed", "timings")
+
+
+
+@dataclass(frozen=True)
+class ArmIKCheck:
+    """What the IK check did to one arm (:mod:`jaxsoft.placement.ik_check`): its path check
+    from the GA's base (``before``) and from the returned one (``after``), both bases
+    T_w_a (4, 4) and how far apart they are [m, deg], the arm's score at both, how many
+    candidate bases were path-checked, and the planned joint path q (K, n) from the
+    returned base."""
+
+    arm: str
+    before: PathCheck
+    after: PathCheck
+    moved_m: float
+    moved_deg: float
+    score_before: float
+    score_after: float
+    candidates_checked: int
+    T_w_a_before: np.ndarray
+    T_w_a_after: np.ndarray
+    q: np.ndarray
+
+    @property
+    def moved(self) -> bool:
+        return not np.array_equal(self.T_w_a_before, self.T_w_a_after)
+
+    def to_dict(self) -> dict:
+        return {"arm": self.arm, "before": self.before.to_dict(), "after": self.after.to_dict(),
+                "moved_m": self.moved_m, "moved_deg": self.moved_deg, "score_before": self.score_before,
+                "score_after": self.score_after, "candidates_checked": self.candidates_checked,
+                "T_w_a_before": _mat(self.T_w_a_before), "T_w_a_after": _mat(self.T_w_a_after),
+                "q": _mat(self.q)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ArmIKCheck":
+        return cls(arm=str(d["arm"]), before=PathCheck.from_dict(d["before"]), after=PathCheck.from_dict(d["after"]),
+                   moved_m=float(d["moved_m"]), moved_deg=float(d["moved_deg"]),
+                   score_before=float(d["score_before"]), score_after=float(d["score_after"]),
+                   candidates_checked=int(d["candidates_checked"]),
+                   T_w_a_before=np.array(d["T_w_a_before"], float), T_w_a_after=np.array(d["T_w_a_after"], float),
+                   q=np.array(d["q"], float))
+
+    def summary(self) -> str:
+        """One line: followed, moved and followed, or no base found."""
+        a = self.after
+        follows = f"follows (max {1e3 * a.max_pos_err_m:.2f} mm, {a.max_rot_err_deg:.2f} deg)"
+        if self.before.follows:
+            return f"IK check: {self.arm!r} {follows.replace('follows', 'follows the path', 1)}"
+        head = f"IK check: {self.arm!r} from the GA's base {failing_text(self.before)}; "
+        if a.follows:
+            return head + (f"moved {1e2 * self.moved_m:.1f} cm / {self.moved_deg:.1f} deg (score "
+                           f"{self.score_before:.2f} -> {self.score_after:.2f}): {follows}")
+        return head + f"NO base found that follows it ({self.candidates_checked} checked); best: {failing_text(a)}"
+
+
+@dataclass(frozen=True)
+class IKCheck:
+    """Result of :func:`jaxsoft.placement.ik_check.check_ik`: the design x (D,) it returns,
+    the GA's design x_ga (D,) it started from, one :class:`ArmIKCheck` per arm, and its time [s]."""
+
+    x: np.ndarray
+    x_ga: np.ndarray
+    arms: tuple[ArmIKCheck, ...]
+    time_s: float
+
+    @property
+    def follows(self) -> bool:
+        """Every arm follows the object path from the returned design."""
+        return all(a.after.follows for a in self.arms)
+
+    @property
+    def moved(self) -> bool:
+        return not np.array_equal(self.x, self.x_ga)
+
+    def to_dict(self) -> dict:
+        return {"follows": self.follows, "time_s": self.time_s, "x": [float(v) for v in self.x],
+                "x_ga": [float(v) for v in self.x_ga], "arms": [a.to_dict() for a in self.arms]}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "IKCheck":
+        return cls(x=np.array(d["x"], float), x_ga=np.array(d["x_ga"], float),
+                   arms=tuple(ArmIKCheck.from_dict(a) for a in d["arms"]), time_s=float(d["time_s"]))
+
+    def summary(self) -> str:
+        """One line per arm."""
+        return "\n".join(a.summary() for a in self.arms)
+
+
+def failing_text(c: PathCheck) -> str:
+    """What a path misses, in words ("follows" when nothing)."""
+    parts = []
+    if c.unreached_poses:
+        parts.append(f"misses poses {list(c.unreached_poses)} by up to {1e3 * c.max_pos_err_m:.1f} mm / "
+                     f"{c.max_rot_err_deg:.1f} deg")
+    if c.jumps_at_poses:
+        parts.append(f"joint jumps at poses {list(c.jumps_at_poses)}")
+    return "; ".join(parts) or "follows"
 
 
 @dataclass(frozen=True)
@@ -58,7 +157,7 @@ class PlacementResult:
     w_scale: list
     weight_per_arm_n: float
     warnings: tuple = ()
-    ik_check: object = None  # jaxsoft.placement.refine.Refinement, when place() checked the paths
+    ik_check: IKCheck | None = None  # when place() checked the joint paths
 
     @property
     def bases(self) -> np.ndarray:
@@ -148,9 +247,7 @@ class PlacementResult:
         if "ik_check_s" in tm:
             lines[-1] += f", IK check {tm['ik_check_s']:.1f} s"
         if self.ik_check is not None:
-            from jaxsoft.placement.refine import refinement_text
-
-            lines.extend(refinement_text(self.ik_check))
+            lines.append(self.ik_check.summary())
         never = self.never_reached()
         if never:
             lines.append("NOT REACHABLE: no evaluated design reaches " + _pairs_text(never)
