@@ -23,7 +23,7 @@ import numpy as np
 
 from app.jobs import JobRunner
 from app.scene import SceneView, gizmo_pose
-from app.session import BASE_KEYS, PlannerSession, base_pose, shipped_configs
+from app.session import PlannerSession, shipped_configs
 from app.visuals import arm_geometry
 from jaxsoft.errors import JaxsoftError
 
@@ -58,6 +58,9 @@ class Planner:
         self.server.gui.configure_theme(control_layout="fixed", control_width="medium", dark_mode=False,
                                         show_share_button=False)  # no public share tunnel: loopback only
         self.view = SceneView(self.server)
+        self._clients = set()
+        self.server.on_client_connect(lambda client: self._client_seen(client.client_id, True))
+        self.server.on_client_disconnect(lambda client: self._client_seen(client.client_id, False))
         self._arm_gui = []
         self._build_panel()
         try:
@@ -68,6 +71,11 @@ class Planner:
         except BaseException:
             self.server.stop()
             raise
+
+    def _client_seen(self, client_id, connected: bool):
+        (self._clients.add if connected else self._clients.discard)(client_id)
+        self._state["clients"] = len(self._clients)
+        self._write_state()
 
     @property
     def url(self) -> str:
@@ -451,20 +459,6 @@ class Planner:
         self.md_result.content = "\n".join(lines)
         self.view.set_moves(moves)
 
-    def _ik_moves(self, r):
-        """(arm, T_ga, T_final, text) of every arm the IK check moved, where the result
-        says where the GA had put it."""
-        out = []
-        bases = r.bases
-        for i, a in enumerate(r.ik_check.arms):
-            if a.moved_m <= 0 and a.moved_deg <= 0:
-                continue
-            T_ga = _ga_base(r, i)
-            if T_ga is None:
-                continue
-            out.append((i, T_ga, bases[i], f"IK check moved {a.arm}: {100 * a.moved_m:.1f} cm / {a.moved_deg:.1f} deg"))
-        return out
-
     def _reset_result_views(self):
         self._state["score"] = None
         self.md_result.content = ""
@@ -664,7 +658,7 @@ class Planner:
         """What the planner shows, as plain data (also written to ``state_file``)."""
         s = self.session
         out = copy.deepcopy(self._state)
-        out |= {"url": self.url, "port": self.port, "busy": self.jobs.busy}
+        out |= {"url": self.url, "port": self.port}
         if s.task is not None:
             out |= {"task": s.task.name, "config": _plain(s.config), "n_poses": s.task.n_poses,
                     "design": s.design.tolist(), "has_paths": bool(s.tracks),
@@ -696,16 +690,6 @@ class Planner:
         self.server.stop()
 
 
-def _ga_base(result, i):
-    """The GA's base of arm i before the IK check moved it, if the result records it."""
-    x = getattr(result.ik_check, "x_ga", None)
-    if x is None:
-        return None
-    from app.session import full_base_vars
-
-    return base_pose(full_base_vars(result.task, x)[i])
-
-
 def _int(v, what) -> int:
     if isinstance(v, float) and not v.is_integer():
         raise JaxsoftError(f"{what}: expected a whole number, got {v:g}")
@@ -734,4 +718,4 @@ def serve(config=None, *, host: str = "127.0.0.1", port: int = 8080, state_file=
     return planner
 
 
-__all__ = ["Planner", "serve", "BASE_KEYS"]
+__all__ = ["Planner", "serve"]

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from jaxsoft.geometry_np import matrix_to_quat, se3_inverse
+from jaxsoft.geometry_np import matrix_to_quat
 
 from jaxsoft.placement import PoseStatus
 
@@ -277,4 +277,4 @@ def gizmo_pose(handle) -> np.ndarray:
     return make_transform(quat_to_matrix(np.asarray(handle.wxyz, float)), np.asarray(handle.position, float))
 
 
-__all__ = ["SceneView", "STATUS_COLORS", "gizmo_pose", "interpolate_pose", "object_box", "se3_inverse", "wxyz"]
+__all__ = ["SceneView", "STATUS_COLORS", "gizmo_pose", "interpolate_pose", "object_box", "wxyz"]

@@ -27,32 +27,17 @@ SNAP = 1e-6  # a dragged variable within this of its old value (m or deg) keeps 
 
 
 def shipped_configs() -> dict[str, Path]:
-    """{name: path} of the task configs shipped with jaxsoft (``configs/*.toml`` that are
-    placement tasks)."""
-    import jaxsoft
+    """{name: path} of the task configs shipped with jaxsoft."""
+    from jaxsoft.shipped import shipped_configs as shipped
 
-    finder = getattr(jaxsoft, "shipped_configs", None)
-    if finder is not None:  # the library's own list, where it has one
-        return dict(finder())
-    root = Path(jaxsoft.__file__).resolve().parents[1] / "configs"
-    out = {}
-    for p in sorted(root.glob("*.toml")):
-        head = p.read_text(errors="replace")
-        if "[[arms]]" in head and "[poses]" in head:
-            out[p.stem] = p
-    return out
+    return shipped()
 
 
 def resolve_config(name_or_path: str) -> Path:
     """A config file from a path or the name of a shipped config."""
-    p = Path(name_or_path)
-    if p.is_file():
-        return p
-    shipped = shipped_configs()
-    if name_or_path in shipped:
-        return shipped[name_or_path]
-    raise ConfigError(str(name_or_path), "<file>", "no such file, and not a shipped config: choose one of "
-                      + ", ".join(shipped))
+    from jaxsoft.shipped import config_path
+
+    return config_path(name_or_path)
 
 
 def initial_design(task) -> np.ndarray:
@@ -398,18 +383,6 @@ def config_of(task) -> dict:
     from jaxsoft import task_to_dict
 
     return task_to_dict(task)
-
-
-def full_base_vars(task, x) -> np.ndarray:
-    """(A, 6) base variables of a design vector x (D,) of the task's free variables."""
-    out, j = [], 0
-    for a in task.arms:
-        row = []
-        for v in a.base:
-            row.append(float(x[j]) if v.free else v.value)
-            j += v.free
-        out.append(row)
-    return np.array(out)
 
 
 def _keep_design(design, old, new) -> np.ndarray:

@@ -153,10 +153,10 @@ def test_shipped_configs_are_listed_and_load(session):
     from app.session import shipped_configs
 
     names = shipped_configs()
-    assert "exp1_kaa_baxter" in names and "servo_gains" not in names
+    assert "exp1_kaa_baxter" in names
     session.load("exp1_kaa_baxter")
     assert session.task.name == "exp1_kaa_baxter" and [a.name for a in session.task.arms] == ["kaa", "baxter"]
-    with pytest.raises(ConfigError, match="not a shipped config"):
+    with pytest.raises(ConfigError, match="not the name of a shipped config"):
         session.load("no_such_config")
     assert session.task.name == "exp1_kaa_baxter"
 

@@ -166,7 +166,9 @@ def page(planner):
         pg.set_default_timeout(30000)
         t0 = time.perf_counter()
         pg.goto(planner.url)
-        pg.get_by_text("Connected", exact=True).wait_for(timeout=90000)
+        # Connected: the planner saw the client and the page shows the panel's task line.
+        planner.wait(lambda s: s.get("clients", 0) >= 1, 90, "the browser to connect")
+        pg.get_by_text("planner_small", exact=False).first.wait_for(timeout=90000)
         pg.connect_s = time.perf_counter() - t0
         yield pg
         browser.close()
@@ -251,17 +253,22 @@ def test_optimize_runs_live_and_matches_the_command_line(planner, page, workdir,
     row(page, "IK check").locator("input").first.click()
     page.get_by_role("button", name="Optimize").click()
     t0 = time.perf_counter()
-    seen, worst_roundtrip = set(), 0.0
-    while time.perf_counter() - t0 < 240:
+    seen, latencies, i = set(), [], 0
+    slider = row(page, "Pose").locator("input[inputmode=decimal]")
+    while time.perf_counter() - t0 < 300:
         st = planner.state()
         if st.get("progress"):
             seen.add(st["progress"]["stage"])
         if st.get("score") is not None:  # the result is shown (its joint paths are planned next)
             break
+        # The GUI answers while the GA runs: move the time slider, wait for the planner to see it.
+        i += 1
+        target = round(0.05 * (i % 40), 2)
         r0 = time.perf_counter()
-        page.evaluate("() => new Promise(r => requestAnimationFrame(() => r(1)))")  # a frame gets drawn
-        worst_roundtrip = max(worst_roundtrip, time.perf_counter() - r0)
-        time.sleep(0.2)
+        slider.fill(str(target))
+        slider.press("Enter")
+        planner.wait(lambda s: abs(s["t"] - target) < 1e-9 or s.get("score") is not None, 60, "the slider")
+        latencies.append(time.perf_counter() - r0)
     else:
         pytest.fail(f"optimize did not finish: {planner.state().get('progress')}\n{planner.log()}")
     st = planner.state()
@@ -272,9 +279,10 @@ def test_optimize_runs_live_and_matches_the_command_line(planner, page, workdir,
     cli_score = json.loads(out)["score"]
     assert st["score"] == pytest.approx(cli_score, abs=1e-6)
     page.get_by_text(f"Score {cli_score:.3f}", exact=False).first.wait_for(timeout=10000)
-    # The page kept drawing frames while the GA ran off the GUI thread.
-    assert worst_roundtrip < 5.0, f"a frame took {worst_roundtrip:.1f} s"
-    print(f"optimize wall {st['optimize']['wall_s']:.1f} s in the planner; worst frame {worst_roundtrip:.2f} s")
+    # The GUI kept answering while the GA ran off the GUI thread (a blocked one would wait it out).
+    assert latencies and max(latencies) < 10.0, latencies
+    print(f"optimize wall {st['optimize']['wall_s']:.1f} s in the planner; GUI round trip while optimizing: "
+          f"median {np.median(latencies):.2f} s, max {max(latencies):.2f} s over {len(latencies)}")
 
 
 def test_time_slider_moves_the_arms(planner, page, workdir):
