@@ -88,7 +88,7 @@ def bench_experiment(name: str, tables: dict, population: int, generations: int,
 
     from jaxsoft.placement.ga import population_mesh
     from jaxsoft.placement.objective import score_population, weight_per_arm
-    from jaxsoft.placement.optimize import arm_table_key, build_objective, place
+    from jaxsoft.placement.pipeline import arm_table_key, build_objective, place
 
     task = load(name).with_settings(population=population, generations=generations)
     res = place(task, tables=tables, ik_check=False)
@@ -124,7 +124,7 @@ def bench_experiment(name: str, tables: dict, population: int, generations: int,
 
     # The GA in chunks of generations (progress and cancel points) against one call, same
     # process, alternating; the results must be identical.
-    from jaxsoft.placement.optimize import GA_CHUNK
+    from jaxsoft.placement.pipeline import GA_CHUNK
 
     runs = {"one_call": [], f"chunks_of_{GA_CHUNK}": []}
     for _ in range(3):
@@ -151,7 +151,7 @@ def bench_experiment(name: str, tables: dict, population: int, generations: int,
 
 
 def quality(tables: dict, seeds: int, generations: int) -> dict:
-    from jaxsoft.placement.optimize import place
+    from jaxsoft.placement.pipeline import place
 
     out = {}
     for pop in (3000, 30):
@@ -183,7 +183,7 @@ import os, sys, resource, time
 os.environ["XLA_FLAGS"] = ""
 import jax, jax.numpy as jnp
 from jaxsoft.placement.config import load_task
-from jaxsoft.placement.optimize import place
+from jaxsoft.placement.pipeline import place
 task = load_task(sys.argv[1]).with_settings(population=int(sys.argv[2]), generations=int(sys.argv[3]))
 r = place(task, ik_check=False)
 print("RESULT", resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024, r.timings["optimize_s"], r.score)
@@ -216,7 +216,7 @@ def main(argv) -> int:
     import jax
 
     from jaxsoft.cli.progress_view import ProgressPrinter
-    from jaxsoft.placement.optimize import load_arm_tables
+    from jaxsoft.placement.pipeline import load_arm_tables
 
     print_progress = ProgressPrinter("benchmarks/placement")
     t0 = time.perf_counter()

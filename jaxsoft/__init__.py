@@ -15,6 +15,10 @@ _API = {
     # errors
     "JaxsoftError": "jaxsoft.errors",
     "DegenerateDataError": "jaxsoft.errors",
+    "Cancelled": "jaxsoft.errors",
+    # progress events of long calls
+    "Progress": "jaxsoft.progress",
+    "ProgressFn": "jaxsoft.progress",
     # robots and kinematics
     "Robot": "jaxsoft.robot.model",
     "load_robot": "jaxsoft.robot.registry",
@@ -42,7 +46,7 @@ _API = {
     "save_task": "jaxsoft.placement.config",
     "task_from_dict": "jaxsoft.placement.config",
     "task_to_dict": "jaxsoft.placement.config",
-    "place": "jaxsoft.placement.optimize",
+    "place": "jaxsoft.placement.pipeline",
     "PlacementResult": "jaxsoft.placement.result",
     "read_result": "jaxsoft.placement.result",
     "write_result": "jaxsoft.placement.result",
@@ -50,6 +54,15 @@ _API = {
     "make_objective": "jaxsoft.placement.objective",
     "score_population": "jaxsoft.placement.objective",
     "run_ga": "jaxsoft.placement.ga",
+    "GASettings": "jaxsoft.placement.task",
+    "ArmSpec": "jaxsoft.placement.task",
+    "PoseStatus": "jaxsoft.placement.status",
+    "GAResult": "jaxsoft.placement.ga",
+    "PlacementObjective": "jaxsoft.placement.objective",
+    "BinTerm": "jaxsoft.placement.terms.base",
+    "DesignTerm": "jaxsoft.placement.terms.base",
+    "register_term": "jaxsoft.placement.terms",
+    "load_arm_tables": "jaxsoft.placement.pipeline",
     # ik, paths, verification
     "solve_ik": "jaxsoft.ik",
     "IKResult": "jaxsoft.ik",

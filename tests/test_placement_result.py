@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from jaxsoft.cli.main import main as cli_main
-from jaxsoft.placement.optimize import arm_table_key, place
+from jaxsoft.placement.pipeline import arm_table_key, place
 from jaxsoft.placement.plots import write_plots
 from jaxsoft.placement.result import read_result, write_result
-from jaxsoft.placement.config import task_from_dict
+from jaxsoft.placement.config import task_from_dict, task_to_dict
 from jaxsoft.tables import Table, TableSpec
 
 SPEC = TableSpec(lower=(-1.0, -1.0, -1.0), upper=(1.0, 1.0, 1.0), d_xyz=(0.1, 0.1, 0.1), d_rot=2 * math.pi)
@@ -66,8 +66,15 @@ def test_place_result_json_and_plots(tables, tmp_path):
     assert res.feasible and not res.never_reached()
     assert res.score > 0.5 * task.n_poses * task.n_arms  # both arms find bases in reach
     path = write_result(res, tmp_path)
-    data = read_result(tmp_path)
-    assert data == json.loads(path.read_text())
+    data = json.loads(path.read_text())
+    assert data == json.loads(json.dumps(res.to_dict()))
+    # result.json reads back into the same result: its task too, the summary, to_dict again
+    back = read_result(tmp_path)
+    assert back.to_dict() == data and back.summary() == res.summary()
+    np.testing.assert_array_equal(back.best_x, res.best_x)
+    np.testing.assert_array_equal(back.base_vars, res.base_vars)
+    np.testing.assert_array_equal(back.status, res.status)
+    assert task_to_dict(back.task) == task_to_dict(task) and back.task.source == task.source
     for key in ("score", "arms", "bases", "object_poses", "object_mass_kg", "poses", "settings", "seed", "timings"):
         assert key in data
     assert set(data["timings"]) >= {"tables_s", "compile_s", "optimize_s"}
@@ -84,6 +91,43 @@ def test_place_result_json_and_plots(tables, tmp_path):
     pngs = write_plots(res, tmp_path)
     assert all(p.stat().st_size > 1000 for p in pngs)
     assert "left" in res.summary() and "optimize" in res.summary()
+
+
+def test_folds_are_reused_across_runs(tables):
+    from jaxsoft.placement.pipeline import fold_key
+
+    task = task_from_dict(task_dict())
+    folds = {}
+    first = place(task, tables=tables, folds=folds, ik_check=False)
+    assert list(folds) == [fold_key(task, arm_table_key(task.arms[0]))]  # both arms share one table
+    cached = next(iter(folds.values()))
+    # another seed: no table needed (none given), the fold is the cached one
+    second = place(task.with_settings(seed=1), folds=folds, ik_check=False)
+    assert next(iter(folds.values())) is cached and len(folds) == 1
+    assert second.w_scale == first.w_scale and second.score > 0.5 * task.n_poses * task.n_arms
+
+
+def test_result_json_that_contradicts_itself_is_refused(tables, tmp_path):
+    from jaxsoft.errors import InputDataError
+    from jaxsoft.placement.result import PlacementResult
+
+    res = place(task_from_dict(task_dict()), tables=tables, ik_check=False)
+    d = json.loads(json.dumps(res.to_dict()))
+    moved = json.loads(json.dumps(d))
+    moved["bases"][1]["xyz"][0] += 0.05  # the matrix still says where it was
+    with pytest.raises(InputDataError, match=r"run\.json: field 'bases\[1\]\.matrix': contradicts"):
+        PlacementResult.from_dict(moved, source="run.json")
+    bad = json.loads(json.dumps(d))
+    bad["poses"][0]["arms"][1]["status"] = "reached"
+    with pytest.raises(InputDataError, match=r"'poses\[0\]\.arms\[1\]\.status'.*direct, face"):
+        PlacementResult.from_dict(bad, source="run.json")
+    bad = json.loads(json.dumps(d))
+    bad["task"]["arms"][0]["robot"] = "kraken"
+    with pytest.raises(InputDataError, match=r"field 'task\.arms\[0\]\.robot'"):
+        PlacementResult.from_dict(bad, source="run.json")
+    (tmp_path / "result.json").write_text(json.dumps({"score": 1.0}))
+    with pytest.raises(InputDataError, match="missing keys"):
+        read_result(tmp_path)
 
 
 def test_unreachable_task_finishes_and_names_poses(tables):

@@ -30,7 +30,7 @@ def register(sub):
 
 def run(args) -> int:
     from jaxsoft.cli.progress_view import progress_output
-    from jaxsoft.placement.optimize import place
+    from jaxsoft.placement.pipeline import place
     from jaxsoft.placement.result import write_result
     from jaxsoft.placement.config import load_task
 

@@ -389,7 +389,7 @@ def _poses_dict(task: PlacementTask) -> dict:
     return {"kind": "list", "poses": [_pose_dict(T) for T in ps.T_w_o]}
 
 
-def _degrees(rad: float) -> float:
+def exact_degrees(rad: float) -> float:
     """Degrees that ``math.radians`` turns back into exactly ``rad`` (the parser's conversion),
     so that a saved task loads as it was."""
     d = math.degrees(rad)
@@ -414,7 +414,7 @@ def _arm_dict(a: ArmSpec) -> dict:
     d["grasp"] = _pose_dict(a.T_o_e)
     base = {}
     for v, key in zip(a.base, BASE_KEYS):
-        conv = _degrees if key.endswith("_deg") else float
+        conv = exact_degrees if key.endswith("_deg") else float
         base[key] = [conv(v.lower), conv(v.upper)] if v.free else conv(v.value)
     if a.allow_tilt:
         base["allow_tilt"] = True
@@ -424,7 +424,7 @@ def _arm_dict(a: ArmSpec) -> dict:
     for f, v in a.table:
         key = field_key[f]
         if key.endswith("_deg"):
-            v = _degrees(v)
+            v = exact_degrees(v)
         elif isinstance(v, tuple):
             v = [float(x) for x in v]
         table[key] = v

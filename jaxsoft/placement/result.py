@@ -1,15 +1,16 @@
-"""The result of a placement run: a frozen dataclass, its ``result.json`` and a summary.
+"""The result of a placement run: frozen dataclasses, their ``result.json`` and summaries.
 
-``DIR/result.json`` has these stable keys (read by ``jaxsoft verify DIR``)::
+One convention for every result type here: ``to_dict()`` (plain JSON data),
+``from_dict(d)`` (its inverse) and ``summary()`` (text). ``DIR/result.json`` is
+``PlacementResult.to_dict()``, with these stable keys (read by ``jaxsoft verify DIR``)::
 
     score, feasible, arms [{name, robot, limits, T_o_e}], bases [{arm, xyz, euler_xzx_deg,
-    matrix (T_w_a)}], object_poses (K 4x4 T_w_o), object_mass_kg, weight_per_arm_n,
+    matrix (T_w_a), free}], object_poses (K 4x4 T_w_o), object_mass_kg, weight_per_arm_n,
     poses [{index, arms [{arm, status, manipulability, score}]}], never_reached
     [{index, arm}], fractions {arm: {direct, neighbour, penalty}}, history {max, mean},
     settings, seed, timings {tables_s, fold_s, compile_s, optimize_s[, ik_check_s]},
-    n_evaluated, warnings, ik_check (null, or {follows, time_s, arms [{arm, before, after,
-    moved_m, moved_deg, score_before, score_after, candidates_checked}]}), task {name,
-    description, source}
+    n_evaluated, w_scale, warnings, ik_check (null, or :meth:`IKCheck.to_dict`), task (the
+    task config, :func:`jaxsoft.placement.config.task_to_dict`, plus its source)
 
 ``status`` is one of "direct", "face", "edge", "corner", "penalty", "outside";
 ``manipulability`` is the scaled score term (each arm's table maximum is 1; neighbour
@@ -27,14 +28,16 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxsoft.errors import InputDataError
+from jaxsoft.errors import ConfigError, InputDataError
 from jaxsoft.files import write_json_atomic
-from jaxsoft.placement.status import PoseStatus, is_neighbour, is_penalised
 from jaxsoft.geometry_np import pose_xyz_euler
+from jaxsoft.placement.config import exact_degrees, task_from_dict, task_to_dict
+from jaxsoft.placement.status import PoseStatus, is_neighbour, is_penalised
 from jaxsoft.placement.task import PlacementTask
 from jaxsoft.tracking import PathCheck
 
 REQUIRED_KEYS = ("score", "arms", "bases", "object_poses", "object_mass_kg", "poses", "settings", "seed", "timings")
+MATRIX_ATOL = 1e-6  # a base's matrix and its xyz / Euler angles must agree this well [m, rad]
 
 
 
@@ -199,7 +202,7 @@ class PlacementResult:
             "arms": [{"name": a.name, "robot": a.robot, "limits": _limits_name(a), "T_o_e": _mat(a.T_o_e)}
                      for a in t.arms],
             "bases": [{"arm": a.name, "xyz": [float(x) for x in v[:3]],
-                       "euler_xzx_deg": [float(math.degrees(x)) for x in v[3:]], "matrix": _mat(T),
+                       "euler_xzx_deg": [exact_degrees(float(x)) for x in v[3:]], "matrix": _mat(T),
                        "free": [b.name for b in a.base if b.free]}
                       for a, v, T in zip(t.arms, self.base_vars, self.bases)],
             "object_poses": [_mat(T) for T in t.object_poses],
@@ -220,9 +223,38 @@ class PlacementResult:
             "w_scale": [float(x) for x in self.w_scale],
             "warnings": list(self.warnings),
             "ik_check": None if self.ik_check is None else self.ik_check.to_dict(),
-            "task": {"name": t.name, "description": t.description, "source": t.source,
-                     "poses_kind": t.poses_kind},
+            "task": task_to_dict(t) | {"source": t.source},
         }
+
+    @classmethod
+    def from_dict(cls, d: dict, source: str = "<dict>") -> "PlacementResult":
+        """The result of a ``to_dict()`` / result.json (``source`` names it in errors):
+        the task is rebuilt from its config, a base whose matrix contradicts its xyz and
+        Euler angles is refused with :class:`InputDataError` naming the field."""
+        missing = [k for k in REQUIRED_KEYS + ("task", "history", "n_evaluated", "w_scale", "weight_per_arm_n")
+                   if k not in d]
+        if missing:
+            raise InputDataError(f"{source}: not a placement result, missing keys {', '.join(missing)}")
+        task = _task_of(d, source)
+        try:
+            base_vars = np.stack([_base_vars(d["bases"], j, a.name, source) for j, a in enumerate(task.arms)])
+            status, values = _pose_table(d["poses"], task, source)
+            never = {(int(e["index"]), str(e["arm"])) for e in d.get("never_reached", [])}
+            ik = d.get("ik_check")
+            return cls(
+                task=task, best_x=np.concatenate([v[a.free_mask] for v, a in zip(base_vars, task.arms)]),
+                score=float(d["score"]), base_vars=base_vars, status=status, values=values,
+                max_history=np.array(d["history"]["max"], float), mean_history=np.array(d["history"]["mean"], float),
+                ever_reached=np.array([[(k, a.name) not in never for a in task.arms] for k in range(task.n_poses)]),
+                n_evaluated=int(d["n_evaluated"]), population=int(d["settings"].get("population_run",
+                                                                                 task.settings.population)),
+                timings={k: float(v) for k, v in d["timings"].items()}, w_scale=[float(x) for x in d["w_scale"]],
+                weight_per_arm_n=float(d["weight_per_arm_n"]), warnings=tuple(str(w) for w in d.get("warnings", [])),
+                ik_check=None if ik is None else IKCheck.from_dict(ik))
+        except InputDataError:
+            raise
+        except (KeyError, TypeError, ValueError, IndexError) as exc:
+            raise InputDataError(f"{source}: not a valid placement result ({type(exc).__name__}: {exc})") from None
 
     def summary(self) -> str:
         """Human-readable summary: bases, score, reach fractions, timings."""
@@ -298,11 +330,20 @@ def write_result(result: PlacementResult, out_dir) -> Path:
     return path
 
 
-def read_result(path) -> dict:
-    """Read a result.json (a file or the directory holding it) and check its keys."""
+def read_result(path) -> PlacementResult:
+    """The :class:`PlacementResult` in a result.json (a file or the directory holding it)."""
+    path = _result_path(path)
+    return PlacementResult.from_dict(read_result_data(path), source=str(path))
+
+
+def _result_path(path) -> Path:
     path = Path(path)
-    if path.is_dir():
-        path = path / "result.json"
+    return path / "result.json" if path.is_dir() else path
+
+
+def read_result_data(path) -> dict:
+    """The JSON data of a result.json (a file or the directory holding it), its stable keys checked."""
+    path = _result_path(path)
     try:
         data = json.loads(path.read_text())
     except FileNotFoundError:
@@ -313,3 +354,49 @@ def read_result(path) -> dict:
     if missing:
         raise InputDataError(f"{path}: not a placement result, missing keys {', '.join(missing)}")
     return data
+
+
+def _task_of(d: dict, source: str) -> PlacementTask:
+    t = d["task"]
+    if not isinstance(t, dict):
+        raise InputDataError(f"{source}: field 'task': expected the task config (a table), got {t!r}")
+    try:
+        # The task keeps the source it was loaded from; errors name the result file.
+        return task_from_dict({k: v for k, v in t.items() if k != "source"}, source=str(t.get("source", source)),
+                              default_name="task")
+    except ConfigError as exc:
+        raise InputDataError(f"{source}: field 'task.{exc.field}': {exc.problem}") from None
+
+
+def _base_vars(bases, j: int, arm: str, source: str) -> np.ndarray:
+    """(6,) x, y, z [m], a, b, c [rad] of ``bases[j]`` (arm ``arm``), checked against its matrix."""
+    if not isinstance(bases, list) or j >= len(bases) or bases[j].get("arm") != arm:
+        raise InputDataError(f"{source}: field 'bases[{j}]': expected the base of arm {arm!r} (bases in arm order)")
+    b = bases[j]
+    v = np.concatenate([np.array(b["xyz"], float), [math.radians(float(e)) for e in b["euler_xzx_deg"]]])
+    if v.shape != (6,):
+        raise InputDataError(f"{source}: field 'bases[{j}]': xyz and euler_xzx_deg need 3 numbers each")
+    T = np.array(b["matrix"], float)
+    if T.shape != (4, 4):
+        raise InputDataError(f"{source}: field 'bases[{j}].matrix': expected a 4x4 matrix, got shape {T.shape}")
+    err = float(np.abs(pose_xyz_euler(v[:3], v[3:]) - T).max())
+    if not err <= MATRIX_ATOL:
+        raise InputDataError(f"{source}: field 'bases[{j}].matrix': contradicts its xyz and euler_xzx_deg (by up "
+                             f"to {err:.3g}); edit both or neither")
+    return v
+
+
+def _pose_table(poses, task: PlacementTask, source: str) -> tuple[np.ndarray, np.ndarray]:
+    """(status (K, A) int8, values (K, A)) from result.json's ``poses``."""
+    if not isinstance(poses, list) or len(poses) != task.n_poses:
+        raise InputDataError(f"{source}: field 'poses': expected {task.n_poses} entries (one per object pose)")
+    status = np.empty((task.n_poses, task.n_arms), np.int8)
+    values = np.empty((task.n_poses, task.n_arms))
+    for k, p in enumerate(poses):
+        for i, e in enumerate(p["arms"]):
+            try:
+                status[k, i] = PoseStatus.from_label(e["status"])
+            except ValueError as exc:
+                raise InputDataError(f"{source}: field 'poses[{k}].arms[{i}].status': {exc}") from None
+            values[k, i] = float(e["score"])
+    return status, values

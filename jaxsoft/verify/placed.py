@@ -108,12 +108,12 @@ def _placed_arm(path, i: int, a, bases: dict) -> PlacedArm:
 
 def read_placement(path) -> Placement:
     """Parse ``DIR/result.json`` (or the file itself); errors name the file and the field."""
-    from jaxsoft.placement.result import read_result  # existence, JSON and the stable keys
+    from jaxsoft.placement.result import read_result_data  # existence, JSON and the stable keys
 
     path = Path(path)
     if path.is_dir():
         path = path / "result.json"
-    data = read_result(path)
+    data = read_result_data(path)
     for key in ("arms", "bases", "object_poses"):
         if key not in data:
             raise InputDataError(f"{path}: not a placement result, missing key '{key}'")

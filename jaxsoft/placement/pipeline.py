@@ -1,4 +1,6 @@
-"""A placement task end to end: robots -> tables -> folded scores -> GA -> result."""
+"""A placement task end to end (:func:`place`): robots -> workspace tables -> the objective
+(tables folded with the task's bin terms, plus its design terms) -> the chunked GA -> the
+IK check -> a :class:`~jaxsoft.placement.result.PlacementResult`."""
 
 from __future__ import annotations
 
@@ -53,24 +55,41 @@ def load_arm_tables(task: PlacementTask, *, cache_dir=None, progress: ProgressFn
     return tables, robots
 
 
-def build_objective(task: PlacementTask, tables: dict, *, chunk=None):
+def table_keys(task: PlacementTask) -> list:
+    """The distinct :func:`arm_table_key` s of a task's arms, in arm order."""
+    return list(dict.fromkeys(arm_table_key(a) for a in task.arms))
+
+
+def fold_key(task: PlacementTask, table_key) -> tuple:
+    """What a folded table depends on: the table, the load per arm, the penalty, the
+    centre rule and the bin terms (a key of the ``folds`` cache)."""
+    s = task.settings
+    return (table_key, weight_per_arm(task.object_mass_kg, task.n_arms), s.penalty, s.center_rule,
+            tuple(x for x in task.terms if isinstance(x, BinTerm)))
+
+
+def build_objective(task: PlacementTask, tables: dict, *, chunk=None, folds: dict | None = None):
     """Fold the tables for the task's load and assemble the objective (Algorithm 5 and the
     task's other terms: bin terms folded into the tables, design terms in the objective).
+
+    ``folds`` (optional, {:func:`fold_key`: FoldedTable}) is read and filled: a study that
+    runs many seeds of one task folds each table once (tables are then needed only for
+    the folds it does not hold).
 
     Returns (objective, folded tables in objective order, lower (D,), upper (D,), perturb (D,)).
     """
     s = task.settings
     weight = weight_per_arm(task.object_mass_kg, task.n_arms)
-    keys = []
-    for arm in task.arms:
-        if arm_table_key(arm) not in keys:
-            keys.append(arm_table_key(arm))
+    keys = table_keys(task)
+    folds = {} if folds is None else folds
     folded = []
     for key in keys:
-        t = tables[key]
-        folded.append(fold_bin_scores(t.reached, t.w_max, t.payload_at_w, t.spec, weight_per_arm_n=weight,
-                                      penalty=s.penalty, center_rule=s.center_rule,
-                                      terms=tuple(x for x in task.terms if isinstance(x, BinTerm))))
+        fk = fold_key(task, key)
+        if fk not in folds:
+            t = tables[key]
+            folds[fk] = fold_bin_scores(t.reached, t.w_max, t.payload_at_w, t.spec, weight_per_arm_n=weight,
+                                        penalty=s.penalty, center_rule=s.center_rule, terms=fk[-1])
+        folded.append(folds[fk])
     table_of_arm = [keys.index(arm_table_key(a)) for a in task.arms]
     fixed = np.array([[v.value for v in a.base] for a in task.arms])
     free = np.array([a.free_mask for a in task.arms])
@@ -115,7 +134,7 @@ def design_report(obj, folded: list[FoldedTable], x):
 
 
 def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = None,
-          cancel: CancelFlag | None = None, tables=None, mesh=None, chunk=None,
+          cancel: CancelFlag | None = None, tables=None, folds: dict | None = None, mesh=None, chunk=None,
           chunk_generations: int | None = GA_CHUNK, ik_check: bool = True) -> PlacementResult:
     """Optimise the base poses of a task's arms (Algorithms 4-5 and the GA of Sec. 4.2.3).
 
@@ -127,15 +146,18 @@ def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = 
     "tables", "fold", "compile", "optimize" (after every ``chunk_generations``
     generations: the result does not depend on it) and "ik_check"; ``cancel`` (e.g. a
     ``threading.Event``) is checked between stages and GA chunks and raises
-    :class:`jaxsoft.errors.Cancelled` once set. ``chunk``: designs scored per step of the
-    objective's loop (default: by size).
+    :class:`jaxsoft.errors.Cancelled` once set. ``tables`` ({:func:`arm_table_key`: Table})
+    and ``folds`` ({:func:`fold_key`: FoldedTable}, filled as folded) may hold tables and
+    folded tables from earlier runs. ``chunk``: designs scored per step of the objective's
+    loop (default: by size).
     """
     s = task.settings
     t0 = time.perf_counter()
-    tables, _ = load_arm_tables(task, cache_dir=cache_dir, progress=progress, tables=tables)
+    if folds is None or any(fold_key(task, k) not in folds for k in table_keys(task)):
+        tables, _ = load_arm_tables(task, cache_dir=cache_dir, progress=progress, tables=tables)
     t1 = time.perf_counter()
     report(progress, "fold", 0, 1, f"folding Algorithm 5 into the tables ({task.object_mass_kg:g} kg)")
-    obj, folded, lower, upper, perturb = build_objective(task, tables, chunk=chunk)
+    obj, folded, lower, upper, perturb = build_objective(task, tables, chunk=chunk, folds=folds)
     del tables  # the folded scores are all the GA needs: free the raw tables (ours, if loaded here)
     t2 = time.perf_counter()
     report(progress, "fold", 1, 1)
