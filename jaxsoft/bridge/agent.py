@@ -183,7 +183,7 @@ class Agent:
 
     def _drain(self, buf: bytearray) -> None:
         view = memoryview(buf)
-        while True:
+        while not self._stopping:  # a flood must not keep the agent from stopping
             try:
                 n, addr = self.sock.recvfrom_into(buf)
             except (BlockingIOError, InterruptedError):
