@@ -91,15 +91,20 @@ _TABLE = {"d_xyz_m": "d_xyz", "d_rot_deg": "d_rot", "dq_deg": "dq", "sampling": 
 def load_task(path: str | Path) -> PlacementTask:
     """Parse and validate a task config file (TOML)."""
     path = Path(path)
+    return task_from_dict(read_toml(path), source=str(path), default_name=path.stem)
+
+
+def read_toml(path: str | Path) -> dict:
+    """The data of a TOML file; a missing or malformed file is a :class:`ConfigError`
+    naming it (for every config format built on the task's)."""
     src = str(path)
     try:
         with open(path, "rb") as f:
-            data = tomllib.load(f)
+            return tomllib.load(f)
     except FileNotFoundError:
         raise ConfigError(src, "<file>", "no such file") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(src, "<file>", f"not valid TOML ({exc})") from None
-    return task_from_dict(data, source=src, default_name=path.stem)
 
 
 def task_from_dict(data: dict, source: str = "<dict>", default_name: str = "task") -> PlacementTask:
@@ -256,7 +261,7 @@ def _parse_arm(d, source, i) -> ArmSpec:
     p = f"arms[{i}]."
     _no_unknown(d, _ARM, source, p)
     robot = _get(d, "robot", str, source, p + "robot")
-    _check_robot_name(robot, source, p + "robot")
+    check_robot_name(robot, source, p + "robot")
     name = _get(d, "name", str, source, p + "name", robot)
     limits = d.get("limits")
     if limits is not None and not isinstance(limits, str):
@@ -329,7 +334,8 @@ def _parse_terms(lst, source) -> tuple:
     return tuple(out)
 
 
-def _check_robot_name(robot, source, fieldname):
+def check_robot_name(robot: str, source: str, fieldname: str) -> None:
+    """Raise :class:`ConfigError` unless ``robot`` is a shipped robot or a URDF path."""
     from jaxsoft.robot.registry import shipped_robots
 
     names = shipped_robots()
