@@ -125,7 +125,8 @@ def main(argv=None) -> int:
         print(f"  extrapolated to {args.runs}: {sep['extrapolated_total_s']:.1f} s", flush=True)
         if not args.no_ray:
             print(f"jaxsoft study run --executor ray --workers 2, {args.runs} runs ...", flush=True)
-            out["ray_2_workers"] = run_study_cli(tmp, args.runs, env_for("ray"), ("--executor", "ray", "--workers", "2"))
+            out["ray_2_workers"] = run_study_cli(tmp, args.runs, env_for("ray"),
+                                                 ("--executor", "ray", "--workers", "2"))
             print(f"  {out['ray_2_workers']['wall_s']:.1f} s", flush=True)
     loc = out["local"]
     out["ratios"] = {"separate_over_local": out["separate_place"]["extrapolated_total_s"] / loc["wall_s"]}

@@ -13,6 +13,7 @@ import sqlite3
 import statistics
 import subprocess
 import sys
+import threading
 import time
 
 import jax
@@ -23,7 +24,7 @@ from test_studies_support import shared_tmp, write_study, write_task
 import jaxsoft
 import jaxsoft.placement
 from jaxsoft.cli.main import main
-from jaxsoft.errors import ConfigError
+from jaxsoft.errors import Cancelled, ConfigError
 from jaxsoft.studies import StudyStore, load_study, run_study, study_runs
 from jaxsoft.studies.report import study_report, write_csv
 from jaxsoft.studies.report_plots import write_report_plots
@@ -43,7 +44,8 @@ grid = { population = [8, 12] }
 name = "mix"
 tasks = ["tiny.toml"]
 seeds = [0]
-settings = [{ object_mass_kg = 0.0 }, { arms = { kaa = { limits = "measured" } } }, { arms = { nope = { robot = "kaa" } } }]
+settings = [{ object_mass_kg = 0.0 }, { arms = { kaa = { limits = "measured" } } },
+            { arms = { nope = { robot = "kaa" } } }]
 [[sweeps]]
 name = "bad"
 tasks = ["broken.toml", "far.toml"]
@@ -72,7 +74,11 @@ def folder(tmp_path_factory):
 def done(folder, cache):
     """The study run once: its outcome, progress events and the XLA compiles during each run."""
     events, compiles = [], []
-    listener = lambda name, secs, **kw: compiles.append(name) if name.endswith("backend_compile_duration") else None  # noqa: E731
+
+    def listener(name, secs, **kw):
+        if name.endswith("backend_compile_duration"):
+            compiles.append(name)
+
     jax.monitoring.register_event_duration_secs_listener(listener)
     per_run = []
 
@@ -235,6 +241,17 @@ def test_verification_recorded(folder, cache, tmp_path):
     assert len(r.verify["arms"][0]["unreached_poses"]) < 4 and "poses" not in r.verify["arms"][0]
     rep = study_report([r])
     assert rep.settings[0].pos_err_median_m == r.verify_pos_err_m
+
+
+def test_cancel_stops_between_runs_and_keeps_the_finished_ones(folder, done, cache, tmp_path):
+    path = write_study(folder, KILL_STUDY.replace('"killed"', '"cancelled"'), name="cancelled")
+    flag = threading.Event()
+    with pytest.raises(Cancelled):
+        run_study(path, db=tmp_path / "c.sqlite", cache_dir=cache, cancel=flag,
+                  progress=lambda ev: flag.set() if ev.last is not None else None)
+    with StudyStore(tmp_path / "c.sqlite") as store:
+        (row,) = store.records()
+    assert row.ok and row.seed == 0
 
 
 KILL_STUDY = """

@@ -90,8 +90,8 @@ def test_run_keys_are_stable_and_follow_the_task_content(folder):
      "unknown field"),
     ("tasks = ['a.toml']\nseeds = [1, 1]", "sweeps[0].seeds", "listed twice"),
     ("tasks = ['a.toml']\nseeds = 0", "sweeps[0].seeds", "1.."),
-    ("tasks = ['a.toml']\ngrid = { population = [8] }\nsettings = [{ population = 16 }]", "sweeps[0].settings[0].population",
-     "not both"),
+    ("tasks = ['a.toml']\ngrid = { population = [8] }\nsettings = [{ population = 16 }]",
+     "sweeps[0].settings[0].population", "not both"),
     ("tasks = ['a.toml']\nsettings = [{ population = 16 }, { population = 16 }]", "sweeps[0].settings", "twice"),
 ])
 def test_errors_name_the_file_and_the_field(folder, body, field, words):
@@ -110,7 +110,8 @@ def test_file_level_errors(folder):
     with pytest.raises(ConfigError, match="'sweeps': missing"):
         load_study(write_study(folder, "name = 'x'\n"))
     with pytest.raises(ConfigError, match="field 'sweeps\\[1\\].name': duplicate"):
-        load_study(write_study(folder, "[[sweeps]]\nname='a'\ntasks=['a.toml']\n[[sweeps]]\nname='a'\ntasks=['b.toml']\n"))
+        load_study(write_study(folder, "[[sweeps]]\nname='a'\ntasks=['a.toml']\n"
+                                       "[[sweeps]]\nname='a'\ntasks=['b.toml']\n"))
     with pytest.raises(ConfigError, match="field 'colour': unknown"):
         load_study(write_study(folder, "colour = 1\n[[sweeps]]\ntasks=['a.toml']\n"))
 

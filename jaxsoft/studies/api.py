@@ -91,7 +91,8 @@ class _Tracker:
     """Counts, best score and ETA of a running study; sends the progress events."""
 
     def __init__(self, study, total, skipped, best, progress, t0):
-        self.study, self.total, self.skipped, self.best, self.progress, self.t0 = study, total, skipped, best, progress, t0
+        self.study, self.total, self.skipped, self.best = study, total, skipped, best
+        self.progress, self.t0 = progress, t0
         self.ran = self.failed = 0
         self.t_runs = None
 

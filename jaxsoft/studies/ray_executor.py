@@ -34,7 +34,8 @@ def _ray():
     try:
         import ray
     except ImportError:
-        raise ExecutorError("the Ray executor needs Ray: pip install 'jaxsoft[ray]' (or use executor 'local')") from None
+        raise ExecutorError("the Ray executor needs Ray: pip install 'jaxsoft[ray]' (or use executor 'local')") \
+            from None
     return ray
 
 

@@ -126,10 +126,11 @@ def failed_record(run: RunSpec, base_task, error: str, *, started_at: str = "", 
                      finished_at=_now(), run_s=run_s, **fields)
 
 
-def execute_run(run: RunSpec, base_task, tables: dict, *, cache_dir=None) -> RunRecord:
+def execute_run(run: RunSpec, base_task, tables: dict, *, cache_dir=None, cancel=None) -> RunRecord:
     """Place (and verify) one run; ``base_task`` is its loaded task (or the error loading it).
 
-    ``tables`` is the executor's shared table dict (see :func:`arm_tables`).
+    ``tables`` is the executor's shared table dict (see :func:`arm_tables`); ``cancel``
+    (``is_set()``) stops the placement between GA chunks (raises ``Cancelled``).
     """
     import jaxsoft
 
@@ -144,7 +145,7 @@ def execute_run(run: RunSpec, base_task, tables: dict, *, cache_dir=None) -> Run
         t_tab, n_shared = time.perf_counter(), len(tables)
         tabs = arm_tables(task, tables, cache_dir=cache_dir)
         tables_s, tables_read = time.perf_counter() - t_tab, len(tables) - n_shared
-        result = jaxsoft.place(task, tables=tabs, cache_dir=cache_dir, progress=None,
+        result = jaxsoft.place(task, tables=tabs, cache_dir=cache_dir, progress=None, cancel=cancel,
                                ik_check=run.overrides.run_ik_check)
     except (KeyboardInterrupt, Cancelled):
         raise
@@ -194,8 +195,8 @@ def problem_key(task) -> str:
 
 def _effective(task, overrides: Overrides) -> dict:
     s = task.settings
-    return dict(problem_key=problem_key(task), population=int(s.population), generations=int(s.generations), perturb_m=float(s.perturb_m),
-                perturb_deg=float(s.perturb_deg), mutation_prob=float(s.mutation_prob),
+    return dict(problem_key=problem_key(task), population=int(s.population), generations=int(s.generations),
+                perturb_m=float(s.perturb_m), perturb_deg=float(s.perturb_deg), mutation_prob=float(s.mutation_prob),
                 object_mass_kg=float(task.object_mass_kg),
                 arms=[{"name": a.name, "robot": a.robot, "limits": a.limits} for a in task.arms],
                 ik_check=overrides.run_ik_check,
