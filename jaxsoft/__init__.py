@@ -119,6 +119,15 @@ _API = {
     "JointTrajectory": "jaxsoft.bridge.trajectory",
     "read_trajectory_csv": "jaxsoft.bridge.trajectory",
     "play_trajectory": "jaxsoft.bridge.stream",
+    # coordinated carry (thesis Ch. 5)
+    "carry": "jaxsoft.coordinated.api",
+    "CarrySettings": "jaxsoft.coordinated.settings",
+    "load_carry_config": "jaxsoft.coordinated.settings",
+    "CarryResult": "jaxsoft.coordinated.result",
+    "read_carry": "jaxsoft.coordinated.result",
+    "write_carry": "jaxsoft.coordinated.result",
+    "CarryScene": "jaxsoft.sim.scene",
+    "CarrySim": "jaxsoft.sim.multi_arm",
     # batch studies
     "run_study": "jaxsoft.studies.api",
     "load_study": "jaxsoft.studies.spec",
