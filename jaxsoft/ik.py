@@ -25,6 +25,9 @@ TRAC-IK. This module solves any number of targets in one jitted call:
   ``position_only``) ``rot_err <= tol_rot_rad``; among successful attempts the one closest to
   the start configuration is kept (so a path planner seeded with the previous solution
   does not jump to another branch), otherwise the attempt with the least weighted error.
+* Continuous joints (infinite limits) are never clamped; their distance to the start is
+  measured round the circle and the returned angle is the one within half a turn of the
+  start configuration, so a path seeded by its previous pose goes the short way round.
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxsoft.errors import InputDataError
-from jaxsoft.geometry import orientation_error, rotation_error_vector, skew
+from jaxsoft.geometry import orientation_error, rotation_error_vector, skew, wrap_angle
 from jaxsoft.linalg import spd_solve
 from jaxsoft.robot.model import Robot
 
@@ -325,11 +328,18 @@ def _best_attempts(robot: Robot, T_des, seeds, slots: _Slots) -> IKResult:
     """Per target: the converged attempt closest to its start, else the started attempt
     with the least weighted error; errors re-evaluated at the chosen configuration."""
     conv = slots.status == _CONVERGED
-    dist = jnp.sum((slots.q - seeds[:, :1]) ** 2, -1)
+    d = slots.q - seeds[:, :1]
+    continuous = any(robot.continuous)  # static: other robots keep the same program
+    if continuous:
+        d = jnp.where(jnp.asarray(robot.continuous), wrap_angle(d), d)
+    dist = jnp.sum(d ** 2, -1)
     started = slots.status != _UNSTARTED
     fallback = jnp.argmin(jnp.where(started, slots.cost, jnp.inf), axis=1)
     best = jnp.where(jnp.any(conv, 1), jnp.argmin(jnp.where(conv, dist, jnp.inf), axis=1), fallback)
     q_best = jnp.take_along_axis(slots.q, best[:, None, None], 1)[:, 0]
+    if continuous:  # the angle within half a turn of the start
+        q0 = seeds[:, 0]
+        q_best = jnp.where(jnp.asarray(robot.continuous), q0 + wrap_angle(q_best - q0), q_best)
     R, p, _ = fk_jacobian_batch_last(robot, q_best.T)
     return IKResult(
         q=q_best,
