@@ -2,8 +2,16 @@
 
 XLA compiles are the slowest part of a short run on CPU (the IK path planner, the GA, the
 calibration refinement: seconds to a minute each); the cache stores the compiled programs
-on disk, keyed by program and JAX version. The command line turns it on for every
-subcommand; library users call :func:`enable_compilation_cache` themselves.
+on disk, keyed by program and JAX version.
+
+It is on by default: the command line turns it on for every subcommand, and the library
+once, on first use (:func:`enable_on_first_use`, run when ``jaxsoft.<name>`` of the public
+API is first resolved and when the robot model is first imported), in
+:func:`compilation_cache_dir`. Opt out with ``JAXSOFT_COMPILE_CACHE=off``; a cache folder
+already set in JAX (``jax.config.update("jax_compilation_cache_dir", ...)`` or
+``JAX_COMPILATION_CACHE_DIR``) is left as it is; :func:`enable_compilation_cache` picks a
+folder explicitly. JAX reads the setting at its first compile, so it must be set before
+that.
 """
 
 from __future__ import annotations
@@ -39,3 +47,26 @@ def enable_compilation_cache(path=None, min_compile_time_s: float = 1.0) -> Path
     jax.config.update("jax_compilation_cache_dir", str(path))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", float(min_compile_time_s))
     return path
+
+
+_first_use_done = False  # the one piece of process state: enable_on_first_use runs once
+
+
+def enable_on_first_use() -> None:
+    """Turn the cache on once per process, unless opted out (``JAXSOFT_COMPILE_CACHE=off``)
+    or JAX already has a cache folder (the user's choice wins). Never raises: a cache
+    that cannot be set up (a read-only home, say) only costs compile time, and is logged."""
+    global _first_use_done
+    if _first_use_done:
+        return
+    _first_use_done = True
+    try:
+        import jax
+
+        if jax.config.jax_compilation_cache_dir:
+            return
+        enable_compilation_cache()
+    except Exception as exc:  # noqa: BLE001 - see the docstring
+        import logging
+
+        logging.getLogger(__name__).warning("compilation cache not enabled: %s", exc)

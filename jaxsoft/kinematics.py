@@ -2,7 +2,13 @@
 
 Every function takes ``q`` of shape (..., n) with any leading batch shape and is
 jit/vmap/grad friendly; the joint loop is over the robot's static topology (unrolled at
-trace time), never over data. Frames are expressed in the arm's base frame ``a``.
+trace time), never over data. Frames are expressed in the arm's base frame ``a``. A ``q``
+whose last axis is not the robot's n joints raises InputDataError.
+
+Precision follows JAX: float64 ``q`` stays float64 when ``jax_enable_x64`` is on and is
+computed in float32 otherwise (JAX's default; the robot's arrays are cast to q's dtype).
+Continuous joints are plain angles here (any real value; Pinocchio's (cos, sin) pair
+appears only at the Pinocchio boundary).
 """
 
 from __future__ import annotations
@@ -10,6 +16,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from jaxsoft.errors import InputDataError
 from jaxsoft.geometry import make_transform, so3_exp
 from jaxsoft.robot.model import Robot
 
@@ -23,20 +30,38 @@ def _joint_motion(axis, q, prismatic: bool):
     return make_transform(so3_exp(axis * q), jnp.zeros(3, dtype=q.dtype))
 
 
+def check_q(robot: Robot, q, what: str):
+    """``q`` as a float array of shape (..., n) for ``robot``; InputDataError naming the
+    expected shape otherwise. Works on tracers (shapes are static)."""
+    q = jnp.asarray(q)
+    n = robot.n_joints
+    if q.ndim < 1 or q.shape[-1] != n:
+        raise InputDataError(f"{what}: q must have shape (..., {n}) for {robot.name} ({n} joints: "
+                             f"{', '.join(robot.joint_names)}), got shape {tuple(q.shape)}")
+    if not jnp.issubdtype(q.dtype, jnp.floating):
+        q = q.astype(jnp.float32)
+    return q
+
+
 def _batched(fn):
     """Lift a per-configuration function of (robot, q (n,)) to q of shape (..., n)."""
 
-    def wrapper(robot: Robot, q):
-        q = jnp.asarray(q)
+    def lifted(robot: Robot, q):
         batch = q.shape[:-1]
         flat = q.reshape((-1, q.shape[-1]))
         out = jax.vmap(lambda qi: fn(robot, qi))(flat)
         return jax.tree_util.tree_map(lambda x: x.reshape(batch + x.shape[1:]), out)
 
+    # Jitted: called eagerly, a vmap of the unrolled chain dispatches hundreds of ops.
+    jitted = jax.jit(lifted)
+
+    def wrapper(robot: Robot, q):
+        return jitted(robot, check_q(robot, q, fn.__name__))
+
     wrapper.__doc__ = fn.__doc__
     wrapper.__name__ = fn.__name__
-    # Jitted: called eagerly, a vmap of the unrolled chain dispatches hundreds of ops.
-    return jax.jit(wrapper)
+    wrapper.__qualname__ = fn.__qualname__
+    return wrapper
 
 
 def _joint_frames_single(robot: Robot, q):
@@ -120,5 +145,7 @@ def fk_jacobian_gravity(robot: Robot, q):
 
 
 def clamp_to_limits(robot: Robot, q):
-    """q clipped to the joint limits. (..., n) -> (..., n)."""
+    """q clipped to the joint limits (continuous joints, with infinite limits, are left as
+    they are). (..., n) -> (..., n)."""
+    q = check_q(robot, q, "clamp_to_limits")
     return jnp.clip(q, jnp.asarray(robot.q_min, q.dtype), jnp.asarray(robot.q_max, q.dtype))

@@ -4,6 +4,16 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from jaxsoft.errors import InputDataError
+
+
+def _check_jacobian(J, what: str):
+    J = jnp.asarray(J)
+    if J.ndim < 2 or J.shape[-2] != 6:
+        raise InputDataError(f"{what}: J must be a geometric Jacobian of shape (..., 6, n) (rows v, w; "
+                             f"jaxsoft.jacobian), got shape {tuple(J.shape)}")
+    return J
+
 
 def manipulability(J):
     """Yoshikawa manipulability ``w = sqrt(det(J J^T))`` (thesis Eq. 4.1). (..., 6, n) -> (...).
@@ -12,6 +22,7 @@ def manipulability(J):
     position rows only (the arm is controlled in position only, like King Louie).
     For a square J, ``sqrt(det(J J^T)) = |det J|``, which is much cheaper batched.
     """
+    J = _check_jacobian(J, "manipulability")
     n = J.shape[-1]
     if n < 6:
         J = J[..., :3, :]
@@ -31,6 +42,13 @@ def payload(J, tau_g, tau_max):
     payload is 0 (never negative); if no joint limits, the payload is +inf.
     J: (..., 6, n), tau_g: (..., n), tau_max: (n,) -> (...).
     """
+    J = _check_jacobian(J, "payload")
+    n = J.shape[-1]
+    tau_g, tau_max = jnp.asarray(tau_g), jnp.asarray(tau_max)
+    if tau_g.shape[-1:] != (n,) or tau_max.shape != (n,):
+        raise InputDataError(f"payload: for J of shape {tuple(J.shape)} ({n} joints) tau_g must have shape "
+                             f"(..., {n}) and tau_max shape ({n},), got {tuple(tau_g.shape)} and "
+                             f"{tuple(tau_max.shape)}")
     tau_1 = jnp.abs(J[..., 2, :])
     margin = tau_max - jnp.abs(tau_g)
     limits = tau_1 > 1e-9

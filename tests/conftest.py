@@ -27,6 +27,14 @@ def ur5_urdf():
     return package_data_path("example-robot-data", "ur_description/urdf/ur5_robot.urdf")
 
 
+# Kinova Jaco 2 (6 DoF, joints 1, 4 and 6 continuous): the continuous-joint robot of the tests.
+KINOVA_CHAIN = ("j2s6s200_link_base", "j2s6s200_end_effector")
+
+
+def kinova_urdf():
+    return package_data_path("example-robot-data", "kinova_description/robots/kinova.urdf")
+
+
 @pytest.fixture(scope="session")
 def kaa():
     return jaxsoft.load_robot("kaa")
@@ -44,5 +52,5 @@ def baxter():
 
 def random_q(robot, n, seed=0):
     rng = np.random.default_rng(seed)
-    lo, hi = np.asarray(robot.q_min), np.asarray(robot.q_max)
+    lo, hi = robot.sampling_limits()  # one turn for a continuous joint
     return rng.uniform(lo, hi, size=(n, robot.n_joints))

@@ -1,4 +1,8 @@
-"""``jaxsoft robots``: the shipped robots with DoF, joint limits, torque limits and reach."""
+"""``jaxsoft robots``: the shipped robots with DoF, joint limits, torque limits and reach.
+
+The JSON holds no infinities: a continuous joint's limits are ``null`` (and its entry in
+``continuous`` true), a joint without a torque limit has ``null``.
+"""
 
 from __future__ import annotations
 
@@ -20,14 +24,16 @@ def robot_summary(name: str) -> dict:
 
     robot = load_robot(name)
     sets = {k: v.tolist() for k, v in limit_sets(name).items()}
+    limits = [[round(float(a), 1), round(float(b), 1)] if np.isfinite(a) and np.isfinite(b) else None
+              for a, b in zip(np.rad2deg(robot.q_min), np.rad2deg(robot.q_max))]
     return {
         "name": name,
         "dof": robot.n_joints,
         "joints": list(robot.joint_names),
-        "joint_limits_deg": {robot.limit_set: [[round(float(a), 1), round(float(b), 1)] for a, b in
-                                               zip(np.rad2deg(robot.q_min), np.rad2deg(robot.q_max))]},
+        "joint_limits_deg": {robot.limit_set: limits},
+        "continuous": list(robot.continuous),
         "limit_sets_deg": sets,
-        "torque_limits_nm": [float(t) for t in robot.tau_max],
+        "torque_limits_nm": [float(t) if np.isfinite(t) else None for t in robot.tau_max],
         "mass_kg": round(float(np.sum(robot.mass)), 3),
         "reach_m": round(robot.reach, 3),
         "base_link": robot.base_link,
@@ -52,9 +58,9 @@ def run(args) -> int:
     print(f"{'robot':<14}{'DoF':>4}{'reach m':>9}{'mass kg':>9}  joint limits deg / torque limits N m")
     for r in rows:
         (set_name, lim), = r["joint_limits_deg"].items()
-        lims = " ".join(f"[{a:g},{b:g}]" for a, b in lim)
+        lims = " ".join("continuous" if ab is None else f"[{ab[0]:g},{ab[1]:g}]" for ab in lim)
         print(f"{r['name']:<14}{r['dof']:>4}{r['reach_m']:>9.2f}{r['mass_kg']:>9.2f}  {set_name}: {lims}")
-        print(f"{'':<36}torque: {' '.join(f'{t:g}' for t in r['torque_limits_nm'])}")
+        print(f"{'':<36}torque: {' '.join('none' if t is None else f'{t:g}' for t in r['torque_limits_nm'])}")
         others = [k for k in r["limit_sets_deg"] if k != set_name]
         if others:
             print(f"{'':<36}other limit sets: " + ", ".join(

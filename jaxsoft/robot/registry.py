@@ -1,4 +1,5 @@
-"""The shipped robots (files in ``robots/``) and :func:`load_robot`.
+"""The shipped robots (files in ``jaxsoft/data/robots/``, the checkout's ``robots/``),
+:func:`load_robot` and :func:`robot_path`.
 
 A robot's file holds everything jaxsoft knows about it: its model (or the URDF it comes
 from), its joint-limit sets, and the defaults other parts read with
@@ -20,12 +21,14 @@ import numpy as np
 from jaxsoft.errors import ConfigError, ModelFileError, RobotNotFoundError
 from jaxsoft.robot.model import Robot
 from jaxsoft.robot.soft_arm import soft_arm_limits, soft_arm_urdf
-from jaxsoft.robot.urdf import load_urdf, pin_model_from_urdf, robot_from_pin_model
+from jaxsoft.robot.urdf import load_urdf
+from jaxsoft.shipped import robots_dir
 
+# The robot files are package data (jaxsoft/data/robots), so an installed wheel has them.
+ROBOTS_DIR = robots_dir()
 
-# The model files live in robots/ at the top of the repository (the package is installed
-# editable from its checkout by `make`).
-ROBOTS_DIR = Path(__file__).resolve().parents[2] / "robots"
+# The distribution whose URDFs robot_path() and load_robot() find by name or relative path.
+URDF_PACKAGE = "example-robot-data"
 
 
 def _robot_files() -> dict[str, Path]:
@@ -86,10 +89,56 @@ def package_data_path(package: str, relative: str) -> Path:
         dist = importlib.metadata.distribution(package)
     except importlib.metadata.PackageNotFoundError:
         raise ModelFileError(f"package {package!r} is not installed (pip install {package})") from None
-    candidates = [f for f in (dist.files or []) if str(f).replace("\\", "/").endswith(relative)]
+    rel = relative.replace("\\", "/").lstrip("/")
+    candidates = [f for f in (dist.files or []) if ("/" + str(f).replace("\\", "/")).endswith("/" + rel)]
     if not candidates:
         raise ModelFileError(f"package {package!r} has no file {relative!r}")
     return Path(dist.locate_file(candidates[0]))
+
+
+@functools.cache
+def _package_urdfs(package: str = URDF_PACKAGE) -> dict[str, tuple[Path, ...]]:
+    """{file stem: URDF paths} of every URDF an installed distribution ships."""
+    try:
+        dist = importlib.metadata.distribution(package)
+    except importlib.metadata.PackageNotFoundError:
+        return {}
+    out: dict[str, list] = {}
+    for f in dist.files or []:
+        if str(f).endswith(".urdf"):
+            out.setdefault(Path(str(f)).stem, []).append(Path(dist.locate_file(f)))
+    return {k: tuple(v) for k, v in sorted(out.items())}
+
+
+def robot_path(name: str) -> Path:
+    """The URDF file of a robot: a shipped robot built from a URDF ("baxter_left"), a URDF
+    that example-robot-data ships, by its file name ("panda", "kinova", "ur5_robot") or by
+    its path inside the package ("panda_description/urdf/panda.urdf").
+
+    The soft arms have no URDF file (theirs is generated from their robot file:
+    ``jaxsoft robots --urdf kaa``). ModelFileError lists the names when none matches.
+    """
+    name = str(name)
+    shipped = shipped_robots()
+    if name in shipped:
+        path, variant = shipped[name]
+        params = _read_params(path)
+        if params.get("kind") != "urdf":
+            raise ModelFileError(f"{name} has no URDF file: its URDF is generated from {path} "
+                                 f"(jaxsoft robots --urdf {name} prints it)")
+        return package_data_path(params["urdf_package"], params["urdf_path"])
+    if "/" in name or name.endswith(".urdf"):
+        return package_data_path(URDF_PACKAGE, name)
+    urdfs = _package_urdfs()
+    stem = name[:-5] if name.endswith(".urdf") else name
+    if stem in urdfs:
+        if len(urdfs[stem]) > 1:
+            rel = [str(p).split("/robots/", 1)[-1] for p in urdfs[stem]]
+            raise ModelFileError(f"{len(rel)} URDFs of {URDF_PACKAGE} are called {stem}.urdf: give one of "
+                                 f"{', '.join(rel)}")
+        return urdfs[stem][0]
+    raise ModelFileError(f"no robot {name!r}: give a shipped robot ({', '.join(sorted(shipped))}), a URDF of "
+                         f"{URDF_PACKAGE} ({', '.join(urdfs) or 'not installed'}) or a path to a URDF file")
 
 
 def limit_sets(name: str) -> dict[str, np.ndarray]:
@@ -102,24 +151,24 @@ def limit_sets(name: str) -> dict[str, np.ndarray]:
 
 
 @functools.cache
-def _load_shipped(name: str, limits: str | None) -> Robot:
+def _load_shipped(name: str, limits: str | None, base_link: str | None, tip_link: str | None) -> Robot:
     path, variant = shipped_robots()[name]
     params = _read_params(path)
     kind = params.get("kind")
     if kind == "soft_arm":
-        model = pin_model_from_urdf(path, xml=soft_arm_urdf(params, str(path)))
-        robot = robot_from_pin_model(model, "base", "tip", name=name, source=str(path))
+        robot = load_urdf(path, base_link or "base", tip_link or "tip", name=name,
+                          xml=soft_arm_urdf(params, str(path)))
         sets = soft_arm_limits(params, str(path))
         chosen = limits or params.get("limits", {}).get("default", next(iter(sets)))
         if chosen not in sets:
             raise ConfigError(str(path), "limits", f"unknown joint-limit set {chosen!r}: choose one of {', '.join(sets)}")
-        lim = np.deg2rad(sets[chosen])
+        # The set lists the arm's joints j1..jn; a changed chain takes its own joints' entries.
+        lim = np.deg2rad(sets[chosen])[[int(j[1:]) - 1 for j in robot.joint_names]]
         return robot.with_limits(-lim, lim, chosen)
     if kind == "urdf":
         urdf = package_data_path(params["urdf_package"], params["urdf_path"])
         v = params["variants"][variant]
-        model = pin_model_from_urdf(urdf)
-        robot = robot_from_pin_model(model, v["base_link"], v["tip_link"], name=name, source=str(urdf))
+        robot = load_urdf(urdf, base_link or v["base_link"], tip_link or v["tip_link"], name=name)
         if limits not in (None, "urdf"):
             raise ConfigError(str(path), "limits", f"unknown joint-limit set {limits!r}: choose one of urdf")
         return robot.replace(limit_set="urdf")
@@ -137,14 +186,36 @@ def robot_urdf(name: str) -> str:
 
 def load_robot(name_or_path: str | Path, base_link: str | None = None, tip_link: str | None = None,
                *, limits: str | None = None) -> Robot:
-    """A shipped robot by name ("kaa", "king_louie", "baxter_left", "baxter_right"),
-    optionally with a named joint-limit set (Kaa: "sim" = +-90 deg, "measured"), or
-    the serial chain ``base_link -> tip_link`` of any URDF file (fixed joints folded in).
+    """A robot arm as a :class:`Robot` (a serial chain, fixed joints folded in).
+
+    ``name_or_path``: a shipped robot ("kaa", "king_louie", "baxter_left", "baxter_right");
+    a URDF file; or a URDF of example-robot-data by name or by its path in that package
+    (see :func:`robot_path`: "panda", "panda_description/urdf/panda.urdf").
+
+    ``base_link``, ``tip_link``: the chain's ends. A shipped robot has its own (and takes
+    others: ``load_robot("baxter_left", tip_link="left_hand")``); for a URDF the default
+    base is its root link and the default tip the one leaf with the most movable joints
+    below it (a ModelFileError lists the candidates when several tie).
+
+    ``limits``: a named joint-limit set of a shipped soft arm (Kaa: "sim" = +-90 deg,
+    "measured"); URDF arms have one set, "urdf" (their files' limits; continuous joints
+    have none).
     """
     name = str(name_or_path)
     shipped = shipped_robots()
-    if name in shipped and base_link is None and tip_link is None:
-        return _load_shipped(name, limits)
-    if name.lower().endswith(".urdf") or Path(name).exists():
-        return load_urdf(name, base_link, tip_link)
+    if name in shipped:
+        return _load_shipped(name, limits, base_link, tip_link)
+    if limits not in (None, "urdf"):
+        raise ConfigError(name, "limits", f"unknown joint-limit set {limits!r}: a URDF has one, 'urdf' "
+                          "(its own limits)")
+    path = Path(name)
+    if not path.exists() and (name.endswith(".urdf") or "/" in name):
+        try:  # a path inside example-robot-data, e.g. panda_description/urdf/panda.urdf
+            path = package_data_path(URDF_PACKAGE, name)
+        except ModelFileError:
+            pass  # load_urdf says the file does not exist
+    elif not path.exists() and name in _package_urdfs():
+        path = robot_path(name)
+    if path.exists() or name.endswith(".urdf"):
+        return load_urdf(path, base_link, tip_link).replace(limit_set="urdf")
     raise RobotNotFoundError(name, shipped)

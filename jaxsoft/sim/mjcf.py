@@ -6,6 +6,11 @@ inertia; a site ``tip`` sits at ``T_last_tip``. Every joint carries a position a
 of gain ``stiffness`` (the bladders' spring about the equilibrium angle ``theta_p``, the
 actuator's control) and a joint damping (integrated implicitly). No contacts: the arm
 moves in free space. Base frame = MuJoCo world frame, gravity along -z.
+
+No hinge has a range: the joint limits are the controller's (the commands are limit-checked
+before they reach the arm), not stops in the plant. A continuous joint is marked
+``limited="false"`` as well, so it stays unlimited whatever the compiler's defaults; its
+angle is MuJoCo's unbounded hinge angle, the same number our kinematics takes.
 """
 
 from __future__ import annotations
@@ -50,6 +55,7 @@ def robot_mjcf(robot, plant) -> str:
         "  <worldbody>",
     ]
     indent = "    "
+    unlimited = ' limited="false"'
     for i in range(n):
         I = inertia[i]
         # Keep the inertia positive definite for bodies the URDF left (nearly) massless.
@@ -59,7 +65,7 @@ def robot_mjcf(robot, plant) -> str:
             f'{indent}  <inertial pos="{_f(com[i])}" mass="{mass[i]:.12g}" '
             f'fullinertia="{_f([I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]])}"/>',
             f'{indent}  <joint name="{robot.joint_names[i]}" type="hinge" axis="{_f(axis[i])}" '
-            f'damping="{float(plant.damping[i]):.12g}"/>',
+            f'damping="{float(plant.damping[i]):.12g}"{unlimited if robot.continuous[i] else ""}/>',
         ]
         indent += "  "
     lines.append(f'{indent}<site name="tip" pos="{_f(T_tip[:3, 3])}" quat="{_f(_quat(T_tip[:3, :3]))}"/>')

@@ -195,8 +195,7 @@ def _sobol_unit(d: int, n: int, seed: int) -> np.ndarray:
 
 def _sample_chunks(spec: TableSpec, robot: Robot, chunk: int):
     """i.i.d. random or Sobol configurations in chunks: yields (q (chunk, n) float32, n_valid)."""
-    lo = np.asarray(robot.q_min, np.float64)
-    hi = np.asarray(robot.q_max, np.float64)
+    lo, hi = robot.sampling_limits()  # a continuous joint: one turn
     n = robot.n_joints
     total = spec.n_samples
     if spec.sampling == "sobol":
@@ -288,13 +287,13 @@ def product_sets(spec: TableSpec, robot: Robot, k: int):
     grid: the joint grids of the first k and of the other joints. product: scrambled-Sobol
     points of each side, sized so both sides get the same per-joint spacing h and
     P * S ~ n_samples (h = (V_pre V_suf / n_samples)^(1/n), V the joint-range volumes).
+    A continuous joint covers one turn (its grid: see ``TableSpec.joint_grid``).
     """
-    lo = np.asarray(robot.q_min, np.float64)
-    hi = np.asarray(robot.q_max, np.float64)
     if spec.sampling == "grid":
-        axes = spec.joint_grid(lo, hi)
+        axes = spec.joint_grid(robot.q_min, robot.q_max)
         return _product_grid(axes[:k]), _product_grid(axes[k:])
     n = robot.n_joints
+    lo, hi = robot.sampling_limits()
     span = np.maximum(hi - lo, 1e-6)
     h = math.exp((np.log(span).sum() - math.log(spec.n_samples)) / n)
     P = int(min(spec.n_samples, max(1, round(math.exp(np.log(span[:k]).sum() - k * math.log(h))))))

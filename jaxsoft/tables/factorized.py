@@ -61,7 +61,8 @@ def sub_robot(robot: Robot, start: int) -> Robot:
     return robot.replace(T_prev_joint=robot.T_prev_joint[sl], axis=robot.axis[sl], q_min=robot.q_min[sl],
                          q_max=robot.q_max[sl], tau_max=robot.tau_max[sl], mass=robot.mass[sl],
                          com=robot.com[sl], inertia=robot.inertia[sl],
-                         joint_names=robot.joint_names[sl], prismatic=robot.prismatic[sl])
+                         joint_names=robot.joint_names[sl], prismatic=robot.prismatic[sl],
+                         continuous=robot.continuous[sl])
 
 
 def _cross(a, b):

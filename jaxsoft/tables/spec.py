@@ -108,9 +108,15 @@ class TableSpec:
 
     def joint_grid(self, q_min, q_max) -> list[np.ndarray]:
         """Per joint, the grid values ``q_min + k dq`` up to ``q_max`` (both ends included
-        when the range is a multiple of dq). Returns a list of (m_j,) float64 arrays."""
+        when the range is a multiple of dq). A joint with infinite limits (continuous)
+        gets one full turn, ``-pi + k h`` for k < m = ceil(2 pi / dq) with h = 2 pi / m <= dq:
+        no endpoint twice (pi is -pi). Returns a list of (m_j,) float64 arrays."""
         out = []
         for lo, hi in zip(np.asarray(q_min, float), np.asarray(q_max, float)):
+            if not (math.isfinite(lo) and math.isfinite(hi)):
+                m = int(math.ceil(2 * math.pi / self.dq - 1e-6))
+                out.append(-math.pi + (2 * math.pi / m) * np.arange(m))
+                continue
             m = int(math.floor((hi - lo) / self.dq + 1e-6)) + 1
             out.append(lo + self.dq * np.arange(m))
         return out
@@ -174,23 +180,31 @@ def default_spec(robot_name: str, robot=None) -> TableSpec:
     """The table spec of a robot: its file's ``[table]`` for a shipped robot (Table 4.1
     for Kaa and Baxter; see ``robots/*.toml``).
 
-    Any other robot (given as ``robot``): a cube of the robot's reach rounded up to 0.1 m,
-    the 10 deg grid, or a product design of ``PRODUCT_SAMPLES`` configurations where that
-    grid exceeds twice as many; position-only arms (fewer than 6 joints) get a single
-    orientation bin.
+    Any other robot (given as ``robot``): a cube around its first joint that holds every
+    tip position the arm can reach (the joint's offset from the base plus and minus
+    ``robot.reach``, rounded out to 0.1 m), the 10 deg grid, or a product design of
+    ``PRODUCT_SAMPLES`` configurations where that grid exceeds twice as many; position-only
+    arms (fewer than 6 joints) get a single orientation bin.
     """
     from jaxsoft.robot.registry import robot_settings
 
     table, source = robot_settings(robot_name, "table")
     if table is not None:
         return spec_from_robot_table(table, source)
-    deg = math.radians
     if robot is not None:
-        r = math.ceil(robot.reach * 10 + 1e-9) / 10
-        rot = deg(30) if robot.n_joints >= 6 else 2 * math.pi
-        spec = TableSpec(lower=(-r, -r, -r), upper=(r, r, r), d_rot=rot, dq=deg(10), sampling="grid")
-        if spec.n_configurations(robot) > 2 * PRODUCT_SAMPLES:  # too large a grid: a product design
-            spec = dataclasses.replace(spec, sampling="product", n_samples=PRODUCT_SAMPLES)
-        return spec
+        return reach_spec(robot)
     raise ConfigError(source or "table spec", "table", f"no default table spec for {robot_name!r}: give its robot "
                       "(or a full spec), or add a [table] section to its robot file")
+
+
+def reach_spec(robot) -> TableSpec:
+    """The default table of a robot without a ``[table]``: see :func:`default_spec`."""
+    deg = math.radians
+    c, r = robot.first_joint_position, robot.reach
+    lower = tuple(math.floor((x - r) * 10 - 1e-9) / 10 for x in c)
+    upper = tuple(math.ceil((x + r) * 10 + 1e-9) / 10 for x in c)
+    rot = deg(30) if robot.n_joints >= 6 else 2 * math.pi
+    spec = TableSpec(lower=lower, upper=upper, d_rot=rot, dq=deg(10), sampling="grid")
+    if spec.n_configurations(robot) > 2 * PRODUCT_SAMPLES:  # too large a grid: a product design
+        spec = dataclasses.replace(spec, sampling="product", n_samples=PRODUCT_SAMPLES)
+    return spec
