@@ -7,6 +7,8 @@ import sys
 
 
 def register(sub):
+    from jaxsoft.studies.executors import EXECUTORS
+
     p = sub.add_parser(
         "study", help="batch placement studies: sweeps of tasks, settings and seeds, resumable, in SQLite",
         description="Run a study file's sweeps (tasks x overrides x seeds) on this machine or on Ray, into a SQLite "
@@ -18,7 +20,7 @@ def register(sub):
                      description="Run every run of STUDY that is not in the database yet (a killed or interrupted "
                                  "study resumes where it stopped). Exit code 1 when some run failed.")
     r.add_argument("study", metavar="STUDY.toml", help="study file, e.g. studies/thesis_parameters.toml")
-    r.add_argument("--executor", default="local", choices=["local", "ray"],
+    r.add_argument("--executor", default="local", choices=list(EXECUTORS),
                    help="local: this process, one run at a time (default); ray: each run a Ray task")
     r.add_argument("--ray-address", metavar="ADDR",
                    help="join a running Ray cluster (auto, HOST:6379 or ray://HOST:10001) instead of starting a local "

@@ -12,8 +12,11 @@ from jaxsoft.studies.api import StudyOutcome, default_db, run_study
 from jaxsoft.studies.executors import EXECUTORS
 from jaxsoft.studies.progress import StudyProgress
 from jaxsoft.studies.record import RunRecord
+from jaxsoft.studies.report import SettingStats, StudyReport, study_report, write_csv
+from jaxsoft.studies.report_plots import write_report_plots
 from jaxsoft.studies.spec import Overrides, RunSpec, Study, load_study, study_runs
 from jaxsoft.studies.store import StudyStore
 
-__all__ = ["EXECUTORS", "Overrides", "RunRecord", "RunSpec", "Study", "StudyOutcome", "StudyProgress", "StudyStore",
-           "default_db", "load_study", "run_study", "study_runs"]
+__all__ = ["EXECUTORS", "Overrides", "RunRecord", "RunSpec", "SettingStats", "Study", "StudyOutcome", "StudyProgress",
+           "StudyReport", "StudyStore", "default_db", "load_study", "run_study", "study_report", "study_runs",
+           "write_csv", "write_report_plots"]
