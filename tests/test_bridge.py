@@ -90,11 +90,14 @@ def key(key_file):
 
 
 @pytest.fixture(scope="module")
-def agent(key_file):
+def agent(key_file, tmp_path_factory):
     # A 500 ms time stamp tolerance (default 50): on a loaded 2-core test machine a process
     # can wait longer than 50 ms for the CPU, and these tests are about order, not the clock.
+    # A compilation cache of its own: the restarted agent (the last test) loads the
+    # simulator's compiled steps instead of compiling them again.
+    cache = tmp_path_factory.mktemp("xla")
     a = AgentProcess(["--arm", "king_louie", "--backend", "sim", "--model-error", "none", "--noise", "0,0,0",
-                      "--max-age-ms", "500"], key_file)
+                      "--max-age-ms", "500"], key_file, env=agent_env(JAXSOFT_COMPILE_CACHE=str(cache)))
     yield a
     a.stop()
 
