@@ -9,8 +9,8 @@ def register(sub):
     p = sub.add_parser("stream", help="play a joint trajectory (CSV: t, q1..qn) to an agent",
                        description="Sends the trajectory to the agent at the arm's control rate (linear "
                                    "interpolation between rows), then asks the arm to hold, and prints what was "
-                                   "sent, acknowledged and dropped (with the agent's reasons). Times in seconds, "
-                                   "joint positions in radians.")
+                                   "sent, acknowledged and dropped (with the agent's reasons); exit status 1 when a "
+                                   "command went unacknowledged. Times in seconds, joint positions in radians.")
     p.add_argument("trajectory", metavar="TRAJECTORY.csv", help="rows of t, q1, ..., qn (an optional header row)")
     p.add_argument("--agent", required=True, metavar="HOST:PORT", help="the agent (jaxsoft agent ...)")
     p.add_argument("--key-file", metavar="F", help="file holding the shared key (default: $JAXSOFT_AGENT_KEY)")
