@@ -188,8 +188,8 @@ class Agent:
                 n, addr = self.sock.recvfrom_into(buf)
             except (BlockingIOError, InterruptedError):
                 return
-            except OSError:  # e.g. an ICMP error from an earlier reply: nothing to read
-                continue
+            except OSError:  # e.g. an ICMP error from an earlier reply: nothing to read now
+                return
             self.counters["rx_packets"] += 1
             self.handle(bytes(view[:n]), addr)
             self._check_watchdog(self._clock())
