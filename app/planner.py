@@ -55,8 +55,9 @@ class Planner:
         self.jobs = JobRunner(self._job_done)
         self.server = viser.ViserServer(host=host, port=port, label="jaxsoft planner", verbose=False)
         self.host, self.port = host, self.server.get_port()
-        self.server.gui.configure_theme(control_layout="fixed", control_width="medium", dark_mode=False,
+        self.server.gui.configure_theme(control_width="medium", dark_mode=False,
                                         show_share_button=False)  # no public share tunnel: loopback only
+        self.server.gui.main_panel.dock_right()
         self.view = SceneView(self.server)
         self._clients = set()
         self.server.on_client_connect(lambda client: self._client_seen(client.client_id, True))

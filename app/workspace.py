@@ -74,6 +74,11 @@ def workspace_cloud(table, seed: int = 0) -> WorkspaceCloud:
     idx = np.flatnonzero(reached)
     w = np.asarray(table.w_max).reshape(-1)[idx].astype(np.float64)
     f = np.asarray(table.payload_at_w).reshape(-1)[idx].astype(np.float64)
+    finite = f[np.isfinite(f)]
+    f_max = float(finite.max()) if finite.size else 0.0
+    # An unbounded payload (no joint torque holds any of the load, e.g. at a singular
+    # configuration) holds anything: keep it above every finite one.
+    f = np.where(np.isfinite(f), f, 2.0 * f_max + 1.0)
     pos = idx // n_rot  # C-order: position bins are the leading axes
     scale = 1.0 / w.max() if w.size and w.max() > 0 else 1.0
     w *= scale
@@ -91,7 +96,7 @@ def workspace_cloud(table, seed: int = 0) -> WorkspaceCloud:
     rng = np.random.default_rng(seed)
     return WorkspaceCloud(centers=centers.astype(np.float32), _group=group.astype(np.int64), _payload=f,
                           _suffix_w=suffix, _order=rng.permutation(len(groups)),
-                          max_payload_n=float(f.max()) if f.size else 0.0)
+                          max_payload_n=f_max)
 
 
 def viridis(w) -> np.ndarray:

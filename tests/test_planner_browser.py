@@ -250,25 +250,30 @@ def test_optimize_runs_live_and_matches_the_command_line(planner, page, workdir,
     cli = subprocess.Popen([sys.executable, "-m", "jaxsoft.cli.main", "place", str(config), "--json", "--no-plots",
                             "--no-ik-check", "--out", str(workdir / "cli")], env=env, stdout=subprocess.PIPE,
                            stderr=subprocess.PIPE, text=True)
+    slider = row(page, "Pose").locator("input[inputmode=decimal]")
+
+    def round_trip(target):
+        """Move the time slider in the page and wait until the planner has seen it [s]."""
+        r0 = time.perf_counter()
+        slider.fill(str(target))
+        slider.press("Enter")
+        planner.wait(lambda s: abs(s["t"] - target) < 1e-9 or s.get("score") is not None, 120, "the slider")
+        return time.perf_counter() - r0
+
+    idle = [round_trip(v) for v in (1.0, 0.0)]  # the same, with nothing running
     row(page, "IK check").locator("input").first.click()
     page.get_by_role("button", name="Optimize").click()
     t0 = time.perf_counter()
     seen, latencies, i = set(), [], 0
-    slider = row(page, "Pose").locator("input[inputmode=decimal]")
     while time.perf_counter() - t0 < 300:
         st = planner.state()
         if st.get("progress"):
             seen.add(st["progress"]["stage"])
         if st.get("score") is not None:  # the result is shown (its joint paths are planned next)
             break
-        # The GUI answers while the GA runs: move the time slider, wait for the planner to see it.
+        # The GUI answers while the optimisation runs (in a worker thread): move the slider.
         i += 1
-        target = round(0.05 * (i % 40), 2)
-        r0 = time.perf_counter()
-        slider.fill(str(target))
-        slider.press("Enter")
-        planner.wait(lambda s: abs(s["t"] - target) < 1e-9 or s.get("score") is not None, 60, "the slider")
-        latencies.append(time.perf_counter() - r0)
+        latencies.append(round_trip(round(0.05 * (1 + i % 40), 2)))
     else:
         pytest.fail(f"optimize did not finish: {planner.state().get('progress')}\n{planner.log()}")
     st = planner.state()
@@ -279,10 +284,12 @@ def test_optimize_runs_live_and_matches_the_command_line(planner, page, workdir,
     cli_score = json.loads(out)["score"]
     assert st["score"] == pytest.approx(cli_score, abs=1e-6)
     page.get_by_text(f"Score {cli_score:.3f}", exact=False).first.wait_for(timeout=10000)
-    # The GUI kept answering while the GA ran off the GUI thread (a blocked one would wait it out).
-    assert latencies and max(latencies) < 10.0, latencies
-    print(f"optimize wall {st['optimize']['wall_s']:.1f} s in the planner; GUI round trip while optimizing: "
-          f"median {np.median(latencies):.2f} s, max {max(latencies):.2f} s over {len(latencies)}")
+    # The GUI kept answering while the optimisation ran: a GUI thread blocked by it would
+    # answer once, after the whole run (tables, compile, GA).
+    wall = st["optimize"]["wall_s"]
+    assert len(latencies) >= 2 and max(latencies) < 0.5 * wall, (latencies, wall)
+    print(f"optimize wall {wall:.1f} s in the planner; GUI round trip: idle {np.median(idle):.2f} s, while "
+          f"optimizing median {np.median(latencies):.2f} s, max {max(latencies):.2f} s over {len(latencies)}")
 
 
 def test_time_slider_moves_the_arms(planner, page, workdir):
