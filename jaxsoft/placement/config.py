@@ -36,8 +36,11 @@ The file format (all sections but ``[optimizer]`` and ``[[arms]].table`` require
 
     [[arms]]
     name = "kaa"
-    robot = "kaa"                     # a load_robot name or a URDF path
+    robot = "kaa"                     # a load_robot name, or a URDF path (relative: to this file)
     limits = "sim"                    # optional joint-limit set
+    # base_link = "base"              # optional: the chain's ends in the URDF (default: the
+    # tip_link = "tip"                #   robot's own; a URDF with several chains needs them)
+    # joint_limits_deg = [[-90, 90], ...]   # optional: one [lo, hi] per chain joint
     grasp = { xyz = [0, -0.25, 0], euler_xzx_deg = [0, 90, 0] }   # T_o_e (or { matrix = 4x4 })
     [arms.base]                       # each: a number (fixed) or [min, max] (free)
     x = [-2.0, 0.0]
@@ -82,15 +85,18 @@ BASE_KEYS = ("x", "y", "z", "a_deg", "b_deg", "c_deg")  # config keys of BASE_VA
 
 _TOP = {"name", "description", "object_mass_kg", "seed", "poses", "optimizer", "arms", "terms"}
 _OPT = tuple(f.name for f in dataclasses.fields(GASettings) if f.name != "seed")  # seed is top-level
-_ARM = {"name", "robot", "limits", "grasp", "base", "table"}
+_ARM = {"name", "robot", "limits", "grasp", "base", "table", "base_link", "tip_link", "joint_limits_deg"}
 _BASE = set(BASE_KEYS) | {"allow_tilt"}
 _TABLE = {"d_xyz_m": "d_xyz", "d_rot_deg": "d_rot", "dq_deg": "dq", "sampling": "sampling",
           "n_samples": "n_samples", "seed": "seed", "lower_m": "lower", "upper_m": "upper"}
 
 
 def load_task(path: str | Path) -> PlacementTask:
-    """Parse and validate a task config file (TOML)."""
-    path = Path(path)
+    """Parse and validate a task config file (TOML), given as a path or as the name of a
+    shipped config (``load_task("exp1_kaa_baxter")``; see :func:`jaxsoft.shipped.config_path`)."""
+    from jaxsoft.shipped import config_path
+
+    path = config_path(path)
     return task_from_dict(read_toml(path), source=str(path), default_name=path.stem)
 
 
@@ -260,12 +266,24 @@ def _parse_poses(d, source):
 def _parse_arm(d, source, i) -> ArmSpec:
     p = f"arms[{i}]."
     _no_unknown(d, _ARM, source, p)
-    robot = _get(d, "robot", str, source, p + "robot")
+    robot = _resolve_robot(_get(d, "robot", str, source, p + "robot"), source)
     check_robot_name(robot, source, p + "robot")
-    name = _get(d, "name", str, source, p + "name", robot)
+    name = _get(d, "name", str, source, p + "name", Path(robot).stem if robot.endswith(".urdf") else robot)
     limits = d.get("limits")
     if limits is not None and not isinstance(limits, str):
         raise ConfigError(source, p + "limits", f"expected a string, got {limits!r}")
+    chain = {k: _get(d, k, str, source, p + k, "") or None for k in ("base_link", "tip_link")}
+    joint_limits = None
+    if "joint_limits_deg" in d:
+        v = d["joint_limits_deg"]
+        f = p + "joint_limits_deg"
+        if not isinstance(v, list) or not v:
+            raise ConfigError(source, f, f"expected one [lo, hi] pair per joint, got {v!r}")
+        pairs = [_vector(x, 2, source, f"{f}[{j}]") for j, x in enumerate(v)]
+        for j, (lo, hi) in enumerate(pairs):
+            if not lo < hi:
+                raise ConfigError(source, f"{f}[{j}]", f"expected lo < hi, got [{lo:g}, {hi:g}]")
+        joint_limits = tuple((math.radians(lo), math.radians(hi)) for lo, hi in pairs)
     if "grasp" not in d:
         raise ConfigError(source, p + "grasp", "missing: give T_o_e as { xyz, euler_xzx_deg } or { matrix }")
     T_o_e = _parse_pose(d["grasp"], source, p + "grasp")
@@ -313,8 +331,41 @@ def _parse_arm(d, source, i) -> ArmSpec:
             if key.endswith("_deg"):
                 v = math.radians(v)
         table.append((spec_field, v))
-    return ArmSpec(name=name, robot=robot, limits=limits, T_o_e=T_o_e, base=tuple(base),
-                   table=tuple(table), allow_tilt=allow_tilt)
+    arm = ArmSpec(name=name, robot=robot, limits=limits, T_o_e=T_o_e, base=tuple(base),
+                  table=tuple(table), allow_tilt=allow_tilt, joint_limits=joint_limits, **chain)
+    if chain["base_link"] or chain["tip_link"] or joint_limits is not None or robot.endswith(".urdf"):
+        _check_arm_robot(arm, source, p)
+    return arm
+
+
+def _resolve_robot(robot: str, source: str) -> str:
+    """A relative URDF path resolved against the config file's folder (when it is there)."""
+    if not robot.endswith(".urdf") or Path(robot).is_absolute() or not Path(source).is_file():
+        return robot
+    candidate = Path(source).parent / robot
+    return str(candidate.resolve()) if candidate.exists() else robot
+
+
+def _check_arm_robot(arm: ArmSpec, source: str, p: str) -> None:
+    """Load the arm's robot now, so a bad URDF, link or limit override is reported against
+    this file and field rather than half-way through a run."""
+    from jaxsoft.errors import JaxsoftError, LinkNotFoundError, ModelFileError
+
+    try:
+        robot = dataclasses.replace(arm, joint_limits=None).load_robot()
+    except LinkNotFoundError as exc:
+        which = "tip_link" if str(exc).startswith("tip") else "base_link"
+        raise ConfigError(source, p + which, str(exc)) from None
+    except (ModelFileError, JaxsoftError) as exc:
+        raise ConfigError(source, p + "robot", str(exc)) from None
+    if arm.joint_limits is not None:
+        n = robot.n_joints
+        if len(arm.joint_limits) != n:
+            raise ConfigError(source, p + "joint_limits_deg", f"expected {n} [lo, hi] pairs, one per joint of "
+                              f"{arm.robot_label} ({', '.join(robot.joint_names)}), got {len(arm.joint_limits)}")
+        if any(robot.prismatic):
+            raise ConfigError(source, p + "joint_limits_deg", f"{arm.robot_label} has prismatic joints, whose "
+                              "limits are lengths: give the limits in its URDF instead")
 
 
 def _parse_terms(lst, source) -> tuple:
@@ -338,11 +389,14 @@ def check_robot_name(robot: str, source: str, fieldname: str) -> None:
     """Raise :class:`ConfigError` unless ``robot`` is a shipped robot or a URDF path."""
     from jaxsoft.robot.registry import shipped_robots
 
+    from jaxsoft.robot.registry import package_urdf_names
+
     names = shipped_robots()
-    if robot in names or robot.lower().endswith(".urdf"):
+    if robot in names or robot.lower().endswith(".urdf") or robot in package_urdf_names():
         return
-    raise ConfigError(source, fieldname, f"unknown robot {robot!r}: choose one of {', '.join(sorted(names))} "
-                                         "or give a path to a URDF file")
+    raise ConfigError(source, fieldname, f"unknown robot {robot!r}: choose one of {', '.join(sorted(names))}, "
+                                         "a URDF of example-robot-data by name (jaxsoft.robot_path) or a path "
+                                         "to a URDF file")
 
 
 # ---------------------------------------------------------------------------- writing
@@ -417,6 +471,11 @@ def _arm_dict(a: ArmSpec) -> dict:
     d = {"name": a.name, "robot": a.robot}
     if a.limits is not None:
         d["limits"] = a.limits
+    for key in ("base_link", "tip_link"):
+        if getattr(a, key):
+            d[key] = getattr(a, key)
+    if a.joint_limits is not None:
+        d["joint_limits_deg"] = [[exact_degrees(lo), exact_degrees(hi)] for lo, hi in a.joint_limits]
     d["grasp"] = _pose_dict(a.T_o_e)
     base = {}
     for v, key in zip(a.base, BASE_KEYS):

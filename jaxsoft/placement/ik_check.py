@@ -36,7 +36,7 @@ from jaxsoft.placement.objective import PlacementObjective, arm_scores, design_b
 from jaxsoft.placement.result import ArmIKCheck, IKCheck, failing_text
 from jaxsoft.placement.task import PlacementTask
 from jaxsoft.progress import CancelFlag, ProgressFn, check_cancelled, report
-from jaxsoft.tracking import PathCheck, check_paths, load_arm_robot, track_path
+from jaxsoft.tracking import PathCheck, check_paths, track_path
 
 log = logging.getLogger(__name__)
 
@@ -122,7 +122,7 @@ def arm_problem(task: PlacementTask, obj: PlacementObjective, arm: int, lower, u
     spec = task.arms[arm]
     free = np.asarray(obj.free).reshape(obj.n_arms, 6)[arm]
     idx = np.asarray(obj.src).reshape(obj.n_arms, 6)[arm][free]
-    return ArmProblem(task, obj, arm, load_arm_robot(spec.robot, spec.limits), idx,
+    return ArmProblem(task, obj, arm, spec.load_robot(), idx,
                       *(np.asarray(a, np.float64) for a in (lower, upper, perturb)), plan_kwargs)
 
 

@@ -28,8 +28,8 @@ GA_CHUNK = 10  # generations per GA call: progress and cancel points (the result
 
 
 def arm_table_key(arm):
-    """(robot, limits, spec overrides): arms with the same key share one table."""
-    return (arm.robot, arm.limits, arm.table)
+    """(robot, limits, chain, limit override, spec overrides): arms with the same key share one table."""
+    return (arm.robot, arm.limits, arm.base_link, arm.tip_link, arm.joint_limits, arm.table)
 
 
 def load_arm_tables(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = None, tables=None):
@@ -38,7 +38,6 @@ def load_arm_tables(task: PlacementTask, *, cache_dir=None, progress: ProgressFn
     ``tables`` may give some tables already in memory ({key: Table}); the others come from
     the cache or are built (``jaxsoft.tables.get_table``).
     """
-    from jaxsoft.robot.registry import load_robot
     from jaxsoft.tables import default_spec, get_table
 
     tables = dict(tables or {})
@@ -47,7 +46,7 @@ def load_arm_tables(task: PlacementTask, *, cache_dir=None, progress: ProgressFn
         key = arm_table_key(arm)
         if key in robots:
             continue
-        robot = load_robot(arm.robot, limits=arm.limits)
+        robot = arm.load_robot()
         robots[key] = robot
         if key not in tables:
             spec = dataclasses.replace(default_spec(robot.name, robot), **dict(arm.table))

@@ -199,8 +199,7 @@ class PlacementResult:
         return {
             "score": float(self.score),
             "feasible": self.feasible,
-            "arms": [{"name": a.name, "robot": a.robot, "limits": _limits_name(a), "T_o_e": _mat(a.T_o_e)}
-                     for a in t.arms],
+            "arms": [_arm_entry(a) for a in t.arms],
             "bases": [{"arm": a.name, "xyz": [float(x) for x in v[:3]],
                        "euler_xzx_deg": [exact_degrees(float(x)) for x in v[3:]], "matrix": _mat(T),
                        "free": [b.name for b in a.base if b.free]}
@@ -267,7 +266,7 @@ class PlacementResult:
         for a, v in zip(t.arms, self.base_vars):
             f = fr[a.name]
             deg = [math.degrees(x) for x in v[3:]]
-            lines.append(f"{a.name:<12}{a.robot:<14}{v[0]:>8.3f}{v[1]:>8.3f}{v[2]:>8.3f}"
+            lines.append(f"{a.name:<12}{a.robot_label[:13]:<14}{v[0]:>8.3f}{v[1]:>8.3f}{v[2]:>8.3f}"
                          f"{deg[0]:>8.1f}{deg[1]:>8.1f}{deg[2]:>8.1f}"
                          f"{100 * f['direct']:>7.0f}%{100 * f['neighbour']:>7.0f}%{100 * f['penalty']:>7.0f}%")
         n_terms = t.n_poses * t.n_arms
@@ -309,12 +308,19 @@ def _ranges(ks) -> str:
     return ",".join(out)
 
 
+def _arm_entry(a) -> dict:
+    """An arm of result.json's "arms": what verification loads its robot from."""
+    d = {"name": a.name, "robot": a.robot, "limits": _limits_name(a), "T_o_e": _mat(a.T_o_e)}
+    d |= {k: getattr(a, k) for k in ("base_link", "tip_link") if getattr(a, k)}
+    if a.joint_limits is not None:
+        d["joint_limits_deg"] = [[exact_degrees(lo), exact_degrees(hi)] for lo, hi in a.joint_limits]
+    return d
+
+
 def _limits_name(arm) -> str:
     if arm.limits:
         return arm.limits
-    from jaxsoft.robot.registry import load_robot
-
-    return load_robot(arm.robot).limit_set
+    return arm.load_robot().limit_set
 
 
 def _mat(T) -> list:

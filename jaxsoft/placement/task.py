@@ -45,9 +45,13 @@ class BaseVariable:
 class ArmSpec:
     """One arm of a task: which robot, where its base may go and how it grasps the object.
 
-    ``T_o_e`` (4, 4) is the grasp (end effector in the object frame); ``base`` the six
-    variables in :data:`BASE_VARS` order; ``table`` overrides of the robot's default
-    table spec (TableSpec field name -> value, SI units).
+    ``robot`` is what :func:`jaxsoft.load_robot` takes (a shipped name or a URDF path, a
+    relative one already resolved against the config file); ``base_link`` and ``tip_link``
+    choose the chain (None: the robot's own); ``joint_limits`` ((lo, hi) [rad] per chain
+    joint, or None) replaces the limit set's limits. ``T_o_e`` (4, 4) is the grasp (end
+    effector in the object frame); ``base`` the six variables in :data:`BASE_VARS` order;
+    ``table`` overrides of the robot's default table spec (TableSpec field name -> value,
+    SI units).
     """
 
     name: str
@@ -57,6 +61,21 @@ class ArmSpec:
     base: tuple[BaseVariable, ...]
     table: tuple[tuple[str, object], ...] = ()
     allow_tilt: bool = False
+    base_link: str | None = None
+    tip_link: str | None = None
+    joint_limits: tuple[tuple[float, float], ...] | None = None
+
+    @property
+    def robot_label(self) -> str:
+        """A short name of the robot for tables: the shipped name, or a URDF file's stem."""
+        return self.robot.replace("\\", "/").rsplit("/", 1)[-1].removesuffix(".urdf")
+
+    def load_robot(self):
+        """The arm's :class:`~jaxsoft.robot.model.Robot`: its chain, limit set and override."""
+        from jaxsoft.robot.registry import load_robot
+
+        return load_robot(self.robot, self.base_link, self.tip_link,
+                          limits=None if self.limits in (None, "urdf") else self.limits, joint_limits=self.joint_limits)
 
     @property
     def free_mask(self) -> np.ndarray:

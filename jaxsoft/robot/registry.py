@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxsoft.errors import ConfigError, ModelFileError, RobotNotFoundError
+from jaxsoft.errors import ConfigError, InputDataError, ModelFileError, RobotNotFoundError
 from jaxsoft.robot.model import Robot
 from jaxsoft.robot.soft_arm import soft_arm_limits, soft_arm_urdf
 from jaxsoft.robot.urdf import load_urdf
@@ -110,6 +110,12 @@ def _package_urdfs(package: str = URDF_PACKAGE) -> dict[str, tuple[Path, ...]]:
     return {k: tuple(v) for k, v in sorted(out.items())}
 
 
+def package_urdf_names() -> tuple[str, ...]:
+    """Names (file stems) of the URDFs example-robot-data ships, that :func:`robot_path`
+    and :func:`load_robot` take."""
+    return tuple(_package_urdfs())
+
+
 def robot_path(name: str) -> Path:
     """The URDF file of a robot: a shipped robot built from a URDF ("baxter_left"), a URDF
     that example-robot-data ships, by its file name ("panda", "kinova", "ur5_robot") or by
@@ -185,7 +191,7 @@ def robot_urdf(name: str) -> str:
 
 
 def load_robot(name_or_path: str | Path, base_link: str | None = None, tip_link: str | None = None,
-               *, limits: str | None = None) -> Robot:
+               *, limits: str | None = None, joint_limits=None) -> Robot:
     """A robot arm as a :class:`Robot` (a serial chain, fixed joints folded in).
 
     ``name_or_path``: a shipped robot ("kaa", "king_louie", "baxter_left", "baxter_right");
@@ -199,9 +205,21 @@ def load_robot(name_or_path: str | Path, base_link: str | None = None, tip_link:
 
     ``limits``: a named joint-limit set of a shipped soft arm (Kaa: "sim" = +-90 deg,
     "measured"); URDF arms have one set, "urdf" (their files' limits; continuous joints
-    have none).
+    have none). ``joint_limits``: (n, 2) [lo, hi] per chain joint [rad] replacing them
+    (limit set "config"; infinite values make a joint continuous).
     """
-    name = str(name_or_path)
+    robot = _load(str(name_or_path), base_link, tip_link, limits)
+    if joint_limits is None:
+        return robot
+    lim = np.asarray(joint_limits, float)
+    if lim.shape != (robot.n_joints, 2) or np.any(np.isnan(lim)) or not np.all(lim[:, 0] < lim[:, 1]):
+        raise InputDataError(f"load_robot: joint_limits must be {robot.n_joints} pairs [lo, hi] with lo < hi "
+                             f"[rad], one per joint of {robot.name} ({', '.join(robot.joint_names)}), got "
+                             f"{lim.tolist()}")
+    return robot.with_limits(lim[:, 0], lim[:, 1], "config")
+
+
+def _load(name: str, base_link, tip_link, limits) -> Robot:
     shipped = shipped_robots()
     if name in shipped:
         return _load_shipped(name, limits, base_link, tip_link)

@@ -12,7 +12,8 @@ import numpy as np
 from jaxsoft.errors import InputDataError
 from jaxsoft.geometry_np import is_rigid, matrix_to_euler_xzx
 from jaxsoft.placement.task import BASE_VARS  # xyz [m], XZX Euler angles (result.json: degrees)
-from jaxsoft.tracking import ArmTracking, load_arm_robot, track_path
+from jaxsoft.robot.registry import load_robot
+from jaxsoft.tracking import ArmTracking, track_path
 
 
 @dataclass(frozen=True)
@@ -27,6 +28,13 @@ class PlacedArm:
     T_w_a: np.ndarray
     base_vars: np.ndarray
     free: tuple
+    base_link: str | None = None   # the chain, when the task chose one
+    tip_link: str | None = None
+    joint_limits: tuple | None = None  # ((lo, hi) [rad] per joint) replacing the limit set's
+
+    def load_robot(self):
+        return load_robot(self.robot, self.base_link, self.tip_link,
+                          limits=None if self.limits in (None, "urdf") else self.limits, joint_limits=self.joint_limits)
 
 
 @dataclass(frozen=True)
@@ -44,7 +52,7 @@ class Placement:
 def track_arm(arm: PlacedArm, T_w_o, *, key, T_w_a=None, **plan_kwargs) -> ArmTracking:
     """:func:`jaxsoft.tracking.track_path` of a placed arm from base(s) ``T_w_a`` (..., 4, 4)
     (default: the placed base)."""
-    robot = load_arm_robot(arm.robot, arm.limits)
+    robot = arm.load_robot()
     return track_path(robot, arm.T_w_a if T_w_a is None else T_w_a, T_w_o, arm.T_o_e, key=key, **plan_kwargs)
 
 
@@ -53,7 +61,8 @@ def placement_from_result(result) -> Placement:
     task = result.task
     arms = tuple(PlacedArm(name=a.name, robot=a.robot, limits=a.limits, T_o_e=np.asarray(a.T_o_e, float),
                            T_w_a=np.asarray(T, float), base_vars=np.asarray(v, float),
-                           free=tuple(b.name for b in a.base if b.free))
+                           free=tuple(b.name for b in a.base if b.free), base_link=a.base_link,
+                           tip_link=a.tip_link, joint_limits=a.joint_limits)
                  for a, T, v in zip(task.arms, result.bases, result.base_vars))
     return Placement(arms=arms, object_poses=np.asarray(task.object_poses, float), source=task.source or task.name,
                      perturb_m=task.settings.perturb_m, perturb_deg=task.settings.perturb_deg)
@@ -101,9 +110,21 @@ def _placed_arm(path, i: int, a, bases: dict) -> PlacedArm:
     bad = [v for v in free if v not in BASE_VARS]
     if bad:
         raise InputDataError(f"{path}: field 'bases[{j}].free': unknown variables {bad}, expected some of {BASE_VARS}")
+    chain = {k: a.get(k) for k in ("base_link", "tip_link")}
+    if not all(v is None or isinstance(v, str) for v in chain.values()):
+        raise InputDataError(f"{path}: field 'arms[{i}]': base_link and tip_link must be strings")
+    lim = a.get("joint_limits_deg")
+    if lim is not None:
+        try:
+            lim = np.radians(np.asarray(lim, float))
+        except (TypeError, ValueError):
+            lim = None
+        if lim is None or lim.ndim != 2 or lim.shape[1:] != (2,):
+            raise InputDataError(f"{path}: field 'arms[{i}].joint_limits_deg': expected [lo, hi] pairs")
+        lim = tuple(map(tuple, lim.tolist()))
     return PlacedArm(name=a["name"], robot=a["robot"], limits=a.get("limits"),
                      T_o_e=_matrix(a["T_o_e"], f"{path}: field 'arms[{i}].T_o_e'"), T_w_a=T_w_a,
-                     base_vars=base_vars, free=free)
+                     base_vars=base_vars, free=free, joint_limits=lim, **chain)
 
 
 def read_placement(path) -> Placement:
