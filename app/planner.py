@@ -479,7 +479,6 @@ class Planner:
 
     def _job_done(self, name, value, error):
         with self._ui:
-            self._set_busy(None)
             if error == "cancelled":
                 self._message(f"{name} cancelled; the task is unchanged", "info")
                 self.md_progress.content = "cancelled"
@@ -489,9 +488,9 @@ class Planner:
                 self._message(f"{name} finished", "info")
             if name == "optimize" and not error:
                 self.md_progress.content = "done"
-            self._sync_scene()
+            self._sync_scene()  # the arms at their planned joints, before the state says "not busy"
             self._show_errors()
-            self._write_state()
+            self._set_busy(None)
 
     # ============================================================ joint paths
 

@@ -29,6 +29,7 @@ SOFT_ARM_COLOR = (236, 232, 222)  # off-white fabric
 DEFAULT_MESH_COLOR = (170, 170, 175)
 MIN_RADIUS_M, MAX_RADIUS_M = 0.01, 0.2  # capsule radii (a URDF's inertia may say anything)
 CLUSTER_CELL_M = 0.006  # vertex-clustering cell of the decimation [m]
+MESH_CACHE_VERSION = 1  # bump when the cached parts change meaning
 
 
 @dataclass(frozen=True)
@@ -142,14 +143,19 @@ def _x_to(d) -> np.ndarray:
 
 
 class MeshGeometry(ArmGeometry):
-    """The URDF's visual geometry, posed by Pinocchio's kinematics of the whole model."""
+    """The URDF's visual geometry, posed by Pinocchio's kinematics of the whole model.
 
-    def __init__(self, robot, model, geom_model, parts, objects):
+    Each part hangs off a joint of the full model at a fixed placement, so its pose is
+    ``inv(T_w_base) oMi[joint] T_joint_part``; the geometry model (and its mesh files) is
+    only needed once, to build the parts (:func:`mesh_parts`, cached on disk).
+    """
+
+    def __init__(self, robot, model, parts, joints, placements):
         import pinocchio as pin
 
-        self.robot, self._model, self._geom = robot, model, geom_model
-        self._data, self._gdata = model.createData(), pin.GeometryData(geom_model)
-        self._objects = objects  # geometry object index of each part
+        self.robot, self._model, self._data = robot, model, model.createData()
+        self._joints = np.asarray(joints, int)  # parent joint id of each part
+        self._placements = np.asarray(placements, float)  # (M, 4, 4) part in its joint's frame
         self._q0 = pin.neutral(model)
         # Where each chain joint sits in the full configuration vector.
         self._iq = []
@@ -169,12 +175,12 @@ class MeshGeometry(ArmGeometry):
         qf[self._iq] = np.asarray(q, float)
         pin.forwardKinematics(self._model, self._data, qf)
         pin.updateFramePlacements(self._model, self._data)
-        pin.updateGeometryPlacements(self._model, self._data, self._geom, self._gdata)
         return np.linalg.inv(self._data.oMf[self._base_frame].homogeneous)
 
     def part_poses(self, q) -> np.ndarray:
         T_base_w = self._kinematics(q)
-        return np.stack([T_base_w @ self._gdata.oMg[k].homogeneous for k in self._objects])
+        oMi = np.stack([self._data.oMi[int(j)].homogeneous for j in self._joints])
+        return T_base_w @ oMi @ self._placements
 
     def frame_pose(self, frame: str, q) -> np.ndarray:
         """T_a_f (4, 4) of any frame of the URDF (e.g. the tip link) at the chain's q."""
@@ -230,23 +236,20 @@ def _color(geom_object) -> tuple:
     return tuple(int(round(255 * min(max(x, 0.0), 1.0))) for x in c)
 
 
-def _mesh_geometry(robot):
-    """A :class:`MeshGeometry` for a robot loaded from a URDF with visuals, else None."""
-    source = Path(robot.source or "")
-    if source.suffix.lower() != ".urdf" or not source.is_file():
-        return None
+def mesh_parts(urdf: Path, model):
+    """The visual parts of a URDF: (parts, parent joint names, placements (M, 4, 4) in those
+    joints' frames), meshes decimated; None if it has none or assimp cannot read them."""
     import pinocchio as pin
 
-    model = pin.buildModelFromUrdf(str(source))  # it parsed once already: load_robot read it
     # package:// URIs resolve against the folders above the file (example-robot-data keeps
     # its robots under <share>/example-robot-data/robots/...).
-    dirs = [str(p) for p in source.parents]
+    dirs = [str(p) for p in urdf.parents]
     try:
-        geom = pin.buildGeomFromUrdf(model, str(source), pin.GeometryType.VISUAL, package_dirs=dirs)
+        geom = pin.buildGeomFromUrdf(model, str(urdf), pin.GeometryType.VISUAL, package_dirs=dirs)
     except Exception:  # a mesh that assimp cannot read: draw capsules instead
         return None
-    parts, objects = [], []
-    for k, g in enumerate(geom.geometryObjects):
+    parts, joints, placements = [], [], []
+    for g in geom.geometryObjects:
         mesh = _mesh_of(g.geometry)
         if mesh is None:
             continue
@@ -257,10 +260,70 @@ def _mesh_geometry(robot):
         if len(f) == 0:
             continue
         parts.append(Part(g.name, v.astype(np.float32), f.astype(np.int32), _color(g)))
-        objects.append(k)
+        joints.append(model.names[g.parentJoint])
+        placements.append(g.placement.homogeneous)
     if not parts:
         return None
-    return MeshGeometry(robot, model, geom, parts, objects)
+    return parts, joints, np.stack(placements)
+
+
+def _mesh_cache_file(urdf: Path) -> Path:
+    """Where the decimated parts of a URDF are cached: beside the workspace tables, keyed by
+    the file, its size and time, and the decimation cell."""
+    import hashlib
+
+    from jaxsoft.tables.store import cache_dir
+
+    st = urdf.stat()
+    key = f"{urdf.resolve()}|{st.st_size}|{st.st_mtime_ns}|{CLUSTER_CELL_M}|{MESH_CACHE_VERSION}"
+    return cache_dir() / "planner-meshes" / f"{urdf.stem}-{hashlib.sha256(key.encode()).hexdigest()[:16]}.npz"
+
+
+def _read_cached(path: Path):
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            names, joints = list(z["names"]), list(z["joints"])
+            colors = z["colors"]
+            parts = [Part(str(n), z[f"v{i}"], z[f"f{i}"], tuple(int(c) for c in colors[i])) for i, n in enumerate(names)]
+            return parts, [str(j) for j in joints], z["placements"]
+    except (OSError, KeyError, ValueError):  # missing or damaged: rebuild it
+        return None
+
+
+def _write_cached(path: Path, parts, joints, placements) -> None:
+    from jaxsoft.files import atomic_path
+
+    arrays = {"names": np.array([p.name for p in parts]), "joints": np.array(joints),
+              "colors": np.array([p.color for p in parts], np.int32), "placements": placements}
+    for i, p in enumerate(parts):
+        arrays[f"v{i}"], arrays[f"f{i}"] = p.vertices, p.faces
+    try:
+        with atomic_path(path, suffix=".npz") as tmp:
+            np.savez(tmp, **arrays)
+    except OSError:  # a read-only cache only costs the next start its time
+        pass
+
+
+def _mesh_geometry(robot):
+    """A :class:`MeshGeometry` for a robot loaded from a URDF with visuals, else None."""
+    source = Path(robot.source or "")
+    if source.suffix.lower() != ".urdf" or not source.is_file():
+        return None
+    import pinocchio as pin
+
+    model = pin.buildModelFromUrdf(str(source))  # it parsed once already: load_robot read it
+    cache = _mesh_cache_file(source)
+    found = _read_cached(cache) if cache.exists() else None
+    if found is None:
+        found = mesh_parts(source, model)
+        if found is None:
+            return None
+        _write_cached(cache, *found)
+    parts, joints, placements = found
+    if not all(model.existJointName(j) or j == "universe" for j in joints):
+        return None
+    ids = [model.getJointId(j) if j != "universe" else 0 for j in joints]
+    return MeshGeometry(robot, model, parts, ids, placements)
 
 
 @functools.lru_cache(maxsize=16)

@@ -270,3 +270,19 @@ def test_cli_lists_the_planner_and_refuses_bad_input(tmp_path, capsys):
     assert "missing.toml" in err and "no such file" in err and len(err.strip().splitlines()) == 1
     assert main(["planner", "--port", "70000"]) == 2
     assert "--port" in capsys.readouterr().err
+
+
+def test_decimated_meshes_are_cached_on_disk():
+    from pathlib import Path
+
+    from app.visuals import _mesh_cache_file, _read_cached, arm_geometry
+
+    geo = arm_geometry("baxter_left")
+    cached = _read_cached(_mesh_cache_file(Path(geo.robot.source)))
+    assert cached is not None
+    parts, joints, placements = cached
+    assert [p.name for p in parts] == [p.name for p in geo.parts] and len(joints) == len(parts)
+    for a, b in zip(parts, geo.parts):
+        np.testing.assert_array_equal(a.vertices, b.vertices)
+        np.testing.assert_array_equal(a.faces, b.faces)
+        assert a.color == b.color

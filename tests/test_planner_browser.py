@@ -29,6 +29,9 @@ FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-
          "--disable-background-networking", "--disable-component-update", "--disable-sync",
          "--enable-unsafe-swiftshader"]
 ROOT = Path(__file__).resolve().parents[1]
+# Software WebGL draws every frame on the CPU: a small page while testing, a larger one for
+# the artifact that the README shows.
+SMALL_VIEW, ARTIFACT_VIEW = {"width": 1000, "height": 640}, {"width": 1280, "height": 800}
 ARTIFACTS = Path(os.environ.get("JAXSOFT_ARTIFACTS", ROOT / "runs" / "test-artifacts"))  # runs/ is git-ignored
 
 try:
@@ -162,7 +165,7 @@ def planner(workdir, env):
 def page(planner):
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
-        pg = browser.new_page(viewport={"width": 1200, "height": 760})
+        pg = browser.new_page(viewport=SMALL_VIEW)
         pg.set_default_timeout(30000)
         t0 = time.perf_counter()
         pg.goto(planner.url)
@@ -293,7 +296,7 @@ def test_optimize_runs_live_and_matches_the_command_line(planner, page, workdir,
 
 
 def test_time_slider_moves_the_arms(planner, page, workdir):
-    st = planner.wait(lambda s: s["has_paths"] and not s["busy"], 240, "the joint paths of the result")
+    st = planner.wait(lambda s: s["has_paths"] and not s["busy"] and s["q"], 300, "the joint paths of the result")
     q0 = st["q"]
     assert set(q0) == {"kaa", "baxter"}
     slider = row(page, "Pose").locator("input[inputmode=decimal]")
@@ -313,7 +316,8 @@ def test_time_slider_moves_the_arms(planner, page, workdir):
     placed = read_placement(out)
     assert [a.name for a in placed.arms] == ["kaa", "baxter"]
     np.testing.assert_allclose([a.base_vars for a in placed.arms], st["design"], atol=1e-9)
-    time.sleep(1.0)
+    page.set_viewport_size(ARTIFACT_VIEW)
+    time.sleep(3.0)
     path = shot(page, "planner.png")
     if os.environ.get("JAXSOFT_PLANNER_SCREENSHOT"):
         shutil.copyfile(path, os.environ["JAXSOFT_PLANNER_SCREENSHOT"])
