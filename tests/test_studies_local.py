@@ -182,7 +182,7 @@ def test_csv_and_plots(folder, done, tmp_path):
 def test_cli(folder, done, cache, tmp_path, capsys):
     db = str(folder / "db.sqlite")
     assert main(["study", "status", db]) == 0
-    assert "11/11 runs done (8 ok, 3 failed), 0 left" in capsys.readouterr().out
+    assert "11/11 runs of " in (out := capsys.readouterr().out) and "done, 0 left; 11 rows (8 ok, 3 failed)" in out
     assert main(["study", "report", db, "--out", str(tmp_path / "rep"), "--csv", str(tmp_path / "r.csv")]) == 0
     assert "pop/tiny population=12" in capsys.readouterr().out
     assert {p.name for p in (tmp_path / "rep").iterdir()} >= {"report.json", "report.txt", "convergence.png"}

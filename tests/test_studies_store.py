@@ -38,9 +38,12 @@ def test_round_trip_and_uniqueness(tmp_path):
         assert [x.score for x in store.records()] == [1.0, 3.0]
         assert store.finished_keys("s") == {"k0", "k1"}
         assert store.records("other") == []
-        store.register_study("s", source="s.toml", n_runs=5)
+        store.register_study("s", source="s.toml", run_keys=["k0", "k1", "k2", "k3", "k4"])
         (st,) = store.studies()
-        assert (st["name"], st["n_runs"], st["ok"], st["failed"]) == ("s", 5, 2, 0)
+        assert (st["name"], st["n_runs"], st["done"], st["ok"], st["failed"]) == ("s", 5, 2, 2, 0)
+        store.register_study("s", source="t.toml", run_keys=["k1", "k9"])  # another file of the study: its runs
+        (st,) = store.studies()
+        assert (st["source"], st["n_runs"], st["done"], st["ok"]) == ("t.toml", 2, 1, 2)
         assert store.integrity_check() == "ok"
     with sqlite3.connect(tmp_path / "db.sqlite") as db:
         assert db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"

@@ -110,9 +110,8 @@ def status(args) -> int:
     if not studies:
         print(f"{args.db}: no studies")
     for s in studies:
-        left = max(s["n_runs"] - s["ok"] - s["failed"], 0)
-        print(f"{s['name']}: {s['ok'] + s['failed']}/{s['n_runs']} runs done ({s['ok']} ok, {s['failed']} failed), "
-              f"{left} left; last row {s['last'] or '-'}; study file {s['source']}")
+        print(f"{s['name']}: {s['done']}/{s['n_runs']} runs of {s['source']} done, {s['n_runs'] - s['done']} left; "
+              f"{s['ok'] + s['failed']} rows ({s['ok']} ok, {s['failed']} failed), the last at {s['last'] or '-'}")
     return 0
 
 

@@ -64,7 +64,8 @@ def run_study(study, *, executor: str = "local", db=None, workers: int | None = 
     runs = study_runs(study)
     t0 = time.perf_counter()
     with StudyStore(db) as store:
-        store.register_study(study.name, source=study.source, description=study.description, n_runs=len(runs))
+        store.register_study(study.name, source=study.source, description=study.description,
+                             run_keys=[r.run_key for r in runs])
         finished = store.finished_keys(study.name, include_failed=not retry_failed)
         todo = [r for r in runs if r.run_key not in finished]
         keys = {r.run_key for r in runs}

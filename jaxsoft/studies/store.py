@@ -41,6 +41,7 @@ _SCHEMA = f"""
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS studies (
     name TEXT PRIMARY KEY, source TEXT, description TEXT, n_runs INTEGER, updated_at TEXT);
+CREATE TABLE IF NOT EXISTS planned (study TEXT NOT NULL, run_key TEXT NOT NULL, PRIMARY KEY (study, run_key));
 CREATE TABLE IF NOT EXISTS runs (
     id INTEGER PRIMARY KEY AUTOINCREMENT,
     {", ".join(_column(f) for f in FIELDS)},
@@ -89,13 +90,16 @@ class StudyStore:
 
     # ------------------------------------------------------------------ writing
 
-    def register_study(self, name: str, *, source: str = "", description: str = "", n_runs: int = 0) -> None:
-        """Record (or update) a study's name, file and planned number of runs."""
+    def register_study(self, name: str, *, source: str = "", description: str = "", run_keys=()) -> None:
+        """Record (or update) a study's name, file and the run keys it plans (its latest file's)."""
+        run_keys = list(run_keys)
         with self._write():
             self._db.execute(
                 "INSERT INTO studies VALUES (?, ?, ?, ?, ?) ON CONFLICT (name) DO UPDATE SET source = excluded.source, "
                 "description = excluded.description, n_runs = excluded.n_runs, updated_at = excluded.updated_at",
-                (name, source, description, int(n_runs), _now()))
+                (name, source, description, len(run_keys), _now()))
+            self._db.execute("DELETE FROM planned WHERE study = ?", (name,))
+            self._db.executemany("INSERT OR IGNORE INTO planned VALUES (?, ?)", [(name, k) for k in run_keys])
 
     def insert(self, record: RunRecord) -> bool:
         """Write one record in one transaction. Returns False when the run already has a
@@ -126,14 +130,17 @@ class StudyStore:
         return [_from_row(r) for r in self._db.execute(q, (study,) if study else ())]
 
     def studies(self) -> list[dict]:
-        """Per study: name, source, description, n_runs (planned), ok, failed, last (time of the last row)."""
+        """Per study: name, source (its latest study file), description, n_runs (that file's runs),
+        done (of those, with a row), ok and failed (all its rows), last (time of the last row)."""
         out = []
         for name, source, desc, n_runs, updated in self._db.execute(
                 "SELECT name, source, description, n_runs, updated_at FROM studies ORDER BY name"):
             ok, failed, last = self._db.execute(
                 f"SELECT SUM(status = '{OK}'), SUM(status = '{FAILED}'), MAX(recorded_at) FROM runs WHERE study = ?",
                 (name,)).fetchone()
-            out.append({"name": name, "source": source, "description": desc, "n_runs": n_runs,
+            (done,) = self._db.execute("SELECT COUNT(*) FROM planned p JOIN runs r ON r.study = p.study AND "
+                                       "r.run_key = p.run_key WHERE p.study = ?", (name,)).fetchone()
+            out.append({"name": name, "source": source, "description": desc, "n_runs": n_runs, "done": int(done),
                         "ok": int(ok or 0), "failed": int(failed or 0), "last": last, "updated_at": updated})
         return out
 
