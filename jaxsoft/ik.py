@@ -38,14 +38,15 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxsoft.errors import InputDataError
 from jaxsoft.geometry import orientation_error, rotation_error_vector, skew, wrap_angle
 from jaxsoft.linalg import spd_solve
 from jaxsoft.robot.model import Robot
 
-# Attempt status per slot.
-_UNSTARTED, _RUNNING, _CONVERGED, _FAILED = 0, 1, 2, 3
+# Attempt status per slot (_PADDING: a slot of a padded target or beyond n_restarts, never run).
+_UNSTARTED, _RUNNING, _CONVERGED, _FAILED, _PADDING = 0, 1, 2, 3, 4
 
 _LAM0 = 0.1         # initial damping, in units of reach^2 (tuned on Baxter and Kaa: 0.1-1 alike)
 _LAM_DOWN = 0.3     # damping factor after an accepted step
@@ -53,6 +54,14 @@ _LAM_UP = 8.0       # and after a rejected one
 _LAM_MAX = 1e6      # damping beyond which the attempt has stalled (steps ~ 0)
 _STALL_RATIO = 0.9  # cost still above this fraction of its start after a full round: stalled, restart
 _MIN_LANES = 8      # smallest lane buffer: parallel restarts for the last few targets
+# An attempt converges at this fraction of the tolerances, so the float32 answer still meets
+# them when re-checked in float64 (float32 FK is good to ~1e-6 m / rad; the margin costs
+# at most one Levenberg-Marquardt iteration, the step being quadratic there).
+_CONVERGE_FRACTION = 0.9
+# Static sizes of solve_ik's compiled programs: a batch of B targets runs in the program for
+# the next power of two (then the next multiple of the largest), n_restarts in the one for
+# the next power of two; the extra targets and slots are padding that never runs.
+MAX_BATCH_BUCKET = 4096
 
 
 class IKResult(NamedTuple):
@@ -146,9 +155,9 @@ def _evaluate(prob: _Problem, p_des, R_des, qT, position_only: bool):
     e = jnp.concatenate([e_p, e_r])[:m] * prob.w[:, None]
     J = J[:m] * prob.w[:, None, None]
     cost = jnp.sum(e * e, 0)
-    ok = pos_err <= prob.tol_pos_m
+    ok = pos_err <= _CONVERGE_FRACTION * prob.tol_pos_m
     if not position_only:
-        ok = ok & (rot_err <= prob.tol_rot_rad)
+        ok = ok & (rot_err <= _CONVERGE_FRACTION * prob.tol_rot_rad)
     return e, J, cost, pos_err, rot_err, ok
 
 
@@ -195,7 +204,9 @@ def _run_lanes(prob: _Problem, T_des, q, lam, iters, status, *, max_iters: int, 
         # without them, so the other joints make up for them (projected Gauss-Newton);
         # plain clipping would drop their share of the step and stall near limits.
         blocked = ((qT <= lo) & (dq < 0)) | ((qT >= hi) & (dq > 0))
-        dq = _lm_step(e, jnp.where(blocked[None], 0.0, J), lam)
+        # (Skipped when no lane is blocked: the same dq, and the common case one at a time.)
+        dq = jax.lax.cond(jnp.any(blocked & active[None]),
+                          lambda: _lm_step(e, jnp.where(blocked[None], 0.0, J), lam), lambda: dq)
         q_c = jnp.clip(qT + dq, lo, hi)
         e_c, J_c, cost_c, _, _, ok_c = _evaluate(prob, p_des, R_des, q_c, position_only)
         acc = active & ((cost_c < cost) | first)
@@ -264,11 +275,14 @@ def _restart_seeds(robot: Robot, q_start, key, spread, n_restarts: int):
     return seeds.at[:, 0].set(jnp.clip(q_start, lo, hi))
 
 
-def _initial_slots(robot: Robot, seeds) -> _Slots:
+def _initial_slots(robot: Robot, seeds, n_valid, n_restarts) -> _Slots:
+    """Slots of the first ``n_valid`` targets' first ``n_restarts`` attempts (traced counts)
+    start unstarted; the others are padding of the static shapes and never run."""
     B, R = seeds.shape[:2]
     dtype = seeds.dtype
+    live = (jnp.arange(B) < n_valid)[:, None] & (jnp.arange(R) < n_restarts)[None]
     return _Slots(q=seeds, lam=jnp.full((B, R), _LAM0, dtype) * _reach(robot).astype(dtype) ** 2,
-                  iters=jnp.zeros((B, R), jnp.int32), status=jnp.full((B, R), _UNSTARTED, jnp.int32),
+                  iters=jnp.zeros((B, R), jnp.int32), status=jnp.where(live, _UNSTARTED, _PADDING).astype(jnp.int32),
                   cost=jnp.full((B, R), jnp.inf, dtype))
 
 
@@ -310,30 +324,40 @@ def _round(prob: _Problem, T_des, slots: _Slots, n_lanes: int, *, max_iters: int
 
 def _run_rounds(prob: _Problem, T_des, slots: _Slots, **kw) -> _Slots:
     """Rounds until no slot needs work, each on the smallest static lane buffer that holds
-    every open target (the largest if none does)."""
+    every open target (the largest if none does). A single target also has a one-lane
+    buffer for the rounds where only one of its attempts can run (the first, from its
+    start configuration: a servo's or planner's solve one target at a time)."""
     B, R = slots.status.shape
     sizes = _lane_sizes(B, R)
+    single = B == 1 and sizes[-1] > 1
+    if single:
+        sizes = sizes + (1,)
     branches = [partial(_round, prob, T_des, n_lanes=M, **kw) for M in sizes]
     sizes_arr = jnp.asarray(sizes, jnp.int32)
 
     def body(s):
-        n_open = jnp.sum(jnp.any(_needs_work(s.status), axis=1)).astype(jnp.int32)
+        need = _needs_work(s.status)
+        n_open = jnp.sum(jnp.any(need, axis=1)).astype(jnp.int32)
         branch = jnp.clip(jnp.sum(sizes_arr >= n_open) - 1, 0, len(sizes) - 1)
+        if single:
+            branch = jnp.where(jnp.sum(need) <= 1, len(sizes) - 1, jnp.minimum(branch, len(sizes) - 2))
         return jax.lax.switch(branch, branches, s)
 
     return jax.lax.while_loop(lambda s: jnp.any(_needs_work(s.status)), body, slots)
 
 
-def _best_attempts(robot: Robot, T_des, seeds, slots: _Slots) -> IKResult:
+def _best_attempts(prob: _Problem, T_des, seeds, slots: _Slots, position_only: bool) -> IKResult:
     """Per target: the converged attempt closest to its start, else the started attempt
-    with the least weighted error; errors re-evaluated at the chosen configuration."""
+    with the least weighted error; errors re-evaluated at the chosen configuration, and
+    success is whether they are within the tolerances."""
+    robot = prob.robot
     conv = slots.status == _CONVERGED
     d = slots.q - seeds[:, :1]
     continuous = any(robot.continuous)  # static: other robots keep the same program
     if continuous:
         d = jnp.where(jnp.asarray(robot.continuous), wrap_angle(d), d)
     dist = jnp.sum(d ** 2, -1)
-    started = slots.status != _UNSTARTED
+    started = (slots.status != _UNSTARTED) & (slots.status != _PADDING)
     fallback = jnp.argmin(jnp.where(started, slots.cost, jnp.inf), axis=1)
     best = jnp.where(jnp.any(conv, 1), jnp.argmin(jnp.where(conv, dist, jnp.inf), axis=1), fallback)
     q_best = jnp.take_along_axis(slots.q, best[:, None, None], 1)[:, 0]
@@ -341,11 +365,16 @@ def _best_attempts(robot: Robot, T_des, seeds, slots: _Slots) -> IKResult:
         q0 = seeds[:, 0]
         q_best = jnp.where(jnp.asarray(robot.continuous), q0 + wrap_angle(q_best - q0), q_best)
     R, p, _ = fk_jacobian_batch_last(robot, q_best.T)
+    pos_err = jnp.linalg.norm(T_des[:, :3, 3] - p.T, axis=-1)
+    rot_err = orientation_error(T_des[:, :3, :3], jnp.moveaxis(R, -1, 0))
+    success = pos_err <= prob.tol_pos_m
+    if not position_only:
+        success = success & (rot_err <= prob.tol_rot_rad)
     return IKResult(
         q=q_best,
-        success=jnp.any(conv, 1),
-        pos_err=jnp.linalg.norm(T_des[:, :3, 3] - p.T, axis=-1),
-        rot_err=orientation_error(T_des[:, :3, :3], jnp.moveaxis(R, -1, 0)),
+        success=success,
+        pos_err=pos_err,
+        rot_err=rot_err,
         iterations=jnp.sum(slots.iters, 1).astype(jnp.int32),
         attempts=jnp.sum(started, 1).astype(jnp.int32),
     )
@@ -368,11 +397,43 @@ def solve_ik_flat(robot: Robot, T_des, q_start, w, tol_pos_m, tol_rot_rad, resta
     Returns:
         :class:`IKResult` of (B, ...) arrays.
     """
+    return _solve(robot, T_des, q_start, w, tol_pos_m, tol_rot_rad, restart_spread_rad, key, T_des.shape[0],
+                  n_restarts, max_iters, round_iters, n_slots=n_restarts, position_only=position_only)
+
+
+def _solve(robot: Robot, T_des, q_start, w, tol_pos_m, tol_rot_rad, restart_spread_rad, key, n_valid, n_restarts,
+           max_iters, round_iters, *, n_slots: int, position_only: bool) -> IKResult:
+    """The solver on B targets with ``n_slots`` attempt slots each, of which the first
+    ``n_valid`` targets and ``n_restarts`` slots are real (the counts may be traced)."""
     prob = _Problem(robot, w, tol_pos_m, tol_rot_rad)
-    seeds = _restart_seeds(robot, q_start, key, restart_spread_rad, n_restarts)
-    slots = _run_rounds(prob, T_des, _initial_slots(robot, seeds), max_iters=max_iters, round_iters=round_iters,
-                        position_only=position_only)
-    return _best_attempts(robot, T_des, seeds, slots)
+    seeds = _restart_seeds(robot, q_start, key, restart_spread_rad, n_slots)
+    slots = _run_rounds(prob, T_des, _initial_slots(robot, seeds, n_valid, n_restarts), max_iters=max_iters,
+                        round_iters=round_iters, position_only=position_only)
+    return _best_attempts(prob, T_des, seeds, slots, position_only)
+
+
+def batch_bucket(n: int) -> int:
+    """The static size that ``n`` targets (or restarts) are padded to: the next power of two
+    up to :data:`MAX_BATCH_BUCKET`, then the next multiple of it. Any count within one
+    bucket reuses one compiled program."""
+    if n <= MAX_BATCH_BUCKET:
+        return 1 << max(0, int(n) - 1).bit_length()
+    return -(-int(n) // MAX_BATCH_BUCKET) * MAX_BATCH_BUCKET
+
+
+@partial(jax.jit, static_argnames=("n_slots", "position_only"))
+def _solve_bucket(robot: Robot, T_des, q_start, params, counts, key, *, n_slots: int, position_only: bool) -> IKResult:
+    """solve_ik's compiled program for one bucket of sizes: everything but the shapes and
+    ``position_only`` is an argument, so new tolerances, weights, counts within the bucket
+    or iteration limits never recompile. T_des (B, 4, 4), q_start (B, n), params (5,) =
+    (pos_weight, rot_weight or NaN for the default, tol_pos_m, tol_rot_rad,
+    restart_spread_rad), counts (4,) int32 = (targets, n_restarts, max_iters, round_iters);
+    ``n_slots`` (static) is the bucket of n_restarts (``key`` draws the seeds of all slots)."""
+    dtype = T_des.dtype
+    rw = jnp.where(jnp.isnan(params[1]), default_rot_weight(robot).astype(dtype), params[1])
+    w = ik_weights(robot, dtype, params[0], rw, position_only)
+    return _solve(robot, T_des, q_start, w, params[2], params[3], params[4], key, counts[0], counts[1], counts[2],
+                  counts[3], n_slots=n_slots, position_only=position_only)
 
 
 def _reach(robot: Robot):
@@ -423,18 +484,73 @@ def solve_ik(robot: Robot, T_target, *, key, q_init=None, n_restarts: int = 16, 
             with this deviation) instead of anywhere within the limits.
 
     Returns:
-        :class:`IKResult` with batch shape (...). Works on any batch shape, under ``jit`` (the
-        robot, targets and weights are traced; the counts and ``position_only`` are static).
+        :class:`IKResult` of NumPy arrays with batch shape (...). The call compiles one
+        program per bucket of sizes (:func:`batch_bucket` of the number of targets and of
+        ``n_restarts``: 1, 2, 4, ... 4096, then multiples of 4096) and per ``position_only``;
+        other counts, tolerances, weights and iteration limits reuse it. Under ``jit``
+        (traced robot, targets or key) it is the same solver on the traced arrays, returning
+        JAX arrays, with the counts and ``position_only`` static.
     """
+    n = robot.n_joints
+    if n_restarts < 1 or max_iters < 1 or round_iters < 1:
+        raise InputDataError(f"solve_ik: n_restarts, max_iters and round_iters must be >= 1, got "
+                             f"{n_restarts}, {max_iters}, {round_iters}")
+    if _traced(robot, key, T_target, q_init, pos_weight, rot_weight, tol_pos_m, tol_rot_rad, restart_spread_rad):
+        return _solve_ik_traced(robot, T_target, key, q_init, int(n_restarts), int(max_iters), position_only,
+                                pos_weight, rot_weight, tol_pos_m, tol_rot_rad, int(round_iters), restart_spread_rad)
+    # One target at a time is the servo's and the planner's case: host-side NumPy here (no
+    # eager JAX operations, each a dispatch of tens of microseconds), one compiled call.
+    T_target = np.asarray(T_target)
+    if T_target.ndim < 2 or T_target.shape[-2:] != (4, 4):
+        raise InputDataError(f"solve_ik: T_target must have shape (..., 4, 4), got {T_target.shape}")
+    dtype = jax.dtypes.canonicalize_dtype(T_target.dtype if np.issubdtype(T_target.dtype, np.floating)
+                                          else np.float32)
+    batch = T_target.shape[:-2]
+    B = math.prod(batch)
+    Bp = batch_bucket(B)
+    T_pad = np.empty((Bp, 4, 4), dtype)
+    T_pad[:B] = T_target.reshape(B, 4, 4)
+    T_pad[B:] = np.eye(4)
+    q_pad = np.empty((Bp, n), dtype)
+    if q_init is None:
+        q_pad[:] = _mid_range(robot)
+    else:
+        q0 = np.asarray(q_init, dtype)
+        if q0.shape[-1:] != (n,):
+            raise InputDataError(f"solve_ik: q_init must have shape (..., {n}) for {robot.name}, got {q0.shape}")
+        q_pad[:B] = np.broadcast_to(q0, batch + (n,)).reshape(B, n)
+        q_pad[B:] = q_pad[0] if B else 0.0
+    if position_only is None:
+        position_only = n < 6
+    params = np.array([pos_weight, np.nan if rot_weight is None else rot_weight, tol_pos_m, tol_rot_rad,
+                       restart_spread_rad], dtype)
+    counts = np.array([B, n_restarts, max_iters, round_iters], np.int32)
+    res = _solve_bucket(robot, T_pad, q_pad, params, counts, key, n_slots=batch_bucket(int(n_restarts)),
+                        position_only=bool(position_only))
+    return IKResult(*(np.asarray(x)[:B].reshape(batch + x.shape[1:]) for x in res))
+
+
+def _traced(*xs) -> bool:
+    return any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(xs))
+
+
+def _mid_range(robot: Robot) -> np.ndarray:
+    """(n,) the middle of the joint range (0 for a continuous joint): the default start."""
+    lo, hi = np.asarray(robot.q_min, np.float64), np.asarray(robot.q_max, np.float64)
+    with np.errstate(invalid="ignore"):
+        mid = 0.5 * (lo + hi)
+    return np.where(np.isfinite(mid), mid, 0.0)
+
+
+def _solve_ik_traced(robot, T_target, key, q_init, n_restarts, max_iters, position_only, pos_weight, rot_weight,
+                     tol_pos_m, tol_rot_rad, round_iters, restart_spread_rad) -> IKResult:
+    """solve_ik inside another jitted function: the same solver on the traced arrays."""
     T_target = jnp.asarray(T_target)
     if T_target.ndim < 2 or T_target.shape[-2:] != (4, 4):
         raise InputDataError(f"solve_ik: T_target must have shape (..., 4, 4), got {T_target.shape}")
     if not jnp.issubdtype(T_target.dtype, jnp.floating):
         T_target = T_target.astype(jnp.float32)
     n = robot.n_joints
-    if n_restarts < 1 or max_iters < 1 or round_iters < 1:
-        raise InputDataError(f"solve_ik: n_restarts, max_iters and round_iters must be >= 1, got "
-                             f"{n_restarts}, {max_iters}, {round_iters}")
     dtype = T_target.dtype
     batch = T_target.shape[:-2]
     if q_init is None:
@@ -451,6 +567,6 @@ def solve_ik(robot: Robot, T_target, *, key, q_init=None, n_restarts: int = 16, 
     B = math.prod(batch)
     res = solve_ik_flat(robot, T_target.reshape(B, 4, 4), q0.reshape(B, n), w, jnp.asarray(tol_pos_m, dtype),
                         jnp.asarray(tol_rot_rad, dtype), jnp.asarray(restart_spread_rad, dtype), key=key,
-                        n_restarts=int(n_restarts), max_iters=int(max_iters), round_iters=int(round_iters),
+                        n_restarts=n_restarts, max_iters=max_iters, round_iters=round_iters,
                         position_only=bool(position_only))
     return jax.tree_util.tree_map(lambda x: x.reshape(batch + x.shape[1:]), res)
