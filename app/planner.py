@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from app.jobs import JobRunner
+from app.readouts import errors_text, ik_moves, perturbation_text, progress_text, result_text
 from app.scene import SceneView, gizmo_pose
 from app.session import PlannerSession, shipped_configs
 from app.visuals import arm_geometry
@@ -29,6 +30,7 @@ from jaxsoft.errors import JaxsoftError
 
 log = logging.getLogger(__name__)
 
+_EMPTY_PLOT = (np.array([0.0, 1.0]), np.array([np.nan, np.nan]), np.array([np.nan, np.nan]))
 VAR_LABELS = ("x [m]", "y [m]", "z [m]", "a [deg]", "b [deg]", "c [deg]")
 PLAY_RATE_HZ = 10.0
 PROGRESS_MIN_INTERVAL_S = 0.1  # GUI updates from the GA at most this often
@@ -39,7 +41,7 @@ class Planner:
     """One planner server. ``Planner(config).serve_forever()`` is ``jaxsoft planner``."""
 
     def __init__(self, config=None, *, host: str = "127.0.0.1", port: int = 8080, state_file=None,
-                 cache_dir=None, out_dir: str = "runs/planner"):
+                 cache_dir=None):
         import viser
 
         self.session = PlannerSession(config)  # a bad config fails here, before anything listens
@@ -85,9 +87,20 @@ class Planner:
     # ================================================================== panel
 
     def _build_panel(self):
+        """The panel, top to bottom: what a user does most first."""
         gui = self.server.gui
         self.md_title = gui.add_markdown("**jaxsoft planner**")
         self.md_message = gui.add_markdown("")
+        self._panel_task(gui)
+        self._panel_optimize(gui)
+        self._panel_play(gui)
+        self._panel_settings(gui)
+        self.folder_bases = gui.add_folder("Bases (free variables and bounds)")  # filled per task
+        self._panel_gizmos(gui)
+        self._panel_table(gui)
+        self._panel_save(gui)
+
+    def _panel_task(self, gui):
         with gui.add_folder("Task"):
             names = list(shipped_configs()) or ["(none)"]
             self.dd_config = gui.add_dropdown("Shipped config", names, initial_value=names[0])
@@ -95,42 +108,32 @@ class Planner:
             self.txt_config = gui.add_text("Config file", "")
             self.btn_load_file = gui.add_button("Load config file")
             self.md_task = gui.add_markdown("")
-        with gui.add_folder("Object and optimizer"):
-            self.num_mass = gui.add_number("Mass [kg]", 0.0, step=0.01)
-            self.num_pop = gui.add_number("Population", 100, step=1)
-            self.num_gen = gui.add_number("Generations", 10, step=1)
-            self.num_pm = gui.add_number("Perturbation [m]", 0.1, step=0.01)
-            self.num_pdeg = gui.add_number("Perturbation [deg]", 10.0, step=0.5)
-            self.num_seed = gui.add_number("Seed", 0, step=1)
-        self.folder_bases = gui.add_folder("Bases (free variables and bounds)")
-        with gui.add_folder("Gizmos", expand_by_default=False):
-            self.cb_giz_bases = gui.add_checkbox("Move bases", True)
-            self.cb_giz_grasps = gui.add_checkbox("Move grasps", False)
-            self.cb_giz_path = gui.add_checkbox("Move path ends", False)
+        self.btn_load_shipped.on_click(lambda ev: self._guard(lambda: self.load(self.dd_config.value)))
+        self.btn_load_file.on_click(lambda ev: self._guard(lambda: self.load(self.txt_config.value.strip())))
+
+    def _panel_optimize(self, gui):
+        from viser import uplot
+
+        from app.scene import STATUS_LEGEND
+
         with gui.add_folder("Optimize"):
             self.cb_ik = gui.add_checkbox("IK check", True, hint="plan every arm's joint path after the GA "
                                           "and move bases that cannot follow it (as jaxsoft place)")
             self.btn_opt = gui.add_button("Optimize", color="green")
             self.btn_cancel = gui.add_button("Cancel", color="red", disabled=True)
             self.md_progress = gui.add_markdown("")
-            from viser import uplot
-
             self.plot = gui.add_uplot(
-                data=(np.array([0.0, 1.0]), np.array([np.nan, np.nan]), np.array([np.nan, np.nan])),
+                data=_EMPTY_PLOT,
                 series=(uplot.Series(label="generation"), uplot.Series(label="best", stroke="#1a9850", width=2),
                         uplot.Series(label="mean", stroke="#4575b4", width=1.5)),
                 scales={"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(auto=True)},
                 title="Convergence", aspect=1.8)
             self.md_result = gui.add_markdown("")
-            from app.scene import STATUS_LEGEND
-
             gui.add_markdown(f"_{STATUS_LEGEND}_")
-        with gui.add_folder("Workspace table", expand_by_default=False):
-            self.dd_table_arm = gui.add_dropdown("Table of arm", ["-"])
-            self.cb_table = gui.add_checkbox("Show table", False)
-            self.sl_payload = gui.add_slider("Payload [kg]", 0.0, 5.0, 0.05, 0.0)
-            self.num_points = gui.add_number("Max points", 20000, min=100, max=200000, step=1000)
-            self.md_table = gui.add_markdown("")
+        self.btn_opt.on_click(lambda ev: self._guard(self.start_optimize))
+        self.btn_cancel.on_click(lambda ev: self.jobs.cancel())
+
+    def _panel_play(self, gui):
         with gui.add_folder("Play"):
             self.sl_time = gui.add_slider("Pose", 0.0, 1.0, 0.05, 0.0)
             self.btn_play = gui.add_button("Play")
@@ -140,32 +143,51 @@ class Planner:
             self.num_perturb = gui.add_number("Perturbed designs", 10, min=1, max=500, step=1)
             self.btn_perturb = gui.add_button("Perturbation study")
             self.md_perturb = gui.add_markdown("")
-        with gui.add_folder("Save"):
-            self.txt_save_config = gui.add_text("Config to", "")
-            self.btn_save_config = gui.add_button("Save config")
-            self.txt_save_result = gui.add_text("Result folder", "")
-            self.btn_save_result = gui.add_button("Save result")
+        self.sl_time.on_update(lambda ev: self._set_time(self.sl_time.value))
+        self.btn_play.on_click(lambda ev: self._toggle_play())
+        self.btn_plan.on_click(lambda ev: self._guard(self.start_plan))
+        self.btn_perturb.on_click(lambda ev: self._guard(self.start_perturbation))
 
-        self.btn_load_shipped.on_click(lambda ev: self._guard(lambda: self.load(self.dd_config.value)))
-        self.btn_load_file.on_click(lambda ev: self._guard(lambda: self.load(self.txt_config.value.strip())))
+    def _panel_settings(self, gui):
+        with gui.add_folder("Object and optimizer"):
+            self.num_mass = gui.add_number("Mass [kg]", 0.0, step=0.01)
+            self.num_pop = gui.add_number("Population", 100, step=1)
+            self.num_gen = gui.add_number("Generations", 10, step=1)
+            self.num_pm = gui.add_number("Perturbation [m]", 0.1, step=0.01)
+            self.num_pdeg = gui.add_number("Perturbation [deg]", 10.0, step=0.5)
+            self.num_seed = gui.add_number("Seed", 0, step=1)
         self._on_edit(self.num_mass, lambda v: self.session.set_mass(v))
         self._on_edit(self.num_pop, lambda v: self.session.set_setting("population", _int(v, "population")))
         self._on_edit(self.num_gen, lambda v: self.session.set_setting("generations", _int(v, "generations")))
         self._on_edit(self.num_pm, lambda v: self.session.set_setting("perturb_m", float(v)))
         self._on_edit(self.num_pdeg, lambda v: self.session.set_setting("perturb_deg", float(v)))
         self._on_edit(self.num_seed, lambda v: self.session.set_setting("seed", _int(v, "seed")))
+
+    def _panel_gizmos(self, gui):
+        with gui.add_folder("Gizmos", expand_by_default=False):
+            self.cb_giz_bases = gui.add_checkbox("Move bases", True)
+            self.cb_giz_grasps = gui.add_checkbox("Move grasps", False)
+            self.cb_giz_path = gui.add_checkbox("Move path ends", False)
         for cb, kind in ((self.cb_giz_bases, "bases"), (self.cb_giz_grasps, "grasps"), (self.cb_giz_path, "path")):
             cb.on_update(lambda ev, cb=cb, kind=kind: self.view.show_gizmos(kind, cb.value) if self.view.task else None)
-        self.btn_opt.on_click(lambda ev: self._guard(self.start_optimize))
-        self.btn_cancel.on_click(lambda ev: self.jobs.cancel())
+
+    def _panel_table(self, gui):
+        with gui.add_folder("Workspace table", expand_by_default=False):
+            self.dd_table_arm = gui.add_dropdown("Table of arm", ["-"])
+            self.cb_table = gui.add_checkbox("Show table", False)
+            self.sl_payload = gui.add_slider("Payload [kg]", 0.0, 5.0, 0.05, 0.0)
+            self.num_points = gui.add_number("Max points", 20000, min=100, max=200000, step=1000)
+            self.md_table = gui.add_markdown("")
         self.cb_table.on_update(lambda ev: self._guard(self._update_table))
-        self.dd_table_arm.on_update(lambda ev: self._guard(self._update_table) if self.cb_table.value else None)
-        self.sl_payload.on_update(lambda ev: self._guard(self._update_table) if self.cb_table.value else None)
-        self.num_points.on_update(lambda ev: self._guard(self._update_table) if self.cb_table.value else None)
-        self.sl_time.on_update(lambda ev: self._set_time(self.sl_time.value))
-        self.btn_play.on_click(lambda ev: self._toggle_play())
-        self.btn_plan.on_click(lambda ev: self._guard(self.start_plan))
-        self.btn_perturb.on_click(lambda ev: self._guard(self.start_perturbation))
+        for h in (self.dd_table_arm, self.sl_payload, self.num_points):
+            h.on_update(lambda ev: self._guard(self._update_table) if self.cb_table.value else None)
+
+    def _panel_save(self, gui):
+        with gui.add_folder("Save"):
+            self.txt_save_config = gui.add_text("Config to", "")
+            self.btn_save_config = gui.add_button("Save config")
+            self.txt_save_result = gui.add_text("Result folder", "")
+            self.btn_save_result = gui.add_button("Save result")
         self.btn_save_config.on_click(lambda ev: self._guard(lambda: self.save_config(self.txt_save_config.value)))
         self.btn_save_result.on_click(lambda ev: self._guard(lambda: self.save_result(self.txt_save_result.value)))
 
@@ -413,20 +435,12 @@ class Planner:
         self._write_state()
 
     def _show_progress(self, ev):
-        if ev.stage == "optimize" and ev.total:
-            text = f"generation **{ev.done}** / {ev.total}"
-            if ev.best is not None:
-                text += f", best **{ev.best:.3f}**, mean {ev.mean:.3f}"
-            self.md_progress.content = text
-            g, b, m = self._history
-            if len(g) >= 1:
-                x = np.asarray([0.0] + g if len(g) == 1 else g, float)
-                yb = np.asarray(b if len(g) > 1 else [b[0], b[0]], float)
-                ym = np.asarray(m if len(g) > 1 else [m[0], m[0]], float)
-                self.plot.data = (x, yb, ym)
-        else:
-            done = f" ({ev.done}/{ev.total})" if ev.total else ""
-            self.md_progress.content = f"{ev.stage}{done}: {ev.message}" if ev.message else f"{ev.stage}{done}"
+        self.md_progress.content = progress_text(ev)
+        g, b, m = self._history
+        if ev.stage == "optimize" and g:
+            x = np.asarray(g if len(g) > 1 else [0.0] + g, float)  # uPlot needs two points
+            self.plot.data = (x, np.asarray(b if len(g) > 1 else b * 2, float),
+                              np.asarray(m if len(g) > 1 else m * 2, float))
 
     def _progress_text(self, text):
         self.md_progress.content = text
@@ -440,25 +454,8 @@ class Planner:
         self._state["score"] = float(r.score)
         self.plot.data = (np.arange(1, len(r.max_history) + 1, dtype=float), np.asarray(r.max_history, float),
                           np.asarray(r.mean_history, float))
-        fr = r.fractions()
-        lines = [f"### Score {r.score:.3f}",
-                 f"max possible {r.task.n_poses * r.task.n_arms}; {r.n_evaluated} designs evaluated"]
-        for a, v in zip(r.task.arms, r.base_vars):
-            f = fr[a.name]
-            deg = [math.degrees(x) for x in v[3:]]
-            lines.append(f"- **{a.name}**: x {v[0]:.3f}, y {v[1]:.3f}, z {v[2]:.3f} m, a/b/c {deg[0]:.1f} / "
-                         f"{deg[1]:.1f} / {deg[2]:.1f} deg; direct {100 * f['direct']:.0f} %, neighbours "
-                         f"{100 * f['neighbour']:.0f} %, penalised {100 * f['penalty']:.0f} %")
-        moves = []
-        if r.ik_check is not None:
-            lines += [f"- {line}" for line in r.ik_check.summary().splitlines()]
-            moves = self._ik_moves(r)
-        for w in r.warnings:
-            lines.append(f"- warning: {w}")
-        tm = r.timings
-        lines.append("time: " + ", ".join(f"{k[:-2]} {v:.1f} s" for k, v in tm.items()))
-        self.md_result.content = "\n".join(lines)
-        self.view.set_moves(moves)
+        self.md_result.content = result_text(r)
+        self.view.set_moves(ik_moves(r))
 
     def _reset_result_views(self):
         self._state["score"] = None
@@ -468,7 +465,7 @@ class Planner:
         self.md_perturb.content = ""
         self.view.set_moves([])
         self.view.set_perturbed(None)
-        self.plot.data = (np.array([0.0, 1.0]), np.array([np.nan, np.nan]), np.array([np.nan, np.nan]))
+        self.plot.data = _EMPTY_PLOT
 
     def _set_busy(self, name):
         self._state["busy"] = name
@@ -524,14 +521,7 @@ class Planner:
         if rep is None or rep.perturbation is None:
             return
         d = rep.to_dict()["perturb"]
-        lines = [f"**Perturbation study**: {d['n']} designs, offsets up to {d['max_m']:g} m / {d['max_deg']:g} deg"]
-        for name, a in d["arms"].items():
-            o, p = a["optimum"], a["perturbed"]
-            lines.append(f"- **{name}**: max position error {1e3 * o['max_pos_err_m']:.1f} mm at the design, "
-                         f"median {1e3 * p['max_pos_err_m']['median']:.1f} mm perturbed "
-                         f"({100 * a['fraction_perturbed_worse_pos']:.0f} % worse); max orientation error "
-                         f"{o['max_rot_err_deg']:.2f} deg, median {p['max_rot_err_deg']['median']:.2f} deg perturbed")
-        self.md_perturb.content = "\n".join(lines)
+        self.md_perturb.content = perturbation_text(d)
         self.view.set_perturbed(rep.perturbation.bases)
         self._state["perturbation"] = d["all_arms"] | {"n": d["n"]}
 
@@ -557,13 +547,7 @@ class Planner:
         if not s.tracks:
             self.md_errors.content = "_no joint paths yet: Optimize, or Plan joint paths for the design shown_"
             return
-        k = int(round(self._state["t"]))
-        lines = [f"**Pose {k}** of {s.task.n_poses}"]
-        for name, tr in s.tracks.items():
-            ok = "reached" if tr.reached[k] else "NOT reached"
-            lines.append(f"- **{name}**: {1e3 * tr.pos_err[k]:.2f} mm, {math.degrees(tr.rot_err[k]):.2f} deg ({ok}); "
-                         f"path max {1e3 * tr.pos_err.max():.2f} mm, {math.degrees(tr.rot_err.max()):.2f} deg")
-        self.md_errors.content = "\n".join(lines)
+        self.md_errors.content = errors_text(s.tracks, int(round(self._state["t"])), s.task.n_poses)
 
     def _toggle_play(self):
         if self._playing.is_set():

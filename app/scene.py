@@ -146,7 +146,7 @@ class SceneView:
         """Point the camera (new clients' and the connected ones') at ``points`` (N, 3)."""
         c = points.mean(0)
         r = max(float(np.linalg.norm(points - c, axis=-1).max()), 0.8)
-        eye = c + r * np.array([1.6, -1.9, 1.3])
+        eye = c + r * np.array([1.3, -1.6, 1.1])
         cam = self.server.initial_camera
         cam.look_at, cam.position = tuple(c), tuple(eye)
         for client in self.server.get_clients().values():

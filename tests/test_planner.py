@@ -4,7 +4,9 @@ workspace point cloud against a brute-force projection, and the command line."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
+
 import numpy as np
 import pytest
 
@@ -286,3 +288,53 @@ def test_decimated_meshes_are_cached_on_disk():
         np.testing.assert_array_equal(a.vertices, b.vertices)
         np.testing.assert_array_equal(a.faces, b.faces)
         assert a.color == b.color
+
+
+# ---------------------------------------------------------------------------- read-outs
+
+
+LOUIE_TASK = """
+name = "louie_only"
+object_mass_kg = 0.2
+seed = 4
+[poses]
+kind = "path"
+n = 3
+start = { xyz = [0.5, 0.0, 0.0] }
+end = { xyz = [0.6, 0.1, 0.1] }
+[optimizer]
+population = 16
+generations = 6
+[[arms]]
+name = "louie"
+robot = "king_louie"
+grasp = { xyz = [0.0, 0.0, 0.0] }
+[arms.base]
+x = [-0.2, 0.2]
+y = [-0.2, 0.2]
+[arms.table]
+dq_deg = 30.0
+"""
+
+
+def test_result_read_outs_say_what_the_result_holds(tmp_path):
+    from app.readouts import ik_moves, progress_text, result_text
+    from jaxsoft.placement import ArmIKCheck, IKCheck
+    from jaxsoft.progress import Progress
+    from jaxsoft.tracking import PathCheck
+
+    (tmp_path / "t.toml").write_text(LOUIE_TASK)
+    r = jaxsoft.place(jaxsoft.load_task(tmp_path / "t.toml"), cache_dir=tmp_path / "tables", ik_check=False)
+    text = result_text(r)
+    assert f"Score {r.score:.3f}" in text and "**louie**" in text and "IK check" not in text
+    assert progress_text(Progress("optimize", 4, 6, "", 1.5, 0.25)) == "generation **4** / 6, best **1.500**, mean 0.250"
+    ok = PathCheck((), (), 1e-5, 1e-6, 0.01, 0.001, 3.0, 0.1)
+    bad = PathCheck((2,), (), 0.03, 0.01, 2.0, 1.0, 3.0, 0.1)
+    A, B = np.eye(4), np.eye(4)
+    B[0, 3] = 0.12
+    moved = ArmIKCheck("louie", bad, ok, 0.12, 0.0, 1.0, 0.9, 32, A, B, np.zeros((3, 4)))
+    r2 = dataclasses.replace(r, ik_check=IKCheck(r.best_x, r.best_x, (moved,), 1.0))
+    assert "moved 12.0 cm" in result_text(r2)
+    (i, T0, T1, label), = ik_moves(r2)
+    assert i == 0 and T1[0, 3] == 0.12 and "12.0 cm" in label
+    assert ik_moves(r) == []

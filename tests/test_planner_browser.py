@@ -317,6 +317,7 @@ def test_time_slider_moves_the_arms(planner, page, workdir):
     assert [a.name for a in placed.arms] == ["kaa", "baxter"]
     np.testing.assert_allclose([a.base_vars for a in placed.arms], st["design"], atol=1e-9)
     page.set_viewport_size(ARTIFACT_VIEW)
+    page.get_by_text("Score", exact=False).first.scroll_into_view_if_needed()  # the panel's top half
     time.sleep(3.0)
     path = shot(page, "planner.png")
     if os.environ.get("JAXSOFT_PLANNER_SCREENSHOT"):
