@@ -50,9 +50,15 @@ def _run(setup, seed, faults=()):
     return rig, result
 
 
-def test_short_carry_ends_within_tolerance_on_one_clock(setup):
+@pytest.fixture(scope="module")
+def servo_run(setup):
+    """Trial 11 with the default controllers (Kaa servoing, Baxter on its joint path)."""
+    return _run(setup, seed=11)
+
+
+def test_short_carry_ends_within_tolerance_on_one_clock(setup, servo_run):
     placement, settings, scene, plan, _ = setup
-    rig, result = _run(setup, seed=11)
+    rig, result = servo_run
     assert result.fault is None
     m = result.metrics()
     assert m["completed"]
@@ -75,6 +81,29 @@ def test_short_carry_ends_within_tolerance_on_one_clock(setup):
     assert m["send_spread_max_s"] < settings.dt
 
 
+def test_the_grippers_carry_the_board_weight(setup):
+    """At rest after the attach, the grippers' forces on the board sum to its weight and
+    their moments about its centre to zero (Newton, independent of the coupling's model)."""
+    from jaxsoft.coordinated.rig import home_configuration, make_sim_rig
+    from jaxsoft.kinematics import GRAVITY
+
+    placement, settings, scene, plan, _ = setup
+    sim = make_sim_rig(scene, seed=0, exact=True).sim
+    q = {a.name: home_configuration(a.robot) for a in scene.arms}
+    for _ in range(150):
+        sim.tick(q)
+    sim.attach()
+    for _ in range(900):
+        sim.tick(q)
+    force, torque = sim.wrench
+    assert np.allclose(force.sum(0), [0.0, 0.0, scene.board.mass_kg * GRAVITY], atol=0.05 * GRAVITY)
+    handles = [sim.data.site_xpos[s] for s in sim.layout.handle_site]
+    com = sim.data.xipos[sim.layout.board_body]
+    moment = sum(torque[i] + np.cross(handles[i] - com, force[i]) for i in range(len(handles)))
+    assert np.linalg.norm(moment) < 0.05
+    assert all(np.linalg.norm(force[i]) > 1.0 for i in range(len(handles)))  # both arms hold it
+
+
 def test_fault_in_one_arm_stops_every_arm(setup):
     from jaxsoft.sim.multi_arm import Fault
 
@@ -95,7 +124,7 @@ def test_fault_in_one_arm_stops_every_arm(setup):
     assert len(result.t) == f.k + 1 and not result.metrics()["completed"]
 
 
-def test_open_loop_is_worse_than_the_servo_on_the_same_trial(setup):
+def test_open_loop_is_worse_than_the_servo_on_the_same_trial(setup, servo_run):
     """The baseline (Kaa on its joint path alone) on the trial of the first test."""
     from jaxsoft.coordinated.api import make_result
     from jaxsoft.coordinated.control import make_controller
@@ -106,10 +135,32 @@ def test_open_loop_is_worse_than_the_servo_on_the_same_trial(setup):
     open_loop = {n: make_controller("joint", c.robot) for n, c in controllers.items()}
     log = run_carry(plan, make_sim_rig(scene, seed=11), open_loop)
     r_open = make_result("board_traj1", "sim", 11, settings, {}, "", plan, log, open_loop, {})
-    _, r_servo = _run(setup, seed=11)
+    _, r_servo = servo_run
     e_open, e_servo = r_open.object_errors()[0], r_servo.object_errors()[0]
     hold = r_servo.mask("hold")
     assert e_servo[hold].mean() < 0.5 * e_open[hold].mean()
+
+
+def test_through_two_agents_as_in_process(setup, servo_run):
+    """The same trial with each arm behind a network agent (the bridge's UDP protocol, HMAC,
+    safety limits) gives the in-process carry within noise."""
+    from jaxsoft.coordinated.api import local_agents, make_result
+    from jaxsoft.coordinated.rig import make_sim_rig
+    from jaxsoft.coordinated.runner import run_carry
+
+    placement, settings, scene, plan, controllers = setup
+    rig = make_sim_rig(scene, seed=11)
+    with local_agents(rig) as remote:
+        assert all(type(a).__name__ == "AgentClient" for a in remote.arms.values())
+        log = run_carry(plan, remote, controllers)
+    r_net = make_result("board_traj1", "agents", 11, settings, {}, "", plan, log, controllers, {})
+    _, r_local = servo_run
+    assert r_net.fault is None and len(r_net.t) == len(r_local.t)
+    (p_net, a_net), (p_loc, a_loc) = r_net.object_errors(), r_local.object_errors()
+    assert np.abs(p_net - p_loc).max() < 1e-3 and np.abs(a_net - a_loc).max() < 0.1
+    # Every command of every tick reached the scene, each arm's at the same tick.
+    ticks = [[tick for _, tick in rig.applied[n]] for n in plan.names]
+    assert ticks[0] == ticks[1] == list(range((plan.n_periods - 1) * 15))
 
 
 def test_cli_carry_writes_result_and_plot(setup, tmp_path, capsys):

@@ -76,11 +76,10 @@ def controllers_for(placement, settings: CarrySettings, gains_file=None) -> dict
     from jaxsoft.control.gains import load_servo_config
     from jaxsoft.coordinated.control import make_controller
     from jaxsoft.coordinated.rig import is_soft_arm
-    from jaxsoft.tracking import load_arm_robot
 
     out = {}
     for a in placement.arms:
-        robot = load_arm_robot(a.robot, a.limits)
+        robot = a.load_robot()
         name = settings.controller_for(a.name, is_soft_arm(a.robot))
         servo = load_servo_config(robot, settings.servo_law, gains_file) if name != "joint" else None
         out[a.name] = make_controller(name, robot, servo)

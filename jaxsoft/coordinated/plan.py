@@ -150,8 +150,8 @@ def timeline(settings: CarrySettings):
 
 
 def plan_carry(placement, settings: CarrySettings, q_home: dict, *, key=None, progress=None) -> CarryPlan:
-    """Plan the carry of a placement (:class:`jaxsoft.verify.placed.Placement`-like: ``arms``
-    with name, robot, limits, T_w_a, T_o_e, and ``object_poses`` (K, 4, 4)).
+    """Plan the carry of a placement (:class:`jaxsoft.verify.placed.Placement`: ``arms``
+    with name, robot, limits, T_w_a, T_o_e and ``load_robot()``, and ``object_poses`` (K, 4, 4)).
 
     q_home: each arm's joint angles now (name -> (n,)), where its move starts.
     key: the planner's restarts (default from ``settings.seed``). progress: a
@@ -160,7 +160,7 @@ def plan_carry(placement, settings: CarrySettings, q_home: dict, *, key=None, pr
     import jax
 
     from jaxsoft.progress import report
-    from jaxsoft.tracking import check_path, load_arm_robot, tip_targets, track_path
+    from jaxsoft.tracking import check_path, tip_targets, track_path
 
     t0 = time.perf_counter()
     key = jax.random.key(settings.seed) if key is None else key
@@ -173,7 +173,7 @@ def plan_carry(placement, settings: CarrySettings, q_home: dict, *, key=None, pr
     n_arms = len(placement.arms)
     for i, a in enumerate(placement.arms):
         report(progress, "plan", i, n_arms, f"joint path of {a.name} along {settings.plan_poses} object poses")
-        robot = load_arm_robot(a.robot, a.limits)
+        robot = a.load_robot()
         if a.name not in q_home:
             raise InputDataError(f"plan_carry: no current joint angles for arm {a.name!r}")
         q0 = np.asarray(q_home[a.name], float)

@@ -216,11 +216,10 @@ def sim_scene(placement, *, mass_kg: float = 1.0, errors=None, tracker=None, cou
     from jaxsoft.sim.plant import default_plant
     from jaxsoft.sim.scene import Board, CarryScene, Coupling, SceneArm as Arm_, SceneErrors, TrackerModel, \
         default_rigid_plant
-    from jaxsoft.tracking import load_arm_robot
 
     arms = []
     for a in placement.arms:
-        robot = load_arm_robot(a.robot, a.limits)
+        robot = a.load_robot()
         plant = default_plant(robot) if is_soft_arm(a.robot) else default_rigid_plant(robot)
         arms.append(Arm_(a.name, robot, np.asarray(a.T_w_a, float), np.asarray(a.T_o_e, float), plant))
     board = board or Board(float(mass_kg))
