@@ -85,12 +85,14 @@ class StudyReport:
 
     def text(self) -> str:
         """The table a person reads (scores, errors in mm and deg, seconds)."""
-        head = (f"{'setting':<44}{'ok':>4}{'fail':>5}{'best':>9}{'median':>9}{'worst':>9}{'spread':>8}"
+        common = common_overrides(self.settings)
+        labels = [s.label_without(common) for s in self.settings]
+        w = min(max([len(x) for x in labels] + [20]) + 1, 72)
+        head = (f"{'setting':<{w}}{'ok':>4}{'fail':>5}{'best':>9}{'median':>9}{'worst':>9}{'spread':>8}"
                 f"{'pos mm':>9}{'worst':>9}{'rot deg':>9}{'worst':>8}{'run s':>8}")
-        common = _common_overrides(self.settings)
         lines = [head]
-        for s in self.settings:
-            lines.append(f"{_clip(s.label_without(common), 43):<44}{s.n_ok:>4}{s.n_failed:>5}{_f(s.score_best, 9, 3)}"
+        for s, label in zip(self.settings, labels):
+            lines.append(f"{_clip(label, w - 1):<{w}}{s.n_ok:>4}{s.n_failed:>5}{_f(s.score_best, 9, 3)}"
                          f"{_f(s.score_median, 9, 3)}{_f(s.score_worst, 9, 3)}{_f(s.score_std, 8, 3)}"
                          f"{_f(s.pos_err_median_m, 9, 2, 1e3)}{_f(s.pos_err_worst_m, 9, 2, 1e3)}"
                          f"{_f(s.rot_err_median_deg, 9, 2)}{_f(s.rot_err_worst_deg, 8, 2)}{_f(s.run_s_median, 8, 1)}")
@@ -170,7 +172,7 @@ def _csv_value(v, is_json):
     return v
 
 
-def _common_overrides(settings) -> dict:
+def common_overrides(settings) -> dict:
     """The override keys and values that every setting has (said once, not per row)."""
     if len(settings) < 2:
         return {}

@@ -23,7 +23,7 @@ import numpy as np
 
 from jaxsoft.plotting import pyplot, save_figure
 from jaxsoft.studies.record import RunRecord
-from jaxsoft.studies.report import study_report
+from jaxsoft.studies.report import common_overrides, study_report
 
 MAX_CURVES = 12
 
@@ -118,9 +118,11 @@ def _convergence(rows):
             by_setting.setdefault((r.study, r.setting_key), []).append(r)
     if not by_setting:
         return None
-    labels = {(s.study, s.setting_key): s.label for s in study_report(rows).settings}
+    settings = study_report(rows).settings
+    common = common_overrides(settings)
+    labels = {(s.study, s.setting_key): s.label_without(common) for s in settings}
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig, ax = plt.subplots(figsize=(10, 4.5))
     floor = []
     for i, (k, g) in enumerate(list(by_setting.items())[:MAX_CURVES]):
         n = min(len(r.history_max) for r in g)
@@ -136,7 +138,8 @@ def _convergence(rows):
     ax.set_ylabel("best score so far")
     ax.set_title("convergence: median and 10-90 % band across seeds")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=6)
+    ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    fig.tight_layout()
     return fig
 
 
@@ -144,9 +147,10 @@ def _verified(rows):
     rows = [r for r in rows if r.verify_pos_err_m is not None]
     if not rows:
         return None
-    settings = [s for s in study_report(rows).settings]
+    settings = study_report(rows).settings
+    common = common_overrides(settings)
     plt = pyplot()
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
     for i, s in enumerate(settings):
         g = [r for r in rows if (r.study, r.setting_key) == (s.study, s.setting_key)]
         a1.plot([i] * len(g), [1e3 * r.verify_pos_err_m for r in g], "o", color=f"C{i % 10}", alpha=0.6)
@@ -154,7 +158,8 @@ def _verified(rows):
     a1.set_yscale("log")
     a1.set_ylabel("worst position error [mm]")
     a2.set_ylabel("worst orientation error [deg]")
-    a2.set_xticks(range(len(settings)), [s.label for s in settings], rotation=20, ha="right", fontsize=7)
+    a2.set_xticks(range(len(settings)), [s.label_without(common) for s in settings], rotation=30, ha="right",
+                  fontsize=6)
     a1.set_title("verified tracking error of each seed's result")
     for a in (a1, a2):
         a.grid(alpha=0.3)
