@@ -3,7 +3,7 @@ uniformly random configurations within the joint limits), seed at the middle of 
 joint range, success = position error <= 1e-4 m and orientation error <= 1e-3 rad.
 
 TRAC-IK reports 99.62 % success and 0.43 ms mean per solve on Baxter (one thread, C++).
-Our targets: >= 99.5 % on Baxter and Kaa, <= 0.2 ms mean per solve with 1000 solved in
+Our targets: >= 99.5 % on Baxter, Kaa and Kinova (continuous joints), <= 0.2 ms mean per solve with 1000 solved in
 one batch on this CPU. Errors are re-measured with Pinocchio's float64 FK of the returned
 configurations, independently of the solver. Also measured: what float32 resolves
 (float32 FK of the true configuration vs float64), success at tighter tolerances, the
@@ -34,16 +34,31 @@ sys.path.insert(0, str(HERE.parent / "tests"))
 
 N_POSES = 10_000
 BATCH = 1000
-ROBOTS = ["baxter_left", "kaa"]
+ROBOTS = ["baxter_left", "kaa", "kinova"]
+# Robots that are not shipped: (URDF in example-robot-data, base link, tip link). Kinova's
+# Jaco 2 has three continuous joints (seeded at 0, sampled over one turn).
+URDF_ROBOTS = {"kinova": ("kinova", "j2s6s200_link_base", "j2s6s200_end_effector")}
+
+
+def _load(name: str):
+    import jaxsoft
+
+    if name in URDF_ROBOTS:
+        urdf, base, tip = URDF_ROBOTS[name]
+        return jaxsoft.load_robot(jaxsoft.robot_path(urdf), base, tip)
+    return jaxsoft.load_robot(name)
 
 
 def _pin_errors(name, robot, q, T_des):
     from pin_reference import PinChain
 
-    from jaxsoft.robot.registry import robot_urdf
+    from jaxsoft.robot.registry import robot_path, robot_urdf
     from jaxsoft.robot.urdf import pin_model_from_urdf
 
-    model = pin_model_from_urdf(name, xml=robot_urdf(name))
+    if name in URDF_ROBOTS:
+        model = pin_model_from_urdf(robot_path(URDF_ROBOTS[name][0]))
+    else:
+        model = pin_model_from_urdf(name, xml=robot_urdf(name))
     ref = PinChain(model, robot.base_link, robot.tip_link)
     T = np.stack([ref.fk(np.asarray(qi, float)) for qi in q])
     pos = np.linalg.norm(T[:, :3, 3] - T_des[:, :3, 3], axis=-1)
@@ -59,13 +74,13 @@ def _timed(f, cpu=None):
 
 
 def bench_robot(name: str) -> dict:
-    import jaxsoft
     from jaxsoft import kinematics as kin
     from jaxsoft.ik import solve_ik
 
-    robot = jaxsoft.load_robot(name)
+    robot = _load(name)
     rng = np.random.default_rng(2015)
-    q_true = rng.uniform(robot.q_min, robot.q_max, size=(N_POSES, robot.n_joints))
+    lo, hi = robot.sampling_limits()  # one turn for a continuous joint
+    q_true = rng.uniform(lo, hi, size=(N_POSES, robot.n_joints))
     # Targets in float64 (Pinocchio) so float32 rounding of the solver is part of the error.
     _, _, T64 = _pin_errors(name, robot, q_true, np.tile(np.eye(4), (N_POSES, 1, 1)))
     T32 = T64.astype(np.float32)
@@ -114,7 +129,7 @@ def bench_robot(name: str) -> dict:
     # Kernel: the solver's batch-last chain vs the vmapped kinematics module (FK + Jacobian).
     from jaxsoft.ik import fk_jacobian_batch_last
 
-    qk = jnp.asarray(rng.uniform(robot.q_min, robot.q_max, size=(65536, robot.n_joints)), jnp.float32)
+    qk = jnp.asarray(rng.uniform(lo, hi, size=(65536, robot.n_joints)), jnp.float32)
     f_chain = jax.jit(lambda r, q: fk_jacobian_batch_last(r, q.T))
     f_kin = jax.jit(lambda r, q: (kin.fk(r, q), kin.jacobian(r, q)))
     kern = {}
@@ -157,6 +172,7 @@ def bench_robot(name: str) -> dict:
 
 
 def main() -> int:
+    names = sys.argv[1:] or ROBOTS  # e.g. `python benchmarks/ik.py kinova`: those only, in ik_kinova.json
     out = {"benchmark": "ik", "protocol": "TRAC-IK: FK of random in-limit configurations, mid-range seed, "
                                           "success pos <= 1e-4 m and rot <= 1e-3 rad",
            "reference": {"trac_ik_baxter_success": 0.9962, "trac_ik_baxter_mean_ms": 0.43},
@@ -164,7 +180,7 @@ def main() -> int:
            "machine": {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
                        "cpus": os.cpu_count(), "jax": jax.__version__, "device": str(jax.devices()[0])},
            "loadavg_start": list(os.getloadavg()), "robots": []}
-    for name in ROBOTS:
+    for name in names:
         r = bench_robot(name)
         r["loadavg"] = list(os.getloadavg())
         out["robots"].append(r)
@@ -178,7 +194,8 @@ def main() -> int:
     out["loadavg_end"] = list(os.getloadavg())
     from jaxsoft.files import write_json_atomic
 
-    path = write_json_atomic(out, HERE / "results" / "ik.json")
+    stem = "ik" if names == ROBOTS else "ik_" + "_".join(names)
+    path = write_json_atomic(out, HERE / "results" / f"{stem}.json")
     print(f"wrote {path}")
     return 0
 

@@ -24,26 +24,28 @@ def check_robot(name: str, base_link, tip_link, n: int, seed: int) -> dict:
 
     from jaxsoft import kinematics as kin
     from jaxsoft.robot.registry import load_robot, robot_urdf, shipped_robots
-    from jaxsoft.robot.urdf import pin_model_from_urdf, reduced_chain_model
+    from jaxsoft.robot.urdf import link_frame_id, pin_configuration, pin_model_from_urdf, reduced_chain_model
 
     robot = load_robot(name, base_link, tip_link)
-    if name in shipped_robots() and base_link is None:
+    if name in shipped_robots():
         model = pin_model_from_urdf(name, xml=robot_urdf(name))
     else:
-        model = pin_model_from_urdf(name)
+        model = pin_model_from_urdf(robot.source)
     red = reduced_chain_model(model, robot.base_link, robot.tip_link, name)
     data = red.createData()
-    fb, ft = red.getFrameId(robot.base_link), red.getFrameId(robot.tip_link)
-    q = np.random.default_rng(seed).uniform(robot.q_min, robot.q_max, size=(n, robot.n_joints))
+    fb, ft = link_frame_id(red, robot.base_link), link_frame_id(red, robot.tip_link)
+    lo, hi = robot.sampling_limits()  # one turn for a continuous joint
+    q = np.random.default_rng(seed).uniform(lo, hi, size=(n, robot.n_joints))
     t0 = time.perf_counter()
     T, J = jax.block_until_ready(jax.jit(lambda q: (kin.fk(robot, q), kin.jacobian(robot, q)))(q))
     t_jax = time.perf_counter() - t0
     err_T = err_J = 0.0
     for i in range(n):
-        pin.framesForwardKinematics(red, data, q[i])
+        q_pin = pin_configuration(red, q[i])
+        pin.framesForwardKinematics(red, data, q_pin)
         oMb = data.oMf[fb]
         T_ref = (oMb.inverse() * data.oMf[ft]).homogeneous
-        Jw = pin.computeFrameJacobian(red, data, q[i], ft, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        Jw = pin.computeFrameJacobian(red, data, q_pin, ft, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
         R = oMb.rotation.T
         J_ref = np.vstack([R @ Jw[:3], R @ Jw[3:]])
         err_T = max(err_T, float(np.abs(np.asarray(T[i]) - T_ref).max()))

@@ -76,6 +76,20 @@ def _body_frames(model):
     return [f.name for f in model.frames if f.type == pin.FrameType.BODY]
 
 
+def link_frame_id(model, link: str) -> int:
+    """Id of a link's BODY frame (a joint of the same name has a frame of its own)."""
+    return model.getFrameId(link, _pin().FrameType.BODY)
+
+
+def link_frame(model, link: str):
+    """The BODY frame of a link."""
+    return model.frames[link_frame_id(model, link)]
+
+
+def _has_link(model, link: str) -> bool:
+    return model.existFrame(link, _pin().FrameType.BODY)
+
+
 def _closest_first(link: str, links: list[str]) -> list[str]:
     """``links`` with the names closest to a mistyped ``link`` first (left_hand -> left_hand_link)."""
     close = difflib.get_close_matches(link, links, n=3, cutoff=0.5)
@@ -87,10 +101,10 @@ def chain_joint_ids(model, base_link: str, tip_link: str, source: str) -> list[i
     """Ids of the joints on the path base -> tip, in order from the base."""
     links = _body_frames(model)
     for what, link in (("base link", base_link), ("tip link", tip_link)):
-        if not model.existFrame(link):
+        if not _has_link(model, link):
             raise LinkNotFoundError(what, link, source, _closest_first(link, links))
-    jb = model.frames[model.getFrameId(base_link)].parentJoint
-    jt = model.frames[model.getFrameId(tip_link)].parentJoint
+    jb = link_frame(model, base_link).parentJoint
+    jt = link_frame(model, tip_link).parentJoint
     chain = []
     j = jt
     while j != jb:
@@ -125,8 +139,8 @@ def robot_from_pin_model(model, base_link: str, tip_link: str, *, name: str, sou
     red = reduced_chain_model(model, base_link, tip_link, source)
     if tree is not None:
         check_chain(tree, [red.names[k] for k in range(1, red.njoints)])
-    base_f = red.frames[red.getFrameId(base_link)]
-    tip_f = red.frames[red.getFrameId(tip_link)]
+    base_f = link_frame(red, base_link)
+    tip_f = link_frame(red, tip_link)
     assert base_f.parentJoint == 0, "all ancestors of the base are locked"
     n = red.njoints - 1
     data = red.createData()
@@ -185,6 +199,17 @@ def robot_from_pin_model(model, base_link: str, tip_link: str, *, name: str, sou
     )
 
 
+def pin_configuration(model, q) -> np.ndarray:
+    """One value per joint of a chain's reduced model, (n,), as Pinocchio's configuration
+    (nq,): the pair (cos q, sin q) for a continuous joint (the only place it appears)."""
+    q = np.asarray(q, float)
+    out = np.zeros(model.nq)
+    for k, qi in zip(range(1, model.njoints), q):
+        jm = model.joints[k]
+        out[jm.idx_q:jm.idx_q + jm.nq] = (np.cos(qi), np.sin(qi)) if jm.nq == 2 else qi
+    return out
+
+
 def urdf_text(path: str | Path) -> str:
     """The text of a URDF file; ModelFileError when it is missing or unreadable."""
     path = Path(path)
@@ -211,7 +236,7 @@ def load_urdf(path: str | Path, base_link: str | None = None, tip_link: str | No
     tree = read_tree(text, str(path))
     links = _body_frames(model)
     base_link = base_link or root_link(tree)
-    if not model.existFrame(base_link):
+    if not _has_link(model, base_link):
         raise LinkNotFoundError("base link", base_link, str(path), _closest_first(base_link, links))
     tip_link = tip_link or default_tip(tree, base_link)
     return robot_from_pin_model(model, base_link, tip_link, name=name or Path(path).stem, source=str(path),
