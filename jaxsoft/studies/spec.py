@@ -41,7 +41,6 @@ import hashlib
 import itertools
 import json
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -220,18 +219,13 @@ def study_runs(study: Study) -> list[RunSpec]:
 
 def load_study(path) -> Study:
     """Parse and validate a study file (TOML)."""
+    from jaxsoft.placement.config import read_toml  # the task configs' reader: one set of file errors
+
     path = Path(path)
-    src = str(path)
-    try:
-        with open(path, "rb") as f:
-            data = tomllib.load(f)
-    except FileNotFoundError:
-        raise ConfigError(src, "<file>", "no such file") from None
-    except IsADirectoryError:
-        raise ConfigError(src, "<file>", "is a directory, expected a study file (TOML)") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(src, "<file>", f"not valid TOML ({exc})") from None
-    return study_from_dict(data, source=src, base_dir=path.resolve().parent, default_name=path.stem)
+    if path.is_dir():
+        raise ConfigError(str(path), "<file>", "is a directory, expected a study file (TOML)")
+    return study_from_dict(read_toml(path), source=str(path), base_dir=path.resolve().parent,
+                           default_name=path.stem)
 
 
 def study_from_dict(data: dict, *, source: str = "<dict>", base_dir=".", default_name: str = "study") -> Study:
@@ -358,19 +352,11 @@ def _overrides(d, source, prefix, bare: bool = False) -> Overrides:
                 if k in swap and (not isinstance(swap[k], str) or not swap[k]):
                     raise ConfigError(source, f"{f}.{name}.{k}", f"expected a name, got {swap[k]!r}")
             if "robot" in swap:
-                _check_robot(swap["robot"], source, f"{f}.{name}.robot")
+                from jaxsoft.placement.config import check_robot_name  # the robots a task config accepts
+
+                check_robot_name(swap["robot"], source, f"{f}.{name}.robot")
             arms.append(ArmSwap(name, swap.get("robot"), swap.get("limits")))
     return Overrides(**kw, arms=tuple(arms))
-
-
-def _check_robot(robot, source, fieldname):
-    from jaxsoft.robot.registry import shipped_robots
-
-    names = shipped_robots()
-    if robot in names or robot.lower().endswith(".urdf"):
-        return
-    raise ConfigError(source, fieldname, f"unknown robot {robot!r}: choose one of {', '.join(sorted(names))} "
-                                         "or give a path to a URDF file")
 
 
 def _seeds(v, source, fieldname) -> tuple[int, ...]:
