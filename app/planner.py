@@ -242,7 +242,7 @@ class Planner:
         """Draw the task just loaded into the session and set up its controls."""
         with self._ui:
             task = self.session.task
-            self._geometries = [arm_geometry(a.robot, a.limits) for a in task.arms]
+            self._geometries = [arm_geometry(a.load_robot()) for a in task.arms]
             self._q_rest = [0.5 * (np.asarray(g.robot.q_min) + np.asarray(g.robot.q_max)) for g in self._geometries]
             self.view.build(task, self.session.bases(), self._geometries, self._q_rest)
             self._build_arm_gui()
@@ -605,9 +605,9 @@ class Planner:
             self._set_busy("workspace table")
             self.md_table.content = "loading the table ..."
             return
-        from app.workspace import viridis
+        from app.workspace import GRAVITY, viridis
 
-        self.sl_payload.max = max(round(cloud.max_payload_n / 9.81, 2), 0.05)
+        self.sl_payload.max = max(round(cloud.max_payload_n / GRAVITY, 2), 0.05)
         pts, w = cloud.points(self.sl_payload.value, int(self.num_points.value))
         self.view.set_cloud(i, pts, viridis(w), TABLE_POINT_SIZE)
         self.md_table.content = (f"{len(pts)} of {len(cloud.centers)} reached position bins of "

@@ -33,7 +33,7 @@ def result_text(r) -> str:
     if r.ik_check is not None:
         lines += [f"- {a.summary()}" for a in r.ik_check.arms]
     lines += [f"- warning: {w}" for w in r.warnings]
-    lines.append("time: " + ", ".join(f"{k.removesuffix('_s')} {v:.1f} s" for k, v in r.timings.items()))
+    lines.append("\ntime: " + ", ".join(f"{k.removesuffix('_s')} {v:.1f} s" for k, v in r.timings.items()))
     return "\n".join(lines)
 
 

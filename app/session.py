@@ -78,11 +78,9 @@ def unreachable_grasps(task) -> list[str]:
     condition only: it never refuses a task that some base can reach.
     Returns one line per arm that fails.
     """
-    from jaxsoft import load_robot
-
     bad = []
     for arm in task.arms:
-        robot = load_robot(arm.robot, limits=None if arm.limits in (None, "urdf") else arm.limits)
+        robot = arm.load_robot()
         limit = first_joint_offset(robot) + robot.reach
         lo = np.array([arm.base[i].lower for i in range(3)])
         hi = np.array([arm.base[i].upper for i in range(3)])
@@ -116,7 +114,6 @@ class PlannerSession:
         self.tracks = None
         self.perturbation = None
         self.path = None
-        self.version = 0  # bumped on every change of task or design (the GUI redraws)
         if path is not None:
             self.load(path)
 
@@ -135,7 +132,6 @@ class PlannerSession:
             self.task = task
             self.design = initial_design(task)
             self.result = self.tracks = self.perturbation = None
-            self.version += 1
 
     def _check_reach(self, task):
         bad = unreachable_grasps(task)
@@ -159,7 +155,6 @@ class PlannerSession:
             self.config, self.task = cfg, task
             self.design = _keep_design(self.design, old, task)
             self.result = self.tracks = self.perturbation = None
-            self.version += 1
 
     def set_mass(self, kg: float) -> None:
         self.edit(lambda c: c.__setitem__("object_mass_kg", float(kg)))
@@ -210,7 +205,6 @@ class PlannerSession:
             lo = np.array([[b.lower for b in a.base] for a in self.task.arms])
             hi = np.array([[b.upper for b in a.base] for a in self.task.arms])
             self.design[arm] = np.clip(new, lo[arm], hi[arm])
-            self.version += 1
 
     def set_grasp(self, arm: int, T_o_e) -> None:
         """Arm ``arm``'s grasp (end effector in the object frame)."""
@@ -234,7 +228,6 @@ class PlannerSession:
         with self.lock:
             self.design = np.asarray(base_vars, float).copy()
             self.tracks = self.perturbation = None
-            self.version += 1
 
     # --------------------------------------------------------------- optimising
 
@@ -260,7 +253,6 @@ class PlannerSession:
             self.result = result
             self.design = np.asarray(result.base_vars, float).copy()
             self.tracks = self.perturbation = None
-            self.version += 1
         return result
 
     def placement(self):
@@ -293,8 +285,7 @@ class PlannerSession:
         with self.lock:
             if self.task is task and np.array_equal(self.design, design):
                 self.tracks = tracks
-                self.version += 1
-        return tracks
+            return tracks
 
     def perturbation_study(self, n: int, *, seed: int = 0, progress=None):
         """The perturbation study of ``jaxsoft verify --perturb n`` for the design shown:
@@ -310,8 +301,7 @@ class PlannerSession:
             if self.task is task and np.array_equal(self.design, design):
                 self.tracks = {a.arm: a.tracking for a in report.arms}
                 self.perturbation = report
-                self.version += 1
-        return report
+            return report
 
     # ------------------------------------------------------------ workspace tables
 

@@ -19,7 +19,6 @@ stays interactive in software rendering.
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -326,17 +325,20 @@ def _mesh_geometry(robot):
     return MeshGeometry(robot, model, parts, ids, placements)
 
 
-@functools.lru_cache(maxsize=16)
-def _cached(robot_name: str, limits):
-    from jaxsoft import load_robot
-
-    robot = load_robot(robot_name, limits=limits)
-    return _mesh_geometry(robot) or CapsuleGeometry(robot)
+_GEOMETRIES: dict = {}
 
 
-def arm_geometry(robot_name: str, limits: str | None = None) -> ArmGeometry:
-    """The geometry of a shipped robot or URDF (cached per robot and limit set)."""
-    return _cached(robot_name, None if limits in (None, "urdf") else limits)
+def arm_geometry(robot) -> ArmGeometry:
+    """The geometry of a :class:`jaxsoft.Robot` (or a shipped robot's name), cached per
+    model (source file and parameter fingerprint)."""
+    if isinstance(robot, str):
+        from jaxsoft import load_robot
+
+        robot = load_robot(robot)
+    key = (robot.source, robot.base_link, robot.tip_link, robot.fingerprint())
+    if key not in _GEOMETRIES:
+        _GEOMETRIES[key] = _mesh_geometry(robot) or CapsuleGeometry(robot)
+    return _GEOMETRIES[key]
 
 
 __all__ = ["ArmGeometry", "CapsuleGeometry", "MeshGeometry", "Part", "arm_geometry", "capsule_mesh",

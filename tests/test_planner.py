@@ -293,35 +293,12 @@ def test_decimated_meshes_are_cached_on_disk():
 # ---------------------------------------------------------------------------- read-outs
 
 
-LOUIE_TASK = """
-name = "louie_only"
-object_mass_kg = 0.2
-seed = 4
-[poses]
-kind = "path"
-n = 3
-start = { xyz = [0.5, 0.0, 0.0] }
-end = { xyz = [0.6, 0.1, 0.1] }
-[optimizer]
-population = 16
-generations = 6
-[[arms]]
-name = "louie"
-robot = "king_louie"
-grasp = { xyz = [0.0, 0.0, 0.0] }
-[arms.base]
-x = [-0.2, 0.2]
-y = [-0.2, 0.2]
-[arms.table]
-dq_deg = 30.0
-"""
-
-
 def test_result_read_outs_say_what_the_result_holds(tmp_path):
     from app.readouts import ik_moves, progress_text, result_text
     from jaxsoft.placement import ArmIKCheck, IKCheck
     from jaxsoft.progress import Progress
     from jaxsoft.tracking import PathCheck
+    from test_planner_app import TASK as LOUIE_TASK  # one King Louie arm, a coarse table
 
     (tmp_path / "t.toml").write_text(LOUIE_TASK)
     r = jaxsoft.place(jaxsoft.load_task(tmp_path / "t.toml"), cache_dir=tmp_path / "tables", ik_check=False)
