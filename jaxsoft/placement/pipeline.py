@@ -32,13 +32,22 @@ def arm_table_key(arm):
     return (arm.robot, arm.limits, arm.base_link, arm.tip_link, arm.joint_limits, arm.table)
 
 
-def load_arm_tables(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = None, tables=None):
+def arm_table_spec(arm, robot):
+    """The table spec of an arm: its robot's default spec with the arm's overrides."""
+    from jaxsoft.tables import default_spec
+
+    return dataclasses.replace(default_spec(robot.name, robot), **dict(arm.table))
+
+
+def load_arm_tables(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = None, tables=None,
+                    keys=None):
     """The workspace table of every distinct arm kind: ({key: Table}, {key: Robot}).
 
     ``tables`` may give some tables already in memory ({key: Table}); the others come from
-    the cache or are built (``jaxsoft.tables.get_table``).
+    the cache or are built (``jaxsoft.tables.get_table``). ``keys`` (optional): load only
+    these :func:`arm_table_key` s (the robots of all are returned).
     """
-    from jaxsoft.tables import default_spec, get_table
+    from jaxsoft.tables import get_table
 
     tables = dict(tables or {})
     robots = {}
@@ -48,10 +57,29 @@ def load_arm_tables(task: PlacementTask, *, cache_dir=None, progress: ProgressFn
             continue
         robot = arm.load_robot()
         robots[key] = robot
-        if key not in tables:
-            spec = dataclasses.replace(default_spec(robot.name, robot), **dict(arm.table))
-            tables[key] = get_table(robot, spec, cache_dir=cache_dir, progress=progress)
+        if key not in tables and (keys is None or key in keys):
+            tables[key] = get_table(robot, arm_table_spec(arm, robot), cache_dir=cache_dir, progress=progress)
     return tables, robots
+
+
+def _table_files(task: PlacementTask, cache_dir) -> dict:
+    """{table key: the table's cache file} of a task's arms."""
+    from jaxsoft.tables.store import cache_path
+
+    out = {}
+    for arm in task.arms:
+        key = arm_table_key(arm)
+        if key not in out:
+            robot = arm.load_robot()
+            out[key] = cache_path(robot, arm_table_spec(arm, robot), cache_dir)
+    return out
+
+
+def _fold_disk_key(task: PlacementTask, table_key) -> dict:
+    from jaxsoft.placement.folds import disk_key
+
+    fk = fold_key(task, table_key)
+    return disk_key(*fk[1:])
 
 
 def table_keys(task: PlacementTask) -> list:
@@ -102,6 +130,22 @@ def build_objective(task: PlacementTask, tables: dict, *, chunk=None, folds: dic
     return obj, folded, lower, upper, perturb
 
 
+def _read_folds(task: PlacementTask, folds: dict, keys: list, files: dict, progress) -> set:
+    """Fill ``folds`` from the folds cached beside the tables of ``keys``; returns the keys found."""
+    from jaxsoft.placement.folds import load_fold
+
+    found = set()
+    for k in keys:
+        if k not in files:
+            continue
+        f = load_fold(files[k], _fold_disk_key(task, k))
+        if f is not None:
+            folds[fold_key(task, k)] = f
+            found.add(k)
+            report(progress, "fold", 0, 1, f"folded table of {k[0]} read from {files[k].parent}")
+    return found
+
+
 def design_terms_total(obj, x) -> float:
     """The design terms' sum for one design x (D,) (0 without design terms)."""
     if not obj.design_terms:
@@ -134,7 +178,7 @@ def design_report(obj, folded: list[FoldedTable], x):
 
 def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = None,
           cancel: CancelFlag | None = None, tables=None, folds: dict | None = None, mesh=None, chunk=None,
-          chunk_generations: int | None = GA_CHUNK, ik_check: bool = True) -> PlacementResult:
+          chunk_generations: int | None = GA_CHUNK, ik_check: bool = True, cache_folds: bool = True) -> PlacementResult:
     """Optimise the base poses of a task's arms (Algorithms 4-5 and the GA of Sec. 4.2.3).
 
     With ``ik_check`` (default) every arm's joint path along the object path is then planned
@@ -147,17 +191,31 @@ def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = 
     ``threading.Event``) is checked between stages and GA chunks and raises
     :class:`jaxsoft.errors.Cancelled` once set. ``tables`` ({:func:`arm_table_key`: Table})
     and ``folds`` ({:func:`fold_key`: FoldedTable}, filled as folded) may hold tables and
-    folded tables from earlier runs. ``chunk``: designs scored per step of the objective's
-    loop (default: by size).
+    folded tables from earlier runs. With ``cache_folds`` (default) a table read from the
+    cache is folded once and the fold is stored beside it (:mod:`jaxsoft.placement.folds`):
+    a later run reads the fold instead of the table. ``chunk``: designs scored per step of
+    the objective's loop (default: by size).
     """
     s = task.settings
     t0 = time.perf_counter()
-    if folds is None or any(fold_key(task, k) not in folds for k in table_keys(task)):
-        tables, _ = load_arm_tables(task, cache_dir=cache_dir, progress=progress, tables=tables)
+    folds = {} if folds is None else folds
+    given = set(tables or {})  # tables in memory: folded here, never cached (not the files' contents)
+    missing = [k for k in table_keys(task) if fold_key(task, k) not in folds]
+    files = _table_files(task, cache_dir) if cache_folds and missing else {}
+    from_disk = _read_folds(task, folds, [k for k in missing if k not in given], files, progress)
+    missing = [k for k in missing if k not in from_disk]
+    if missing:
+        tables, _ = load_arm_tables(task, cache_dir=cache_dir, progress=progress, tables=tables, keys=missing)
     t1 = time.perf_counter()
-    report(progress, "fold", 0, 1, f"folding Algorithm 5 into the tables ({task.object_mass_kg:g} kg)")
+    if missing:
+        report(progress, "fold", 0, 1, f"folding Algorithm 5 into the tables ({task.object_mass_kg:g} kg)")
     obj, folded, lower, upper, perturb = build_objective(task, tables, chunk=chunk, folds=folds)
     del tables  # the folded scores are all the GA needs: free the raw tables (ours, if loaded here)
+    for k in missing:
+        if k in files and k not in given:  # folded from a cached table: cache the fold beside it
+            from jaxsoft.placement.folds import save_fold
+
+            save_fold(files[k], _fold_disk_key(task, k), folds[fold_key(task, k)])
     t2 = time.perf_counter()
     report(progress, "fold", 1, 1)
     check_cancelled(cancel, "place")

@@ -18,10 +18,16 @@ Why not ``.npz``: reading a Kaa table through ``np.load`` (zipfile) took 0.3-0.5
 1 s budget, a raw read 0.05-0.17 s. The dense arrays are filled in pre-faulted,
 page-aligned buffers that JAX adopts without a copy (``device_put(..., may_alias=True)``);
 an unaligned copy alone took 0.4 s per array.
+
+Data derived from a table (a placement task's folded scores, say) can be cached beside it
+in the same container (:func:`save_derived` / :func:`load_derived`, ``.jxderived``): keyed
+by what it was derived with and tied to the table's checksum, so a rebuilt table never
+reads a stale file.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import os
@@ -55,30 +61,18 @@ def _pad(n: int) -> int:
     return -(-n // _ALIGN) * _ALIGN
 
 
-def save_table(table: Table, path) -> Path:
-    """Write ``table`` to ``path`` atomically; returns the path."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    flat = np.flatnonzero(np.asarray(table.reached)).astype(np.int32)
-    arrays = {"flat": flat}
-    for name in _STORED[1:]:
-        arrays[name] = np.ascontiguousarray(np.asarray(getattr(table, name))[flat], _DTYPES[name])
+def _write_container(path: Path, header: dict, arrays: dict[str, np.ndarray]) -> Path:
+    """Write ``header`` (JSON) and ``arrays`` (1-D, each 64-byte aligned) atomically, with
+    the layout and the CRC-32 of the arrays added to the header."""
     layout, offset = [], 0
-    for name in _STORED:
-        layout.append({"name": name, "dtype": np.dtype(_DTYPES[name]).str, "count": int(flat.size), "offset": offset})
-        offset = _pad(offset + arrays[name].nbytes)
+    for name, a in arrays.items():
+        layout.append({"name": name, "dtype": a.dtype.str, "count": int(a.size), "offset": offset})
+        offset = _pad(offset + a.nbytes)
     region = np.zeros(offset, np.uint8)
     for item in layout:
-        a = arrays[item["name"]].view(np.uint8)
+        a = np.ascontiguousarray(arrays[item["name"]]).reshape(-1).view(np.uint8)
         region[item["offset"]:item["offset"] + a.size] = a
-    header = {
-        "format": FORMAT, "format_version": FORMAT_VERSION,
-        "robot_name": table.robot_name, "robot_fingerprint": table.robot_fingerprint,
-        "spec": table.spec.to_dict(), "spec_hash": table.spec.spec_hash(),
-        "gravity_base": list(table.gravity_base), "n_configurations": table.n_configurations,
-        "n_outside": table.n_outside, "n_reached": int(flat.size),
-        "arrays": layout, "arrays_bytes": int(offset), "arrays_crc32": zlib.crc32(region),
-    }
+    header = header | {"arrays": layout, "arrays_bytes": int(offset), "arrays_crc32": zlib.crc32(region)}
     text = json.dumps(header).encode()
     start = _pad(_PREFIX.size + len(text))
     with atomic_open(path, "wb") as f:
@@ -89,8 +83,26 @@ def save_table(table: Table, path) -> Path:
     return path
 
 
-def _read_header(path: Path, f) -> tuple[dict, int]:
-    """(header, offset of the arrays region) from an open table file."""
+def save_table(table: Table, path) -> Path:
+    """Write ``table`` to ``path`` atomically; returns the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    flat = np.flatnonzero(np.asarray(table.reached)).astype(np.int32)
+    arrays = {"flat": flat}
+    for name in _STORED[1:]:
+        arrays[name] = np.ascontiguousarray(np.asarray(getattr(table, name))[flat], _DTYPES[name])
+    header = {
+        "format": FORMAT, "format_version": FORMAT_VERSION,
+        "robot_name": table.robot_name, "robot_fingerprint": table.robot_fingerprint,
+        "spec": table.spec.to_dict(), "spec_hash": table.spec.spec_hash(),
+        "gravity_base": list(table.gravity_base), "n_configurations": table.n_configurations,
+        "n_outside": table.n_outside, "n_reached": int(flat.size),
+    }
+    return _write_container(path, header, arrays)
+
+
+def _read_header(path: Path, f, fmt: str = FORMAT, version: int = FORMAT_VERSION) -> tuple[dict, int]:
+    """(header, offset of the arrays region) from an open container file."""
     raw = f.read(_PREFIX.size)
     if len(raw) < _PREFIX.size or not raw.startswith(MAGIC):
         raise TableFileError(f"{path}: not a jaxsoft table file (bad magic: truncated, or another format)")
@@ -103,11 +115,12 @@ def _read_header(path: Path, f) -> tuple[dict, int]:
     if zlib.crc32(text) != crc:
         raise TableFileError(f"{path}: corrupted header (CRC-32 mismatch)")
     header = json.loads(text.decode())
-    if header.get("format") != FORMAT:
-        raise TableFileError(f"{path}: not a jaxsoft table (format {header.get('format')!r})")
-    if header.get("format_version") != FORMAT_VERSION:
-        raise TableFileError(f"{path}: table format version {header.get('format_version')}, "
-                             f"this jaxsoft reads version {FORMAT_VERSION}: rebuild it")
+    if header.get("format") != fmt:
+        raise TableFileError(f"{path}: not a jaxsoft {fmt.removeprefix('jaxsoft-')} file "
+                             f"(format {header.get('format')!r})")
+    if header.get("format_version") != version:
+        raise TableFileError(f"{path}: {fmt} format version {header.get('format_version')}, "
+                             f"this jaxsoft reads version {version}: rebuild it")
     return header, _pad(_PREFIX.size + n)
 
 
@@ -118,6 +131,31 @@ def _open(path: Path):
         raise TableFileError(f"{path}: no such table file") from None
     except OSError as exc:
         raise TableFileError(f"{path}: cannot read table file ({exc.strerror})") from None
+
+
+def _read_arrays(path: Path, f, header: dict, start: int) -> dict[str, np.ndarray]:
+    """The arrays of an open container (views of one page-aligned buffer), checked
+    against the header's sizes, dtypes and CRC-32."""
+    try:
+        size_needed = int(header["arrays_bytes"])
+        layout = [(a["name"], np.dtype(a["dtype"]), int(a["count"]), int(a["offset"])) for a in header["arrays"]]
+    except Exception as exc:  # noqa: BLE001 - any malformed field is a corrupted file
+        raise TableFileError(f"{path}: corrupted header ({exc})") from None
+    f.seek(start)
+    region = host_zeros(size_needed, np.uint8)
+    got = f.readinto(memoryview(region))
+    if got < size_needed:
+        raise TableFileError(f"{path}: truncated table file ({start + got} of {start + size_needed} bytes)")
+    if f.read(1):
+        raise TableFileError(f"{path}: corrupted table file (data after the arrays)")
+    if zlib.crc32(region) != header.get("arrays_crc32"):
+        raise TableFileError(f"{path}: checksum mismatch: the file is corrupted; rebuild it")
+    out = {}
+    for name, dtype, count, offset in layout:
+        if offset < 0 or offset + count * dtype.itemsize > size_needed:
+            raise TableFileError(f"{path}: array {name!r} lies outside the file's data")
+        out[name] = np.frombuffer(region, dtype, count, offset)
+    return out
 
 
 def load_table(path, robot=None, spec: TableSpec | None = None) -> Table:
@@ -134,8 +172,6 @@ def load_table(path, robot=None, spec: TableSpec | None = None) -> Table:
         header, start = _read_header(path, f)
         try:
             file_spec = TableSpec.from_dict(header["spec"], source=str(path))
-            size_needed = int(header["arrays_bytes"])
-            layout = {a["name"]: a for a in header["arrays"]}
             n = int(header["n_reached"])
         except Exception as exc:  # noqa: BLE001 - any malformed field is a corrupted file
             raise TableFileError(f"{path}: corrupted header ({exc})") from None
@@ -150,21 +186,13 @@ def load_table(path, robot=None, spec: TableSpec | None = None) -> Table:
             raise TableFileError(f"{path}: built for robot {header.get('robot_name')!r} with fingerprint "
                                  f"{header.get('robot_fingerprint')}, not for {robot.name!r} "
                                  f"({robot.fingerprint()}): rebuild it")
-        f.seek(start)
-        region = host_zeros(size_needed, np.uint8)
-        got = f.readinto(memoryview(region))
-        if got < size_needed:
-            raise TableFileError(f"{path}: truncated table file ({start + got} of {start + size_needed} bytes)")
-        if f.read(1):
-            raise TableFileError(f"{path}: corrupted table file (data after the arrays)")
-    if zlib.crc32(region) != header.get("arrays_crc32"):
-        raise TableFileError(f"{path}: checksum mismatch: the file is corrupted; rebuild it")
+        stored = _read_arrays(path, f, header, start)
     arrays = {}
     for name in _STORED:
-        item = layout.get(name)
-        if item is None or np.dtype(item["dtype"]) != np.dtype(_DTYPES[name]) or item["count"] != n:
+        a = stored.get(name)
+        if a is None or a.dtype != np.dtype(_DTYPES[name]) or a.size != n:
             raise TableFileError(f"{path}: array {name!r} missing or not {np.dtype(_DTYPES[name])} ({n},)")
-        arrays[name] = np.frombuffer(region, _DTYPES[name], n, item["offset"])
+        arrays[name] = a
     flat = arrays["flat"]
     size = file_spec.size
     if flat.size and (flat.min() < 0 or flat.max() >= size):
@@ -180,6 +208,77 @@ def load_table(path, robot=None, spec: TableSpec | None = None) -> Table:
                  robot_name=header["robot_name"], robot_fingerprint=header["robot_fingerprint"],
                  gravity_base=tuple(header["gravity_base"]),
                  n_configurations=int(header["n_configurations"]), n_outside=int(header["n_outside"]))
+
+
+# ------------------------------------------------------------- derived data beside a table
+
+DERIVED_FORMAT = "jaxsoft-derived"
+DERIVED_VERSION = 1
+DERIVED_SUFFIX = ".jxderived"
+DERIVED_KEEP = 8  # derived files of one kind kept per table (the most recently used)
+
+
+def table_checksum(path) -> int | None:
+    """The CRC-32 of a table file's arrays, from its header alone (None: no readable
+    table there). It changes whenever the table is rebuilt with other contents."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            header, _ = _read_header(path, f)
+        return int(header["arrays_crc32"])
+    except (OSError, TableFileError, KeyError, TypeError, ValueError):
+        return None
+
+
+def derived_path(table_path, kind: str, key: dict) -> Path:
+    """Where data of ``kind`` derived from the table at ``table_path`` with ``key`` (plain
+    JSON data) is cached: beside the table, named by the table and a hash of the key."""
+    table_path = Path(table_path)
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
+    return table_path.with_name(f"{table_path.stem}.{kind}-{digest}{DERIVED_SUFFIX}")
+
+
+def save_derived(table_path, kind: str, key: dict, arrays: dict[str, np.ndarray], meta: dict | None = None) -> Path | None:
+    """Cache ``arrays`` (1-D) derived from the table at ``table_path`` with ``key``, beside
+    it, atomically; tied to the table's contents (:func:`table_checksum`), so a rebuilt
+    table never reads a stale file. Keeps the :data:`DERIVED_KEEP` most recent files of
+    ``kind`` per table. Returns the path (None when the table is not there)."""
+    crc = table_checksum(table_path)
+    if crc is None:
+        return None
+    path = derived_path(table_path, kind, key)
+    header = {"format": DERIVED_FORMAT, "format_version": DERIVED_VERSION, "kind": kind, "key": key,
+              "table": Path(table_path).name, "table_crc32": crc, "meta": meta or {}}
+    _write_container(path, header, arrays)
+    _prune_derived(Path(table_path), kind)
+    return path
+
+
+def load_derived(table_path, kind: str, key: dict) -> tuple[dict[str, np.ndarray], dict] | None:
+    """(arrays, meta) cached by :func:`save_derived` for this table and key, or None when
+    there is none or it is stale (the table was rebuilt) or damaged (logged)."""
+    path = derived_path(table_path, kind, key)
+    if not path.exists():
+        return None
+    crc = table_checksum(table_path)
+    try:
+        with _open(path) as f:
+            header, start = _read_header(path, f, DERIVED_FORMAT, DERIVED_VERSION)
+            if header.get("table_crc32") != crc or header.get("key") != json.loads(json.dumps(key)):
+                return None
+            arrays = _read_arrays(path, f, header, start)
+    except TableFileError as exc:
+        log.warning("ignoring a damaged cache file (it will be rewritten): %s", exc)
+        return None
+    os.utime(path)  # most recently used: kept longest by _prune_derived
+    return arrays, dict(header.get("meta") or {})
+
+
+def _prune_derived(table_path: Path, kind: str) -> None:
+    files = sorted(table_path.parent.glob(f"{table_path.stem}.{kind}-*{DERIVED_SUFFIX}"),
+                   key=lambda p: p.stat().st_mtime, reverse=True)
+    for p in files[DERIVED_KEEP:]:
+        p.unlink(missing_ok=True)
 
 
 def cache_dir(cache_dir=None) -> Path:
