@@ -7,6 +7,7 @@ fast and pulls in neither JAX nor Pinocchio, MuJoCo, viser or OpenCV until they 
 from __future__ import annotations
 
 import importlib
+import sys
 
 __version__ = "0.1.0"
 
@@ -23,6 +24,11 @@ _API = {
     "Robot": "jaxsoft.robot.model",
     "load_robot": "jaxsoft.robot.registry",
     "shipped_robots": "jaxsoft.robot.registry",
+    "robot_path": "jaxsoft.robot.registry",
+    "robot_urdf": "jaxsoft.robot.registry",
+    # shipped files and the compilation cache
+    "shipped_configs": "jaxsoft.shipped",
+    "enable_compilation_cache": "jaxsoft.compile_cache",
     "fk": "jaxsoft.kinematics",
     "joint_frames": "jaxsoft.kinematics",
     "jacobian": "jaxsoft.kinematics",
@@ -143,6 +149,10 @@ def __getattr__(name: str):
     if module is None:
         raise AttributeError(f"module 'jaxsoft' has no attribute {name!r}")
     value = getattr(importlib.import_module(module), name)
+    if "jax" in sys.modules:  # the first use of a part that compiles: turn the cache on once
+        from jaxsoft.compile_cache import enable_on_first_use
+
+        enable_on_first_use()
     globals()[name] = value
     return value
 
