@@ -16,7 +16,8 @@ import pinocchio as pin
 
 class PinChain:
     def __init__(self, model, base_link, tip_link):
-        fb, ft = model.getFrameId(base_link), model.getFrameId(tip_link)
+        body = pin.FrameType.BODY  # a joint may share a link's name
+        fb, ft = model.getFrameId(base_link, body), model.getFrameId(tip_link, body)
         jb, jt = model.frames[fb].parentJoint, model.frames[ft].parentJoint
         chain, j = [], jt
         while j != jb:
@@ -28,8 +29,8 @@ class PinChain:
         # Per chain joint (in order): its index in Pinocchio's q and whether it is (cos, sin).
         self._q_slots = [(self.model.joints[k].idx_q, self.model.joints[k].nq == 2)
                          for k in range(1, self.model.njoints)]
-        self.fb = self.model.getFrameId(base_link)
-        self.ft = self.model.getFrameId(tip_link)
+        self.fb = self.model.getFrameId(base_link, body)
+        self.ft = self.model.getFrameId(tip_link, body)
         pin.framesForwardKinematics(self.model, self.data, pin.neutral(self.model))
         self.oMb = self.data.oMf[self.fb].copy()
         # Gravity along -z of the base frame, expressed in the world.

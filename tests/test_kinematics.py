@@ -14,7 +14,7 @@ from jaxsoft.geometry import so3_log
 from jaxsoft.robot.registry import robot_urdf
 from jaxsoft.robot.urdf import pin_model_from_urdf
 
-from conftest import ROBOT_NAMES, panda_urdf, random_q, ur5_urdf
+from conftest import KINOVA_CHAIN, ROBOT_NAMES, kinova_urdf, panda_urdf, random_q, ur5_urdf
 from pin_reference import PinChain
 
 N_CONFIGS = 1000
@@ -24,6 +24,7 @@ def _cases():
     return [(name, None, None) for name in ROBOT_NAMES] + [
         (str(panda_urdf()), "panda_link0", "panda_hand"),
         (str(ur5_urdf()), "base_link", "tool0"),
+        (str(kinova_urdf()), *KINOVA_CHAIN),  # continuous joints 1, 4, 6
     ]
 
 
@@ -108,3 +109,38 @@ def test_changing_parameters_does_not_recompile(kaa):
     perturbed = kaa.replace(T_prev_joint=np.asarray(kaa.T_prev_joint) * 1.01)
     f(perturbed, q)
     assert f._cache_size() == n0
+
+
+@pytest.mark.parametrize("n", [5, 7, 9])
+def test_wrong_number_of_joints_is_refused(kaa, n):
+    """Kaa has 6 joints: q of 5 or 9 must not give plausible numbers."""
+    from jaxsoft.errors import InputDataError
+
+    for f in (kin.fk, kin.jacobian, kin.gravity_torques, kin.joint_frames, kin.fk_jacobian_gravity, kin.clamp_to_limits):
+        with pytest.raises(InputDataError, match=r"shape \(\.\.\., 6\) for kaa.*got shape \((3, )?%d,?\)" % n):
+            f(kaa, np.zeros((3, n)) if f is kin.jacobian else np.zeros(n))
+    with pytest.raises(InputDataError, match=r"\(\.\.\., 6\)"):
+        kin.fk(kaa, 0.0)  # a scalar
+    # Under jit too (the shape is static): the same error at trace time.
+    with pytest.raises(InputDataError):
+        jax.jit(kin.fk)(kaa, jnp.zeros(n))
+
+
+def test_metrics_check_shapes(kaa):
+    from jaxsoft.errors import InputDataError
+
+    J = kin.jacobian(kaa, jnp.zeros(6))
+    with pytest.raises(InputDataError, match=r"\(\.\.\., 6, n\).*\(3, 6\)"):
+        jaxsoft.manipulability(J[:3])
+    with pytest.raises(InputDataError, match=r"tau_g must have shape \(\.\.\., 6\)"):
+        jaxsoft.payload(J, jnp.zeros(5), jnp.ones(6))
+    with pytest.raises(InputDataError, match=r"tau_max shape \(6,\)"):
+        jaxsoft.payload(J, jnp.zeros(6), jnp.ones(7))
+
+
+def test_float64_stays_float64_under_x64(kaa):
+    q = np.zeros(6)  # float64
+    assert kin.fk(kaa, q).dtype == jnp.float32  # JAX's default: computed in float32
+    with jax.enable_x64(True):
+        assert kin.fk(kaa, q).dtype == jnp.float64 and kin.jacobian(kaa, q).dtype == jnp.float64
+    assert kin.fk(kaa, np.zeros(6, int)).dtype == jnp.float32  # integers are angles too

@@ -12,7 +12,7 @@ import jaxsoft
 from jaxsoft.errors import ConfigError, LinkNotFoundError, ModelFileError, RobotNotFoundError
 from jaxsoft.robot.soft_arm import segment_mass_model
 
-from conftest import panda_urdf
+from conftest import KINOVA_CHAIN, kinova_urdf, panda_urdf
 
 
 def test_kaa_limit_sets():
@@ -49,6 +49,7 @@ def test_kaa_mass_comes_from_the_mass_model(kaa):
 
     from jaxsoft.robot.registry import ROBOTS_DIR
 
+    assert ROBOTS_DIR.parts[-3:] == ("jaxsoft", "data", "robots")  # package data
     params = tomllib.loads((ROBOTS_DIR / "kaa.toml").read_text())
     mm, g = params["mass_model"], params["geometry"]
     total = (sum(mm["joint_mass_kg"]) - mm["joint_mass_kg"][0] / 2 + sum(mm["link_mass_kg"])
@@ -158,3 +159,99 @@ def test_adding_a_robot_is_adding_its_file(tmp_path, monkeypatch):
     with pytest.raises(ConfigError, match=r"my_arm\.toml: field 'table\.d_rot_deg': must divide 2 pi"):
         default_spec("my_arm")
     registry._read_params.cache_clear()
+
+
+# ------------------------------------------------------------------ loading the way people try it
+
+_ARM = """<?xml version="1.0"?>
+<robot name="arm">
+  <link name="base"/>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="l1"/><origin xyz="0 0 0.3"/>
+    <axis xyz="{axis}"/><limit lower="-2" upper="2" effort="{effort}" velocity="1"/></joint>
+  <link name="l1"><inertial><mass value="{mass}"/><inertia ixx="0.1" iyy="0.1" izz="0.1" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <joint name="j2" type="{type2}"><parent link="l1"/><child link="l2"/><origin xyz="0.4 0 0"/>
+    <axis xyz="0 1 0"/>{limit2}</joint>
+  <link name="l2"><inertial><mass value="1"/><inertia ixx="0.1" iyy="0.1" izz="0.1" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <joint name="tool" type="fixed"><parent link="l2"/><child link="tool"/><origin xyz="0.3 0 0"/></joint>
+  <link name="tool"/>
+  <joint name="side" type="fixed"><parent link="l1"/><child link="camera"/><origin xyz="0.1 0 0"/></joint>
+  <link name="camera"/>
+</robot>
+"""
+
+
+def _arm(tmp_path, axis="0 0 1", effort="10", mass="1", type2="revolute",
+         limit2='<limit lower="-2" upper="2" effort="5" velocity="1"/>'):
+    path = tmp_path / "arm.urdf"
+    path.write_text(_ARM.format(axis=axis, effort=effort, mass=mass, type2=type2, limit2=limit2))
+    return str(path)
+
+
+def test_impossible_urdf_numbers_are_refused(tmp_path):
+    robot = jaxsoft.load_robot(_arm(tmp_path))
+    assert robot.joint_names == ("j1", "j2") and robot.tip_link == "tool"  # the deeper leaf, not 'camera'
+    for kw, what in ((dict(mass="-1"), r"link 'l1': mass -1 kg is negative"),
+                     (dict(axis="0 0 0"), r"joint 'j1': axis xyz = 0 0 0 has length zero"),
+                     (dict(effort="0"), r"joint 'j1': effort limit 0 is not positive"),
+                     (dict(mass="nan"), r"link 'l1': mass: expected 1 finite numbers")):
+        with pytest.raises(ModelFileError, match=r"arm\.urdf: " + what):
+            jaxsoft.load_robot(_arm(tmp_path, **kw))
+
+
+def test_doubtful_urdf_numbers_are_warned(tmp_path, caplog):
+    with caplog.at_level("WARNING", logger="jaxsoft"):
+        robot = jaxsoft.load_robot(_arm(tmp_path, type2="continuous", limit2=""))  # no <limit> at all
+    assert "joint 'j2' has no effort limit" in caplog.text
+    assert np.isinf(robot.tau_max[1]) and robot.continuous == (False, True)
+
+
+def test_default_tip_is_the_end_of_the_longest_chain_or_an_error_listing_ties():
+    # Baxter: the last body in file order is a sonar ring; its two arms tie, so: the list.
+    with pytest.raises(ModelFileError, match=r"baxter\.urdf: 4 links end a chain of 8 joints from 'base': "
+                                             r"l_gripper_l_finger_tip, .*choose one with tip_link"):
+        jaxsoft.load_robot(str(jaxsoft.robot_path("baxter")))
+    with pytest.raises(ModelFileError, match="j2s6s200_end_effector, j2s6s200_link_finger_tip_1"):
+        jaxsoft.load_robot(str(kinova_urdf()))
+
+
+def test_a_shipped_robot_takes_other_chain_ends():
+    hand = jaxsoft.load_robot("baxter_left", base_link="base", tip_link="left_hand_link")
+    gripper = jaxsoft.load_robot("baxter_left")
+    assert hand.name == "baxter_left" and hand.tip_link == "left_hand_link" and hand.n_joints == 7
+    assert hand.fingerprint() != gripper.fingerprint()
+    # The issue's spelling: not a link of this URDF, and the message says which is.
+    with pytest.raises(LinkNotFoundError, match=r"tip link 'left_hand' is not a link of .*baxter\.urdf: "
+                                                r"valid links are left_hand_link"):
+        jaxsoft.load_robot("baxter_left", base_link="base", tip_link="left_hand")
+    # A soft arm's chain keeps its limit set's entries for the joints on it.
+    short = jaxsoft.load_robot("kaa", tip_link="link4", limits="measured")
+    np.testing.assert_allclose(np.rad2deg(short.q_max), [35, 45, 57, 75])
+    with pytest.raises(LinkNotFoundError, match=r"kaa\.toml: valid links are"):
+        jaxsoft.load_robot("kaa", tip_link="x")
+
+
+def test_robot_path_and_package_paths():
+    panda = jaxsoft.robot_path("panda")
+    assert panda.is_file() and panda.as_posix().endswith("panda_description/urdf/panda.urdf")
+    assert jaxsoft.robot_path("panda_description/urdf/panda.urdf") == panda
+    assert jaxsoft.robot_path("baxter_left").name == "baxter.urdf"
+    robot = jaxsoft.load_robot("panda_description/urdf/panda.urdf", "panda_link0", "panda_hand")
+    assert robot.n_joints == 7 and robot.source == str(panda)
+    k = jaxsoft.load_robot("kinova", *KINOVA_CHAIN)  # example-robot-data's name
+    assert k.continuous == (True, False, False, True, False, True)
+    with pytest.raises(ModelFileError, match=r"kaa has no URDF file: .*jaxsoft robots --urdf kaa"):
+        jaxsoft.robot_path("kaa")
+    with pytest.raises(ModelFileError, match=r"no robot 'pandaa'.*panda, panda_collision"):
+        jaxsoft.robot_path("pandaa")
+    with pytest.raises(ConfigError, match=r"unknown joint-limit set 'sim': a URDF has one, 'urdf'"):
+        jaxsoft.load_robot("panda", "panda_link0", "panda_hand", limits="sim")
+
+
+def test_joint_limit_override():
+    from jaxsoft.errors import InputDataError
+
+    lim = np.radians([[-10, 10]] * 6)
+    robot = jaxsoft.load_robot("kaa", joint_limits=lim)
+    assert robot.limit_set == "config" and np.allclose(robot.q_max, np.radians(10))
+    with pytest.raises(InputDataError, match=r"6 pairs \[lo, hi\]"):
+        jaxsoft.load_robot("kaa", joint_limits=lim[:5])

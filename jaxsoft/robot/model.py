@@ -23,7 +23,7 @@ import numpy as np
 
 from jaxsoft.compile_cache import enable_on_first_use
 
-enable_on_first_use()  # every jitted program of jaxsoft takes a Robot: before any compile
+enable_on_first_use()  # most jitted programs take a Robot: this import comes before their compiles
 
 
 @dataclass(frozen=True)
