@@ -76,3 +76,10 @@ class StudyDatabaseError(JaxsoftError):
 
 class ExecutorError(JaxsoftError):
     """A study executor cannot run: an unknown name, Ray not installed or not reachable."""
+
+
+class OutputFileError(JaxsoftError, OSError):
+    """An output file or folder cannot be written: an existing file where a folder is meant
+    (or the reverse), no permission, a full disk. The message names the path. (Also an
+    ``OSError``, so code that tolerates a failed write, e.g. of a cache, keeps doing so.)"""
+
