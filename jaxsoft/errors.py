@@ -83,3 +83,9 @@ class OutputFileError(JaxsoftError, OSError):
     (or the reverse), no permission, a full disk. The message names the path. (Also an
     ``OSError``, so code that tolerates a failed write, e.g. of a cache, keeps doing so.)"""
 
+
+
+class TooLargeError(JaxsoftError):
+    """A computation would need more memory or time than it can have (a joint step of
+    0.01 deg, a population of 10^9); the message gives the estimate and the setting to
+    change (jaxsoft.sizes)."""
