@@ -185,4 +185,4 @@ def test_cli_build_and_info(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and str(out) in err
     assert cli(["tables", "build", "--robot", "kaa", "--d-rot-deg", "25"]) == 2
-    assert "d_rot" in capsys.readouterr().err
+    assert "command line: field '--d-rot-deg'" in capsys.readouterr().err  # the flag, not the spec's field

@@ -6,6 +6,8 @@ import json
 import math
 import time
 
+from jaxsoft.validate import COUNT, FINITE, POSITIVE, SEED, float_arg
+
 
 def register(sub):
     p = sub.add_parser("tables", help="build or inspect workspace tables (Algorithm 4)",
@@ -20,18 +22,22 @@ def register(sub):
     b.add_argument("--base-link", help="base link (URDF only)")
     b.add_argument("--tip-link", help="tip link (URDF only)")
     b.add_argument("--limits", help="joint-limit set (kaa: sim, measured)")
-    b.add_argument("--lower", type=float, nargs=3, metavar=("X", "Y", "Z"), help="lower Cartesian bounds [m]")
-    b.add_argument("--upper", type=float, nargs=3, metavar=("X", "Y", "Z"), help="upper Cartesian bounds [m]")
-    b.add_argument("--d-xyz", type=float, nargs="+", metavar="M", help="position bin size(s) [m], one or three")
-    b.add_argument("--d-rot-deg", type=float, help="orientation bin size [deg], must divide 360")
-    b.add_argument("--dq-deg", type=float, help="joint step of the grid [deg]")
+    b.add_argument("--lower", type=FINITE, nargs=3, metavar=("X", "Y", "Z"), help="lower Cartesian bounds [m]")
+    b.add_argument("--upper", type=FINITE, nargs=3, metavar=("X", "Y", "Z"), help="upper Cartesian bounds [m]")
+    b.add_argument("--d-xyz", type=POSITIVE, nargs="+", metavar="M", help="position bin size(s) [m], one or three")
+    b.add_argument("--d-rot-deg", type=float_arg(0, 360, lo_open=True), help="orientation bin size [deg], must divide 360")
+    b.add_argument("--dq-deg", type=float_arg(0, 360, lo_open=True), help="joint step of the grid [deg]")
     b.add_argument("--sampling", choices=("grid", "random", "sobol", "product"))
-    b.add_argument("--n-samples", type=int, help="configurations for the sampling modes")
-    b.add_argument("--seed", type=int)
+    b.add_argument("--n-samples", type=COUNT, help="configurations for the sampling modes")
+    b.add_argument("--seed", type=SEED)
     b.add_argument("--method", choices=("auto", "factorized", "direct"), default="auto")
     b.add_argument("--out", help="write the table to this file (.jxtable) instead of the cache")
     b.add_argument("--cache-dir", help="cache directory (default $JAXSOFT_CACHE or ~/.cache/jaxsoft/tables)")
-    b.add_argument("--force", action="store_true", help="rebuild even if the cache holds the table")
+    b.add_argument("--force", action="store_true",
+                   help="rebuild even if the cache holds the table (a damaged cached table is always rebuilt)")
+    b.add_argument("--max-hours", type=POSITIVE, default=24.0 * 7,
+                   help="refuse a build estimated to take longer (default a week); builds that do not fit in "
+                        "memory are always refused, with the estimate")
     b.add_argument("--no-progress", action="store_true")
     b.set_defaults(func=run_build)
     i = tsub.add_parser("info", help="show a saved table's spec, robot and statistics")
@@ -41,12 +47,16 @@ def register(sub):
     p.set_defaults(func=lambda args: 0)
 
 
+FLAGS = {"lower": "--lower", "upper": "--upper", "d_xyz": "--d-xyz", "d_rot": "--d-rot-deg", "dq": "--dq-deg",
+         "sampling": "--sampling", "n_samples": "--n-samples", "seed": "--seed"}  # TableSpec field -> flag
+
+
 def spec_from_args(args, robot):
     """The robot's default spec with the given command-line fields replaced."""
     from jaxsoft.errors import ConfigError
-    from jaxsoft.tables.spec import TableSpec, default_spec
+    from jaxsoft.tables.spec import default_spec, replace_spec
 
-    d = default_spec(robot.name, robot).to_dict()
+    d = {}
     if args.lower:
         d["lower"] = args.lower
     if args.upper:
@@ -65,25 +75,34 @@ def spec_from_args(args, robot):
         d["n_samples"] = args.n_samples
     if args.seed is not None:
         d["seed"] = args.seed
-    return TableSpec.from_dict(d, source="command line")
+    return replace_spec(default_spec(robot.name, robot), d, "command line", FLAGS)
 
 
 def run_build(args) -> int:
+    from jaxsoft.files import check_output_dir, check_output_file
     from jaxsoft.robot.registry import load_robot
-    from jaxsoft.tables.build import build_table
-    from jaxsoft.tables.store import cache_path, load_table, save_table
+    from jaxsoft.sizes import check_fits
+    from jaxsoft.tables.build import KNOB, build_table, estimate_build
+    from jaxsoft.tables.store import cache_dir, cache_path, read_cached, save_table
 
+    if args.out:
+        check_output_file(args.out, "--out")
+    else:
+        check_output_dir(cache_dir(args.cache_dir), "--cache-dir" if args.cache_dir else "table cache")
     robot = load_robot(args.robot, args.base_link, args.tip_link, **({"limits": args.limits} if args.limits else {}))
     spec = spec_from_args(args, robot)
     path = args.out or cache_path(robot, spec, args.cache_dir)
     n = spec.n_configurations(robot)
-    if not args.out and not args.force and path.exists():
-        load_table(path, robot=robot, spec=spec)  # refuses a corrupted or mismatched file
+    # the cache's rule (tables.store.read_cached): a valid table is kept, a damaged one rebuilt
+    if not args.out and not args.force and read_cached(path, robot, spec) is not None:
         print(f"{path}: already built (use --force to rebuild)")
         return 0
-    print(f"building {robot.name} table: {n:,} configurations ({spec.sampling}), {spec.size:,} bins {spec.shape}")
+    estimate = check_fits(estimate_build(robot, spec, args.method), KNOB, max_seconds=args.max_hours * 3600)
+    print(f"building {robot.name} table: {n:,} configurations ({spec.sampling}), {spec.size:,} bins {spec.shape}, "
+          f"{estimate.text()}")
     t0 = time.perf_counter()
-    table = build_table(robot, spec, progress=not args.no_progress, method=args.method)
+    table = build_table(robot, spec, progress=not args.no_progress, method=args.method,
+                        max_seconds=args.max_hours * 3600)
     dt = time.perf_counter() - t0
     path = save_table(table, path)
     s = table.summary()

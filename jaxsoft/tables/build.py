@@ -295,9 +295,7 @@ def product_sets(spec: TableSpec, robot: Robot, k: int):
     n = robot.n_joints
     lo, hi = robot.sampling_limits()
     span = np.maximum(hi - lo, 1e-6)
-    h = math.exp((np.log(span).sum() - math.log(spec.n_samples)) / n)
-    P = int(min(spec.n_samples, max(1, round(math.exp(np.log(span[:k]).sum() - k * math.log(h))))))
-    S = max(1, spec.n_samples // P)
+    P, S = _product_sizes(spec, robot, k)
     u_pre = _sobol_unit(k, P, spec.seed) if k else np.zeros((1, 0))
     u_suf = _sobol_unit(n - k, S, spec.seed + 1)
     return lo[:k] + u_pre * span[:k], lo[k:] + u_suf * span[k:]
@@ -345,18 +343,79 @@ def build_table_factorized(robot: Robot, spec: TableSpec, *, chunk_size: int = 1
     return _make_table(robot, spec, bufs, total, int(outside))
 
 
+# ------------------------------------------------------------------------------ sizes
+#
+# What a build takes, estimated before anything is allocated (jaxsoft.sizes): a joint step
+# of 0.01 deg or 1 mm bins would otherwise try to allocate terabytes. Memory: the per-bin
+# buffers and the finished table (BYTES_PER_BIN: a uint64 key, a float32 payload and an
+# int32 count while building, then w_max, payload_at_w and reached), the factorized
+# pipeline's prefix features (float64 while computed, float32 kept) and the suffix
+# configurations. Time: the throughput of benchmarks/tables.py on a 2-core CPU (factorized
+# 1.4-2.1e7 configurations/s for Kaa's 47 M, direct 1.8e5/s), rounded down.
+
+BYTES_PER_BIN = 25
+RATE_FACTORIZED = 1e7  # configurations per second
+RATE_DIRECT = 1.5e5
+KNOB = ("raise the joint step (--dq-deg, [table] dq_deg) or the bin sizes (--d-xyz, --d-rot-deg), "
+        "shrink the bounds (--lower/--upper), or sample fewer configurations (--sampling product/random "
+        "--n-samples N)")
+
+
+def _pipeline(spec: TableSpec, method: str) -> str:
+    if method not in ("auto", "factorized", "direct"):
+        raise ValueError(f"method must be 'auto', 'factorized' or 'direct', got {method!r}")
+    if method == "direct" or (method == "auto" and spec.sampling in ("random", "sobol")):
+        return "direct"
+    return "factorized"
+
+
+def _product_sizes(spec: TableSpec, robot: Robot, k: int) -> tuple[int, int]:
+    """(P, S): the sizes of :func:`product_sets`' two sets, without building them."""
+    counts = spec.joint_counts(robot.q_min, robot.q_max)
+    if spec.sampling == "grid":
+        return math.prod(counts[:k]), math.prod(counts[k:])
+    n = robot.n_joints
+    lo, hi = robot.sampling_limits()
+    span = np.maximum(hi - lo, 1e-6)
+    h = math.exp((np.log(span).sum() - math.log(spec.n_samples)) / n)
+    P = int(min(spec.n_samples, max(1, round(math.exp(np.log(span[:k]).sum() - k * math.log(h))))))
+    return P, max(1, spec.n_samples // P)
+
+
+def estimate_build(robot: Robot, spec: TableSpec, method: str = "auto", chunk_size: int = 1 << 18):
+    """Memory [bytes] and time [s] of :func:`build_table` (a :class:`jaxsoft.sizes.Estimate`)."""
+    from jaxsoft.sizes import Estimate
+
+    n = robot.n_joints
+    total = spec.n_configurations(robot)
+    nbytes = BYTES_PER_BIN * spec.size + 64 * chunk_size * 4  # bins, one chunk's values
+    if _pipeline(spec, method) == "direct":
+        return Estimate(f"the {robot.name} table", float(nbytes + chunk_size * n * 8), total / RATE_DIRECT)
+    k = fz.split_point(n)
+    P, S = _product_sizes(spec, robot, k)
+    F = fz.feature_layout(n, k).offsets[-1]
+    nbytes += P * (k * 8 + F * 12) + S * (n - k) * 8 + min(S, 8192) * F * 12
+    return Estimate(f"the {robot.name} table", float(nbytes), total / RATE_FACTORIZED)
+
+
 def build_table(robot: Robot, spec: TableSpec | None = None, *, chunk_size: int = 1 << 18,
-                progress: bool = True, method: str = "auto") -> Table:
+                progress: bool = True, method: str = "auto", max_seconds: float | None = None) -> Table:
     """Build the workspace table of ``robot`` (thesis Algorithm 4, keep-the-maximum rule).
 
     spec: defaults to :func:`default_spec` of the robot's name. method: "auto" (the
     factorized pipeline for grid and product designs, the direct one for i.i.d. samples),
     "factorized" or "direct". Payloads assume gravity along -z of the base (recorded as
     ``Table.gravity_base``). A progress bar goes to stderr unless ``progress=False``.
+    A build that would not fit in memory or take longer than ``max_seconds`` (default a
+    week) is refused before anything is allocated (:class:`jaxsoft.errors.TooLargeError`,
+    see :func:`estimate_build`).
     """
+    from jaxsoft.sizes import DEFAULT_MAX_SECONDS, check_fits
+
     spec = spec or default_spec(robot.name, robot)
-    if method not in ("auto", "factorized", "direct"):
-        raise ValueError(f"method must be 'auto', 'factorized' or 'direct', got {method!r}")
-    if method == "direct" or (method == "auto" and spec.sampling in ("random", "sobol")):
+    pipeline = _pipeline(spec, method)
+    check_fits(estimate_build(robot, spec, method, chunk_size), KNOB,
+               max_seconds=DEFAULT_MAX_SECONDS if max_seconds is None else max_seconds)
+    if pipeline == "direct":
         return build_table_direct(robot, spec, chunk_size=chunk_size, progress=progress)
     return build_table_factorized(robot, spec, chunk_size=chunk_size, progress=progress)

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from jaxsoft import validate
 from jaxsoft.errors import ConfigError
 
 SAMPLING_MODES = ("grid", "random", "sobol", "product")
@@ -63,24 +64,29 @@ class TableSpec:
     def __post_init__(self):
         # Normalise to hashable tuples of floats (specs are static arguments and dict keys).
         for name in ("lower", "upper", "d_xyz"):
-            v = tuple(float(x) for x in np.asarray(getattr(self, name), dtype=float).reshape(-1))
+            raw = getattr(self, name)
+            try:
+                v = tuple(float(x) for x in np.asarray(raw, dtype=float).reshape(-1))
+            except (TypeError, ValueError):
+                v = ()
             if len(v) != 3 or not all(math.isfinite(x) for x in v):
-                raise ConfigError("table spec", name, f"expected 3 finite numbers, got {getattr(self, name)!r}")
+                raise ConfigError("table spec", name, f"expected 3 finite numbers, got {raw!r}")
             object.__setattr__(self, name, v)
-        for name in ("d_rot", "dq"):
-            object.__setattr__(self, name, float(getattr(self, name)))
-        object.__setattr__(self, "n_samples", int(self.n_samples))
-        object.__setattr__(self, "seed", int(self.seed))
+        # A joint step beyond a turn, or a rotation bin beyond 2 pi, means nothing.
+        object.__setattr__(self, "d_rot", validate.number(self.d_rot, "d_rot", "table spec", lo=0, lo_open=True,
+                                                          hi=2 * math.pi + 1e-9))
+        object.__setattr__(self, "dq", validate.number(self.dq, "dq", "table spec", lo=0, lo_open=True,
+                                                       hi=2 * math.pi + 1e-9))
+        object.__setattr__(self, "n_samples", validate.integer(self.n_samples, "n_samples", "table spec", lo=0))
+        object.__setattr__(self, "seed", validate.seed(self.seed, "seed", "table spec"))
         if any(u <= lo for lo, u in zip(self.lower, self.upper)):
             raise ConfigError("table spec", "upper", f"must exceed lower on every axis, got lower={self.lower} upper={self.upper}")
         if any(d <= 0 for d in self.d_xyz):
             raise ConfigError("table spec", "d_xyz", f"bin sizes must be > 0 m, got {self.d_xyz}")
-        k = 2 * math.pi / self.d_rot if self.d_rot > 0 else 0.0
-        if not (self.d_rot > 0 and k >= 1 - 1e-9 and abs(k - round(k)) < 1e-6):
+        k = 2 * math.pi / self.d_rot
+        if not (k >= 1 - 1e-9 and abs(k - round(k)) < 1e-6):
             raise ConfigError("table spec", "d_rot", f"must divide 2 pi (360 deg) into a whole number of "
                               f"bins (e.g. 30 deg), got {math.degrees(self.d_rot):g} deg")
-        if not self.dq > 0:
-            raise ConfigError("table spec", "dq", f"joint step must be > 0 rad, got {self.dq}")
         if self.sampling not in SAMPLING_MODES:
             raise ConfigError("table spec", "sampling", f"expected one of {', '.join(SAMPLING_MODES)}, got {self.sampling!r}")
         if self.sampling != "grid" and self.n_samples <= 0:
@@ -104,7 +110,8 @@ class TableSpec:
 
     @property
     def size(self) -> int:
-        return int(np.prod(self.shape, dtype=np.int64))
+        """Bins (Python int: a spec too large to build still has a size to report)."""
+        return math.prod(self.shape)
 
     def joint_grid(self, q_min, q_max) -> list[np.ndarray]:
         """Per joint, the grid values ``q_min + k dq`` up to ``q_max`` (both ends included
@@ -112,20 +119,28 @@ class TableSpec:
         gets one full turn, ``-pi + k h`` for k < m = ceil(2 pi / dq) with h = 2 pi / m <= dq:
         no endpoint twice (pi is -pi). Returns a list of (m_j,) float64 arrays."""
         out = []
+        for lo, hi, m in zip(np.asarray(q_min, float), np.asarray(q_max, float), self.joint_counts(q_min, q_max)):
+            if not (math.isfinite(lo) and math.isfinite(hi)):
+                out.append(-math.pi + (2 * math.pi / m) * np.arange(m))
+            else:
+                out.append(lo + self.dq * np.arange(m))
+        return out
+
+    def joint_counts(self, q_min, q_max) -> list[int]:
+        """Length of each joint's grid (see :meth:`joint_grid`), without building it."""
+        out = []
         for lo, hi in zip(np.asarray(q_min, float), np.asarray(q_max, float)):
             if not (math.isfinite(lo) and math.isfinite(hi)):
-                m = int(math.ceil(2 * math.pi / self.dq - 1e-6))
-                out.append(-math.pi + (2 * math.pi / m) * np.arange(m))
-                continue
-            m = int(math.floor((hi - lo) / self.dq + 1e-6)) + 1
-            out.append(lo + self.dq * np.arange(m))
+                out.append(int(math.ceil(2 * math.pi / self.dq - 1e-6)))
+            else:
+                out.append(int(math.floor((hi - lo) / self.dq + 1e-6)) + 1)
         return out
 
     def n_configurations(self, robot) -> int:
         """Configurations the build evaluates for ``robot`` (grid product or n_samples)."""
         if self.sampling != "grid":
             return self.n_samples
-        return int(np.prod([len(g) for g in self.joint_grid(robot.q_min, robot.q_max)], dtype=object))
+        return math.prod(self.joint_counts(robot.q_min, robot.q_max))
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self) | {"lower": list(self.lower), "upper": list(self.upper),
@@ -155,6 +170,17 @@ _ROBOT_TABLE = {"lower_m": ("lower", 1.0), "upper_m": ("upper", 1.0), "d_xyz_m":
                 "sampling": ("sampling", None), "n_samples": ("n_samples", None), "seed": ("seed", None)}
 
 
+def replace_spec(spec: TableSpec, changes: dict, source: str, names: dict | None = None) -> TableSpec:
+    """``spec`` with some fields replaced (TableSpec field -> value, SI), validated; a bad
+    value is a :class:`ConfigError` naming ``source`` and the field as the user wrote it
+    (``names``: TableSpec field -> e.g. ``arms[0].table.dq_deg`` or ``--dq-deg``), not
+    "table spec"."""
+    try:
+        return dataclasses.replace(spec, **changes)
+    except ConfigError as exc:
+        raise ConfigError(source, (names or {}).get(exc.field, exc.field), exc.problem) from None
+
+
 def spec_from_robot_table(table: dict, source: str, where: str = "table") -> TableSpec:
     """A :class:`TableSpec` from a robot file's ``[table]`` (errors name the file and field)."""
     kw = {}
@@ -169,11 +195,7 @@ def spec_from_robot_table(table: dict, source: str, where: str = "table") -> Tab
                 raise ConfigError(source, f"{where}.{key}", f"expected numbers, got {value!r}") from None
             value = tuple(value) if value.ndim else float(value)
         kw[name] = value
-    try:
-        return TableSpec(**kw)
-    except ConfigError as exc:
-        key = next((k for k, (name, _) in _ROBOT_TABLE.items() if name == exc.field), exc.field)
-        raise ConfigError(source, f"{where}.{key}", exc.problem) from None
+    return replace_spec(TableSpec(), kw, source, {name: f"{where}.{key}" for key, (name, _) in _ROBOT_TABLE.items()})
 
 
 def default_spec(robot_name: str, robot=None) -> TableSpec:

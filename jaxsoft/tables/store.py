@@ -10,7 +10,9 @@ of the arrays. Layout::
     arrays, each at a 64-byte-aligned offset given in the header
 
 Loading checks all of it and densifies; a truncated, corrupted or mismatched file is
-refused with a :class:`TableFileError` that names the file and what was wrong. Writes go
+refused with a :class:`TableFileError` that names the file and what was wrong. In the
+cache (:func:`get_table`, ``jaxsoft tables build``) such a file is rebuilt instead, with a
+warning: the cache holds derived data only (:func:`read_cached`). Writes go
 to a temporary file in the same directory and are renamed into place (``os.replace``),
 so a crash never leaves a half-written table behind.
 
@@ -114,7 +116,12 @@ def _read_header(path: Path, f, fmt: str = FORMAT, version: int = FORMAT_VERSION
         raise TableFileError(f"{path}: truncated table file (header cut short)")
     if zlib.crc32(text) != crc:
         raise TableFileError(f"{path}: corrupted header (CRC-32 mismatch)")
-    header = json.loads(text.decode())
+    try:
+        header = json.loads(text.decode())
+    except ValueError as exc:  # undecodable or not JSON, though its CRC matches: written by something else
+        raise TableFileError(f"{path}: corrupted header ({exc})") from None
+    if not isinstance(header, dict):
+        raise TableFileError(f"{path}: corrupted header (not a JSON object)")
     if header.get("format") != fmt:
         raise TableFileError(f"{path}: not a jaxsoft {fmt.removeprefix('jaxsoft-')} file "
                              f"(format {header.get('format')!r})")
@@ -298,27 +305,50 @@ def cache_path(robot, spec: TableSpec, cache_dir_=None) -> Path:
     return cache_dir(cache_dir_) / f"{robot.name}-{robot.fingerprint()}-{spec.spec_hash()}{SUFFIX}"
 
 
+def read_cached(path, robot, spec: TableSpec) -> Table | None:
+    """The cached table at ``path``, or None when there is none or it is damaged or was
+    built for something else (logged as a warning: the caller rebuilds it).
+
+    The cache holds derived data only, so a damaged file there is rebuilt, never used and
+    never an error; the same rule for :func:`get_table` and ``jaxsoft tables build``. A
+    table file named by the user (:func:`load_table`, ``jaxsoft tables info``) is refused."""
+    path = Path(path)
+    if not path.exists():
+        return None
+    try:
+        return load_table(path, robot=robot, spec=spec)
+    except TableFileError as exc:
+        log.warning("rebuilding the cached table of %s: %s", robot.name, exc)
+        return None
+
+
 def get_table(robot, spec: TableSpec | None = None, cache_dir=None, progress: ProgressFn | None = None) -> Table:
     """The table of (robot, spec) from the cache, or built and cached.
 
-    A cached file that fails its checks is rebuilt (and overwritten), never used.
-    ``progress`` receives a "tables" event before the table is read or built and one when
-    it is ready (with a callback, the build also draws its own bar on stderr).
+    A cached file that fails its checks is rebuilt (and overwritten), never used (see
+    :func:`read_cached`); temporaries of killed builds are removed from the cache folder.
+    A build too large for this machine is refused before it starts
+    (:class:`jaxsoft.errors.TooLargeError`). ``progress`` receives a "tables" event
+    before the table is read or built (with the build's estimated memory and time) and
+    one when it is ready (with a callback, the build also draws its own bar on stderr).
     """
-    from jaxsoft.tables.build import build_table
+    from jaxsoft.files import remove_stale_temporaries
+    from jaxsoft.sizes import check_fits
+    from jaxsoft.tables.build import KNOB, build_table, estimate_build
 
     spec = spec or default_spec(robot.name, robot)
     path = cache_path(robot, spec, cache_dir)
+    remove_stale_temporaries(path.parent)
     what = f"table of {robot.name} ({robot.limit_set} limits)"
     if path.exists():
         report(progress, "tables", 0, 1, f"{what}: reading {path}")
-        try:
-            table = load_table(path, robot=robot, spec=spec)
+        table = read_cached(path, robot, spec)
+        if table is not None:
             report(progress, "tables", 1, 1, f"{what}: read from the cache")
             return table
-        except TableFileError as exc:
-            log.warning("rebuilding the %s: %s", what, exc)
-    report(progress, "tables", 0, 1, f"{what}: building {spec.n_configurations(robot):,} configurations")
+    estimate = check_fits(estimate_build(robot, spec), KNOB)
+    report(progress, "tables", 0, 1, f"{what}: building {spec.n_configurations(robot):,} configurations "
+                                     f"({estimate.text()})")
     table = build_table(robot, spec, progress=progress is not None)
     save_table(table, path)
     report(progress, "tables", 1, 1, f"{what}: built and cached in {path}")
