@@ -21,7 +21,7 @@ PACKAGE = ROOT / "jaxsoft"
 # Bottom to top: (layer name, module prefixes). A module may import modules of its own
 # layer and of the layers below it. The README's architecture section mirrors this list.
 LAYERS = [
-    ("foundation", ["jaxsoft.errors", "jaxsoft.files", "jaxsoft.reading", "jaxsoft.validate", "jaxsoft.progress", "jaxsoft.compile_cache", "jaxsoft.linalg",
+    ("foundation", ["jaxsoft.errors", "jaxsoft.files", "jaxsoft.reading", "jaxsoft.validate", "jaxsoft.sizes", "jaxsoft.progress", "jaxsoft.compile_cache", "jaxsoft.linalg",
                     "jaxsoft.geometry", "jaxsoft.geometry_np", "jaxsoft.plotting", "jaxsoft.shipped"]),
     ("robots and kinematics", ["jaxsoft.robot", "jaxsoft.kinematics", "jaxsoft.metrics"]),
     ("ik, joint paths, tracking", ["jaxsoft.ik", "jaxsoft.joint_paths", "jaxsoft.tracking"]),
