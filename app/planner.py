@@ -567,11 +567,13 @@ class Planner:
     def _play_loop(self):
         dt = 1.0 / PLAY_RATE_HZ
         while self._playing.is_set():
-            K = self.session.task.n_poses
-            t = self._state["t"] + float(self.num_speed.value) * dt
-            if t > K - 1 + 1e-9:
-                t = 0.0
-            self.sl_time.value = round(t, 3)  # its callback moves the arms
+            with self._ui:  # checked and applied together: no step after Pause or a new task
+                if not self._playing.is_set() or self.session.task is None:
+                    break
+                t = self._state["t"] + float(self.num_speed.value) * dt
+                if t > self.session.task.n_poses - 1 + 1e-9:
+                    t = 0.0
+                self.sl_time.value = round(t, 3)  # its callback moves the arms
             time.sleep(dt)
 
     # ============================================================ table cloud
@@ -641,7 +643,8 @@ class Planner:
     def state(self) -> dict:
         """What the planner shows, as plain data (also written to ``state_file``)."""
         s = self.session
-        out = copy.deepcopy(self._state)
+        with self._ui:  # a consistent snapshot (t with its q)
+            out = copy.deepcopy(self._state)
         out |= {"url": self.url, "port": self.port}
         if s.task is not None:
             out |= {"task": s.task.name, "config": _plain(s.config), "n_poses": s.task.n_poses,

@@ -137,3 +137,40 @@ def test_load_a_shipped_config_from_the_list(planner):
     assert st["task"] == "exp1_kaa_baxter" and st["n_poses"] == 19
     assert [len(p) for p in planner.view.parts][1] > 10  # Baxter's meshes
     assert len(planner._var_gui) == 2 and planner._var_gui[1][0][0].value  # baxter x free
+
+
+def test_play_moves_the_arms_along_their_joint_paths(planner):
+    """Play advances the time slider, and the arms follow the joint paths (synthetic paths
+    here: planning them is the browser test's part)."""
+    from jaxsoft.tracking import ArmTracking
+
+    s = planner.session
+    K = s.task.n_poses
+    tracks = {}
+    for arm, geo in zip(s.task.arms, planner._geometries):
+        n = geo.robot.n_joints
+        q = np.linspace(np.zeros(n), np.full(n, 0.5), K)
+        z = np.zeros(K)
+        tracks[arm.name] = ArmTracking(geo.robot.name, q, np.ones(K, bool), np.ones(K, bool), z, z + 1e-4, z, z + 0.1,
+                                       np.zeros((K, 3)), np.zeros((K, 3)))
+    with s.lock:
+        s.tracks = tracks
+    planner.num_speed.value = 20.0
+    planner._toggle_play()
+    time.sleep(0.6)
+    planner._toggle_play()
+    st = planner.state()
+    assert st["t"] > 0 and not planner._playing.is_set()
+    name = s.task.arms[0].name
+    np.testing.assert_allclose(st["q"][name], s.joint_state(st["t"])[name], atol=1e-9)
+    assert np.max(np.abs(st["q"][name])) > 0
+    assert "Pose" in planner.md_errors.content and "0.10 mm" in planner.md_errors.content
+
+
+def test_ik_check_moves_are_drawn(planner):
+    A, B = np.eye(4), np.eye(4)
+    B[:3, 3] = (0.1, 0.0, 0.0)
+    planner.view.set_moves([(0, A, B, "IK check moved louie: 10.0 cm / 0.0 deg")])
+    assert len(planner.view.moves) == 3  # the line, the GA's base, the label
+    planner.view.set_moves([])
+    assert planner.view.moves == []
