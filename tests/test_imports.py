@@ -24,7 +24,7 @@ LAYERS = [
     ("foundation", ["jaxsoft.errors", "jaxsoft.files", "jaxsoft.reading", "jaxsoft.validate", "jaxsoft.sizes", "jaxsoft.progress", "jaxsoft.compile_cache", "jaxsoft.linalg",
                     "jaxsoft.geometry", "jaxsoft.geometry_np", "jaxsoft.plotting", "jaxsoft.shipped"]),
     ("robots and kinematics", ["jaxsoft.robot", "jaxsoft.kinematics", "jaxsoft.metrics"]),
-    ("ik, joint paths, tracking", ["jaxsoft.ik", "jaxsoft.joint_paths", "jaxsoft.tracking"]),
+    ("ik, joint paths, tracking, collision", ["jaxsoft.ik", "jaxsoft.joint_paths", "jaxsoft.tracking", "jaxsoft.collision"]),
     ("workspace tables", ["jaxsoft.tables"]),
     ("placement", ["jaxsoft.placement"]),
     ("verification", ["jaxsoft.verify"]),
