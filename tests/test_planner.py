@@ -13,6 +13,20 @@ import pytest
 import jaxsoft
 from jaxsoft.errors import ConfigError
 
+
+@pytest.fixture(scope="module", autouse=True)
+def own_cache(tmp_path_factory):
+    """Tables and mesh caches in a temporary folder, not the user's ~/.cache."""
+    import os
+
+    old = os.environ.get("JAXSOFT_CACHE")
+    os.environ["JAXSOFT_CACHE"] = str(tmp_path_factory.mktemp("cache"))
+    yield
+    if old is None:
+        os.environ.pop("JAXSOFT_CACHE", None)
+    else:
+        os.environ["JAXSOFT_CACHE"] = old
+
 TASK = """
 name = "planner_unit"
 object_mass_kg = 0.5
@@ -277,17 +291,21 @@ def test_cli_lists_the_planner_and_refuses_bad_input(tmp_path, capsys):
 def test_decimated_meshes_are_cached_on_disk():
     from pathlib import Path
 
-    from app.visuals import _mesh_cache_file, _read_cached, arm_geometry
+    from app.visuals import _mesh_cache_file, _mesh_geometry
 
-    geo = arm_geometry("baxter_left")
-    cached = _read_cached(_mesh_cache_file(Path(geo.robot.source)))
-    assert cached is not None
-    parts, joints, placements = cached
-    assert [p.name for p in parts] == [p.name for p in geo.parts] and len(joints) == len(parts)
-    for a, b in zip(parts, geo.parts):
+    robot = jaxsoft.load_robot("baxter_left")
+    cache = _mesh_cache_file(Path(robot.source))
+    cache.unlink(missing_ok=True)
+    built = _mesh_geometry(robot)  # from the URDF's meshes, then written to the cache
+    assert cache.exists()
+    again = _mesh_geometry(robot)  # from the cache
+    assert [p.name for p in again.parts] == [p.name for p in built.parts]
+    for a, b in zip(again.parts, built.parts):
         np.testing.assert_array_equal(a.vertices, b.vertices)
         np.testing.assert_array_equal(a.faces, b.faces)
         assert a.color == b.color
+    q = np.asarray(robot.q_min) * 0.3 + np.asarray(robot.q_max) * 0.7
+    np.testing.assert_allclose(again.part_poses(q), built.part_poses(q), atol=1e-12)
 
 
 # ---------------------------------------------------------------------------- read-outs

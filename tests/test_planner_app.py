@@ -11,6 +11,20 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+
+@pytest.fixture(scope="module", autouse=True)
+def own_cache(tmp_path_factory):
+    """Tables and mesh caches in a temporary folder, not the user's ~/.cache."""
+    import os
+
+    old = os.environ.get("JAXSOFT_CACHE")
+    os.environ["JAXSOFT_CACHE"] = str(tmp_path_factory.mktemp("cache"))
+    yield
+    if old is None:
+        os.environ.pop("JAXSOFT_CACHE", None)
+    else:
+        os.environ["JAXSOFT_CACHE"] = old
+
 TASK = """
 name = "planner_app"
 object_mass_kg = 0.4
@@ -174,3 +188,20 @@ def test_ik_check_moves_are_drawn(planner):
     assert len(planner.view.moves) == 3  # the line, the GA's base, the label
     planner.view.set_moves([])
     assert planner.view.moves == []
+
+
+def test_it_starts_without_a_task_and_loads_one_from_a_file(tmp_path):
+    from app.planner import Planner
+
+    (tmp_path / "task.toml").write_text(TASK)
+    p = Planner(None, port=0, state_file=tmp_path / "state.json")
+    try:
+        assert "task" not in p.state()
+        p.txt_config.value = str(tmp_path / "task.toml")
+        p._guard(lambda: p.load(p.txt_config.value))
+        assert p.state()["task"] == "planner_app"
+        p._guard(lambda: p.load(str(tmp_path / "nope.toml")))  # a bad file: the message, the task stays
+        st = p.state()
+        assert st["task"] == "planner_app" and st["message_kind"] == "error" and "nope.toml" in st["message"]
+    finally:
+        p.close()
