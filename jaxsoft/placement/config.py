@@ -24,6 +24,19 @@ The file format (all sections but ``[optimizer]`` and ``[[arms]].table`` require
     n = 19
     # kind = "list":  poses = [ { xyz = [...], euler_xzx_deg = [...] } or { matrix = 4x4 }, ... ]
     # kind = "grid":  center = { xyz, euler_xzx_deg }, size_m = [0.5, 0.5, 0.5], n = [11, 11, 11]
+    # as = "set"                      # optional: "path" (ordered: the IK check plans one joint path and
+    #                                 #   counts jumps) or "set" (a workspace: each pose reachable on its
+    #                                 #   own); default "set" for a grid, "path" for a path or a list
+
+    [check]                           # optional: what the IK check and `jaxsoft verify` ask of each pose
+    min_manipulability = 0.0          # beyond IK within tolerances and joint limits (0: no floor)
+    min_payload_n = 0.0               # vertical tip force the configuration must hold [N] (0: none)
+    diagonal_poses = 19               # a grid set: poses of each corner-to-corner path verify plans (0: none)
+    [[check.paths]]                   # more paths verify plans through a set (optional, repeatable)
+    name = "front edge"
+    start = { xyz = [...] }
+    end = { xyz = [...] }
+    n = 19
 
     [optimizer]                       # optional; every key optional
     population = 3000
@@ -70,7 +83,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -79,11 +91,12 @@ from jaxsoft.errors import ConfigError
 from jaxsoft.files import atomic_open
 from jaxsoft.geometry_np import is_rigid, matrix_to_euler_xzx, pose_xyz_euler
 from jaxsoft.placement.poses import PoseGrid, PoseList, PosePath
-from jaxsoft.placement.task import BASE_VARS, ArmSpec, BaseVariable, GASettings, PlacementTask, check_settings
+from jaxsoft.placement.task import (BASE_VARS, POSE_ORDERS, ArmSpec, BaseVariable, CheckSettings, GASettings,
+                                   NamedPath, PlacementTask, check_settings)
 
 BASE_KEYS = ("x", "y", "z", "a_deg", "b_deg", "c_deg")  # config keys of BASE_VARS (angles in degrees)
 
-_TOP = {"name", "description", "object_mass_kg", "seed", "poses", "optimizer", "arms", "terms"}
+_TOP = {"name", "description", "object_mass_kg", "seed", "poses", "optimizer", "arms", "terms", "check"}
 _OPT = tuple(f.name for f in dataclasses.fields(GASettings) if f.name != "seed")  # seed is top-level
 _ARM = {"name", "robot", "limits", "grasp", "base", "table", "base_link", "tip_link", "joint_limits_deg"}
 _BASE = set(BASE_KEYS) | {"allow_tilt"}
@@ -103,14 +116,9 @@ def load_task(path: str | Path) -> PlacementTask:
 def read_toml(path: str | Path) -> dict:
     """The data of a TOML file; a missing or malformed file is a :class:`ConfigError`
     naming it (for every config format built on the task's)."""
-    src = str(path)
-    try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
-    except FileNotFoundError:
-        raise ConfigError(src, "<file>", "no such file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(src, "<file>", f"not valid TOML ({exc})") from None
+    from jaxsoft.reading import read_toml as read
+
+    return read(path)
 
 
 def task_from_dict(data: dict, source: str = "<dict>", default_name: str = "task") -> PlacementTask:
@@ -126,6 +134,8 @@ def task_from_dict(data: dict, source: str = "<dict>", default_name: str = "task
     if "poses" not in data:
         raise ConfigError(source, "poses", "missing: give the object poses ([poses] with kind = path|list|grid)")
     pose_set = _parse_poses(data["poses"], source)
+    poses_as = _parse_poses_as(data["poses"], source)
+    check = _parse_check(data.get("check", {}), source)
     arms_data = data.get("arms")
     if not isinstance(arms_data, list) or not arms_data:
         raise ConfigError(source, "arms", "missing: give at least one [[arms]] table")
@@ -148,7 +158,7 @@ def task_from_dict(data: dict, source: str = "<dict>", default_name: str = "task
     terms = _parse_terms(data.get("terms", []), source)
     return PlacementTask(name=name, arms=arms, object_poses=pose_set.poses(), object_mass_kg=float(mass),
                          settings=settings, description=description, source=source, pose_set=pose_set,
-                         terms=terms)
+                         terms=terms, poses_as=poses_as, check=check)
 
 
 def _no_unknown(d, allowed, source, prefix):
@@ -229,25 +239,26 @@ def _parse_pose(d, source, fieldname) -> np.ndarray:
 
 
 def _parse_poses(d, source):
-    _no_unknown(d, {"kind", "start", "end", "n", "poses", "center", "size_m"}, source, "poses.")
+    _no_unknown(d, {"kind", "start", "end", "n", "poses", "center", "size_m", "as"}, source, "poses.")
     kind = _get(d, "kind", str, source, "poses.kind", "")
     if kind == "path":
-        _no_unknown(d, {"kind", "start", "end", "n"}, source, "poses.")
+        _no_unknown(d, {"kind", "start", "end", "n", "as"}, source, "poses.")
         for k in ("start", "end", "n"):
             if k not in d:
                 raise ConfigError(source, f"poses.{k}", "missing (a path needs start, end and n)")
         n = _get(d, "n", int, source, "poses.n")
         if n < 1:
             raise ConfigError(source, "poses.n", f"must be >= 1, got {n}")
+        _check_pose_count(n, source)
         return PosePath(_parse_pose(d["start"], source, "poses.start"), _parse_pose(d["end"], source, "poses.end"), n)
     if kind == "list":
-        _no_unknown(d, {"kind", "poses"}, source, "poses.")
+        _no_unknown(d, {"kind", "poses", "as"}, source, "poses.")
         lst = d.get("poses")
         if not isinstance(lst, list) or not lst:
             raise ConfigError(source, "poses.poses", "expected a non-empty list of poses")
         return PoseList(np.stack([_parse_pose(p, source, f"poses.poses[{i}]") for i, p in enumerate(lst)]))
     if kind == "grid":
-        _no_unknown(d, {"kind", "center", "size_m", "n"}, source, "poses.")
+        _no_unknown(d, {"kind", "center", "size_m", "n", "as"}, source, "poses.")
         for k in ("center", "size_m", "n"):
             if k not in d:
                 raise ConfigError(source, f"poses.{k}", "missing (a grid needs center, size_m and n)")
@@ -259,8 +270,60 @@ def _parse_poses(d, source):
         if not (isinstance(n, list) and len(n) == 3 and all(isinstance(v, int) and not isinstance(v, bool)
                                                              and v >= 1 for v in n)):
             raise ConfigError(source, "poses.n", f"expected 3 integers >= 1, got {n!r}")
+        _check_pose_count(math.prod(n), source)
         return PoseGrid(center, tuple(size.tolist()), tuple(n))
     raise ConfigError(source, "poses.kind", f"expected one of path, list, grid, got {kind!r}")
+
+
+def _parse_poses_as(d, source) -> str:
+    v = _get(d, "as", str, source, "poses.as", "")
+    if v and v not in POSE_ORDERS:
+        raise ConfigError(source, "poses.as", f"expected one of {', '.join(POSE_ORDERS)} (a path: ordered, the joint "
+                                              f"path must be continuous; a set: each pose on its own), got {v!r}")
+    return v
+
+
+_CHECK = {"min_manipulability", "min_payload_n", "diagonal_poses", "paths"}
+
+
+def _parse_check(d, source) -> CheckSettings:
+    """``[check]``: per-pose floors of the IK check and the paths verification plans."""
+    _no_unknown(d, _CHECK, source, "check.")
+    dflt = CheckSettings()
+    kw = {}
+    for k in ("min_manipulability", "min_payload_n"):
+        kw[k] = _number(d, k, source, f"check.{k}", getattr(dflt, k))
+        if kw[k] < 0:
+            raise ConfigError(source, f"check.{k}", f"must be >= 0 (0: no floor), got {kw[k]:g}")
+    n = _get(d, "diagonal_poses", int, source, "check.diagonal_poses", dflt.diagonal_poses)
+    if n != 0 and n < 2:
+        raise ConfigError(source, "check.diagonal_poses", f"must be 0 (no diagonal paths) or >= 2, got {n}")
+    paths = d.get("paths", [])
+    if not isinstance(paths, list) or not all(isinstance(x, dict) for x in paths):
+        raise ConfigError(source, "check.paths", "expected [[check.paths]] tables (name, start, end, n)")
+    out = []
+    for i, x in enumerate(paths):
+        f = f"check.paths[{i}]"
+        _no_unknown(x, {"name", "start", "end", "n"}, source, f + ".")
+        for k in ("start", "end", "n"):
+            if k not in x:
+                raise ConfigError(source, f"{f}.{k}", "missing (a path needs start, end and n)")
+        m = _get(x, "n", int, source, f"{f}.n")
+        if m < 2:
+            raise ConfigError(source, f"{f}.n", f"must be >= 2, got {m}")
+        name = _get(x, "name", str, source, f"{f}.name", f"path {i + 1}")
+        if name in [p.name for p in out]:
+            raise ConfigError(source, f"{f}.name", f"duplicate path name {name!r}")
+        out.append(NamedPath(name, PosePath(_parse_pose(x["start"], source, f"{f}.start"),
+                                            _parse_pose(x["end"], source, f"{f}.end"), m)))
+    return CheckSettings(diagonal_poses=n, paths=tuple(out), **kw)
+
+
+def _check_pose_count(k: int, source: str) -> None:
+    """Refuse more object poses than memory holds (each a float64 4x4) before making them."""
+    from jaxsoft.sizes import Estimate, check_fits
+
+    check_fits(Estimate(f"{source}: field 'poses.n': {k:,} object poses", 128.0 * k, 0.0), "give fewer poses")
 
 
 def _parse_arm(d, source, i) -> ArmSpec:
@@ -333,9 +396,29 @@ def _parse_arm(d, source, i) -> ArmSpec:
         table.append((spec_field, v))
     arm = ArmSpec(name=name, robot=robot, limits=limits, T_o_e=T_o_e, base=tuple(base),
                   table=tuple(table), allow_tilt=allow_tilt, joint_limits=joint_limits, **chain)
+    loaded = None
     if chain["base_link"] or chain["tip_link"] or joint_limits is not None or robot.endswith(".urdf"):
-        _check_arm_robot(arm, source, p)
+        loaded = _check_arm_robot(arm, source, p)
+    elif limits is not None:
+        _check_limit_set(robot, limits, source, p + "limits")
+    if table:  # the overrides against the robot's default spec, reported here (not as "table spec")
+        from jaxsoft.tables.spec import default_spec, replace_spec
+
+        replace_spec(default_spec(loaded.name if loaded else robot, loaded), dict(table), source,
+                     {f: f"{p}table.{k}" for k, f in _TABLE.items()})
     return arm
+
+
+def _check_limit_set(robot: str, limits: str, source: str, fieldname: str) -> None:
+    """A shipped robot's joint-limit set by name (errors name the user's file, not the robot's)."""
+    from jaxsoft.robot.registry import limit_sets, shipped_robots
+
+    if robot not in shipped_robots():
+        return
+    choices = list(limit_sets(robot)) or ["urdf"]
+    if limits not in choices:
+        raise ConfigError(source, fieldname, f"unknown joint-limit set {limits!r} of {robot}: choose one of "
+                                             f"{', '.join(choices)}")
 
 
 def _resolve_robot(robot: str, source: str) -> str:
@@ -346,11 +429,13 @@ def _resolve_robot(robot: str, source: str) -> str:
     return str(candidate.resolve()) if candidate.exists() else robot
 
 
-def _check_arm_robot(arm: ArmSpec, source: str, p: str) -> None:
+def _check_arm_robot(arm: ArmSpec, source: str, p: str):
     """Load the arm's robot now, so a bad URDF, link or limit override is reported against
-    this file and field rather than half-way through a run."""
+    this file and field rather than half-way through a run. Returns the robot."""
     from jaxsoft.errors import JaxsoftError, LinkNotFoundError, ModelFileError
 
+    if arm.limits is not None:
+        _check_limit_set(arm.robot, arm.limits, source, p + "limits")
     try:
         robot = dataclasses.replace(arm, joint_limits=None).load_robot()
     except LinkNotFoundError as exc:
@@ -366,6 +451,7 @@ def _check_arm_robot(arm: ArmSpec, source: str, p: str) -> None:
         if any(robot.prismatic):
             raise ConfigError(source, p + "joint_limits_deg", f"{arm.robot_label} has prismatic joints, whose "
                               "limits are lengths: give the limits in its URDF instead")
+    return robot
 
 
 def _parse_terms(lst, source) -> tuple:
@@ -410,9 +496,18 @@ def task_to_dict(task: PlacementTask) -> dict:
         d["description"] = task.description
     d |= {"object_mass_kg": float(task.object_mass_kg), "seed": int(s.seed), "poses": _poses_dict(task),
           "optimizer": {k: getattr(s, k) for k in _OPT}}
+    if task.poses_as:
+        d["poses"]["as"] = task.poses_as
     d["arms"] = [_arm_dict(a) for a in task.arms]
     if task.terms:
         d["terms"] = [t.to_config() for t in task.terms]
+    if task.check != CheckSettings():
+        c = task.check
+        d["check"] = {"min_manipulability": c.min_manipulability, "min_payload_n": c.min_payload_n,
+                      "diagonal_poses": c.diagonal_poses}
+        if c.paths:
+            d["check"]["paths"] = [{"name": p.name, "start": _pose_dict(p.path.T_start),
+                                    "end": _pose_dict(p.path.T_end), "n": int(p.path.n)} for p in c.paths]
     return d
 
 

@@ -21,6 +21,7 @@ from jaxsoft.placement.status import PoseStatus
 from jaxsoft.placement.task import BASE_VARS, PlacementTask
 from jaxsoft.placement.terms import BinTerm, DesignTerm
 from jaxsoft.progress import CancelFlag, ProgressFn, check_cancelled, report
+from jaxsoft.sizes import check_fits
 
 log = logging.getLogger(__name__)
 
@@ -176,6 +177,26 @@ def design_report(obj, folded: list[FoldedTable], x):
     return status, vals
 
 
+# The GA's size (jaxsoft.sizes), estimated before any table is loaded. Memory: the
+# population, children and selection buffers ((6 D + 16) floats per design, twice), one
+# step of the chunked objective (at least 8 designs x K poses x A arms, ~256 bytes each)
+# and the grasped poses (two 4x4 float32 per pose and arm). Time: pose-arm evaluations at
+# 5e6/s (exp. 1 on a loaded 2-core CPU: 3000 x 200 x 19 x 2 in 3.0 s, 7.6e6/s).
+GA_RATE = 5e6
+GA_KNOB = "lower the population or the generations ([optimizer], --population, --generations) or the number of poses"
+
+
+def ga_estimate(task: PlacementTask, population: int, generations: int):
+    """Memory [bytes] and time [s] of the GA of ``task`` (a :class:`jaxsoft.sizes.Estimate`)."""
+    from jaxsoft.sizes import Estimate
+
+    K, A, D = task.n_poses, task.n_arms, max(1, task.n_free)
+    evals = K * A
+    nbytes = 2 * population * (6 * D + 16) * 4 + max(8 * evals, 1 << 18) * 256 + evals * 128
+    return Estimate(f"the GA (population {population:,}, {generations:,} generations, {K:,} poses x {A} arms)",
+                    float(nbytes), population * generations * evals / GA_RATE)
+
+
 def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = None,
           cancel: CancelFlag | None = None, tables=None, folds: dict | None = None, mesh=None, chunk=None,
           chunk_generations: int | None = GA_CHUNK, ik_check: bool = True, cache_folds: bool = True) -> PlacementResult:
@@ -197,6 +218,7 @@ def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = 
     the objective's loop (default: by size).
     """
     s = task.settings
+    estimate = check_fits(ga_estimate(task, s.population, s.generations), GA_KNOB)  # before any table is loaded
     t0 = time.perf_counter()
     folds = {} if folds is None else folds
     given = set(tables or {})  # tables in memory: folded here, never cached (not the files' contents)
@@ -224,7 +246,7 @@ def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = 
     args = (jnp.asarray(lower, jnp.float32), jnp.asarray(upper, jnp.float32), jnp.asarray(perturb, jnp.float32),
             jnp.asarray(s.mutation_prob, jnp.float32))
     report(progress, "compile", 0, 1, f"compiling the GA (population {population}, {s.generations} generations, "
-                                      f"{task.n_poses} poses x {task.n_arms} arms)")
+                                      f"{task.n_poses} poses x {task.n_arms} arms; {estimate.text()})")
     prog = compile_program(prog, obj, *args)
     t3 = time.perf_counter()
     report(progress, "compile", 1, 1)

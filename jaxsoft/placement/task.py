@@ -15,10 +15,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from jaxsoft import validate
 from jaxsoft.errors import ConfigError
-from jaxsoft.placement.poses import PoseSet
+from jaxsoft.placement.poses import PoseGrid, PosePath, PoseSet
 
 CENTER_RULES = ("algorithm5", "fallthrough")  # see jaxsoft.placement.objective
+POSE_ORDERS = ("path", "set")  # the poses are a path (ordered, continuity matters) or a set (each on its own)
 
 # Base variables in design-vector order: translation [m], then XZX Euler angles [rad].
 BASE_VARS = ("x", "y", "z", "a", "b", "c")
@@ -106,6 +108,47 @@ class GASettings:
     seed: int = 0
 
 
+@dataclass(frozen=True, eq=False)
+class NamedPath:
+    """A path through a task's workspace that verification plans (thesis exp. 6: the
+    corner-to-corner paths through the cube): a name and its :class:`PosePath`."""
+
+    name: str
+    path: PosePath
+
+    def poses(self) -> np.ndarray:
+        return self.path.poses()
+
+
+@dataclass(frozen=True)
+class CheckSettings:
+    """What the IK check (and ``jaxsoft verify``) asks of each pose beyond IK within its
+    tolerances and the joint limits: a manipulability floor (Eq. 4.1, unscaled) and a
+    payload floor [N] (Eq. 4.5, for an upright base), 0 = none; for a set, the paths that
+    verification plans through it (``paths``, beside the corner-to-corner diagonals of a
+    grid with ``diagonal_poses`` poses each, 0 = no diagonals)."""
+
+    min_manipulability: float = 0.0
+    min_payload_n: float = 0.0
+    paths: tuple[NamedPath, ...] = ()
+    diagonal_poses: int = 19
+
+
+def grid_diagonals(grid: PoseGrid, n: int) -> tuple[NamedPath, ...]:
+    """The four corner-to-corner paths through a grid's box (from each bottom corner to
+    the opposite top corner, the grid's orientation throughout), n poses each."""
+    half = np.asarray(grid.size_m, float) / 2
+    out = []
+    for sx, sy in ((-1, -1), (1, -1), (-1, 1), (1, 1)):
+        a, b = np.array([sx, sy, -1.0]), np.array([-sx, -sy, 1.0])
+        T0, T1 = np.array(grid.T_center, float), np.array(grid.T_center, float)
+        T0[:3, 3] += a * half
+        T1[:3, 3] += b * half
+        label = lambda v: "".join(f"{c}{'+' if x > 0 else '-'}" for c, x in zip("xyz", v))  # noqa: E731
+        out.append(NamedPath(f"diagonal {label(a)} -> {label(b)}", PosePath(T0, T1, int(n))))
+    return tuple(out)
+
+
 @dataclass(frozen=True)
 class PlacementTask:
     """A whole placement problem. ``object_poses`` is ``T_w_o``, shape (K, 4, 4)."""
@@ -119,11 +162,32 @@ class PlacementTask:
     source: str = ""
     pose_set: PoseSet | None = None  # how the config gave the poses (path, grid, list); None: a list
     terms: tuple = ()  # objective terms beyond Algorithm 5 (jaxsoft.placement.terms), in config order
+    poses_as: str = ""  # "path" or "set" as the config said; "" = the default of the pose kind
+    check: CheckSettings = field(default_factory=CheckSettings)
 
     @property
     def poses_kind(self) -> str:
         """How the poses were given: "path", "grid" or "list"."""
         return "list" if self.pose_set is None else self.pose_set.kind
+
+    @property
+    def pose_order(self) -> str:
+        """"path" (ordered: the IK check plans a joint path, continuity matters) or "set"
+        (a workspace: each pose must be reachable on its own); a grid is a set unless
+        the config says otherwise, a path or list a path."""
+        return self.poses_as or ("set" if self.poses_kind == "grid" else "path")
+
+    @property
+    def is_set(self) -> bool:
+        return self.pose_order == "set"
+
+    def verify_paths(self) -> tuple[NamedPath, ...]:
+        """The paths verification plans through a set: a grid's four diagonals (unless
+        ``check.diagonal_poses`` is 0) and the config's own ``check.paths``."""
+        diag = ()
+        if self.is_set and isinstance(self.pose_set, PoseGrid) and self.check.diagonal_poses > 0:
+            diag = grid_diagonals(self.pose_set, self.check.diagonal_poses)
+        return diag + tuple(self.check.paths)
 
     @property
     def n_arms(self) -> int:
@@ -150,21 +214,16 @@ def check_settings(s: GASettings, source: str, prefix: str = "optimizer.") -> No
     def bad(f, problem):
         raise ConfigError(source, prefix + f, problem)
 
-    for f in ("population", "generations"):
-        v = getattr(s, f)
-        if isinstance(v, bool) or not isinstance(v, int):
-            bad(f, f"expected an integer, got {v!r}")
-    if s.population < 4:
-        bad("population", f"must be >= 4, got {s.population}")
-    if s.generations < 1:
-        bad("generations", f"must be >= 1, got {s.generations}")
-    if s.perturb_m < 0 or s.perturb_deg < 0:
-        bad("perturb_m" if s.perturb_m < 0 else "perturb_deg", "must be >= 0")
-    if not 0.0 <= s.mutation_prob <= 1.0:
-        bad("mutation_prob", f"must be in [0, 1], got {s.mutation_prob}")
+    # jaxsoft.validate: finite numbers in range (NaN passes every < and >), integers, seeds
+    validate.integer(s.population, prefix + "population", source, lo=4)
+    validate.integer(s.generations, prefix + "generations", source, lo=1)
+    validate.seed(s.seed, "seed", source)
+    validate.number(s.perturb_m, prefix + "perturb_m", source, lo=0)
+    validate.number(s.perturb_deg, prefix + "perturb_deg", source, lo=0)
+    validate.number(s.mutation_prob, prefix + "mutation_prob", source, lo=0, hi=1)
     # Scaled manipulabilities lie in [0, 1] (each arm's maximum is 1), so the thesis's rule
     # "penalty at least an order of magnitude above the largest manipulability" is <= -10.
-    if s.penalty > -10.0:
+    if validate.number_problem(s.penalty, hi=-10.0):
         bad("penalty", f"must be <= -10 (10x the largest scaled manipulability, 1), got {s.penalty}")
     if s.center_rule not in CENTER_RULES:
         bad("center_rule", f"expected one of {', '.join(CENTER_RULES)}, got {s.center_rule!r}")
