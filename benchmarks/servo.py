@@ -149,7 +149,9 @@ def run_robot(name: str, n_arms: int, duration: float, seed: int, plots: bool, c
     robot = jaxsoft.load_robot(name)
     plant = default_plant(robot)
     error = ModelPerturbation()
-    methods = law_names()
+    # The MPC has its own benchmark (benchmarks/mpc.py): its solver needs XLA's fusion,
+    # which this rollout turns off for the physics.
+    methods = tuple(m for m in law_names() if m != "mpc")
     configs = {m: load_servo_config(robot, m) for m in methods}
     position_only = configs[methods[0]].position_only
     key = jax.random.key(seed)

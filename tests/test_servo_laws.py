@@ -67,8 +67,8 @@ kq = [1.0, 1.0, 1.0, 1.0]
 
 def test_builtin_laws_registered():
     assert laws.law_names()[:2] == ("transpose", "dls")
-    with pytest.raises(ConfigError, match="unknown servo law 'mpc'; expected one of transpose, dls"):
-        laws.get_law("mpc")
+    with pytest.raises(ConfigError, match="unknown servo law 'pid'; expected one of transpose, dls, mpc"):
+        laws.get_law("pid")
     with pytest.raises(ValueError, match="already registered"):
         laws.register_law(laws.get_law("dls")._replace(summary="another"))
 
@@ -81,7 +81,7 @@ def test_registered_law_is_a_cli_choice(integral_law, capsys):
     laws.unregister_law("integral")
     with pytest.raises(SystemExit):
         build_parser().parse_args(["servo", "--target", "0.5,0.2,0.1", "--method", "integral"])
-    assert "invalid choice: 'integral' (choose from 'transpose', 'dls')" in capsys.readouterr().err
+    assert "invalid choice: 'integral' (choose from 'transpose', 'dls', 'mpc')" in capsys.readouterr().err
 
 
 def test_gains_file_table_from_the_declaration(integral_law, tmp_path, king_louie):

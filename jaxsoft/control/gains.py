@@ -5,9 +5,11 @@ Layout: the settings every law shares, and a sub-table per servo law (its name i
 declares them (for ``transpose`` and ``dls``: ``kp``, ``kd``, ``kq``, and ``damping_m``
 for ``dls``). A robot file (``robots/NAME.toml``) has them as ``[servo]`` and
 ``[servo.LAW]``; a user's gains file as ``[NAME]`` and ``[NAME.LAW]`` for each robot it
-tunes, and replaces the robot file's table. Angles are in degrees (fields ending in
-``_deg``); :class:`ServoConfig` is SI with units in its field names. Everything is
-validated; unknown fields are refused with the valid ones listed.
+tunes, and replaces the robot file's table. A law's table may also set a shared setting
+for that law alone (the MPC acts from the first tick: ``joint_wait_s = 0``). Angles are
+in degrees (fields ending in ``_deg``); :class:`ServoConfig` is SI with units in its
+field names. Everything is validated; unknown fields are refused with the valid ones
+listed.
 """
 
 from __future__ import annotations
@@ -80,9 +82,15 @@ def config_from_table(robot, law: str, table: dict, source: str, where: str) -> 
         raise ConfigError(source, f"{where}.{law}", f"expected a table of gains, got {sub!r}")
     gains = {}
     for key, value in sub.items():
+        if key in _SHARED:  # a law's table may override a shared setting for that law
+            name, kind, scale = _SHARED[key]
+            value = _typed(source, f"{where}.{law}.{key}", value, kind)
+            settings[name] = value if scale is None else float(value) * scale
+            continue
         if key not in fields:
             raise ConfigError(source, f"{where}.{law}.{key}", "unknown field; expected one of "
-                              + ", ".join(f"{k} [{s.unit}]" for k, s in fields.items()))
+                              + ", ".join(f"{k} [{s.unit}]" for k, s in fields.items())
+                              + f", or a shared setting ({', '.join(sorted(_SHARED))})")
         g = fields[key]
         kind = list if g.size != "scalar" else (int if g.integer else float)
         value = _typed(source, f"{where}.{law}.{key}", value, kind)

@@ -40,10 +40,12 @@ def get_law(name: str, source: str = "servo config", field: str = "law") -> Serv
 
 
 from jaxsoft.control.laws.dls import DLS  # noqa: E402
+from jaxsoft.control.laws.mpc import MPC  # noqa: E402
 from jaxsoft.control.laws.transpose import TRANSPOSE  # noqa: E402
 
 register_law(TRANSPOSE)
 register_law(DLS)
+register_law(MPC)
 
 __all__ = ["GainSpec", "LawInput", "ServoLaw", "gain", "gain_specs", "gains_class", "get_law", "law_names",
            "register_law", "unregister_law"]

@@ -1,0 +1,70 @@
+"""Task-space model predictive control (the thesis's Sec. 6.1 proposal) as a servo law.
+
+Each servo tick it predicts the tip over the next ``horizon`` ticks from the nominal
+kinematics, a low-order model of each joint's response to its command (fitted from step
+responses or a lab's log: :mod:`jaxsoft.control.response_model`) and the measured tip
+offset, and plans the commands that track the reference's next poses, smoothly and
+inside the joint and rate limits, with a fixed number of Gauss-Newton iterations
+(:mod:`jaxsoft.control.mpc`). The step it returns is the plan's first command minus the
+command in force. The hybrid servo around it keeps its duties (the safety limit on a
+tick's step, which is also the plan's rate limit, joint limits, tolerances, bad
+feedback); the robot file's ``[servo.mpc]`` table sets ``joint_wait_s = 0``, since the
+MPC models the joints' response instead of waiting for it.
+"""
+
+from __future__ import annotations
+
+from jaxsoft.control.laws.base import LawInput, ServoLaw, gain, gains_class
+from jaxsoft.control.mpc.controller import mpc_init, mpc_tick
+
+
+@gains_class
+class MPCGains:
+    """The MPC's joint-response model, horizon and weights (units as in the gains file)."""
+
+    tau_s: object = gain("joints", "s", "joint response: lag of the bladders' pressure", positive=True)
+    omega_rad_s: object = gain("joints", "rad/s", "joint response: natural frequency", positive=True)
+    zeta: object = gain("joints", "1", "joint response: damping ratio", positive=True)
+    horizon: object = gain("scalar", "ticks", "predicted servo ticks", static=True, integer=True, positive=True,
+                           default=12)
+    iterations: object = gain("scalar", "1", "Gauss-Newton iterations per tick (fixed: constant time)",
+                              static=True, integer=True, positive=True, default=3)
+    pos_scale_m: object = gain("scalar", "m", "a tip position error of this size costs 1 per tick", positive=True,
+                               default=0.001)
+    rot_scale_deg: object = gain("scalar", "deg", "a tip rotation error of this size costs 1 per tick",
+                                 positive=True, default=0.5)
+    robust_scale: object = gain("scalar", "1", "tracking errors beyond this many scales cost linearly (pseudo-Huber)",
+                                positive=True, default=10.0)
+    terminal_weight: object = gain("scalar", "1", "extra weight of the last predicted tick's tracking", default=4.0)
+    first_weight: object = gain("scalar", "1", "tracking weight of the first tick; ramps to 1 at the last",
+                                default=0.1)
+    du_scale_deg: object = gain("scalar", "deg", "a command change of this size per tick costs 1", positive=True,
+                                default=1.5)
+    drive_scale_deg: object = gain("scalar", "deg", "a command this far off the plan's last (steady) one costs 1",
+                                   positive=True, default=2.0)
+    limit_scale_deg: object = gain("scalar", "deg", "past a joint or rate limit by this much costs 1 (stiff)",
+                                   positive=True, default=0.1)
+    damping: object = gain("scalar", "1", "Levenberg damping, relative to the Gauss-Newton diagonal", default=1e-3)
+    approach_time_constant_s: object = gain("scalar", "s", "the plan closes the tip's error at this rate (0: at once)",
+                                            default=0.15)
+    offset_time_constant_s: object = gain("scalar", "s", "low-pass of the measured tip offset", positive=True,
+                                          default=0.15)
+    sensor_latency_s: object = gain("scalar", "s", "age of the tip measurement against the joint measurement",
+                                    default=0.01)
+    joint_noise_deg: object = gain("scalar", "deg", "observer: sigma of a joint-angle measurement", positive=True,
+                                   default=0.2)
+    disturbance_deg: object = gain("scalar", "deg", "observer: sigma of the joint model's error per tick",
+                                   positive=True, default=2.0)
+    bias_drift_deg: object = gain("scalar", "deg", "observer: sigma of a joint's bias random walk per tick",
+                                  positive=True, default=0.2)
+    bias_time_constant_s: object = gain("scalar", "s", "a joint's bias (sag) decays at this rate (the joint "
+                                        "controller's integral)", positive=True, default=0.8)
+
+
+def _step(robot, config, state, x: LawInput):
+    u, state = mpc_tick(robot, config, state, x.T_ref, x.T_meas, x.q, x.q_cmd)
+    return u - x.q_cmd, state
+
+
+MPC = ServoLaw(name="mpc", summary="task-space model predictive control (joint-response model, fixed-cost solver)",
+               gains=MPCGains, init=mpc_init, step=_step)

@@ -1,0 +1,110 @@
+"""One tick of the task-space MPC: estimate, solve the horizon problem, command.
+
+Every tick (the servo's 20 Hz):
+1. Joints: the joint model's prediction from the last tick under the command that was in
+   force, corrected by the measured angles with the steady-state Kalman gain; the state
+   carries a bias per joint (what gravity holds a joint off its command), held over the
+   horizon.
+2. Tip offset: the measured tip pose against the nominal model at the estimated angles
+   when the tip was measured (``sensor_latency_s`` ago), low-passed: the hybrid servo's
+   correction, as a model term.
+3. Horizon problem over the next N commands: tracking of the reference's next N poses,
+   approached from the tip's pose now; smoothness; joint and rate limits. Warm-started
+   from the last plan shifted by one tick and solved by a fixed number of Gauss-Newton
+   steps (:mod:`~jaxsoft.control.mpc.solver`), so the time per tick is constant.
+4. The plan's first command is the new command; the rest is the next tick's warm start.
+
+:func:`mpc_tick` is pure and jittable (vmap it over arms); it knows nothing of the
+simulator. The servo law :data:`jaxsoft.control.laws.mpc.MPC` runs it inside the hybrid
+servo's step (which limits the step, clamps to the joint limits and handles bad feedback).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxsoft.control.mpc.model import PredictionModel, prediction_model
+from jaxsoft.control.mpc.prediction import (HorizonProblem, approach_goal, predicted_tip, tip_offset)
+from jaxsoft.control.mpc.solver import gauss_newton
+
+
+class MPCState(NamedTuple):
+    """What the MPC carries between ticks (one arm; a batch adds leading axes).
+
+    model: the compiled :class:`~jaxsoft.control.mpc.model.PredictionModel` (constant);
+    plan: (N, n) the planned commands from the next tick on (the warm start); x: (n, 4)
+    the joint state (angle model and bias) at the last tick; offset: (6,) tip offset
+    (position [m], rotation vector [rad]); started: () bool, false until the first tick.
+    """
+
+    model: PredictionModel
+    plan: jax.Array
+    x: jax.Array
+    offset: jax.Array
+    started: jax.Array
+
+
+def rest_state(q):
+    """The joint state at rest on ``q`` (..., n), no bias: (..., n, 4)."""
+    q = jnp.asarray(q)
+    z = jnp.zeros_like(q)
+    return jnp.stack([q, q, z, z], -1)
+
+
+def mpc_init(config, q_cmd) -> MPCState:
+    """State before the first tick, with ``q_cmd`` (n,) about to be sent (e.g. the IK
+    command for the target, or the joints' angles); the plan starts as ``q_cmd`` held.
+    ``config``: a ServoConfig whose gains are the MPC's."""
+    q_cmd = jnp.asarray(q_cmd)
+    model = prediction_model(config.gains, config.dt)
+    return MPCState(model=model, plan=jnp.broadcast_to(q_cmd, (config.gains.horizon,) + q_cmd.shape),
+                    x=rest_state(q_cmd), offset=jnp.zeros(6, q_cmd.dtype), started=jnp.array(False))
+
+
+def reference_window(horizon: int, T_ref):
+    """The horizon's reference (N, 4, 4) from (H, 4, 4) poses at the next H ticks: cut to
+    N, or padded with the last pose (a fixed target is ``T_des[None]``)."""
+    H = T_ref.shape[0]
+    if H >= horizon:
+        return T_ref[:horizon]
+    return jnp.concatenate([T_ref, jnp.broadcast_to(T_ref[-1], (horizon - H, 4, 4))])
+
+
+def _first_state(model: PredictionModel, u, q):
+    """The joint state at the first feedback ``q`` (n,), one tick after the command ``u``
+    (n,) was sent to joints at rest: at rest one tick ago on ``q0`` with
+    ``q = (1 - g) q0 + g u`` (g: the first tick's step response)."""
+    g = model.G[:, 0, 0]
+    q0 = (q - g * u) / jnp.maximum(1.0 - g, 1e-6)
+    return jnp.einsum("jab,jb->ja", model.A, rest_state(q0)) + model.B * u[:, None]
+
+
+def mpc_tick(robot, config, state: MPCState, T_ref, T_meas, q_est, u_prev):
+    """One MPC tick. Pure; jit and vmap it. Returns (new command (n,), new state).
+
+    Args:
+        robot: the *nominal* model (kinematics and joint limits).
+        config: the ServoConfig (MPC gains; ``dq_max_rad`` is the rate limit).
+        T_ref: (H, 4, 4) the reference at the next H ticks.
+        T_meas: (4, 4) measured tip pose in the base frame (finite).
+        q_est: (n,) measured joint angles (finite).
+        u_prev: (n,) the command in force since the last tick.
+    """
+    g, model = config.gains, state.model
+    # 1. Joint state: predict under the command that was in force, correct.
+    x_pred = jnp.where(state.started, jnp.einsum("jab,jb->ja", model.A, state.x) + model.B * u_prev[:, None],
+                       _first_state(model, u_prev, q_est))
+    x = x_pred + model.L * (q_est - x_pred[:, 1])[:, None]
+    # 2. Tip offset at the angles when the tip was measured, low-passed.
+    d = tip_offset(robot, x[:, 1] - x[:, 2] * g.sensor_latency_s, T_meas, config.position_only)
+    offset = jnp.where(state.started, state.offset + model.offset_gain * (d - state.offset), d)
+    # 3. The horizon problem, warm-started.
+    q_min, q_max = jnp.asarray(robot.q_min, q_est.dtype), jnp.asarray(robot.q_max, q_est.dtype)
+    T_goal = approach_goal(reference_window(g.horizon, T_ref),
+                           predicted_tip(robot, x[:, 1], offset, config.position_only), model.approach)
+    U = gauss_newton(HorizonProblem(robot, config, model, x, u_prev, offset, T_goal, q_min, q_max), state.plan)
+    # 4. The first command now, the rest as the next warm start.
+    return U[0], MPCState(model, jnp.concatenate([U[1:], U[-1:]]), x, offset, jnp.array(True))

@@ -1,0 +1,133 @@
+"""The MPC's joint prediction model, compiled from the response parameters in its gains.
+
+The low-order response of :mod:`jaxsoft.control.response_model` (lag ``tau_s``, natural
+frequency ``omega_rad_s``, damping ratio ``zeta``, per joint) is discretised over one
+control tick (zero-order hold, exact) and given a bias state per joint: the joint behaves
+as if commanded ``u + b``. The bias is what the low-order model misses in steady state: a
+joint held off its command by gravity, which the joint controller's integral then removes
+over ``bias_time_constant_s`` (so the bias decays at that rate). Estimated by the
+observer and predicted over the horizon, it makes the prediction offset-free in joint
+space (offset-free MPC with an input disturbance): the plan commands past the target by
+the sag while it lasts, and no longer once the integral has removed it.
+
+Everything is JAX, so the model is built from traced gains inside the jitted servo (once,
+in the law's ``init``): new response parameters or weights do not recompile.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+_C = jnp.array([0.0, 1.0, 0.0, 0.0])  # the joint angle is the second state
+
+
+class PredictionModel(NamedTuple):
+    """The compiled joint model over a horizon of N ticks (n joints, state size 4).
+
+    A (n, 4, 4), B (n, 4): one tick of the augmented joint model; F (n, N, 4), G (n, N, N):
+    the joint angles after each of the next N ticks, ``q[k] = F[:, k] . x + sum_i G[:, k, i]
+    U[i]`` (G lower triangular); L (n, 4): the observer's steady-state Kalman gain;
+    approach (N,): how much of the tip's error now the goal keeps at each tick; offset_gain
+    (): the tip-offset filter's gain per tick.
+    """
+
+    A: jax.Array
+    B: jax.Array
+    F: jax.Array
+    G: jax.Array
+    L: jax.Array
+    approach: jax.Array
+    offset_gain: jax.Array
+
+
+def expm(M, order: int = 10):
+    """exp(M) of a small matrix (..., s, s): Taylor series after scaling below 1/2, then
+    squaring (as many squarings as the norm needs, so any control period is exact)."""
+    norm = jnp.max(jnp.sum(jnp.abs(M), -2), -1)
+    squarings = jnp.clip(jnp.ceil(jnp.log2(jnp.maximum(norm, 1e-30))) + 2, 0, 40).astype(jnp.int32)
+    X = M / (2.0 ** squarings.astype(M.dtype))[..., None, None]
+    eye = jnp.broadcast_to(jnp.eye(M.shape[-1], dtype=M.dtype), M.shape)
+    E, term = eye, eye
+    for k in range(1, order + 1):
+        term = term @ X / k
+        E = E + term
+    return jax.lax.fori_loop(0, jnp.max(squarings), lambda i, E: jnp.where((i < squarings)[..., None, None],
+                                                                           E @ E, E), E)
+
+
+def joint_matrices(tau, omega, zeta, bias_tau, dt):
+    """One tick ``dt`` [s] of the augmented joint model: A (n, 4, 4), B (n, 4), from the
+    response parameters (n,) each (zero-order hold: the ``(p, q, q', u)`` block
+    exponential) and the bias's decay time ``bias_tau`` [s] (the bias enters like the
+    command, held over the tick)."""
+    n = tau.shape[0]
+    z, o = jnp.zeros_like(tau), jnp.ones_like(tau)
+    # Continuous (p, q, q') with input u: p' = (u - p) / tau, q'' = omega^2 (p - q) - 2 zeta omega q'.
+    A_c = jnp.stack([jnp.stack([-1.0 / tau, z, z], -1), jnp.stack([z, z, o], -1),
+                     jnp.stack([omega**2, -omega**2, -2.0 * zeta * omega], -1)], -2)
+    B_c = jnp.stack([1.0 / tau, z, z], -1)
+    M = jnp.zeros((n, 4, 4), tau.dtype).at[:, :3, :3].set(A_c).at[:, :3, 3].set(B_c)
+    E = expm(M * dt)
+    A = jnp.zeros((n, 4, 4), tau.dtype).at[:, :3, :].set(E[:, :3, :]).at[:, 3, 3].set(jnp.exp(-dt / bias_tau))
+    B = jnp.zeros((n, 4), tau.dtype).at[:, :3].set(E[:, :3, 3])
+    return A, B
+
+
+def horizon_matrices(A, B, horizon: int):
+    """F (n, N, 4), G (n, N, N) of the joint prediction from the per-tick A (n, 4, 4), B (n, 4)."""
+
+    def power(P, _):
+        P = jnp.einsum("jab,jbc->jac", A, P)
+        return P, P
+
+    eye = jnp.broadcast_to(jnp.eye(4, dtype=A.dtype), A.shape)
+    _, P = jax.lax.scan(power, eye, None, length=horizon)                   # A^(k+1), (N, n, 4, 4)
+    F = jnp.einsum("a,kjab->jkb", _C, P)
+    P0 = jnp.concatenate([eye[None], P[:-1]])                               # A^k
+    h = jnp.einsum("a,kjab,jb->jk", _C, P0, B)                              # impulse response (n, N)
+    k = jnp.arange(horizon)
+    lag = k[:, None] - k[None, :]
+    G = jnp.where(lag >= 0, h[:, jnp.clip(lag, 0, horizon - 1)], 0.0)
+    return F, G
+
+
+def observer_gain(A, B, disturbance, bias_drift, noise, iterations: int = 400):
+    """Steady-state Kalman gain (n, 4) of each joint's state from its measured angle: a
+    command disturbance of sigma ``disturbance`` [rad] per tick, a bias random walk of
+    sigma ``bias_drift`` [rad] per tick, measurement noise of sigma ``noise`` [rad] (the
+    Riccati recursion run to convergence). Used as ``x += L (q_meas - q_pred)``."""
+    n = B.shape[0]
+    Q = (jnp.einsum("ja,jb->jab", B, B) * disturbance**2
+         + jnp.zeros((n, 4, 4), A.dtype).at[:, 3, 3].set(bias_drift**2) + 1e-12 * jnp.eye(4, dtype=A.dtype))
+
+    def riccati(_, P):
+        P = jnp.einsum("jab,jbc,jdc->jad", A, P, A) + Q
+        K = jnp.einsum("jab,b->ja", P, _C) / (jnp.einsum("a,jab,b->j", _C, P, _C) + noise**2)[:, None]
+        return P - jnp.einsum("ja,jb->jab", K, jnp.einsum("a,jab->jb", _C, P))
+
+    P = jax.lax.fori_loop(0, iterations, riccati, jnp.broadcast_to(jnp.eye(4, dtype=A.dtype) * noise**2, (n, 4, 4)))
+    P = jnp.einsum("jab,jbc,jdc->jad", A, P, A) + Q
+    return jnp.einsum("jab,b->ja", P, _C) / (jnp.einsum("a,jab,b->j", _C, P, _C) + noise**2)[:, None]
+
+
+def decay(dt, tau, horizon: int):
+    """exp(-t_k / tau) at the horizon's ticks t_k = (k + 1) dt; zeros for tau = 0. (N,)"""
+    t = dt * jnp.arange(1, horizon + 1)
+    return jnp.where(tau > 0, jnp.exp(-t / jnp.where(tau > 0, tau, 1.0)), 0.0)
+
+
+def prediction_model(gains, dt: float) -> PredictionModel:
+    """Compile an :class:`~jaxsoft.control.laws.mpc.MPCGains` for control ticks of ``dt`` [s]."""
+    f = jnp.float32
+    tau, omega, zeta = (jnp.asarray(getattr(gains, k), f) for k in ("tau_s", "omega_rad_s", "zeta"))
+    A, B = joint_matrices(tau, omega, zeta, jnp.asarray(gains.bias_time_constant_s, f), dt)
+    F, G = horizon_matrices(A, B, gains.horizon)
+    deg = jnp.pi / 180.0
+    L = observer_gain(A, B, jnp.asarray(gains.disturbance_deg, f) * deg, jnp.asarray(gains.bias_drift_deg, f) * deg,
+                      jnp.asarray(gains.joint_noise_deg, f) * deg)
+    return PredictionModel(A=A, B=B, F=F, G=G, L=L, approach=decay(dt, jnp.asarray(gains.approach_time_constant_s, f),
+                                                                   gains.horizon),
+                           offset_gain=1.0 - jnp.exp(-dt / jnp.asarray(gains.offset_time_constant_s, f)))

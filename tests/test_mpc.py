@@ -1,0 +1,196 @@
+"""The task-space MPC: its prediction model against scipy, its Jacobian against finite
+differences, its limits, and on a kinematic test arm (joints that follow the response
+model exactly, perturbed kinematics) a step target and a moving target against DLS."""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.linalg
+
+import jaxsoft
+from jaxsoft.control.gains import config_from_table, load_servo_config
+from jaxsoft.control.mpc import mpc_init
+from jaxsoft.control.mpc.model import prediction_model
+from jaxsoft.control.mpc.prediction import HorizonProblem, linearize, residuals
+from jaxsoft.control.mpc.solver import gauss_newton
+from jaxsoft.control.response_model import ResponseModel, continuous_matrices, discretize
+from jaxsoft.control.servo import servo_init, servo_step
+from jaxsoft.errors import ConfigError
+from jaxsoft.geometry import make_transform, orientation_error, so3_exp
+from jaxsoft.sim.error_model import ModelPerturbation, perturb_robot
+
+
+def mpc_config(robot, **gains):
+    return load_servo_config(robot, "mpc").replace_gains(**gains)
+
+
+def test_prediction_model_against_scipy(kaa):
+    config = mpc_config(kaa)
+    g = config.gains
+    model = prediction_model(g, config.dt)
+    rho = np.exp(-config.dt / g.bias_time_constant_s)
+    for j in range(kaa.n_joints):
+        A, B = continuous_matrices(g.tau_s[j], g.omega_rad_s[j], g.zeta[j])
+        E = scipy.linalg.expm(np.block([[A, B[:, None]], [np.zeros((1, 4))]]) * config.dt)
+        A_aug = np.zeros((4, 4))
+        A_aug[:3, :] = E[:3, :]
+        A_aug[3, 3] = rho
+        B_aug = np.concatenate([E[:3, 3], [0.0]])
+        np.testing.assert_allclose(model.A[j], A_aug, rtol=1e-5, atol=2e-6)
+        np.testing.assert_allclose(model.B[j], B_aug, rtol=1e-5, atol=2e-6)
+        # The steady-state Kalman gain from scipy's Riccati solver.
+        c = np.array([0.0, 1.0, 0.0, 0.0])
+        Q = np.outer(B_aug, B_aug) * np.deg2rad(g.disturbance_deg) ** 2 + np.diag([0, 0, 0, 1.0]) * np.deg2rad(
+            g.bias_drift_deg) ** 2
+        P = scipy.linalg.solve_discrete_are(A_aug.T, c[:, None], Q + 1e-12 * np.eye(4), np.deg2rad(g.joint_noise_deg) ** 2)
+        np.testing.assert_allclose(model.L[j], P @ c / (c @ P @ c + np.deg2rad(g.joint_noise_deg) ** 2), atol=2e-3)
+    # F and G predict what stepping the model tick by tick gives, from any state.
+    rng = np.random.default_rng(0)
+    x0 = rng.normal(size=(kaa.n_joints, 4)) * 0.1
+    U = rng.normal(size=(g.horizon, kaa.n_joints)) * 0.3
+    x, q = np.asarray(x0, float), []
+    for k in range(g.horizon):
+        x = np.einsum("jab,jb->ja", np.asarray(model.A), x) + np.asarray(model.B) * U[k][:, None]
+        q.append(x[:, 1])
+    pred = np.einsum("jka,ja->kj", model.F, x0) + np.einsum("jki,ij->kj", model.G, U)
+    np.testing.assert_allclose(pred, np.asarray(q), atol=1e-5)
+
+
+def _problem(robot, config, rng, u_scale=0.3):
+    n, N = robot.n_joints, config.gains.horizon
+    state = mpc_init(config, jnp.zeros(n))
+    x = jnp.asarray(rng.normal(size=(n, 4)) * 0.05)
+    T = jaxsoft.fk(robot, jnp.asarray(rng.uniform(-0.5, 0.5, n)))
+    goal = jnp.stack([make_transform(so3_exp(jnp.asarray(rng.normal(size=3) * 0.05)) @ T[:3, :3],
+                                     T[:3, 3] + jnp.asarray(rng.normal(size=3) * 0.05)) for _ in range(N)])
+    offset = jnp.asarray(np.concatenate([rng.normal(size=3) * 0.02, rng.normal(size=3) * 0.03]))
+    problem = HorizonProblem(robot, config, state.model, x, jnp.asarray(rng.normal(size=n) * 0.1), offset, goal,
+                             jnp.asarray(robot.q_min), jnp.asarray(robot.q_max))
+    return problem, jnp.asarray(rng.uniform(-u_scale, u_scale, (N, n)))
+
+
+@pytest.mark.parametrize("name", ["kaa", "king_louie"])
+def test_residual_jacobian_matches_finite_differences(name):
+    robot = jaxsoft.load_robot(name)
+    with jax.enable_x64(True):
+        robot64 = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), robot)
+        config = mpc_config(robot64)
+        problem, U = _problem(robot64, config, np.random.default_rng(1))
+        # Some commands past their limits and some changes past the rate limit: the
+        # penalty rows are active (and away from their kinks, for the differences).
+        U = U.at[2, 0].set(robot64.q_max[0] + 0.05).at[5].add(0.2)
+        r, J = jax.jit(linearize)(problem, U)
+        assert r.dtype == jnp.float64
+        np.testing.assert_allclose(r, residuals(problem, U), atol=1e-10)
+        eps = 1e-6
+        f = jax.jit(lambda V: residuals(problem, V))
+        J_fd = np.stack([(f(U.ravel().at[i].add(eps).reshape(U.shape)) - f(U.ravel().at[i].add(-eps).reshape(U.shape)))
+                         / (2 * eps) for i in range(U.size)], -1)
+        scale = np.maximum(np.abs(J_fd).max(0), 1.0)
+        np.testing.assert_allclose(np.asarray(J) / scale, J_fd / scale, atol=1e-5)
+
+
+def test_solver_respects_joint_and_rate_limits(kaa):
+    config = mpc_config(kaa).replace(dq_max_rad=float(np.deg2rad(1.0)))
+    problem, _ = _problem(kaa, config, np.random.default_rng(2))
+    # A goal far outside the workspace: every command wants to run to a limit at once.
+    far = problem.T_goal.at[:, :3, 3].set(jnp.array([3.0, 2.0, 1.5]))
+    u_prev = jnp.asarray(kaa.q_max) - np.deg2rad(0.5)
+    problem = problem._replace(T_goal=far, u_prev=u_prev)
+    U = np.asarray(jax.jit(gauss_newton)(problem, jnp.broadcast_to(u_prev, (config.gains.horizon, 6))))
+    steps = np.diff(np.concatenate([np.asarray(u_prev)[None], U]), axis=0)
+    assert np.abs(steps).max() <= config.dq_max_rad * (1 + 1e-5)
+    assert np.all(U <= np.asarray(kaa.q_max) + 1e-6) and np.all(U >= np.asarray(kaa.q_min) - 1e-6)
+    assert np.abs(steps).max() > 0.5 * config.dq_max_rad  # it did move, up to the limits
+
+
+# --- a kinematic test arm: joints follow the MPC's response model exactly -----------------
+
+@functools.partial(jax.jit, static_argnames=("ticks",))
+def _rollout(nominal, true, config, A, B, q0, T_refs, ticks):
+    """Servo ticks at 20 Hz; between them the joints follow the command through the
+    response model (A, B over one 300 Hz tick, 15 per servo tick); the tip is measured
+    exactly on the true arm. T_refs: (ticks + H, 4, 4), the reference at each tick."""
+    H = 12
+    x0 = jnp.stack([q0, q0, jnp.zeros_like(q0)], -1)
+
+    def tick(c, k):
+        state, x = c
+        for _ in range(15):
+            x = jnp.einsum("jab,jb->ja", A, x) + B * state.q_cmd[:, None]
+        q = x[:, 1]
+        T_now = jax.lax.dynamic_index_in_dim(T_refs, k, keepdims=False)
+        window = jax.lax.dynamic_slice_in_dim(T_refs, k + 1, H)
+        state = servo_step(nominal, config, state, T_now, jaxsoft.fk(true, q), q, window)
+        T = jaxsoft.fk(true, q)
+        return (state, x), (jnp.linalg.norm(T[:3, 3] - T_now[:3, 3]), orientation_error(T_now[:3, :3], T[:3, :3]))
+
+    (state, x), errs = jax.lax.scan(tick, (servo_init(config, q0), x0), jnp.arange(ticks))
+    return errs
+
+
+def kinematic_run(nominal, true, config, q0, T_refs, ticks, joints):
+    """``joints``: the arm's joint response (the MPC's own model: the kinematics are
+    what it gets wrong here)."""
+    resp = ResponseModel(*(np.asarray(getattr(joints, k)) for k in ("tau_s", "omega_rad_s", "zeta")))
+    A, B = discretize(resp, 1 / 300)
+    pos, rot = _rollout(nominal, true, config, jnp.asarray(A, jnp.float32), jnp.asarray(B, jnp.float32),
+                        jnp.asarray(q0, jnp.float32), jnp.asarray(T_refs, jnp.float32), ticks)
+    return np.asarray(pos), np.asarray(rot)
+
+
+def endless(config):
+    """Servo for the whole run (a trajectory never 'converges')."""
+    return config.replace(settle_samples=10**6, timeout_s=1e6, tol_pos_m=1e-9, tol_rot_rad=1e-9)
+
+
+def test_mpc_converges_to_a_step_target_on_a_perturbed_kinematic_arm(kaa):
+    true = perturb_robot(kaa, ModelPerturbation(), jax.random.key(4))
+    q_t = np.random.default_rng(4).uniform(-0.4, 0.4, 6)
+    T_des = np.asarray(jaxsoft.fk(true, q_t))
+    ticks = 80
+    config = endless(mpc_config(kaa))
+    pos, rot = kinematic_run(kaa, true, config, np.zeros(6), np.broadcast_to(T_des, (ticks + 12, 4, 4)), ticks,
+                             config.gains)
+    assert pos[0] > 0.3  # a real step (metres), corrected for the model error below
+    assert pos[-20:].max() < 1e-3 and np.degrees(rot[-20:].max()) < 0.1
+
+
+def test_mpc_tracks_a_moving_target_better_than_dls(king_louie):
+    true = perturb_robot(king_louie, ModelPerturbation(), jax.random.key(5))
+    q_start = np.array([0.3, 0.4, -0.2, 0.8])
+    T0 = np.asarray(jaxsoft.fk(true, q_start))
+    ticks = 120  # 6 s: a 0.3 m line at 0.1 m/s, then hold
+    t = np.arange(ticks + 12) / 20.0
+    s = np.clip(t / 3.0, 0.0, 1.0)[:, None]
+    T_refs = np.broadcast_to(T0, (len(t), 4, 4)).copy()
+    T_refs[:, :3, 3] = T0[:3, 3] + s * np.array([-0.2, 0.2, 0.1])
+    errs = {}
+    joints = mpc_config(king_louie).gains
+    for law in ("dls", "mpc"):
+        config = endless(load_servo_config(king_louie, law)).replace(joint_wait_s=0.0)
+        errs[law], _ = kinematic_run(king_louie, true, config, q_start, T_refs, ticks, joints)
+    moving = slice(10, 60)
+    assert np.mean(errs["mpc"][moving]) < 0.5 * np.mean(errs["dls"][moving]), {k: v[moving].mean() for k, v in errs.items()}
+    assert errs["mpc"][-20:].max() < 2e-3
+
+
+def test_mpc_gains_in_the_robot_files_and_their_errors(kaa, king_louie):
+    for robot in (kaa, king_louie):
+        config = load_servo_config(robot, "mpc")
+        assert config.law == "mpc" and config.joint_wait_s == 0.0  # the law's table overrides it
+        assert np.shape(config.gains.tau_s) == (robot.n_joints,)
+    table = {"position_only": True, "mpc": {"tau_s": [0.05] * 4, "omega_rad_s": [10.0] * 4, "zeta": [0.7] * 4,
+                                             "horizon_s": 0.5}}
+    with pytest.raises(ConfigError, match=r"gains.toml: field 'king_louie.mpc.horizon_s': unknown field; "
+                                          r"expected one of tau_s \[s\], omega_rad_s \[rad/s\]"):
+        config_from_table(king_louie, "mpc", table, "gains.toml", "king_louie")
+    table["mpc"].pop("horizon_s")
+    table["mpc"]["zeta"] = [0.7] * 3
+    with pytest.raises(ConfigError, match=r"field 'zeta': expected 4 finite numbers > 0"):
+        config_from_table(king_louie, "mpc", table, "gains.toml", "king_louie")
