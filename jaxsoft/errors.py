@@ -89,3 +89,8 @@ class TooLargeError(JaxsoftError):
     """A computation would need more memory or time than it can have (a joint step of
     0.01 deg, a population of 10^9); the message gives the estimate and the setting to
     change (jaxsoft.sizes)."""
+
+
+class UsageError(JaxsoftError):
+    """A command line that its parser refuses (an unknown option, a flag's value out of
+    range, ``--seed nan``); printed on one line like every user error."""
