@@ -79,9 +79,11 @@ def test_registered_law_is_a_cli_choice(integral_law, capsys):
     args = build_parser().parse_args(["servo", "--target", "0.5,0.2,0.1", "--method", "integral"])
     assert args.method == "integral"
     laws.unregister_law("integral")
-    with pytest.raises(SystemExit):
+    from jaxsoft.errors import UsageError
+
+    with pytest.raises(UsageError) as exc:  # one line, exit code 2 in main()
         build_parser().parse_args(["servo", "--target", "0.5,0.2,0.1", "--method", "integral"])
-    assert "invalid choice: 'integral' (choose from 'transpose', 'dls', 'mpc')" in capsys.readouterr().err
+    assert "invalid choice: 'integral' (choose from 'transpose', 'dls', 'mpc')" in str(exc.value)
 
 
 def test_gains_file_table_from_the_declaration(integral_law, tmp_path, king_louie):

@@ -6,6 +6,10 @@ import time
 
 import numpy as np
 
+from jaxsoft.validate import SEED, int_arg
+
+MAX_N = 1_000_000  # Pinocchio's side runs in a Python loop (~2e4 configurations/s): a minute at most
+
 
 def register(sub):
     p = sub.add_parser("check", help="check FK/Jacobian/gravity of a robot against Pinocchio",
@@ -13,8 +17,9 @@ def register(sub):
     p.add_argument("--robot", default="all", help="robot name or URDF path (default: every shipped robot)")
     p.add_argument("--base-link", help="base link (URDF only)")
     p.add_argument("--tip-link", help="tip link (URDF only)")
-    p.add_argument("-n", type=int, default=1000, metavar="N", help="number of random configurations (default 1000)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("-n", type=int_arg(1, MAX_N), default=1000, metavar="N",
+                   help=f"number of random configurations (default 1000, at most {MAX_N:,})")
+    p.add_argument("--seed", type=SEED, default=0)
     p.set_defaults(func=run)
 
 
@@ -55,11 +60,8 @@ def check_robot(name: str, base_link, tip_link, n: int, seed: int) -> dict:
 
 
 def run(args) -> int:
-    from jaxsoft.errors import ConfigError
     from jaxsoft.robot.registry import shipped_robots
 
-    if args.n < 1:
-        raise ConfigError("-n", "N", f"must be >= 1 (configurations to compare), got {args.n}")
     names = sorted(shipped_robots()) if args.robot == "all" else [args.robot]
     print(f"FK and Jacobian vs Pinocchio on {args.n} random configurations (float32):")
     worst = 0.0

@@ -21,8 +21,19 @@ def _subcommand_modules() -> list[str]:
     return [n for n in ORDER if n in found] + sorted(found - set(ORDER))
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse's parser whose errors are :class:`jaxsoft.errors.UsageError`: one line and
+    exit code 2 like every user error, also for ``main([...])`` called in-process (argparse
+    would print the usage and raise SystemExit). Subcommand parsers inherit the class."""
+
+    def error(self, message):
+        from jaxsoft.errors import UsageError
+
+        raise UsageError(f"{message} (see {self.prog} --help)")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="jaxsoft",
         description="JAX-accelerated coordinated multi-arm manipulation with soft robot arms.",
     )
@@ -46,7 +57,11 @@ def main(argv: list[str] | None = None) -> int:
     from jaxsoft.errors import JaxsoftError
 
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except JaxsoftError as exc:  # a refused command line (Parser.error)
+        print(f"jaxsoft: error: {exc}", file=sys.stderr)
+        return 2
     try:
         from jaxsoft.compile_cache import enable_compilation_cache
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import os
 
+from jaxsoft.validate import COUNT, FRACTION, NON_NEGATIVE, SEED, int_arg
+
 
 def register(sub):
     p = sub.add_parser(
@@ -14,12 +16,12 @@ def register(sub):
     p.add_argument("config", help="task config (TOML), e.g. configs/exp1_kaa_baxter.toml")
     p.add_argument("--out", metavar="DIR", help="output directory (default: runs/<task name>)")
     p.add_argument("--json", action="store_true", help="print the result JSON to stdout instead of the summary")
-    p.add_argument("--population", type=int, help="override optimizer.population")
-    p.add_argument("--generations", type=int, help="override optimizer.generations")
-    p.add_argument("--seed", type=int, help="override the seed")
-    p.add_argument("--perturb-m", type=float, help="override optimizer.perturb_m")
-    p.add_argument("--perturb-deg", type=float, help="override optimizer.perturb_deg")
-    p.add_argument("--mutation-prob", type=float, help="override optimizer.mutation_prob")
+    p.add_argument("--population", type=int_arg(4), help="override optimizer.population")
+    p.add_argument("--generations", type=COUNT, help="override optimizer.generations")
+    p.add_argument("--seed", type=SEED, help="override the seed")
+    p.add_argument("--perturb-m", type=NON_NEGATIVE, help="override optimizer.perturb_m")
+    p.add_argument("--perturb-deg", type=NON_NEGATIVE, help="override optimizer.perturb_deg")
+    p.add_argument("--mutation-prob", type=FRACTION, help="override optimizer.mutation_prob")
     p.add_argument("--cache-dir", help="table cache directory (default: $JAXSOFT_CACHE or ~/.cache/jaxsoft/tables)")
     p.add_argument("--no-ik-check", action="store_true",
                    help="skip planning every arm's joint path from the best design (and moving bases that fail it)")
@@ -31,15 +33,16 @@ def register(sub):
 def run(args) -> int:
     from jaxsoft.cli.progress_view import progress_output
     from jaxsoft.placement.pipeline import place
+    from jaxsoft.files import check_output_dir
     from jaxsoft.placement.result import write_result
     from jaxsoft.placement.config import load_task
 
     task = load_task(args.config).with_settings(
         population=args.population, generations=args.generations, seed=args.seed, perturb_m=args.perturb_m,
         perturb_deg=args.perturb_deg, mutation_prob=args.mutation_prob)
+    out = check_output_dir(args.out or os.path.join("runs", task.name), "--out")  # before the work, not after
     with progress_output("place", quiet=args.quiet or args.json) as progress:
         result = place(task, cache_dir=args.cache_dir, progress=progress, ik_check=not args.no_ik_check)
-    out = args.out or os.path.join("runs", task.name)
     path = write_result(result, out)
     plots = []
     if not args.no_plots:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import math
 
+from jaxsoft.validate import NON_NEGATIVE, POSITIVE, SEED, int_arg
+
 
 def register(sub):
     p = sub.add_parser(
@@ -14,15 +16,15 @@ def register(sub):
                     "and write DIR/verify.json and DIR/verify_*.png. Exit code 1 when some pose is off by more "
                     "than --max-pos-err-m.")
     p.add_argument("dir", metavar="DIR", help="placement output directory (holds result.json)")
-    p.add_argument("--perturb", type=int, default=0, metavar="N",
+    p.add_argument("--perturb", type=int_arg(0, 100_000), default=0, metavar="N",
                    help="also plan from N randomly perturbed bases and compare (thesis Figs. 4.19-4.21)")
-    p.add_argument("--perturb-m", type=float, help="largest offset of x, y, z [m] (default: the placement's, else 0.1)")
-    p.add_argument("--perturb-deg", type=float, help="largest offset of the angles [deg] (default: the placement's, else 10)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the IK restarts and the perturbations")
-    p.add_argument("--max-jump-deg", type=float, default=20.0, help="joint change between poses reported as a jump")
-    p.add_argument("--max-pos-err-m", type=float, default=0.01, help="acceptance bound on the position error [m]")
-    p.add_argument("--restarts", type=int, default=16, help="IK attempts per pose at most")
-    p.add_argument("--rot-weight", type=float, metavar="M_PER_RAD",
+    p.add_argument("--perturb-m", type=NON_NEGATIVE, help="largest offset of x, y, z [m] (default: the placement's, else 0.1)")
+    p.add_argument("--perturb-deg", type=NON_NEGATIVE, help="largest offset of the angles [deg] (default: the placement's, else 10)")
+    p.add_argument("--seed", type=SEED, default=0, help="seed of the IK restarts and the perturbations")
+    p.add_argument("--max-jump-deg", type=POSITIVE, default=20.0, help="joint change between poses reported as a jump")
+    p.add_argument("--max-pos-err-m", type=NON_NEGATIVE, default=0.01, help="acceptance bound on the position error [m]")
+    p.add_argument("--restarts", type=int_arg(1, 4096), default=16, help="IK attempts per pose at most")
+    p.add_argument("--rot-weight", type=POSITIVE, metavar="M_PER_RAD",
                    help="IK weight of the orientation error against position (default: a third of the arm's "
                         "reach); a small value makes unreachable poses trade orientation for position")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
@@ -33,15 +35,10 @@ def register(sub):
 
 def run(args) -> int:
     from jaxsoft.cli.progress_view import progress_output
-    from jaxsoft.errors import ConfigError
+    from jaxsoft.files import check_output_dir
     from jaxsoft.verify import verify_dir
 
-    if args.perturb < 0:
-        raise ConfigError("--perturb", "N", f"must be >= 0, got {args.perturb}")
-    if args.rot_weight is not None and not args.rot_weight > 0:
-        raise ConfigError("--rot-weight", "M_PER_RAD", f"must be > 0, got {args.rot_weight}")
-    if args.restarts < 1:
-        raise ConfigError("--restarts", "N", f"must be >= 1, got {args.restarts}")
+    check_output_dir(args.dir, "DIR")  # verify.json and the plots go there: checked before the work
     with progress_output("verify", quiet=args.quiet or args.json) as progress:
         report = verify_dir(args.dir, seed=args.seed, perturb=args.perturb, perturb_m=args.perturb_m,
                             perturb_deg=args.perturb_deg, plots=not args.no_plots, progress=progress,
