@@ -15,6 +15,8 @@ import argparse
 import os
 import sys
 
+from jaxsoft.validate import POSITIVE, SEED, int_arg
+
 ROS_PYTHON_ENV = "JAXSOFT_ROS_PYTHON"
 DEFAULT_ROS_PYTHON = "/usr/bin/python3"
 
@@ -37,22 +39,22 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help="address to listen on (default 127.0.0.1:47300; port 0 picks a free one; another host "
                         "than 127.0.0.1 exposes the arm to that network)")
     p.add_argument("--key-file", metavar="F", help="file holding the shared key (default: $JAXSOFT_AGENT_KEY)")
-    p.add_argument("--watchdog-ms", type=float, default=100.0,
+    p.add_argument("--watchdog-ms", type=POSITIVE, default=100.0,
                    help="stop the arm after this long without a valid command (default 100)")
-    p.add_argument("--max-age-ms", type=float, default=50.0,
+    p.add_argument("--max-age-ms", type=POSITIVE, default=50.0,
                    help="drop commands whose time stamp is older than this (default 50)")
-    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
+    p.add_argument("--rt-priority", type=int_arg(0, 99), default=0, metavar="N",
                    help="after start-up, run under SCHED_FIFO priority N (1-99; Linux, root or CAP_SYS_NICE), so "
                         "other load on the robot computer cannot delay commands (default: normal priority)")
     s = p.add_argument_group("sim backend")
     s.add_argument("--lockstep", action="store_true",
                    help="one control tick per command (as fast as the client sends) instead of real time")
-    s.add_argument("--seed", type=int, default=0, help="seed of the true arm and the noise (as jaxsoft servo)")
+    s.add_argument("--seed", type=SEED, default=0, help="seed of the true arm and the noise (as jaxsoft servo)")
     s.add_argument("--model-error", default="0.02,2,2", metavar="LENGTH_M,OFFSET_DEG,TILT_DEG",
                    help="sigmas of the true arm's errors (as jaxsoft servo; 'none' for the exact model)")
     s.add_argument("--noise", default="0.001,0.5,0.2", metavar="POS_M,ROT_DEG,JOINT_DEG",
                    help="tip sensor and joint estimate noise (as jaxsoft servo)")
-    s.add_argument("--dq-max-deg-s", type=float, default=None,
+    s.add_argument("--dq-max-deg-s", type=POSITIVE, default=None,
                    help="joint velocity limit of the commands [deg/s] (default 90)")
     r = p.add_argument_group("ros backend")
     r.add_argument("--node-name", default="jaxsoft_agent", help="ROS node name (anonymous; default jaxsoft_agent)")

@@ -6,6 +6,8 @@ import json
 import os
 import sys
 
+from jaxsoft.validate import POSITIVE, SEED
+
 
 def register(sub):
     p = sub.add_parser(
@@ -17,12 +19,12 @@ def register(sub):
                     "Writes DIR/carry.json and DIR/carry.png.")
     p.add_argument("config", help="task config (TOML) with an optional [carry] table, e.g. configs/board_traj1.toml")
     p.add_argument("--placement", metavar="RESULT.json", help="use this placement result instead of optimising one")
-    p.add_argument("--duration", type=float, metavar="S", help="trajectory duration [s] (default 30, or [carry])")
-    p.add_argument("--rate", type=float, metavar="HZ", help="control rate: targets, servo, fault checks (default 20)")
+    p.add_argument("--duration", type=POSITIVE, metavar="S", help="trajectory duration [s] (default 30, or [carry])")
+    p.add_argument("--rate", type=POSITIVE, metavar="HZ", help="control rate: targets, servo, fault checks (default 20)")
     p.add_argument("--backend", choices=("sim", "agents"), default="sim",
                    help="sim: the simulated arms in-process; agents: the simulated arms behind local network agents")
     p.add_argument("--out", metavar="DIR", help="output directory (default: runs/<task name>-carry)")
-    p.add_argument("--seed", type=int, help="simulated trial: true geometry, base placement, tracker offsets, noise")
+    p.add_argument("--seed", type=SEED, help="simulated trial: true geometry, base placement, tracker offsets, noise")
     p.add_argument("--controller", action="append", default=[], metavar="ARM=NAME",
                    help="an arm's controller: hybrid (servo) or joint (open loop); repeatable")
     p.add_argument("--open-loop", action="store_true", help="every arm on its joint path (no servo): the baseline")

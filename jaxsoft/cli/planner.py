@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from jaxsoft.validate import int_arg
+
 
 def register(sub):
     p = sub.add_parser(
@@ -12,7 +14,7 @@ def register(sub):
                     "machine, open an SSH tunnel (ssh -L PORT:127.0.0.1:PORT HOST) and browse to the printed URL.")
     p.add_argument("config", nargs="?", help="task config (TOML) or the name of a shipped config, "
                                              "e.g. exp1_kaa_baxter (default: none, pick one in the page)")
-    p.add_argument("--port", type=int, default=8080, help="port (default 8080; 0 = any free port); "
+    p.add_argument("--port", type=int_arg(0, 65535), default=8080, help="port (default 8080; 0 = any free port); "
                                                           "the URL printed has the port actually used")
     p.add_argument("--host", default="127.0.0.1",
                    help="address to bind (default 127.0.0.1, this machine only; 0.0.0.0 exposes it to the network)")

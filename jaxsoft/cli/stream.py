@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import sys
 
+from jaxsoft.validate import POSITIVE
+
 
 def register(sub):
     p = sub.add_parser("stream", help="play a joint trajectory (CSV: t, q1..qn) to an agent",
@@ -14,7 +16,7 @@ def register(sub):
     p.add_argument("trajectory", metavar="TRAJECTORY.csv", help="rows of t, q1, ..., qn (an optional header row)")
     p.add_argument("--agent", required=True, metavar="HOST:PORT", help="the agent (jaxsoft agent ...)")
     p.add_argument("--key-file", metavar="F", help="file holding the shared key (default: $JAXSOFT_AGENT_KEY)")
-    p.add_argument("--rate", type=float, metavar="HZ", help="command rate (default: the arm's)")
+    p.add_argument("--rate", type=POSITIVE, metavar="HZ", help="command rate (default: the arm's)")
     p.set_defaults(func=run)
 
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import sys
 
+from jaxsoft.validate import COUNT
+
 
 def register(sub):
     from jaxsoft.studies.executors import EXECUTORS
@@ -25,7 +27,7 @@ def register(sub):
     r.add_argument("--ray-address", metavar="ADDR",
                    help="join a running Ray cluster (auto, HOST:6379 or ray://HOST:10001) instead of starting a local "
                         "one; implies --executor ray")
-    r.add_argument("--workers", type=int, metavar="N", help="Ray: runs at once (default: all CPUs of the local Ray)")
+    r.add_argument("--workers", type=COUNT, metavar="N", help="Ray: runs at once (default: all CPUs of the local Ray)")
     r.add_argument("--db", metavar="PATH", help="study database (default: runs/studies/<study name>.sqlite)")
     r.add_argument("--cache-dir", help="table cache directory (default: $JAXSOFT_CACHE or ~/.cache/jaxsoft/tables)")
     r.add_argument("--retry-failed", action="store_true", help="run failed runs again (default: keep their rows)")
