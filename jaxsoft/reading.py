@@ -89,12 +89,20 @@ def _refuse_constant(name):
     raise ValueError(f"{name} is not a JSON number")
 
 
+def _finite_float(text: str) -> float:
+    v = float(text)
+    if v in (float("inf"), float("-inf")):  # 1e400: valid JSON, but no finite float holds it
+        raise ValueError(f"{text} is too large for a float")
+    return v
+
+
 def read_json(path, what: str = "a JSON file", expect: type = dict, error=InputDataError):
     """The data of a JSON file, whose top level must be an ``expect`` (dict or list).
-    ``NaN`` and ``Infinity`` (not JSON, though Python writes them) are refused."""
+    ``NaN`` and ``Infinity`` (not JSON, though Python writes them) are refused, as are
+    numbers too large for a float (``1e400``)."""
     text = read_text(path, what, error)
     try:
-        data = json.loads(text, parse_constant=_refuse_constant)
+        data = json.loads(text, parse_constant=_refuse_constant, parse_float=_finite_float)
     except ValueError as exc:  # JSONDecodeError is a ValueError
         raise _fail(error, path, f"not valid JSON ({exc}), expected {what}") from None
     if expect is not None and not isinstance(data, expect):

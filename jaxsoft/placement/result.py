@@ -21,7 +21,6 @@ term itself (the penalty where penalised).
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -252,7 +251,7 @@ class PlacementResult:
                 ik_check=None if ik is None else IKCheck.from_dict(ik))
         except InputDataError:
             raise
-        except (KeyError, TypeError, ValueError, IndexError) as exc:
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
             raise InputDataError(f"{source}: not a valid placement result ({type(exc).__name__}: {exc})") from None
 
     def summary(self) -> str:
@@ -349,13 +348,12 @@ def _result_path(path) -> Path:
 
 def read_result_data(path) -> dict:
     """The JSON data of a result.json (a file or the directory holding it), its stable keys checked."""
+    from jaxsoft.reading import read_json
+
     path = _result_path(path)
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise InputDataError(f"{path}: no such file (run `jaxsoft place CONFIG --out DIR` first)") from None
-    except json.JSONDecodeError as exc:
-        raise InputDataError(f"{path}: not valid JSON ({exc})") from None
+    if not path.exists():
+        raise InputDataError(f"{path}: no such file (run `jaxsoft place CONFIG --out DIR` first)")
+    data = read_json(path, "a placement result (result.json)")
     missing = [k for k in REQUIRED_KEYS if k not in data]
     if missing:
         raise InputDataError(f"{path}: not a placement result, missing keys {', '.join(missing)}")
