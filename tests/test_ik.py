@@ -146,3 +146,28 @@ def test_bad_input_is_a_clear_error(kaa):
         solve_ik(kaa, np.zeros((3, 3)), key=jax.random.PRNGKey(0))
     with pytest.raises(InputDataError, match=r"q_init must have shape \(\.\.\., 6\)"):
         solve_ik(kaa, np.eye(4), key=jax.random.PRNGKey(0), q_init=np.zeros(4))
+
+
+def test_bucket_sizes():
+    from jaxsoft.ik import MAX_BATCH_BUCKET, batch_bucket
+
+    assert [batch_bucket(n) for n in (0, 1, 2, 3, 5, 8, 9, 1000, 4096)] == [1, 1, 2, 4, 8, 8, 16, 1024, 4096]
+    assert batch_bucket(MAX_BATCH_BUCKET + 1) == 2 * MAX_BATCH_BUCKET
+
+
+def test_counts_within_a_bucket_do_not_recompile(kaa):
+    """Batch sizes 5..8 share the program of 8 targets, restart counts 9..16 that of 16;
+    tolerances and iteration limits are arguments. The padding never runs: an unreachable
+    target gets exactly n_restarts attempts, and the others are solved."""
+    from jaxsoft.ik import _solve_bucket
+
+    T = np.array(kin.fk(kaa, random_q(kaa, B, seed=12).astype(np.float32)))
+    solve_ik(kaa, T, key=jax.random.PRNGKey(0))
+    compiled = _solve_bucket._cache_size()
+    T[0, :3, 3] = 3.0 + kaa.reach
+    for n, restarts in ((5, 16), (7, 9), (6, 12)):
+        res = solve_ik(kaa, T[:n], key=jax.random.PRNGKey(n), n_restarts=restarts, tol_pos_m=2e-4, max_iters=80)
+        assert res.q.shape == (n, 6)
+        assert int(res.attempts[0]) == restarts and not res.success[0]
+        assert bool(np.all(res.success[1:])) and np.all(res.pos_err[1:] <= 2e-4)
+    assert _solve_bucket._cache_size() == compiled
