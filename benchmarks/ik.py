@@ -241,31 +241,46 @@ class _Check:
         return (pos <= 1e-4) & (rot <= 1e-3) & within
 
 
-def _jax_solver(label, solve_ik, robot, T32, check, key, batch, **kw):
-    """A jaxsoft solve_ik (ours or the baseline): batched and one target per call."""
+def _jax_solvers(solvers: dict, robot, T32, check, key, batch, **kw) -> dict:
+    """jaxsoft solve_ik versions (ours, the baseline) batched and one target per call,
+    interleaved pass by pass and call by call so that both see the same machine load."""
     n = T32.shape[0]
-    _, compile_s = _timed(lambda: solve_ik(robot, T32[:batch], key=key, **kw))
-    passes, cpu_passes = [], []
+    out = {}
+    for label, solve_ik in solvers.items():
+        _, c_batch = _timed(lambda: solve_ik(robot, T32[:batch], key=key, **kw))
+        _, c_single = _timed(lambda: solve_ik(robot, T32[:1], key=key, **kw))
+        out[label] = {"compile_s_batch": c_batch, "compile_s_single": c_single, "passes": [], "cpu": [],
+                      "single": []}
     for _ in range(PASSES):  # the median pass: one slow batch on a shared machine is noise
-        qs, secs, cpu = [], [], []
-        for b in range(0, n, batch):
-            res, dt = _timed(lambda: solve_ik(robot, T32[b:b + batch], key=jax.random.fold_in(key, b), **kw), cpu)
-            qs.append(np.asarray(res.q))
-            secs.append(dt)
-        passes.append(sum(secs))
-        cpu_passes.append(sum(cpu))
-    ok = check.success(np.concatenate(qs))
-    _, single_compile_s = _timed(lambda: solve_ik(robot, T32[:1], key=key, **kw))
-    single = []
+        for label, solve_ik in solvers.items():
+            qs, secs, cpu = [], [], []
+            for b in range(0, n, batch):
+                res, dt = _timed(lambda: solve_ik(robot, T32[b:b + batch], key=jax.random.fold_in(key, b), **kw), cpu)
+                qs.append(np.asarray(res.q))
+                secs.append(dt)
+            out[label]["passes"].append(sum(secs))
+            out[label]["cpu"].append(sum(cpu))
+            out[label]["q"] = np.concatenate(qs)
     for i in range(PEER_SINGLE_CALLS):
-        single.append(_timed(lambda: solve_ik(robot, T32[i:i + 1], key=key, **kw))[1])
-    print(f"  {label}: success {100 * ok.mean():.2f} %, {1e3 * np.median(passes) / n:.4f} ms/solve batched, single "
-          f"median {1e3 * np.median(single):.3f} ms; load {os.getloadavg()[0]:.1f}", file=sys.stderr, flush=True)
-    return {"success": float(ok.mean()), "batch": batch, "ms_per_solve_batched": 1e3 * float(np.median(passes)) / n,
-            "ms_per_solve_batched_passes": [1e3 * x / n for x in passes],
-            "cpu_ms_per_solve_batched": 1e3 * float(np.median(cpu_passes)) / n, "single_ms_median": 1e3 * float(np.median(single)),
-            "single_ms_mean": 1e3 * float(np.mean(single)), "single_ms_p90": 1e3 * float(np.percentile(single, 90)),
-            "compile_s_batch": compile_s, "compile_s_single": single_compile_s}
+        for label, solve_ik in solvers.items():
+            out[label]["single"].append(_timed(lambda: solve_ik(robot, T32[i:i + 1], key=key, **kw))[1])
+    results = {}
+    for label, o in out.items():
+        ok = check.success(o["q"])
+        single = np.asarray(o["single"])
+        results[label] = {
+            "success": float(ok.mean()), "batch": batch,
+            "ms_per_solve_batched": 1e3 * float(np.median(o["passes"])) / n,
+            "ms_per_solve_batched_passes": [1e3 * x / n for x in o["passes"]],
+            "cpu_ms_per_solve_batched": 1e3 * float(np.median(o["cpu"])) / n,
+            "single_ms_median": 1e3 * float(np.median(single)), "single_ms_mean": 1e3 * float(np.mean(single)),
+            "single_ms_p90": 1e3 * float(np.percentile(single, 90)),
+            "compile_s_batch": o["compile_s_batch"], "compile_s_single": o["compile_s_single"]}
+        r = results[label]
+        print(f"  {label}: success {100 * r['success']:.2f} %, {r['ms_per_solve_batched']:.4f} ms/solve batched, "
+              f"single median {r['single_ms_median']:.3f} ms; load {os.getloadavg()[0]:.1f}", file=sys.stderr,
+              flush=True)
+    return results
 
 
 def _rtb_ik_lm(robot, urdf, T64, check, mid):
@@ -378,13 +393,14 @@ def bench_peers(label: str, n_targets: int = PEER_TARGETS, n_restarts: int = 32)
     key = jax.random.PRNGKey(0)
     sv = out["solvers"]
     batch = min(BATCH, n_targets)
-    sv["jaxsoft"] = _jax_solver("jaxsoft", solve_ik, robot, T32, check, key, batch, n_restarts=n_restarts)
-    sv["jaxsoft"]["n_restarts"] = n_restarts
+    solvers = {"jaxsoft": solve_ik}
     base_ik = _baseline_ik()
     if base_ik is not None:
-        sv["jaxsoft_before"] = _jax_solver(f"jaxsoft at {BASELINE_COMMIT}", base_ik.solve_ik, robot, T32, check, key,
-                                           batch, n_restarts=n_restarts)
-        sv["jaxsoft_before"]["commit"] = BASELINE_COMMIT
+        solvers["jaxsoft_before"] = base_ik.solve_ik
+    sv.update(_jax_solvers(solvers, robot, T32, check, key, batch, n_restarts=n_restarts))
+    sv["jaxsoft"]["n_restarts"] = n_restarts
+    if "jaxsoft_before" in sv:
+        sv["jaxsoft_before"].update(commit=BASELINE_COMMIT, n_restarts=n_restarts)
     for peer, fn in PEERS.items():
         try:
             sv[peer] = fn(robot, urdf, T64, check, mid)
