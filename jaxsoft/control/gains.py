@@ -15,7 +15,6 @@ listed.
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -49,13 +48,9 @@ def _typed(source, where, value, kind):
 
 def read_gains_file(path: str | Path) -> dict:
     """The parsed TOML of a gains file (errors name the file)."""
-    path = Path(path)
-    try:
-        return tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(str(path), "-", "file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(str(path), "-", f"not valid TOML ({exc})") from None
+    from jaxsoft.reading import read_toml
+
+    return read_toml(path, "a gains file (TOML)")
 
 
 def config_from_table(robot, law: str, table: dict, source: str, where: str) -> ServoConfig:
@@ -119,4 +114,7 @@ def load_servo_config(robot, method: str = "transpose", path: str | Path | None 
     get_law(method, source, "method")
     if robot.name not in data:
         raise ConfigError(source, robot.name, f"no gains for this robot; the file has {', '.join(sorted(data))}")
+    if not isinstance(data[robot.name], dict):
+        raise ConfigError(source, robot.name, f"expected a table [{robot.name}] of servo settings, got "
+                                              f"{data[robot.name]!r}")
     return config_from_table(robot, method, data[robot.name], source, robot.name)
