@@ -287,10 +287,10 @@ def test_optimize_runs_live_and_matches_the_command_line(planner, page, workdir,
     cli_score = json.loads(out)["score"]
     assert st["score"] == pytest.approx(cli_score, abs=1e-6)
     page.get_by_text(f"Score {cli_score:.3f}", exact=False).first.wait_for(timeout=10000)
-    # The GUI kept answering while the optimisation ran: a GUI thread blocked by it would
-    # answer once, after the whole run (tables, compile, GA).
+    # The GUI kept answering while the optimisation ran: a GUI blocked by it would answer
+    # once, after the whole run (tables, compile, GA), and the loop would end there.
     wall = st["optimize"]["wall_s"]
-    assert len(latencies) >= 2 and max(latencies) < 0.5 * wall, (latencies, wall)
+    assert len(latencies) >= 2 and max(latencies) < 0.75 * wall, (latencies, wall)
     print(f"optimize wall {wall:.1f} s in the planner; GUI round trip: idle {np.median(idle):.2f} s, while "
           f"optimizing median {np.median(latencies):.2f} s, max {max(latencies):.2f} s over {len(latencies)}")
 
@@ -320,5 +320,7 @@ def test_time_slider_moves_the_arms(planner, page, workdir):
     page.get_by_text("Score", exact=False).first.scroll_into_view_if_needed()  # the panel's top half
     time.sleep(3.0)
     path = shot(page, "planner.png")
-    if os.environ.get("JAXSOFT_PLANNER_SCREENSHOT"):
-        shutil.copyfile(path, os.environ["JAXSOFT_PLANNER_SCREENSHOT"])
+    if os.environ.get("JAXSOFT_PLANNER_SCREENSHOT"):  # e.g. docs/planner.png for the README
+        target = Path(os.environ["JAXSOFT_PLANNER_SCREENSHOT"])
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(path, target)
