@@ -249,10 +249,6 @@ def test_gui_edits_change_the_saved_config(planner, page, workdir):
 def test_optimize_runs_live_and_matches_the_command_line(planner, page, workdir, env):
     config = workdir / "edited.toml"  # written by the previous test: the task as edited
     assert config.exists()
-    # The command line on the same config and seed, in parallel with the browser run.
-    cli = subprocess.Popen([sys.executable, "-m", "jaxsoft.cli.main", "place", str(config), "--json", "--no-plots",
-                            "--no-ik-check", "--out", str(workdir / "cli")], env=env, stdout=subprocess.PIPE,
-                           stderr=subprocess.PIPE, text=True)
     slider = row(page, "Pose").locator("input[inputmode=decimal]")
 
     def round_trip(target):
@@ -282,9 +278,13 @@ def test_optimize_runs_live_and_matches_the_command_line(planner, page, workdir,
     st = planner.state()
     assert st["message_kind"] != "error", st["message"]
     assert "optimize" in seen
-    out, err = cli.communicate(timeout=240)
-    assert cli.returncode in (0, 1), err[-2000:]
-    cli_score = json.loads(out)["score"]
+    # The command line on the same config and seed (the tables are in the cache by now;
+    # the planner plans its joint paths meanwhile).
+    cli = subprocess.run([sys.executable, "-m", "jaxsoft.cli.main", "place", str(config), "--json", "--no-plots",
+                          "--no-ik-check", "--out", str(workdir / "cli")], env=env, capture_output=True, text=True,
+                         timeout=300)
+    assert cli.returncode in (0, 1), cli.stderr[-2000:]
+    cli_score = json.loads(cli.stdout)["score"]
     assert st["score"] == pytest.approx(cli_score, abs=1e-6)
     page.get_by_text(f"Score {cli_score:.3f}", exact=False).first.wait_for(timeout=10000)
     # The GUI kept answering while the optimisation ran: a GUI blocked by it would answer
