@@ -205,7 +205,7 @@ def test_trajectory_csv_and_its_errors(tmp_path):
         path.write_text(text)
         with pytest.raises(InputDataError, match=match):
             read_trajectory_csv(path)
-    with pytest.raises(InputDataError, match="cannot read"):
+    with pytest.raises(InputDataError, match="no such file"):
         read_trajectory_csv(tmp_path / "none.csv")
 
 

@@ -21,7 +21,6 @@ the file is read with the standard library only (the ROS agent has no NumPy)::
 from __future__ import annotations
 
 import math
-import tomllib
 from pathlib import Path
 from typing import NamedTuple
 
@@ -57,15 +56,10 @@ def _number_list(source, field, value, n):
 
 def load_arm_file(path) -> ArmSpec:
     """Read and validate an arm file; raises ConfigError naming the file and field."""
+    from jaxsoft.reading import read_toml
+
     source = str(path)
-    try:
-        data = tomllib.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise ConfigError(source, "-", "file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(source, "-", f"cannot read it ({exc})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(source, "-", f"not valid TOML ({exc})") from None
+    data = read_toml(path, "an arm file (TOML)")
     for key, value in data.items():
         if key not in _TOP:
             raise ConfigError(source, key, f"unknown field; expected one of {', '.join(_TOP)}")

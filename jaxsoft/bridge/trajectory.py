@@ -3,7 +3,6 @@ sampled at any time by linear interpolation (held at the ends)."""
 
 from __future__ import annotations
 
-import csv
 import math
 from pathlib import Path
 from typing import NamedTuple
@@ -39,14 +38,10 @@ def read_trajectory_csv(path) -> JointTrajectory:
     unreadable file, a non-number, a row of another length, a non-finite value, or times
     that do not increase.
     """
+    from jaxsoft.reading import read_csv_rows
+
     path = Path(path)
-    try:
-        with open(path, newline="") as f:
-            rows = [(i + 1, r) for i, r in enumerate(csv.reader(f)) if r and any(c.strip() for c in r)]
-    except OSError as exc:
-        raise InputDataError(f"{path}: cannot read the trajectory ({exc.strerror})") from None
-    except (UnicodeDecodeError, csv.Error) as exc:
-        raise InputDataError(f"{path}: not a CSV text file ({exc})") from None
+    rows = read_csv_rows(path, "a joint trajectory (CSV: t, q1, ..., qn)")
     if rows and not _is_number(rows[0][1][0]):
         rows = rows[1:]  # a header
     if len(rows) < 2:

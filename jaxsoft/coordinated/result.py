@@ -15,7 +15,6 @@ Series have one row per control period run; a pose series is ``{"p": (K, 3) posi
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -262,13 +261,11 @@ def read_carry(path) -> CarryResult:
     path = Path(path)
     if path.is_dir():
         path = path / "carry.json"
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise InputDataError(f"{path}: no such file (run `jaxsoft carry CONFIG --out DIR` first)") from None
-    except json.JSONDecodeError as exc:
-        raise InputDataError(f"{path}: not valid JSON ({exc})") from None
-    return CarryResult.from_dict(data, str(path))
+    from jaxsoft.reading import read_json
+
+    if not path.exists():
+        raise InputDataError(f"{path}: no such file (run `jaxsoft carry CONFIG --out DIR` first)")
+    return CarryResult.from_dict(read_json(path, "a carry result (carry.json)"), str(path))
 
 
 __all__ = ["ArmRecord", "CarryResult", "read_carry", "write_carry"]
