@@ -32,7 +32,8 @@ class ConfigError(JaxsoftError):
     def __init__(self, source: str, field: str, problem: str):
         self.source, self.field, self.problem = source, field, problem
         where = f"{source}: " if source else ""
-        super().__init__(f"{where}field '{field}': {problem}")
+        # a problem of the whole file (field "" or "<file>") names no field
+        super().__init__(f"{where}{problem}" if field in ("", "<file>") else f"{where}field '{field}': {problem}")
 
 
 class TableFileError(JaxsoftError):
