@@ -13,6 +13,13 @@ protocol, plus the thesis-style Vive/MOCAP case (Algorithm 2, Eqs. 3.8-3.9).
    pose in the base frame from MOCAP (Eq. 3.8) and from the Vive (Eq. 3.9), as the thesis
    did on hardware (0.82 cm, 0.56 deg).
 
+3. Before and after (issue 13), side by side: the same trials through jaxsoft at
+   ``--baseline`` (default f92953f, checked out into a temporary directory and run in a
+   subprocess on the same data): time per calibration, first call, accuracy; and the
+   process wall time of ``jaxsoft calibrate`` on 40 poses with an empty compilation cache
+   (``JAXSOFT_COMPILE_CACHE`` a new directory) and warm, for both trees, plus the first
+   call of a fresh process for sample counts 10 to 3000 with the cache primed.
+
 Writes benchmarks/results/calibration.json and calibration.png. ``--trials N`` shortens it.
 """
 
@@ -213,9 +220,145 @@ def plot(err, path):
     save_figure(fig, path)
 
 
+BASELINE_COMMIT = "f92953f"
+_TRIALS_SCRIPT = """
+import json, os, sys, time
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+import numpy as np
+from jaxsoft.calibration import calibrate_sensors
+from jaxsoft.calibration.simulate import opencv_protocol
+from jaxsoft.geometry_np import rotation_angle
+rng = np.random.default_rng(0)
+secs, cpu, rot, trans = [], [], [], []
+for trial in range(int(sys.argv[1])):
+    opencv_protocol(rng, noise=False)  # the same draws as opencv_protocol_bench
+    d = opencv_protocol(rng, noise=True)
+    t0, c0 = time.perf_counter(), time.process_time()
+    r = calibrate_sensors(d.T_A_a, d.T_B_b)
+    dt, dc = time.perf_counter() - t0, time.process_time() - c0
+    if trial == 0:
+        first = dt
+    else:
+        secs.append(dt)
+        cpu.append(dc)
+    rot.append(float(np.degrees(rotation_angle(r.X[:3, :3].T @ d.X[:3, :3]))))
+    trans.append(float(1e3 * np.linalg.norm(r.X[:3, 3] - d.X[:3, 3])))
+import jaxsoft
+print(json.dumps({"jaxsoft": jaxsoft.__file__, "first_call_s": first, "ms_per_calibration": 1e3 * float(np.median(secs)),
+                  "cpu_ms_per_calibration": 1e3 * float(np.median(cpu)),
+                  "rot_deg_median": float(np.median(rot)), "trans_mm_median": float(np.median(trans)),
+                  "rot_deg_p95": float(np.percentile(rot, 95)), "trans_mm_p95": float(np.percentile(trans, 95))}))
+"""
+_FIRST_CALL_SCRIPT = """
+import json, os, sys, time
+t0 = time.perf_counter()
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+import numpy as np
+from jaxsoft.compile_cache import enable_compilation_cache
+enable_compilation_cache()
+from jaxsoft.calibration import calibrate_sensors
+from jaxsoft.calibration.simulate import opencv_protocol
+d = opencv_protocol(np.random.default_rng(int(sys.argv[1])), n_poses=int(sys.argv[1]))
+t1 = time.perf_counter()
+calibrate_sensors(d.T_A_a, d.T_B_b)
+print(json.dumps({"first_call_s": time.perf_counter() - t1, "import_s": t1 - t0}))
+"""
+
+
+def _checkout(commit: str):
+    """jaxsoft at ``commit`` in a temporary directory (None outside a git checkout)."""
+    import subprocess
+    import tarfile
+    import tempfile
+
+    root = Path(tempfile.mkdtemp(prefix="jaxsoft-baseline-"))
+    try:
+        data = subprocess.run(["git", "archive", commit, "jaxsoft"], cwd=HERE.parent, check=True,
+                              capture_output=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    import io
+
+    with tarfile.open(fileobj=io.BytesIO(data)) as tar:
+        tar.extractall(root, filter="data")
+    return root
+
+
+def _run_python(tree, code, *args, env=None):
+    """Run ``code`` with ``tree`` first on the path; returns (its JSON output, wall s)."""
+    import subprocess
+
+    e = dict(os.environ, PYTHONPATH=str(tree), **(env or {}))
+    t0 = time.perf_counter()
+    p = subprocess.run([sys.executable, "-c", code, *map(str, args)], env=e, capture_output=True, text=True,
+                       cwd=tree)
+    wall = time.perf_counter() - t0
+    if p.returncode != 0:
+        raise RuntimeError(f"{tree}: {p.stderr[-2000:]}")
+    return json.loads(p.stdout.strip().splitlines()[-1]), wall
+
+
+def _cli_wall(tree, csv_a, csv_b, cache_dir):
+    """Process wall time of ``jaxsoft calibrate A.csv B.csv`` with the code in ``tree``."""
+    import subprocess
+
+    env = dict(os.environ, PYTHONPATH=str(tree), JAXSOFT_COMPILE_CACHE=str(cache_dir), JAX_PLATFORMS="cpu")
+    t0 = time.perf_counter()
+    p = subprocess.run([sys.executable, "-m", "jaxsoft.cli.main", "calibrate", str(csv_a), str(csv_b)], env=env,
+                       capture_output=True, text=True, cwd=tree)
+    if p.returncode != 0:
+        raise RuntimeError(p.stderr[-2000:])
+    return time.perf_counter() - t0
+
+
+def before_after(n_trials: int, baseline: str) -> dict:
+    """Today's tree and ``baseline`` side by side: trials, first calls, CLI wall times."""
+    import tempfile
+
+    from jaxsoft.calibration.csv_io import write_pose_csv
+    from jaxsoft.calibration.simulate import opencv_protocol
+
+    trees = {"after": HERE.parent}
+    old = _checkout(baseline)
+    if old is not None:
+        trees["before"] = old
+    out = {"baseline_commit": baseline, "trials": n_trials}
+    tmp = Path(tempfile.mkdtemp(prefix="jaxsoft-calibrate-"))
+    d = opencv_protocol(np.random.default_rng(40), n_poses=40)
+    t = np.arange(40) * 0.1
+    write_pose_csv(tmp / "a.csv", t, d.T_A_a)
+    write_pose_csv(tmp / "b.csv", t, d.T_B_b)
+    for label, tree in trees.items():
+        r, _ = _run_python(tree, _TRIALS_SCRIPT, n_trials, env={"JAXSOFT_COMPILE_CACHE": "off"})
+        cache = tmp / f"cache-{label}"
+        r["cli_40_poses_cold_s"] = _cli_wall(tree, tmp / "a.csv", tmp / "b.csv", cache)
+        r["cli_40_poses_warm_s"] = _cli_wall(tree, tmp / "a.csv", tmp / "b.csv", cache)
+        # a fresh process's first call for each count, the cache primed by a count of the
+        # same bucket (after: 10 -> 16, 40 -> 64, 300 -> 512, 3000 -> 4096 samples)
+        firsts = {}
+        for n_prime, n in ((12, 10), (50, 40), (400, 300), (3500, 3000)):
+            env = {"JAXSOFT_COMPILE_CACHE": str(cache)}
+            prime, prime_wall = _run_python(tree, _FIRST_CALL_SCRIPT, n_prime, env=env)
+            first, wall = _run_python(tree, _FIRST_CALL_SCRIPT, n, env=env)
+            firsts[str(n)] = {"first_call_s": first["first_call_s"], "process_s": wall,
+                              "primed_by": n_prime, "priming_call_s": prime["first_call_s"]}
+        r["first_call_primed_cache"] = firsts
+        r["loadavg"] = os.getloadavg()[0]
+        out[label] = r
+        print(f"  {label}: {r}", file=sys.stderr, flush=True)
+    if "before" in out:
+        a, b = out["after"], out["before"]
+        out["ratios_before_over_after"] = {k: b[k] / a[k] for k in (
+            "ms_per_calibration", "cpu_ms_per_calibration", "first_call_s", "cli_40_poses_cold_s",
+            "cli_40_poses_warm_s")}
+    return out
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--trials", type=int, default=100)
+    p.add_argument("--baseline", default=BASELINE_COMMIT, help="commit to compare with (before/after part)")
+    p.add_argument("--no-before-after", action="store_true", help="skip the before/after part")
     args = p.parse_args(argv)
     import cv2
     import jax
@@ -224,6 +367,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     table, noise_free, err = opencv_protocol_bench(args.trials)
     thesis = thesis_case()
+    compare = None if args.no_before_after else before_after(args.trials, args.baseline)
     best = {k: min(table[m][k]["median"] for m in _cv2_methods()) for k in ("rot_deg", "trans_mm")}
     best95 = {k: min(table[m][k]["p95"] for m in _cv2_methods()) for k in ("rot_deg", "trans_mm")}
     ours = table["ours"]
@@ -235,7 +379,11 @@ def main(argv=None) -> int:
             "best_opencv_median": best, "best_opencv_p95": best95,
             "ours_under_50_ms_wall": ours["ms_per_calibration"] < 50.0,
             "ours_under_50_ms_cpu": ours["cpu_ms_per_calibration"] < 50.0,
+            "issue13_at_most_5_ms_per_calibration": ours["ms_per_calibration"] <= 5.0,
+            "issue13_accuracy_no_worse_than_0.108_deg_9.16_mm": ours["rot_deg"]["median"] <= 0.108
+            and ours["trans_mm"]["median"] <= 9.16,
         },
+        "before_after": compare,
         "thesis_case": thesis,
         "machine": {"platform": platform.platform(), "processor": platform.processor(), "cpus": os.cpu_count(),
                     "jax": jax.__version__, "opencv": cv2.__version__, "device": str(jax.devices()[0]),
@@ -257,6 +405,16 @@ def main(argv=None) -> int:
     print("thesis-style King Louie Vive vs MOCAP, mean disagreement after calibration:")
     for k, v in thesis["disagreement"].items():
         print(f"  {k:<18}{v['mean_pos_cm']:.3f} cm  {v['mean_rot_deg']:.3f} deg  (|XYZ Euler| {v['mean_abs_euler_xyz_deg']:.3f} deg)")
+    if compare is not None:
+        for label in ("before", "after"):
+            if label in compare:
+                c = compare[label]
+                print(f"{label:<7}{c['ms_per_calibration']:8.2f} ms/calib (cpu {c['cpu_ms_per_calibration']:.2f}), first call "
+                      f"{c['first_call_s']:.1f} s, jaxsoft calibrate 40 poses cold {c['cli_40_poses_cold_s']:.1f} s / warm "
+                      f"{c['cli_40_poses_warm_s']:.1f} s, rot {c['rot_deg_median']:.4f} deg, {c['trans_mm_median']:.2f} mm; "
+                      "first call primed: " + ", ".join(f"n={k}: {v['first_call_s']:.2f} s" for k, v in
+                                                       c["first_call_primed_cache"].items()))
+        print("ratios before/after:", compare.get("ratios_before_over_after"))
     print(f"wrote {OUT / 'calibration.json'} and calibration.png")
     return 0
 

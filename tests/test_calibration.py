@@ -226,3 +226,21 @@ def test_bad_options():
                       ({"noise": (SensorNoise(0.1, -1.0), SensorNoise(0.1, 0.1))}, "noise must")]:
         with pytest.raises(InputDataError, match=match):
             calibrate_sensors(d.T_A_a, d.T_B_b, **kw)
+
+
+def test_sample_counts_within_a_bucket_do_not_recompile():
+    """9 to 16 samples share one compiled program (padded with weight-0 samples and motions),
+    and the padding changes nothing: the answer is as accurate at every count."""
+    from jaxsoft.calibration.calibrate import _jitted, motion_bucket, sample_bucket
+
+    assert [sample_bucket(n) for n in (3, 16, 17, 3000)] == [16, 16, 32, 4096]
+    assert motion_bucket(16, 15) == 15 and motion_bucket(16, 45) == 120 and motion_bucket(512, 79800) == 130816
+    d = opencv_protocol(np.random.default_rng(9), n_poses=14)
+    calibrate_sensors(d.T_A_a[:10], d.T_B_b[:10])
+    core, weighted = _jitted()
+    compiled = core._cache_size(), weighted._cache_size()
+    for n in (9, 12, 14):
+        r = calibrate_sensors(d.T_A_a[:n], d.T_B_b[:n])
+        assert rot_err(r.X, d.X) < np.radians(1.0) and trans_err(r.X, d.X) < 0.03  # the protocol's noise
+        assert r.sample_trans_err_mm.shape == (n,)
+    assert (core._cache_size(), weighted._cache_size()) == compiled

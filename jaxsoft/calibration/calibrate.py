@@ -14,7 +14,9 @@ Sec. 3.1 of the thesis (Algorithms 1-2, Eqs. 3.3-3.7), in named steps:
 5. :func:`make_result`: float64 residuals and the :class:`CalibrationResult`.
 
 Steps 1-3 and 5 are NumPy float64 on small arrays; step 4 is jitted functions of static
-shape (they recompile only when the number of samples changes).
+shape: the samples and motions are padded (weight 0) to a few bucket sizes
+(:func:`sample_bucket`), so a new sample count reuses a compiled program, which the
+persistent compilation cache keeps across runs.
 """
 
 from __future__ import annotations
@@ -38,6 +40,29 @@ WARN_TRANSLATION_CONDITION = 1e3
 WARN_SMALL_FRACTION = 0.1  # warn when this fraction of the motions is too small to use
 MIN_SAMPLES_NOISE_ESTIMATE = 6  # 5 variances from 6 n residuals after 12 parameters
 NOISE_ROUNDS = 2  # estimate the noise, weigh, re-estimate at the new estimate, weigh again
+MIN_SAMPLE_BUCKET = 16
+
+
+def sample_bucket(n: int) -> int:
+    """Samples are padded to this many: the next power of two, at least 16."""
+    return max(MIN_SAMPLE_BUCKET, 1 << max(0, int(n) - 1).bit_length())
+
+
+def motion_bucket(n_bucket: int, m: int) -> int:
+    """Motions are padded to this many for ``n_bucket`` samples: consecutive or all pairs
+    of that many samples (one program per pairing and sample bucket), else a power of two."""
+    for size in (n_bucket - 1, n_bucket * (n_bucket - 1) // 2):
+        if m <= size:
+            return size
+    return 1 << max(0, int(m) - 1).bit_length()
+
+
+def _padded(x, size: int, fill):
+    """x (k, ...) NumPy padded along the first axis to ``size`` with ``fill``."""
+    out = np.empty((size,) + x.shape[1:], x.dtype)
+    out[:x.shape[0]] = x
+    out[x.shape[0]:] = fill
+    return out
 
 
 def _jit_core():
@@ -80,7 +105,7 @@ def _jit_core():
         X_s = jnp.concatenate([X0[None], X_r], 0)
         Y_s = jnp.concatenate([Y0[None], Y_r], 0)
         out = rf.refine(model, T_A_a, T_B_b, A, B, w_rows, X_s, Y_s, iters=iters,
-                        polish_iters=polish_iters, loss=loss, c=c)
+                        polish_iters=polish_iters, loss=loss, c=c, w_samples=w_sample)
         if model == "poses" and polish_iters == 0:  # a weighted polish follows: its noise estimate
             return out, X0, nz.noise_components(out.X, out.Y, T_A_a, T_B_b)
         return out, X0, None
@@ -215,27 +240,31 @@ def solve(T_A_a, T_B_b, mo: Motions, *, model, n_restarts, key, robust, robust_s
           polish_iters) -> Solution:
     """Step 4: closed form, restarts and refinement in one jitted call, then (``"poses"``
     with a noise model) the weighted polish; in JAX's default float precision."""
-    import jax
     import jax.numpy as jnp
 
-    dtype = jnp.result_type(float)  # float32, or float64 under jax_enable_x64
+    dtype = np.dtype(jnp.result_type(float))  # float32, or float64 under jax_enable_x64
     core, weighted = _jitted()
-    args = (jnp.asarray(T_A_a, dtype), jnp.asarray(T_B_b, dtype))
+    # Padded to the buckets with identity poses and motions of weight 0 (NumPy here: no
+    # eager JAX operations, each a dispatch of its own).
+    nb = sample_bucket(T_A_a.shape[0])
+    mb = motion_bucket(nb, mo.i.size)
+    args = (_padded(T_A_a.astype(dtype), nb, np.eye(4)), _padded(T_B_b.astype(dtype), nb, np.eye(4)))
+    sample_used = _padded(mo.sample_used, nb, False)
     weigh = model == "poses" and noise is not None and not (
         noise == "auto" and mo.sample_used.sum() < MIN_SAMPLES_NOISE_ESTIMATE)
     out, X0, comps = core(
-        *args, jnp.asarray(mo.i), jnp.asarray(mo.j), jnp.asarray(mo.used, dtype), jnp.asarray(mo.sample_used, dtype),
-        key, jnp.asarray(robust_scale, dtype), model=model, n_restarts=int(n_restarts), iters=int(iters),
-        polish_iters=0 if weigh else int(polish_iters), loss=robust)
+        *args, _padded(mo.i, mb, 0), _padded(mo.j, mb, 0), _padded(mo.used.astype(dtype), mb, 0.0),
+        sample_used.astype(dtype), key, np.asarray(robust_scale, dtype), model=model, n_restarts=int(n_restarts),
+        iters=int(iters), polish_iters=0 if weigh else int(polish_iters), loss=robust)
     Xj, Yj = out.X, out.Y
     r_k, G_k = comps if comps is not None else (None, None)
     weighting, v = "scales", None
     if weigh:
-        w_s = jnp.asarray(mo.sample_used, dtype)
+        w_s = sample_used.astype(dtype)
         tiny = float(10.0 * np.finfo(np.dtype(dtype)).eps) ** 2
         for _ in range(NOISE_ROUNDS if noise == "auto" else 1):
             if noise == "auto":
-                v = estimate_noise(np.asarray(r_k), np.asarray(G_k), mo.sample_used)
+                v = estimate_noise(np.asarray(r_k), np.asarray(G_k), sample_used)
                 weighting = "estimated noise"
             else:
                 v = np.asarray(noise_variances(*noise))
@@ -243,8 +272,8 @@ def solve(T_A_a, T_B_b, mo: Motions, *, model, n_restarts, key, robust, robust_s
             v = np.maximum(v, 0.0)
             v[0] = max(v[0], tiny) if v[:4].sum() <= tiny else v[0]
             v[4] = max(v[4], tiny)
-            Xj, Yj, _, r_k, G_k = weighted(*args, w_s, Xj, Yj, jnp.asarray(v, dtype), iters=int(polish_iters),
-                                           loss=robust, c=jnp.asarray(robust_scale, dtype))
+            Xj, Yj, _, r_k, G_k = weighted(*args, w_s, Xj, Yj, np.asarray(v, dtype), iters=int(polish_iters),
+                                           loss=robust, c=np.asarray(robust_scale, dtype))
     return Solution(orthonormalise(np.asarray(Xj, np.float64)), orthonormalise(np.asarray(Yj, np.float64)),
                     np.asarray(X0, np.float64), int(out.best), np.asarray(out.restart_costs, np.float64),
                     weighting, v)

@@ -5,7 +5,10 @@ then the translation (Eq. 3.7) with the rotation fixed. Here both are refined to
 Levenberg-Marquardt on residuals whose Jacobian is ``jax.jacfwd``'s, on a singularity-free
 parameterisation: each step perturbs the current rotation on the manifold,
 ``R <- R exp(w)`` (``geometry.so3_exp``), so there is no gimbal lock and no wrap-around.
-All restarts run in one ``vmap``-ed call; the best final cost wins.
+All restarts run in one ``vmap``-ed call, screened: every start gets a few iterations, then
+only the closed-form start and the best few others go on to the full count (most random
+starts are far from any optimum, and a refinement from each cost ten times what the rest
+of a calibration does); the best final cost wins.
 
 Two residual models:
 
@@ -39,6 +42,8 @@ from jaxsoft.linalg import spd_solve
 MODELS = ("poses", "deltas")
 ROBUST_LOSSES = ("none", "huber", "cauchy")
 _CHI2_3_MEDIAN_OVER_MEAN = 2.366 / 3.0  # a 3-DoF residual's squared norm: median / mean
+SCREEN_ITERS = 2  # iterations every start gets before the screening
+KEEP_STARTS = 6  # starts refined to the full count: the closed form and the best others
 
 
 class RefineOutput(NamedTuple):
@@ -47,8 +52,8 @@ class RefineOutput(NamedTuple):
     X: jax.Array  # (4, 4) T_a_b, best restart
     Y: jax.Array  # (4, 4) T_A_B: refined jointly ("poses") or by Eq. 3.3 from X ("deltas")
     cost: jax.Array  # () final robust cost of the best restart (in scaled units)
-    restart_costs: jax.Array  # (r,) final cost of every restart
-    restart_X: jax.Array  # (r, 4, 4) final X of every restart
+    restart_costs: jax.Array  # (r,) final cost of every restart (after the screening, if screened out)
+    restart_X: jax.Array  # (r, 4, 4) final X of every restart (likewise)
     best: jax.Array  # () index of the winning restart (0 is the closed-form start)
     sigma_rot: jax.Array  # () rotation residual scale (chordal, ~rad)
     sigma_trans: jax.Array  # () translation residual scale (m)
@@ -167,10 +172,11 @@ def _scaled(r_rot, r_t, s_rot, s_t, w):
 
 
 def refine(model: str, T_A_a, T_B_b, A, B, w, X_starts, Y_starts, *, iters: int, polish_iters: int,
-           loss: str, c):
+           loss: str, c, w_samples=None):
     """Refine every start in one vmapped LM, keep the best, re-estimate the scales, polish.
 
-    ``w`` (m,) weights the rows (motions for "deltas", samples for "poses"; 0 drops a row).
+    ``w`` (m,) weights the rows (motions for "deltas", samples for "poses"; 0 drops a row);
+    ``w_samples`` (n,) the samples for "deltas"' T_A_B by Eq. 3.3 (default all).
     X_starts, Y_starts (r, 4, 4); restart 0 is the closed-form start, whose residuals set
     the scales. Returns a :class:`RefineOutput`.
     """
@@ -206,7 +212,19 @@ def refine(model: str, T_A_a, T_B_b, A, B, w, X_starts, Y_starts, *, iters: int,
 
     s_rot, s_t = scales(start_state(X_starts[0], Y_starts[0]))
     starts = jax.vmap(start_state)(X_starts, Y_starts)
-    finals, costs = jax.vmap(lambda st: solve(st, s_rot, s_t, iters))(starts)
+    r = X_starts.shape[0]
+    if r > KEEP_STARTS and iters > SCREEN_ITERS:
+        # Screening: a few iterations from every start, then the rest from the closed form
+        # (always kept) and the best others.
+        finals, costs = jax.vmap(lambda st: solve(st, s_rot, s_t, SCREEN_ITERS))(starts)
+        ranked = jnp.argsort(jnp.where(jnp.isfinite(costs[1:]), costs[1:], jnp.inf))[:KEEP_STARTS - 1] + 1
+        keep = jnp.concatenate([jnp.zeros(1, ranked.dtype), ranked])
+        kept, kept_costs = jax.vmap(lambda st: solve(st, s_rot, s_t, iters - SCREEN_ITERS))(
+            jax.tree.map(lambda a: a[keep], finals))
+        finals = jax.tree.map(lambda a, b: a.at[keep].set(b), finals, kept)
+        costs = costs.at[keep].set(kept_costs)
+    else:
+        finals, costs = jax.vmap(lambda st: solve(st, s_rot, s_t, iters))(starts)
     best = jnp.argmin(jnp.where(jnp.isfinite(costs), costs, jnp.inf))
     st = jax.tree.map(lambda a: a[best], finals)
     if polish_iters > 0:  # 0 when a weighted polish (polish_weighted) follows
@@ -214,5 +232,5 @@ def refine(model: str, T_A_a, T_B_b, A, B, w, X_starts, Y_starts, *, iters: int,
         st, cost = solve(st, s_rot, s_t, polish_iters)
     else:
         cost = costs[best]
-    Y = st[1] if model == "poses" else frame_relation(T_A_a, T_B_b, st[0])
+    Y = st[1] if model == "poses" else frame_relation(T_A_a, T_B_b, st[0], w_samples)
     return RefineOutput(st[0], Y, cost, costs, finals[0], best, s_rot, s_t)
