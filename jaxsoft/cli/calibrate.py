@@ -54,8 +54,8 @@ def run(args) -> int:
             f"{args.tolerance:g} s: need at least 3 (check the time bases or raise --tolerance)")
     pairs = args.pairs or "auto"
     if sys.stderr.isatty():  # one jitted call, no steps to count: say what the wait is
-        print(f"calibrating {n} paired samples (the first run of a size compiles, ~10-30 s) ...",
-              file=sys.stderr, flush=True)
+        print(f"calibrating {n} paired samples (the first run for a range of sample counts compiles, "
+              "once: later runs read the compile cache) ...", file=sys.stderr, flush=True)
     res = calibrate_sensors(
         paired.T_A_a, paired.T_B_b, model=args.model, pairs=pairs, n_restarts=args.restarts,
         key=jax.random.key(args.seed), robust=args.robust, screw_tol_deg=args.screw_tol_deg,
