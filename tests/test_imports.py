@@ -201,3 +201,24 @@ def test_cycle_finder():
     g = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
     assert _cycles(g) == [["a", "b", "c", "a"]]
     assert _cycles({"a": {"b"}, "b": set()}) == []
+
+
+def _readme_layers() -> list[tuple[str, list[str]]]:
+    """(layer, modules) rows of the README's architecture table, bottom to top."""
+    text = (ROOT / "README.md").read_text()
+    section = text.split("\n## Architecture", 1)[1].split("\n## ", 1)[0]
+    rows = []
+    for line in section.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 3 and "`" in cells[1] and not cells[0].startswith(("layer", "extension")) \
+                and not set(cells[0]) <= set("-"):
+            rows.append((cells[0], [m.strip().strip("`") for m in cells[1].split(",")]))
+    return rows
+
+
+def test_readme_architecture_matches_layers():
+    rows = _readme_layers()
+    expected = [(name, [p.removeprefix("jaxsoft.") for p in prefixes]) for name, prefixes in LAYERS]
+    assert [r[0] for r in rows] == [e[0] for e in expected], "README architecture layers differ from LAYERS"
+    for (name, mods), (_, want) in zip(rows, expected):
+        assert mods == want, f"README architecture row {name!r} lists {mods}, LAYERS has {want}"
