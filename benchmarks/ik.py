@@ -364,7 +364,7 @@ def _chain_elements(urdf, robot) -> list[str]:
     import xml.etree.ElementTree as ET
 
     joints = {j.find("child").get("link"): (j.get("name"), j.find("parent").get("link"))
-              for j in ET.parse(urdf).getroot().iter("joint")}
+              for j in ET.parse(urdf).getroot().findall("joint")}  # not those inside transmissions
     path, link = [robot.tip_link], robot.tip_link
     while link != robot.base_link:
         joint, link = joints[link]

@@ -62,6 +62,10 @@ _CONVERGE_FRACTION = 0.9
 # the next power of two (then the next multiple of the largest), n_restarts in the one for
 # the next power of two; the extra targets and slots are padding that never runs.
 MAX_BATCH_BUCKET = 4096
+# Lane buffers up to this size skip the re-solve for blocked joints when no lane is blocked
+# (the same step; one target at a time that is the common case). Larger buffers always have
+# a blocked lane somewhere, and the conditional would only cost.
+_SKIP_RESOLVE_MAX_LANES = 8
 
 
 class IKResult(NamedTuple):
@@ -204,9 +208,11 @@ def _run_lanes(prob: _Problem, T_des, q, lam, iters, status, *, max_iters: int, 
         # without them, so the other joints make up for them (projected Gauss-Newton);
         # plain clipping would drop their share of the step and stall near limits.
         blocked = ((qT <= lo) & (dq < 0)) | ((qT >= hi) & (dq > 0))
-        # (Skipped when no lane is blocked: the same dq, and the common case one at a time.)
-        dq = jax.lax.cond(jnp.any(blocked & active[None]),
-                          lambda: _lm_step(e, jnp.where(blocked[None], 0.0, J), lam), lambda: dq)
+        if qT.shape[1] <= _SKIP_RESOLVE_MAX_LANES:  # a few lanes: skipped when none is blocked
+            dq = jax.lax.cond(jnp.any(blocked & active[None]),
+                              lambda: _lm_step(e, jnp.where(blocked[None], 0.0, J), lam), lambda: dq)
+        else:
+            dq = _lm_step(e, jnp.where(blocked[None], 0.0, J), lam)
         q_c = jnp.clip(qT + dq, lo, hi)
         e_c, J_c, cost_c, _, _, ok_c = _evaluate(prob, p_des, R_des, q_c, position_only)
         acc = active & ((cost_c < cost) | first)
