@@ -235,6 +235,7 @@ def test_sample_counts_within_a_bucket_do_not_recompile():
 
     assert [sample_bucket(n) for n in (3, 16, 17, 3000)] == [16, 16, 32, 4096]
     assert motion_bucket(16, 15) == 15 and motion_bucket(16, 45) == 120 and motion_bucket(512, 79800) == 130816
+    assert motion_bucket(4096, 79800) == 131072  # 400 subsampled of a long stream
     d = opencv_protocol(np.random.default_rng(9), n_poses=14)
     calibrate_sensors(d.T_A_a[:10], d.T_B_b[:10])
     core, weighted = _jitted()

@@ -48,11 +48,15 @@ def sample_bucket(n: int) -> int:
     return max(MIN_SAMPLE_BUCKET, 1 << max(0, int(n) - 1).bit_length())
 
 
+MAX_MOTION_BUCKET = 512 * 511 // 2  # all pairs of 512 samples (pairs="all" allows 400)
+
+
 def motion_bucket(n_bucket: int, m: int) -> int:
     """Motions are padded to this many for ``n_bucket`` samples: consecutive or all pairs
-    of that many samples (one program per pairing and sample bucket), else a power of two."""
+    of that many samples (one program per pairing and sample bucket), else (the 400
+    subsampled samples of a long stream) a power of two."""
     for size in (n_bucket - 1, n_bucket * (n_bucket - 1) // 2):
-        if m <= size:
+        if m <= size <= MAX_MOTION_BUCKET:
             return size
     return 1 << max(0, int(m) - 1).bit_length()
 
