@@ -393,6 +393,7 @@ class Planner:
             raise JaxsoftError("load a task first")
         ik = bool(self.cb_ik.value)
         self._history = ([], [], [])
+        self._state["live"] = []
         self._reset_result_views()
         self._state["optimize"] = {"started": time.time(), "ik_check": ik}
         if not self.jobs.start("optimize", lambda cancel: self._optimize_job(cancel, ik)):
@@ -427,6 +428,7 @@ class Planner:
             g, b, m = self._history
             if not g or ev.done > g[-1]:
                 g.append(ev.done), b.append(ev.best), m.append(ev.mean)
+                self._state["live"] = [[x, y, z, ev.total] for x, y, z in zip(g, b, m)]  # what the plot showed
         now = time.perf_counter()
         if now - self._last_progress < PROGRESS_MIN_INTERVAL_S and not ev.finished:
             return

@@ -263,11 +263,9 @@ def test_optimize_runs_live_and_matches_the_command_line(planner, page, workdir,
     row(page, "IK check").locator("input").first.click()
     page.get_by_role("button", name="Optimize").click()
     t0 = time.perf_counter()
-    seen, latencies, i = set(), [], 0
+    latencies, i = [], 0
     while time.perf_counter() - t0 < 300:
         st = planner.state()
-        if st.get("progress"):
-            seen.add(st["progress"]["stage"])
         if st.get("score") is not None:  # the result is shown (its joint paths are planned next)
             break
         # The GUI answers while the optimisation runs (in a worker thread): move the slider.
@@ -277,7 +275,10 @@ def test_optimize_runs_live_and_matches_the_command_line(planner, page, workdir,
         pytest.fail(f"optimize did not finish: {planner.state().get('progress')}\n{planner.log()}")
     st = planner.state()
     assert st["message_kind"] != "error", st["message"]
-    assert "optimize" in seen
+    # The GA reported while it ran (chunks of generations), and the plot got those points.
+    live = st["live"]
+    assert len(live) >= 2 and any(g < total for g, _, _, total in live), live
+    assert all(np.isfinite(b) and np.isfinite(m) and b >= m for _, b, m, _ in live)
     # The command line on the same config and seed (the tables are in the cache by now;
     # the planner plans its joint paths meanwhile).
     cli = subprocess.run([sys.executable, "-m", "jaxsoft.cli.main", "place", str(config), "--json", "--no-plots",
