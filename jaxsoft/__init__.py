@@ -139,6 +139,8 @@ _API = {
     "load_study": "jaxsoft.studies.spec",
     "StudyStore": "jaxsoft.studies.store",
     "study_report": "jaxsoft.studies.report",
+    "StudyOutcome": "jaxsoft.studies.api",
+    "StudyProgress": "jaxsoft.studies.progress",
 }
 
 __all__ = sorted(_API)
