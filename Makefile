@@ -30,8 +30,9 @@ bench: install
 	JAX_PLATFORMS=cpu $(PY) benchmarks/run_all.py
 
 lock:
-	$(PY) -m pip freeze --exclude-editable | grep -v '^jaxsoft' > requirements.lock.new
-	(echo '# Pinned dependencies of jaxsoft (pip freeze of a working environment, Python 3.11, CPU).'; \
+	$(PY) -m pip freeze --all --exclude-editable | grep -v -e '^jaxsoft' -e '^pip==' > requirements.lock.new
+	(echo '# Pinned dependencies of jaxsoft (pip freeze --all of a working environment, Python 3.11, CPU;'; \
+	 echo '# setuptools too: the wheel test builds without isolation, and a new venv has setuptools 65).'; \
 	 echo '# Regenerate: make lock'; cat requirements.lock.new) > requirements.lock && rm requirements.lock.new
 
 clean:

@@ -154,7 +154,10 @@ def test_ros_backend_publishes_commands_and_reads_joint_state(ros_env, tmp_path)
     agent = None
     try:
         _expect(node, "ready")
-        agent = AgentProcess(["--arm", str(arm_file), "--backend", "ros"], key_file, env=ros_env)
+        # This test is about the ROS plumbing, not timing: a loaded CI machine may hold a
+        # datagram past the default 50 ms age limit (tests/test_bridge.py tests that limit).
+        agent = AgentProcess(["--arm", str(arm_file), "--backend", "ros", "--max-age-ms", "2000"], key_file,
+                             env=ros_env)
         _expect(node, "connected")
         client = AgentClient(agent.address, key_file.read_text().strip().encode(), timeout_s=2.0)
         assert client.info.name == "test_arm" and client.info.rate_hz == 100 and client.info.has_tip

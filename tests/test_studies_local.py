@@ -214,7 +214,7 @@ def test_apply_overrides(folder):
     tilted = dataclasses.replace(task, object_mass_kg=0.0, arms=(dataclasses.replace(arm, base=tuple(base)),))
     with pytest.raises(ConfigError, match="can tilt its base.*with the study's overrides object_mass_kg=1"):
         apply_overrides(tilted, Overrides(object_mass_kg=1.0), seed=0)
-    with pytest.raises(ConfigError, match="optimizer.population': must be >= 4"):
+    with pytest.raises(ConfigError, match="optimizer.population': expected an integer >= 4, got 2"):
         apply_overrides(task, Overrides(population=2), seed=0)
     with pytest.raises(ConfigError, match="no such arm: its arms are kaa"):
         apply_overrides(task, Overrides(arms=(ArmSwap("baxter", limits="urdf"),)), seed=0)
