@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.spatial.transform import Rotation
@@ -104,20 +104,24 @@ def test_euler_xzx_matches_scipy_and_jax(e):
     np.testing.assert_allclose(gnp.euler_xzx_to_matrix(gnp.matrix_to_euler_xzx(R)), R, atol=1e-9)
     with jax.enable_x64(True):
         np.testing.assert_allclose(R, np.asarray(J['euler_xzx_to_matrix'](jnp.asarray(e))), atol=1e-12)
-        np.testing.assert_allclose(gnp.matrix_to_euler_xzx(R), np.asarray(J['matrix_to_euler_xzx'](jnp.asarray(R))),
-                                   atol=1e-9)
+        _assert_same_angles(gnp.matrix_to_euler_xzx(R), np.asarray(J['matrix_to_euler_xzx'](jnp.asarray(R))))
     b = gnp.matrix_to_euler_xzx(R)[1]
     assert 0.0 <= b <= np.pi
 
 
 @given(euler)
+@example(np.array([-2.2250738585072014e-308, 2.0, 2.0]))  # atan2(-0.0, x < 0): -pi in NumPy, +pi in JAX
 def test_euler_xyz_matches_scipy_and_jax(e):
     R = gnp.euler_xyz_to_matrix(e)
     np.testing.assert_allclose(R, Rotation.from_euler("XYZ", e).as_matrix(), atol=1e-12)
     np.testing.assert_allclose(gnp.euler_xyz_to_matrix(gnp.matrix_to_euler_xyz(R)), R, atol=1e-9)
     with jax.enable_x64(True):
-        np.testing.assert_allclose(gnp.matrix_to_euler_xyz(R), np.asarray(J['matrix_to_euler_xyz'](jnp.asarray(R))),
-                                   atol=1e-9)
+        _assert_same_angles(gnp.matrix_to_euler_xyz(R), np.asarray(J['matrix_to_euler_xyz'](jnp.asarray(R))))
+
+
+def _assert_same_angles(a, b, atol=1e-9):
+    """Angles equal modulo a full turn: at +-pi, atan2 of a signed zero gives either sign."""
+    np.testing.assert_allclose(np.angle(np.exp(1j * (np.asarray(a) - np.asarray(b)))), 0.0, atol=atol)
 
 
 @pytest.mark.parametrize("e", [(0.3, 0.0, 0.2), (0.3, np.pi, 0.2), (0.4, np.pi / 2, 0.0), (0.4, -np.pi / 2, 0.1)])
