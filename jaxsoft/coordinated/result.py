@@ -223,7 +223,11 @@ def _mat(T):
 
 
 def _rows(a, digits: int = 6):
-    return None if a is None else np.round(np.asarray(a, float), digits).tolist()
+    """Rounded nested lists; NaN (e.g. no command sent in a period) as null (JSON has no NaN)."""
+    if a is None:
+        return None
+    a = np.round(np.asarray(a, float), digits)
+    return np.where(np.isfinite(a), a, None).tolist() if not np.all(np.isfinite(a)) else a.tolist()
 
 
 def _poses(T):
@@ -234,7 +238,7 @@ def _poses(T):
 
 
 def _unrows(a):
-    return None if a is None else np.asarray(a, float)
+    return None if a is None else np.asarray(a, float)  # null -> NaN
 
 
 def _unposes(d):
