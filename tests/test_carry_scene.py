@@ -19,12 +19,20 @@ ROOT = Path(__file__).resolve().parents[1]
 PLACEMENT = ROOT / "benchmarks" / "results" / "carry_placement_traj1.json"
 
 
+def _robots():
+    from jaxsoft.coordinated.api import arm_robots
+    from jaxsoft.coordinated.settings import CarrySettings, load_carry_config
+
+    task, _ = load_carry_config(ROOT / "configs" / "board_traj1.toml")
+    return arm_robots(task, CarrySettings())[0]
+
+
 @pytest.fixture(scope="module")
 def scene():
     from jaxsoft.coordinated.api import load_placement
     from jaxsoft.coordinated.rig import sim_scene
 
-    return sim_scene(load_placement(PLACEMENT))
+    return sim_scene(load_placement(PLACEMENT), robots=_robots())
 
 
 # ---------------------------------------------------------------- scene and truth
@@ -81,9 +89,9 @@ def test_scene_equality_is_by_content(scene):
     from jaxsoft.coordinated.rig import sim_scene
     from jaxsoft.sim.scene import Coupling
 
-    again = sim_scene(load_placement(PLACEMENT))
+    again = sim_scene(load_placement(PLACEMENT), robots=_robots())
     assert again == scene and hash(again) == hash(scene)
-    assert sim_scene(load_placement(PLACEMENT), coupling=Coupling(k_pos=1000.0)) != scene
+    assert sim_scene(load_placement(PLACEMENT), robots=_robots(), coupling=Coupling(k_pos=1000.0)) != scene
 
 
 # ---------------------------------------------------------------- the coupling
@@ -250,6 +258,21 @@ def test_carry_config_errors_name_the_field(tmp_path, table, field):
     with pytest.raises(ConfigError) as err:
         load_carry_config(p)
     assert f"field '{field}'" in str(err.value) and str(p) in str(err.value)
+
+
+def test_limit_margin_shrinks_only_soft_arms():
+    from jaxsoft.coordinated.api import with_limit_margin
+    from jaxsoft.coordinated.settings import load_carry_config
+
+    task, _ = load_carry_config(ROOT / "configs" / "board_traj1.toml")
+    m = with_limit_margin(task, 5.0)
+    kaa, kaa_m = task.arms[0].load_robot(), m.arms[0].load_robot()
+    assert np.allclose(np.degrees(np.asarray(kaa_m.q_max) - np.asarray(kaa.q_max)), -5.0)
+    assert np.allclose(np.degrees(np.asarray(kaa_m.q_min) - np.asarray(kaa.q_min)), 5.0)
+    assert np.allclose(np.asarray(m.arms[1].load_robot().q_max), np.asarray(task.arms[1].load_robot().q_max))
+    assert with_limit_margin(task, 0.0) is task
+    with pytest.raises(ConfigError, match="leaves no joint range for 'kaa'"):
+        with_limit_margin(task, 40.0)
 
 
 # ---------------------------------------------------------------- result file

@@ -70,16 +70,48 @@ def optimise_placement(task, out_dir, *, progress=None, cancel=None, cache_dir=N
     return load_placement(path)
 
 
-def controllers_for(placement, settings: CarrySettings, gains_file=None) -> dict:
+def with_limit_margin(task, margin_deg: float):
+    """The task with every soft arm's joint limits shrunk by ``margin_deg`` (for placing
+    and planning: :class:`~jaxsoft.coordinated.settings.CarrySettings` ``limit_margin_deg``)."""
+    import dataclasses
+
+    from jaxsoft.coordinated.rig import is_soft_arm
+
+    if margin_deg <= 0:
+        return task
+    arms = []
+    for a in task.arms:
+        if is_soft_arm(a.robot):
+            r = a.load_robot()
+            m = np.deg2rad(margin_deg)
+            lo, hi = np.asarray(r.q_min, float) + m, np.asarray(r.q_max, float) - m
+            if np.any(lo >= hi):
+                raise ConfigError(task.source or "task", "carry.limit_margin_deg",
+                                  f"{margin_deg:g} deg leaves no joint range for {a.name!r}")
+            a = dataclasses.replace(a, joint_limits=tuple(zip(lo.tolist(), hi.tolist())))
+        arms.append(a)
+    return dataclasses.replace(task, arms=tuple(arms))
+
+
+def arm_robots(task, settings: CarrySettings) -> tuple[dict, dict]:
+    """(each arm's real model, the model it is planned on): name -> Robot. Soft arms are
+    planned inside their limits by the settings' margin; the servo and the arm use the real ones."""
+    real = {a.name: a.load_robot() for a in task.arms}
+    plan = {a.name: a.load_robot() for a in with_limit_margin(task, settings.limit_margin_deg).arms}
+    return real, plan
+
+
+def controllers_for(placement, settings: CarrySettings, gains_file=None, robots: dict | None = None) -> dict:
     """Every arm's controller (:mod:`jaxsoft.coordinated.control`): the settings' choice, with
-    the servo gains of its robot for a servoing controller."""
+    the servo gains of its robot for a servoing controller (``robots``: name -> Robot, the
+    real models; default the placement's)."""
     from jaxsoft.control.gains import load_servo_config
     from jaxsoft.coordinated.control import make_controller
     from jaxsoft.coordinated.rig import is_soft_arm
 
     out = {}
     for a in placement.arms:
-        robot = a.load_robot()
+        robot = robots[a.name] if robots else a.load_robot()
         name = settings.controller_for(a.name, is_soft_arm(a.robot))
         servo = load_servo_config(robot, settings.servo_law, gains_file) if name != "joint" else None
         out[a.name] = make_controller(name, robot, servo)
@@ -99,8 +131,9 @@ def warm_up(controllers: dict, plan) -> None:
         s = c.init(c.params, jnp.asarray(plan.q_ff[i][0], jnp.float32))
         T = jnp.asarray(plan.T_a_e[i][0], jnp.float32)
         q = jnp.asarray(plan.q_ff[i][0], jnp.float32)
-        jax.block_until_ready(_jit(c.update)(c.params, s, T, T, q, q))
-        jax.block_until_ready(_jit(c.command)(c.params, s, q))
+        params = jax.tree_util.tree_map(jnp.asarray, c.params)  # as the runner passes them
+        jax.block_until_ready(_jit(c.update)(params, s, T, jnp.stack([T] * c.horizon), T, q, q))
+        jax.block_until_ready(_jit(c.command)(params, s, q))
 
 
 @contextlib.contextmanager
@@ -166,20 +199,23 @@ def carry(task, *, placement=None, settings: CarrySettings | None = None, backen
     if placement is None:
         with contextlib.ExitStack() as stack:
             where = out_dir or stack.enter_context(tempfile.TemporaryDirectory(prefix="jaxsoft-carry-"))
-            placement = optimise_placement(task, where, progress=progress, cancel=cancel, cache_dir=cache_dir)
+            placement = optimise_placement(with_limit_margin(task, settings.limit_margin_deg), where,
+                                           progress=progress, cancel=cancel, cache_dir=cache_dir)
             source = str(Path(where) / "placement" / "result.json") if out_dir else "optimised in memory"
     else:
         placement = load_placement(placement)
         source = getattr(placement, "source", "")
     _check_placement(task, placement)
     t1 = time.perf_counter()
-    scene = sim_scene(placement, mass_kg=task.object_mass_kg or 1.0, errors=sim.errors, tracker=sim.tracker,
-                      coupling=sim.coupling, physics_substeps=sim.physics_substeps)
+    real, planned = arm_robots(task, settings)
+    scene = sim_scene(placement, robots=real, mass_kg=task.object_mass_kg or 1.0, errors=sim.errors,
+                      tracker=sim.tracker, coupling=sim.coupling, physics_substeps=sim.physics_substeps)
     check_faults(scene, sim.faults)
-    controllers = controllers_for(placement, settings, gains_file)  # bad names fail before any work
+    controllers = controllers_for(placement, settings, gains_file, robots=real)  # bad names fail before any work
     rig = make_sim_rig(scene, seed=seed, faults=sim.faults, exact=sim.exact)
     q_home = {n: np.asarray(arm.read().q, float) for n, arm in rig.arms.items()}
-    plan = plan_carry(placement, settings, q_home, progress=progress)
+    dq_max = {n: np.asarray(arm.info.dq_max, float) for n, arm in rig.arms.items()}
+    plan = plan_carry(placement, settings, q_home, robots=planned, dq_max=dq_max, progress=progress)
     warm_up(controllers, plan)
     t2 = time.perf_counter()
     with contextlib.ExitStack() as stack:
@@ -244,5 +280,5 @@ def _plain(obj) -> dict:
     return out
 
 
-__all__ = ["BACKENDS", "SimOptions", "carry", "controllers_for", "load_placement", "local_agents", "make_result",
-           "optimise_placement", "warm_up"]
+__all__ = ["BACKENDS", "SimOptions", "arm_robots", "carry", "controllers_for", "load_placement", "local_agents", "make_result",
+           "optimise_placement", "warm_up", "with_limit_margin"]

@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxsoft.coordinated.control import target_window
 from jaxsoft.coordinated.plan import CarryPlan
 from jaxsoft.coordinated.rig import home_configuration, trial_keys
 
@@ -29,8 +30,8 @@ class TrialLog(NamedTuple):
     """Per trial (B) and control period (K), what the runner would record (world frame).
 
     T_w_o_true, T_w_o_meas: (B, K, 4, 4) the board, true and its tracker; T_w_e_true,
-    T_w_e_meas: (B, K, A, 4, 4) the tips; q: tuple per arm of (B, K, n) joint estimates;
-    peak_force, peak_torque: (B, K, A) the grippers' peaks in the period before each
+    T_w_e_meas: (B, K, A, 4, 4) the tips; q, q_cmd: tuple per arm of (B, K, n) joint
+    estimates and the command executing; peak_force, peak_torque: (B, K, A) the grippers' peaks in the period before each
     reading; internal_force: (B, K) the squeeze at each reading [N].
     """
 
@@ -39,6 +40,7 @@ class TrialLog(NamedTuple):
     T_w_e_true: jax.Array
     T_w_e_meas: jax.Array
     q: tuple
+    q_cmd: tuple
     peak_force: jax.Array
     peak_torque: jax.Array
     internal_force: jax.Array
@@ -105,6 +107,7 @@ def make_trials_rollout(scene, plan: CarryPlan, controllers: dict):
     act_idx = [np.asarray(ix) for ix in lay.actuators]
     b_q, b_v = lay.board_qpos, lay.board_dof
     k_servo, k_attach = plan.k_servo, plan.k_attach
+    windows = [jnp.asarray(target_window(K, c.horizon)) for c in ctrl]
 
     def true_poses(d):
         return jnp.stack([_site_pose(d, lay.board_site)] + [_site_pose(d, s) for s in lay.tip_site])
@@ -145,21 +148,22 @@ def make_trials_rollout(scene, plan: CarryPlan, controllers: dict):
         plants = tuple(plant_init(q_home[i], T0[1 + i]) if running[i] else None for i in range(A))
         states = tuple(c.init(p, q[0]) for c, p, q in zip(ctrl, params, q_ff))
         zero = jnp.zeros((A, 3), jnp.float32)
-        carry0 = (d, plants, samples, tuple(q_home), states, jnp.float32(0.0), T_park,
+        carry0 = (d, plants, samples, tuple(q_home), tuple(q_home), states, jnp.float32(0.0), T_park,
                   jnp.zeros(A), jnp.zeros(A), zero, zero)
 
         def period(carry, k):
-            d, plants, samples, q_est, states, attached, T_park, pk_f, pk_t, f_now, t_now = carry
+            d, plants, samples, q_est, q_cmd, states, attached, T_park, pk_f, pk_t, f_now, t_now = carry
             # The reading of period k, and the controllers' update with its Eq. 5.1 targets.
             T_tip = T_a_w @ samples[1:]  # each arm's tracker in its (placed) base frame
             upd = []
             for i in range(A):
-                new = ctrl[i].update(params[i], states[i], T_a_e[i][k], T_tip[i], q_est[i], q_ff[i][k])
+                new = ctrl[i].update(params[i], states[i], T_a_e[i][k], T_a_e[i][windows[i][k]], T_tip[i], q_est[i],
+                                     q_ff[i][k])
                 on = (k >= k_servo) & servo_on
                 upd.append(jax.tree_util.tree_map(lambda a, b: jnp.where(on, a, b), new, states[i]))
             states = tuple(upd)
             T_true = true_poses(d)
-            out = (T_true[0], samples[0], T_true[1:], samples[1:], q_est, pk_f, pk_t,
+            out = (T_true[0], samples[0], T_true[1:], samples[1:], q_est, q_cmd, pk_f, pk_t,
                    internal_force(Wrench(f_now, t_now)))
             # Step 4: the board is connected where the tips hold it.
             attach_now = (k == k_attach) & (attached == 0)
@@ -170,7 +174,7 @@ def make_trials_rollout(scene, plan: CarryPlan, controllers: dict):
             k1 = jnp.minimum(k + 1, K - 1)
 
             def tick(c, j):
-                d, plants, samples, q_est, pk_f, pk_t, f_now, t_now = c
+                d, plants, samples, q_est, _, pk_f, pk_t, f_now, t_now = c
                 frac = (j + 1.0) / ticks
                 cmds = tuple(ctrl[i].command(params[i], states[i], (1 - frac) * q_ff[i][k] + frac * q_ff[i][k1])
                              for i in range(A))
@@ -193,11 +197,12 @@ def make_trials_rollout(scene, plan: CarryPlan, controllers: dict):
 
                 (d, pk_f, pk_t, f_now, t_now), _ = jax.lax.scan(substep, (d, pk_f, pk_t, f_now, t_now), None,
                                                                  length=substeps)
-                return (d, plants, samples, q_est, pk_f, pk_t, f_now, t_now), None
+                return (d, plants, samples, q_est, cmds, pk_f, pk_t, f_now, t_now), None
 
-            c0 = (d, plants, samples, q_est, jnp.zeros(A), jnp.zeros(A), f_now, t_now)
-            (d, plants, samples, q_est, pk_f, pk_t, f_now, t_now), _ = jax.lax.scan(tick, c0, jnp.arange(ticks))
-            return (d, plants, samples, q_est, states, attached, T_park, pk_f, pk_t, f_now, t_now), out
+            c0 = (d, plants, samples, q_est, q_cmd, jnp.zeros(A), jnp.zeros(A), f_now, t_now)
+            (d, plants, samples, q_est, q_cmd, pk_f, pk_t, f_now, t_now), _ = jax.lax.scan(tick, c0,
+                                                                                          jnp.arange(ticks))
+            return (d, plants, samples, q_est, q_cmd, states, attached, T_park, pk_f, pk_t, f_now, t_now), out
 
         _, out = jax.lax.scan(period, carry0, jnp.arange(K))
         return out

@@ -12,6 +12,12 @@ its feedback into joint commands:
   ``q_cmd = clamp(q_ff(t) + offset)``, ``offset <- servo_step(q_cmd) - q_ff(t)``. On a
   fixed target it is Algorithm 3; along a trajectory the planner carries the motion and
   the servo removes what the model gets wrong (Kaa in the thesis, Sec. 5.3).
+- ``servo``: the servo law's command alone, held between control periods (no joint path
+  added): for a law that plans the motion itself from the reference ahead (the MPC), to
+  which a feed-forward would add the motion twice.
+
+Every update sees the target now and the window of the next ``horizon`` targets (the
+law's ``horizon`` gain where it has one; the servo step's ``T_ref``).
 
 A controller is three pure functions of explicit parameters and state (jit and vmap them):
 ``init``, ``update`` (each control period: the target and the feedback) and ``command``
@@ -38,9 +44,10 @@ class ArmController(NamedTuple):
     every instance with the same structure.
 
     init(params, q_ff0 (n,)) -> state;
-    update(params, state, T_des (4, 4) base frame, T_meas (4, 4) base frame, q_est (n,), q_ff (n,)) -> state;
+    update(params, state, T_des (4, 4), T_ref (H, 4, 4), T_meas (4, 4), q_est (n,), q_ff (n,)) -> state,
+        poses in the base frame, T_ref the targets of the next H control periods;
     command(params, state, q_ff (n,)) -> q_cmd (n,).
-    name: the registered name.
+    name: the registered name; horizon: H (static).
     """
 
     name: str
@@ -48,6 +55,7 @@ class ArmController(NamedTuple):
     init: Callable
     update: Callable
     command: Callable
+    horizon: int = 1
 
     @property
     def robot(self) -> Robot:
@@ -63,7 +71,7 @@ def _joint_init(params, q_ff0):
     return jnp.zeros((), jnp.int32)
 
 
-def _joint_update(params, state, T_des, T_meas, q_est, q_ff):
+def _joint_update(params, state, T_des, T_ref, T_meas, q_est, q_ff):
     return state
 
 
@@ -96,29 +104,52 @@ def _hybrid_command(params, state, q_ff):
     return clamp_to_limits(params[0], q_ff + state.offset)
 
 
-def _hybrid_update(params, state, T_des, T_meas, q_est, q_ff):
+def _hybrid_update(params, state, T_des, T_ref, T_meas, q_est, q_ff):
     from jaxsoft.control.servo import servo_step
 
     robot, config = params
     s = state.servo._replace(q_cmd=_hybrid_command(params, state, q_ff))
-    new = servo_step(robot, config, s, T_des, T_meas, q_est)
+    new = servo_step(robot, config, s, T_des, T_meas, q_est, T_ref)
     return HybridState(new, new.q_cmd - q_ff)
+
+
+def _servo_command(params, state, q_ff):
+    return state.servo.q_cmd
+
+
+def _servo_update(params, state, T_des, T_ref, T_meas, q_est, q_ff):
+    from jaxsoft.control.servo import servo_step
+
+    robot, config = params
+    return HybridState(servo_step(robot, config, state.servo, T_des, T_meas, q_est, T_ref), state.offset)
+
+
+def _servoing(robot: Robot, servo, name: str):
+    if servo is None:
+        raise ConfigError("carry", "controllers", f"the {name} controller of {robot.name} needs servo gains")
+    # Servo for the whole carry: never stop as converged or timed out.
+    config = servo.replace(settle_samples=2**30, timeout_s=1e9)
+    return config, int(getattr(config.gains, "horizon", 1))
 
 
 def hybrid_controller(robot: Robot, servo) -> ArmController:
     """The joint path plus the hybrid servo's integrated correction (module docstring).
 
-    ``servo`` is the arm's :class:`~jaxsoft.control.servo.ServoConfig`; it is made to servo
-    for the whole carry (never to stop as converged or timed out), and starts servoing at
-    once: the runner waits for the joints before it starts.
+    ``servo`` is the arm's :class:`~jaxsoft.control.servo.ServoConfig`; it servos for the
+    whole carry and starts at once: the runner waits for the joints before it starts.
     """
-    if servo is None:
-        raise ConfigError("carry", "controllers", f"the hybrid controller of {robot.name} needs servo gains")
-    config = servo.replace(settle_samples=2**30, timeout_s=1e9)
-    return ArmController("hybrid", (robot, config), _hybrid_init, _hybrid_update, _hybrid_command)
+    config, horizon = _servoing(robot, servo, "hybrid")
+    return ArmController("hybrid", (robot, config), _hybrid_init, _hybrid_update, _hybrid_command, horizon)
 
 
-_CONTROLLERS: dict[str, Callable] = {"joint": joint_controller, "hybrid": hybrid_controller}
+def servo_controller(robot: Robot, servo) -> ArmController:
+    """The servo law's own command, no joint path added (module docstring)."""
+    config, horizon = _servoing(robot, servo, "servo")
+    return ArmController("servo", (robot, config), _hybrid_init, _servo_update, _servo_command, horizon)
+
+
+_CONTROLLERS: dict[str, Callable] = {"joint": joint_controller, "hybrid": hybrid_controller,
+                                     "servo": servo_controller}
 
 
 def register_controller(name: str, factory: Callable) -> None:
@@ -133,6 +164,14 @@ def controller_names() -> tuple:
     return tuple(_CONTROLLERS)
 
 
+def target_window(K: int, horizon: int):
+    """(K, horizon) period indices of each period's window of next targets: k + 1 ... k +
+    horizon, held at the last period (the reference ahead of a predictive law)."""
+    import numpy as np
+
+    return np.minimum(np.arange(K)[:, None] + 1 + np.arange(horizon)[None], K - 1)
+
+
 def make_controller(name: str, robot: Robot, servo=None, source: str = "carry") -> ArmController:
     """The controller called ``name`` for ``robot``; ConfigError listing the valid names."""
     if name not in _CONTROLLERS:
@@ -142,4 +181,4 @@ def make_controller(name: str, robot: Robot, servo=None, source: str = "carry") 
 
 
 __all__ = ["ArmController", "HybridState", "controller_names", "hybrid_controller", "joint_controller",
-           "make_controller", "register_controller"]
+           "make_controller", "register_controller", "servo_controller", "target_window"]

@@ -149,11 +149,17 @@ def timeline(settings: CarrySettings):
     return t, phase.astype(np.int32), s
 
 
-def plan_carry(placement, settings: CarrySettings, q_home: dict, *, key=None, progress=None) -> CarryPlan:
+def plan_carry(placement, settings: CarrySettings, q_home: dict, *, robots: dict | None = None,
+               dq_max: dict | None = None, key=None, progress=None) -> CarryPlan:
     """Plan the carry of a placement (:class:`jaxsoft.verify.placed.Placement`: ``arms``
     with name, robot, limits, T_w_a, T_o_e and ``load_robot()``, and ``object_poses`` (K, 4, 4)).
 
     q_home: each arm's joint angles now (name -> (n,)), where its move starts.
+    robots: the model each arm is planned on (name -> Robot; default the placement's:
+        :func:`jaxsoft.coordinated.api.arm_robots` gives soft arms their limit margin).
+    dq_max: each arm's joint velocity limits (name -> (n,) [rad/s], its ``ArmInfo.dq_max``):
+        the move to the start is lengthened beyond ``settings.move_s`` where an arm would
+        need more than 80 % of them (``plan.settings.move_s`` is what was planned).
     key: the planner's restarts (default from ``settings.seed``). progress: a
     :data:`jaxsoft.progress.ProgressFn` (stage "plan", one step per arm).
     """
@@ -166,14 +172,11 @@ def plan_carry(placement, settings: CarrySettings, q_home: dict, *, key=None, pr
     key = jax.random.key(settings.seed) if key is None else key
     s_plan = np.linspace(0.0, 1.0, settings.plan_poses)
     object_path = interpolate_poses(placement.object_poses, s_plan)
-    t, phase, s = timeline(settings)
-    T_w_o = interpolate_poses(placement.object_poses, s)
-    k_move_end = int(np.searchsorted(t, settings.move_s - 1e-9))
-    arms, q_ff, T_a_e = [], [], []
     n_arms = len(placement.arms)
+    paths = []
     for i, a in enumerate(placement.arms):
         report(progress, "plan", i, n_arms, f"joint path of {a.name} along {settings.plan_poses} object poses")
-        robot = a.load_robot()
+        robot = robots[a.name] if robots else a.load_robot()
         if a.name not in q_home:
             raise InputDataError(f"plan_carry: no current joint angles for arm {a.name!r}")
         q0 = np.asarray(q_home[a.name], float)
@@ -181,13 +184,25 @@ def plan_carry(placement, settings: CarrySettings, q_home: dict, *, key=None, pr
             raise InputDataError(f"plan_carry: arm {a.name!r} ({robot.name}) needs {robot.n_joints} finite joint "
                                  f"angles, got {q0.tolist()}")
         tracking = track_path(robot, a.T_w_a, object_path, a.T_o_e, key=jax.random.fold_in(key, i))
+        q_start = np.clip(np.asarray(tracking.q, float)[0], robot.q_min, robot.q_max)
+        if dq_max is not None and a.name in dq_max:
+            # Minimum jerk peaks at 15/8 of the mean speed: keep it within 80 % of the limit.
+            need = 1.875 * np.max(np.abs(q_start - q0) / (0.8 * np.asarray(dq_max[a.name], float)))
+            if need > settings.move_s:
+                settings = settings.replace(move_s=float(np.ceil(need * settings.rate_hz) / settings.rate_hz))
+        paths.append((a, robot, q0, q_start, tracking))
+    t, phase, s = timeline(settings)
+    T_w_o = interpolate_poses(placement.object_poses, s)
+    k_move_end = int(np.searchsorted(t, settings.move_s - 1e-9))
+    arms, q_ff, T_a_e = [], [], []
+    for a, robot, q0, q_start, tracking in paths:
         q_path = np.asarray(tracking.q, float)
         arms.append(PlannedArm(a.name, a.robot, a.limits, np.asarray(a.T_w_a, float), np.asarray(a.T_o_e, float),
                                q_path, check_path(tracking)))
         q = interpolate_rows(q_path, s)
         # The move: minimum jerk in joint space from where the arm stands to the path's start.
         u = time_law(t[:k_move_end] / max(settings.move_s, 1e-9), "minjerk")
-        q[:k_move_end] = q0 + u[:, None] * (q_path[0] - q0)
+        q[:k_move_end] = q0 + u[:, None] * (q_start - q0)
         q_ff.append(q)
         T_a_e.append(tip_targets(a.T_w_a, T_w_o, a.T_o_e))
     report(progress, "plan", n_arms, n_arms, "joint paths planned")

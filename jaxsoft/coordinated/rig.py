@@ -208,23 +208,29 @@ def is_soft_arm(robot_name: str) -> bool:
     return robot_name in shipped_robots() and bool(limit_sets(robot_name))
 
 
-def sim_scene(placement, *, mass_kg: float = 1.0, errors=None, tracker=None, coupling=None, board=None,
-              physics_substeps: int = 3):
-    """The :class:`~jaxsoft.sim.scene.CarryScene` of a placement: each arm's nominal model at
-    its placed base, soft arms in the default soft plant, rigid arms stiff; a board of
-    ``mass_kg`` (the task's object mass; ``board`` for another size)."""
+def sim_scene(placement, *, robots: dict | None = None, mass_kg: float = 1.0, errors=None, tracker=None,
+              coupling=None, board=None, physics_substeps: int = 3):
+    """The :class:`~jaxsoft.sim.scene.CarryScene` of a placement: each arm's nominal model
+    (``robots``: name -> Robot, default the placement's) at its placed base, soft arms in
+    the default soft plant, rigid arms stiff; a board of ``mass_kg`` (the task's object
+    mass; ``board`` for another size)."""
     from jaxsoft.sim.plant import default_plant
     from jaxsoft.sim.scene import Board, CarryScene, Coupling, SceneArm as Arm_, SceneErrors, TrackerModel, \
         default_rigid_plant
 
     arms = []
     for a in placement.arms:
-        robot = a.load_robot()
+        robot = robots[a.name] if robots else a.load_robot()
         plant = default_plant(robot) if is_soft_arm(a.robot) else default_rigid_plant(robot)
         arms.append(Arm_(a.name, robot, np.asarray(a.T_w_a, float), np.asarray(a.T_o_e, float), plant))
     board = board or Board(float(mass_kg))
     return CarryScene(tuple(arms), board=board, coupling=coupling or Coupling(), tracker=tracker or TrackerModel(),
                       errors=errors or SceneErrors(), physics_substeps=physics_substeps)
+
+
+def sim_dq_max(scene) -> dict:
+    """Each simulated arm's joint velocity limits [rad/s] (what its SceneArm reports)."""
+    return {a.name: np.full(a.robot.n_joints, np.deg2rad(DEFAULT_DQ_MAX_DEG_S)) for a in scene.arms}
 
 
 def home_configuration(robot) -> np.ndarray:
@@ -256,4 +262,4 @@ def trial_keys(seed: int):
 
 
 __all__ = ["ObjectReading", "Rig", "SceneArm", "SimRig", "SimTruth", "home_configuration", "is_soft_arm",
-           "make_sim_rig", "sim_scene", "trial_keys"]
+           "make_sim_rig", "sim_dq_max", "sim_scene", "trial_keys"]

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsoft.coordinated import faults as fault_checks
+from jaxsoft.coordinated.control import target_window
 from jaxsoft.coordinated.plan import CarryPlan
 from jaxsoft.errors import InputDataError
 from jaxsoft.progress import check_cancelled, report
@@ -87,6 +88,19 @@ def _check_arms(plan: CarryPlan, rig) -> dict:
         if ratio < 1 or abs(ratio - round(ratio)) > 1e-6:
             raise InputDataError(f"carry: arm {a.name!r} runs at {info.rate_hz:g} Hz; the control rate "
                                  f"{plan.settings.rate_hz:g} Hz must divide it")
+        q = plan.q_ff[plan.names.index(a.name)]
+        speed = np.abs(np.diff(q, axis=0)) * plan.settings.rate_hz  # (K - 1, n) [rad/s]
+        over = speed > np.asarray(info.dq_max)[None] * (1 + 1e-6)
+        if over.any():
+            k, j = np.argwhere(over)[0]
+            phase = ("move", "settle", "attach", "stream", "hold")[int(plan.phase[k])]
+            knob = {"move": "move_s", "stream": "duration_s"}.get(phase, "the plan")
+            worst = float(np.max(speed[:, j] / info.dq_max[j]))
+            raise InputDataError(
+                f"carry: arm {a.name!r} joint {info.joint_names[j]} would move at "
+                f"{np.degrees(speed[:, j].max()):.0f} deg/s in the {phase} phase, over its limit "
+                f"{np.degrees(info.dq_max[j]):.0f} deg/s (the arm would slow it and break the synchrony): make "
+                f"{knob} at least {worst:.2f} times longer")
         if not info.has_tip:
             raise InputDataError(f"carry: arm {a.name!r} reports no tip pose (a tracker): the runner records and "
                                  "checks every tip")
@@ -138,6 +152,7 @@ def run_carry(plan: CarryPlan, rig, controllers: dict, *, progress=None, cancel=
     logs = {n: {k: [] for k in ArmLog._fields} for n in names}
     obj_meas, obj_true, internal, spread = [], [], [], []
     state = [c.init(c.params, jnp.asarray(q[0], jnp.float32)) for c, q in zip(ctrl, plan.q_ff)]
+    windows = [target_window(K, c.horizon) for c in ctrl]
     fault = None
     attached = False
     t_run = time.perf_counter()
@@ -158,6 +173,7 @@ def run_carry(plan: CarryPlan, rig, controllers: dict, *, progress=None, cancel=
         if k >= plan.k_servo:
             for i in range(A):
                 state[i] = update[i](state[i], jnp.asarray(plan.T_a_e[i][k], jnp.float32),
+                                     jnp.asarray(plan.T_a_e[i][windows[i][k]], jnp.float32),
                                      jnp.asarray(readings[i].T_tip, jnp.float32), jnp.asarray(q_est[i], jnp.float32),
                                      jnp.asarray(plan.q_ff[i][k], jnp.float32))
         f_int = None if truth is None else truth.internal_force
@@ -225,16 +241,17 @@ def run_carry(plan: CarryPlan, rig, controllers: dict, *, progress=None, cancel=
             frac = (j + 1) / ticks
             if pacer is not None:
                 pacer.wait()
+            # Every arm's command first, then all sends back to back with one stamp.
+            due = [i for i, n in enumerate(names) if j % every[n] == every[n] - 1]
+            cmds = [np.asarray(command[i](state[i], jnp.asarray((1.0 - frac) * plan.q_ff[i][k]
+                                                                + frac * plan.q_ff[i][k + 1], jnp.float32)), float)
+                    for i in due]
             stamp = time.monotonic()
             sent = []
-            for i, (n, arm) in enumerate(zip(names, arms)):
-                if j % every[n] != every[n] - 1:
-                    continue
-                q_ff = (1.0 - frac) * plan.q_ff[i][k] + frac * plan.q_ff[i][k + 1]
-                q_cmd = np.asarray(command[i](state[i], jnp.asarray(q_ff, jnp.float32)), float)
+            for i, q_cmd in zip(due, cmds):
                 sent.append(time.monotonic())  # when this arm's command was issued
-                arm.send(q_cmd, stamp)
-                first.setdefault(n, stamp)
+                arms[i].send(q_cmd, stamp)
+                first.setdefault(names[i], stamp)
             if sent:
                 worst = max(worst, sent[-1] - sent[0])
         for n in names:

@@ -12,6 +12,7 @@ A carry config is a placement task config (``configs/board_traj1.toml``) with an
     attached_s = 2.0           # servo at the start with the board attached
     hold_s = 1.0               # hold the end pose before stopping
     plan_poses = 61            # object poses along the path the joint planner visits
+    limit_margin_deg = 5.0     # soft arms: placed and planned this far inside their joint limits
     servo_law = "dls"          # the soft arms' servo law (jaxsoft.control.laws)
     seed = 0                   # planner restarts (and the simulation, where simulated)
     [carry.controllers]        # per arm name: "hybrid" (servo) or "joint" (open loop)
@@ -28,6 +29,12 @@ A carry config is a placement task config (``configs/board_traj1.toml``) with an
 
 Defaults: a soft arm runs the hybrid servo, a rigid arm its joint controller (as the
 thesis ran Kaa and Baxter).
+
+The limit margin: a soft arm's true geometry is not its model's, so a joint path planned
+on the model right at a joint limit (the placement's optimum often is: it maximises
+manipulability, not distance from the limits) leaves the servo no room to correct it.
+Placing and planning a soft arm with its limits shrunk by ``limit_margin_deg`` keeps that
+room; the servo and the arm still use the real limits.
 """
 
 from __future__ import annotations
@@ -86,6 +93,7 @@ class CarrySettings:
     attached_s: float = 2.0
     hold_s: float = 1.0
     plan_poses: int = 61
+    limit_margin_deg: float = 5.0
     servo_law: str = "dls"
     seed: int = 0
     controllers: tuple = ()
@@ -97,10 +105,10 @@ class CarrySettings:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise ConfigError(src, name, f"expected a positive number, got {v!r}")
-        for name in ("move_s", "settle_s", "attached_s", "hold_s"):
+        for name in ("move_s", "settle_s", "attached_s", "hold_s", "limit_margin_deg"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise ConfigError(src, name, f"expected a number of seconds >= 0, got {v!r}")
+                raise ConfigError(src, name, f"expected a number >= 0, got {v!r}")
         if self.time_law not in TIME_LAWS:
             raise ConfigError(src, "time_law", f"expected one of {', '.join(TIME_LAWS)}, got {self.time_law!r}")
         if isinstance(self.plan_poses, bool) or not isinstance(self.plan_poses, int) or self.plan_poses < 2:
@@ -124,7 +132,8 @@ class CarrySettings:
 
 
 _KEYS = {"duration_s": float, "rate_hz": float, "time_law": str, "move_s": float, "settle_s": float,
-         "attached_s": float, "hold_s": float, "plan_poses": int, "servo_law": str, "seed": int}
+         "attached_s": float, "hold_s": float, "plan_poses": int, "limit_margin_deg": float, "servo_law": str,
+         "seed": int}
 
 
 def settings_from_dict(d: dict, source: str = "<dict>") -> CarrySettings:
