@@ -73,20 +73,22 @@ def machine() -> dict:
             "loadavg": list(os.getloadavg())}
 
 
-def placement_for(traj: str, reuse: bool) -> tuple:
-    """The trajectory's placement: optimised now (written to results) or the committed one."""
-    from jaxsoft.coordinated.api import load_placement
+def placement_for(traj: str, reuse: bool, margin_deg: float) -> tuple:
+    """The trajectory's placement: optimised now with Kaa's limits shrunk by the margin
+    (written to results), or the committed one."""
+    from jaxsoft.coordinated.api import load_placement, with_limit_margin
     from jaxsoft.coordinated.settings import load_carry_config
 
     task, _ = load_carry_config(CONFIGS[traj])
     path = RESULTS / f"carry_placement_{traj}.json"
-    info = {"config": str(CONFIGS[traj].relative_to(ROOT)), "file": str(path.relative_to(ROOT))}
+    info = {"config": str(CONFIGS[traj].relative_to(ROOT)), "file": str(path.relative_to(ROOT)),
+            "limit_margin_deg": margin_deg}
     if not reuse:
         from jaxsoft.files import write_json_atomic
-        from jaxsoft.placement.optimize import place
+        from jaxsoft.placement.pipeline import place
 
         t0 = time.perf_counter()
-        result = place(task)
+        result = place(with_limit_margin(task, margin_deg))
         info["place_s"] = time.perf_counter() - t0
         write_json_atomic(result.to_dict(), path)
         log(f"{traj}: placement in {info['place_s']:.1f} s")
@@ -117,93 +119,150 @@ def band_maxima(pe, re, mask) -> dict:
     return out
 
 
-def plan_experiment(placement, duration: float, plan_poses: int):
-    from jaxsoft.coordinated.api import controllers_for, warm_up
+def plan_experiment(task, placement, duration: float, args):
+    from jaxsoft.coordinated.api import arm_robots, controllers_for, warm_up
     from jaxsoft.coordinated.control import make_controller
     from jaxsoft.coordinated.plan import plan_carry
-    from jaxsoft.coordinated.rig import home_configuration, sim_scene
+    from jaxsoft.coordinated.rig import home_configuration, sim_dq_max, sim_scene
     from jaxsoft.coordinated.settings import CarrySettings
 
-    settings = CarrySettings(duration_s=duration, plan_poses=plan_poses)
-    scene = sim_scene(placement)
+    settings = CarrySettings(duration_s=duration, plan_poses=args.plan_poses, limit_margin_deg=args.margin_deg)
+    real, planned = arm_robots(task, settings)
+    scene = sim_scene(placement, robots=real, mass_kg=task.object_mass_kg)
     q_home = {a.name: home_configuration(a.robot) for a in scene.arms}
-    plan = plan_carry(placement, settings, q_home)
-    servo = controllers_for(placement, settings)
+    plan = plan_carry(placement, settings, q_home, robots=planned, dq_max=sim_dq_max(scene))
+    servo = controllers_for(placement, settings, robots=real)
     open_loop = {n: make_controller("joint", c.robot) for n, c in servo.items()}
     warm_up(servo, plan)
     warm_up(open_loop, plan)
     return settings, scene, plan, servo, open_loop
 
 
-def loop_trials(scene, plan, controllers, seeds, faults=()):
-    """The runner over a simulated rig, one trial after another: board poses (N, K, 4, 4),
-    peak forces (N, K, A), the run logs, wall time."""
+class Trials(dict):
+    """Series of N trials, as the runner records them (world frame): T (N, K, 4, 4) true
+    board, T_meas (N, K, 4, 4) its tracker, tips (N, K, A, 4, 4) tip trackers, q and q_cmd
+    (per arm (N, K, n)), peak (N, K, A) gripper force peaks, squeeze (N, K)."""
+
+
+def no_limits():
+    from jaxsoft.coordinated.settings import FaultLimits
+
+    return FaultLimits(**{f.name: None for f in dataclasses.fields(FaultLimits)})
+
+
+def loop_trials(scene, plan, controllers, seeds, faults=()) -> tuple:
+    """The runner over a simulated rig, one trial after another, fault detection off (the
+    statistics are of the carry; :func:`false_alarms` says where the checks would trip)."""
     from jaxsoft.coordinated.rig import make_sim_rig
     from jaxsoft.coordinated.runner import run_carry
 
+    blind = dataclasses.replace(plan, settings=plan.settings.replace(limits=no_limits()))
     t0 = time.perf_counter()
-    logs = [run_carry(plan, make_sim_rig(scene, seed=s, faults=faults), controllers) for s in seeds]
+    logs = [run_carry(blind, make_sim_rig(scene, seed=s, faults=faults), controllers) for s in seeds]
     wall = time.perf_counter() - t0
-    T = np.stack([lg.T_w_o_true for lg in logs])
-    peaks = np.stack([np.stack([lg.arms[n].peak_force for n in plan.names], -1) for lg in logs])
-    return T, peaks, logs, wall
+    names = plan.names
+    tr = Trials(T=np.stack([g.T_w_o_true for g in logs]), T_meas=np.stack([g.T_w_o_meas for g in logs]),
+                tips=np.stack([np.stack([g.arms[n].T_tip for n in names], 1) for g in logs]),
+                q=[np.stack([g.arms[n].q for g in logs]) for n in names],
+                q_cmd=[np.stack([g.arms[n].q_cmd for g in logs]) for n in names],
+                peak=np.stack([np.stack([g.arms[n].peak_force for n in names], -1) for g in logs]),
+                squeeze=np.stack([g.internal_force for g in logs]))
+    return tr, wall
 
 
-def run_experiment(e: int, placement, args, rollouts: dict, mode: str) -> dict:
+def batch_part(lg, sl) -> Trials:
+    """The trials ``sl`` of a batched rollout's log."""
+    return Trials(T=np.asarray(lg.T_w_o_true[sl], float), T_meas=np.asarray(lg.T_w_o_meas[sl], float),
+                  tips=np.asarray(lg.T_w_e_meas[sl], float), q=[np.asarray(x[sl], float) for x in lg.q],
+                  q_cmd=[np.asarray(x[sl], float) for x in lg.q_cmd], peak=np.asarray(lg.peak_force[sl], float),
+                  squeeze=np.asarray(lg.internal_force[sl], float))
+
+
+def false_alarms(plan, tr: Trials) -> list:
+    """Per trial, where the runner's default fault checks would have stopped this fault-free
+    carry: None, or {t, arm, reason}."""
+    from jaxsoft.coordinated import faults
+
+    limits = plan.settings.limits
+    T_o_e = [a.T_o_e for a in plan.arms]
+    out = []
+    for b in range(tr["T"].shape[0]):
+        hit = None
+        for k in range(plan.k_attach + 1, plan.n_periods):
+            des = [plan.T_w_o[k] @ T for T in T_o_e]
+            sig = faults.check(limits, plan.names, T_w_o_des=plan.T_w_o[k], T_w_o_meas=tr["T_meas"][b, k],
+                               T_w_e_meas=list(tr["tips"][b, k]), T_w_e_des=des, T_o_e=T_o_e,
+                               q=[x[b, k] for x in tr["q"]], q_cmd=[x[b, k] for x in tr["q_cmd"]],
+                               internal_force=float(tr["squeeze"][b, k]))
+            if sig:
+                hit = {"t": float(plan.t[k]), "arm": faults.blame(sig, plan.names, list(tr["tips"][b, k]), des, limits),
+                       "reason": "; ".join(x.text() for x in sig)}
+                break
+        out.append(hit)
+    return out
+
+
+def run_experiment(e: int, task, placement, args, rollouts: dict, mode: str) -> dict:
     from jaxsoft.coordinated.batch import make_trials_rollout, run_trials
     from jaxsoft.coordinated.plan import PHASES
     from jaxsoft.coordinated.plots import plot_trials
 
     traj, duration = EXPERIMENTS[e]
     t0 = time.perf_counter()
-    settings, scene, plan, servo, open_loop = plan_experiment(placement, duration, args.plan_poses)
+    settings, scene, plan, servo, open_loop = plan_experiment(task, placement, duration, args)
     t_plan = time.perf_counter() - t0
     seeds = [1000 * e + i for i in range(args.trials)]
     out = {"experiment": e, "trajectory": traj, "duration_s": duration, "trials": len(seeds), "seeds": seeds,
            "plan_s": t_plan, "periods": plan.n_periods, "simulated_s_per_trial": float(plan.t[-1]),
            "path_checks": {a.name: a.check.to_dict() for a in plan.arms}, "plan_warnings": list(plan.warnings)}
     timing = {}
+    n = len(seeds)
     if mode in ("loop", "both"):
-        log(f"exp {e}: {len(seeds)} servo trials, loop")
-        T_loop, peak_loop, _, wall = loop_trials(scene, plan, servo, seeds)
+        log(f"exp {e}: {n} servo trials, loop")
+        tr_loop, wall = loop_trials(scene, plan, servo, seeds)
         timing["loop_servo_s"] = wall
         log(f"exp {e}: loop {wall:.1f} s")
     if mode in ("batch", "both"):
         key = (traj, plan.n_periods)
         if key not in rollouts:
             rollouts[key] = make_trials_rollout(scene, plan, servo)
-        log(f"exp {e}: {2 * len(seeds)} trials (servo + open loop), one batched MJX rollout")
-        lg, tm = run_trials(scene, plan, servo, seeds + seeds, servo_on=[True] * len(seeds) + [False] * len(seeds),
+        log(f"exp {e}: {2 * n} trials (servo + open loop), one batched MJX rollout")
+        lg, tm = run_trials(scene, plan, servo, seeds + seeds, servo_on=[True] * n + [False] * n,
                             rollout=rollouts[key])
         rollouts[key] = tm.pop("compiled")
-        timing.update({"batch_compile_s": tm["compile_s"], "batch_run_s": tm["run_s"],
-                       "batch_worlds": 2 * len(seeds)})
+        timing.update({"batch_compile_s": tm["compile_s"], "batch_run_s": tm["run_s"], "batch_worlds": 2 * n})
         log(f"exp {e}: batch compile {tm['compile_s']:.1f} s, run {tm['run_s']:.1f} s")
-        T_all = np.asarray(lg.T_w_o_true, float)
-        T_servo, T_open = T_all[: len(seeds)], T_all[len(seeds):]
-        peaks = np.asarray(lg.peak_force, float)
-        peak_servo, peak_open = peaks[: len(seeds)], peaks[len(seeds):]
+        tr_servo, tr_open = batch_part(lg, slice(0, n)), batch_part(lg, slice(n, 2 * n))
         if mode == "both":
-            d = np.abs(errors(T_servo, plan.T_w_o)[0] - errors(T_loop, plan.T_w_o)[0])
+            d = np.abs(errors(tr_servo["T"], plan.T_w_o)[0] - errors(tr_loop["T"], plan.T_w_o)[0])
             out["loop_vs_batch_max_pos_diff_m"] = float(d[:, plan.k_attach:].max())
     else:
-        T_servo, peak_servo = T_loop, peak_loop
-        log(f"exp {e}: {len(seeds)} open-loop trials, loop")
-        T_open, peak_open, _, wall = loop_trials(scene, plan, open_loop, seeds)
+        tr_servo = tr_loop
+        log(f"exp {e}: {n} open-loop trials, loop")
+        tr_open, wall = loop_trials(scene, plan, open_loop, seeds)
         timing["loop_open_s"] = wall
     out["timings"] = timing
     stream = plan.phase == PHASES.index("stream")
     moving = plan.phase >= PHASES.index("stream")
-    for label, T, pk in (("servo", T_servo, peak_servo), ("open_loop", T_open, peak_open)):
-        pe, re = errors(T, plan.T_w_o)
+    shifted = np.concatenate([[False], moving[:-1]])  # peaks are read one period after they happen
+    for label, tr in (("servo", tr_servo), ("open_loop", tr_open)):
+        pe, re = errors(tr["T"], plan.T_w_o)
         res = band_maxima(pe, re, stream)
+        pm, rm = errors(tr["T_meas"], plan.T_w_o)
+        res["tracker_pos_median_max_m"] = float(np.median(pm[:, stream], axis=0).max())
+        res["tracker_rot_median_max_deg"] = float(np.median(rm[:, stream], axis=0).max())
         res["hold_end_pos_median_m"] = float(np.median(pe[:, -1]))
         res["hold_end_rot_median_deg"] = float(np.median(re[:, -1]))
-        # peaks are read one period after they happen
-        shifted = np.concatenate([[False], moving[:-1]])
-        res["peak_force_n"] = {n: float(pk[:, shifted, i].max()) for i, n in enumerate(plan.names)}
-        res["peak_force_median_n"] = {n: float(np.median(pk[:, shifted, i].max(1))) for i, n in enumerate(plan.names)}
+        pk = tr["peak"]
+        res["peak_force_n"] = {nm: float(pk[:, shifted, i].max()) for i, nm in enumerate(plan.names)}
+        res["peak_force_median_n"] = {nm: float(np.median(pk[:, shifted, i].max(1)))
+                                      for i, nm in enumerate(plan.names)}
+        res["squeeze_median_max_n"] = float(np.median(tr["squeeze"][:, moving].max(1)))
+        alarms = false_alarms(plan, tr)
+        res["false_alarms"] = sum(a is not None for a in alarms)
+        res["false_alarm_first"] = next((a for a in alarms if a is not None), None)
         out[label] = res
+    T_servo, T_open = tr_servo["T"], tr_open["T"]
     thesis = THESIS[e]
     ours = out["servo"]
     checks = {f"{k} < thesis": ours[k] < thesis[k] for k in ("pos_median_max_m", "rot_median_max_deg")}
@@ -225,7 +284,7 @@ def run_experiment(e: int, placement, args, rollouts: dict, mode: str) -> dict:
     return out
 
 
-def fault_study(placement, args) -> dict:
+def fault_study(task, placement, args) -> dict:
     """Kaa's valves cut mid-trajectory (trajectory 1, 10 s): detected and stopped, and not."""
     from jaxsoft.coordinated.api import make_result
     from jaxsoft.coordinated.rig import make_sim_rig
@@ -233,7 +292,7 @@ def fault_study(placement, args) -> dict:
     from jaxsoft.coordinated.settings import FaultLimits
     from jaxsoft.sim.multi_arm import Fault
 
-    settings, scene, plan, servo, _ = plan_experiment(placement, 10.0, args.plan_poses)
+    settings, scene, plan, servo, _ = plan_experiment(task, placement, 10.0, args)
     t_fault = float(plan.t[plan.k_stream]) + 5.0
     out = {"trajectory": "traj1", "duration_s": 10.0, "fault_at_s": t_fault, "limits": vars(settings.limits)}
     for kind in ("limp", "stuck"):
@@ -269,13 +328,13 @@ def fault_study(placement, args) -> dict:
     return out
 
 
-def agents_study(placement, args) -> dict:
+def agents_study(task, placement, args) -> dict:
     """One trial through two local network agents against in-process (trajectory 1, 10 s)."""
     from jaxsoft.coordinated.api import local_agents
     from jaxsoft.coordinated.rig import make_sim_rig
     from jaxsoft.coordinated.runner import run_carry
 
-    settings, scene, plan, servo, _ = plan_experiment(placement, 10.0, args.plan_poses)
+    settings, scene, plan, servo, _ = plan_experiment(task, placement, 10.0, args)
     t0 = time.perf_counter()
     local = run_carry(plan, make_sim_rig(scene, seed=3), servo)
     t1 = time.perf_counter()
@@ -295,6 +354,8 @@ def main(argv=None) -> int:
     ap.add_argument("--mode", choices=("auto", "loop", "batch"), default="auto",
                     help="auto: time loop and batch on the first experiment, then use the faster")
     ap.add_argument("--plan-poses", type=int, default=61)
+    ap.add_argument("--margin-deg", type=float, default=5.0,
+                    help="Kaa placed and planned this far inside its measured joint limits (default 5)")
     ap.add_argument("--reuse-placement", action="store_true", help="use the committed placements")
     ap.add_argument("--no-faults", action="store_true")
     ap.add_argument("--no-agents", action="store_true")
@@ -309,14 +370,14 @@ def main(argv=None) -> int:
     placements = {}
     for traj in sorted({EXPERIMENTS[e][0] for e in exps} | ({"traj1"} if not (args.no_faults and args.no_agents)
                                                               else set())):
-        task, placement, info = placement_for(traj, args.reuse_placement)
-        placements[traj] = placement
+        task, placement, info = placement_for(traj, args.reuse_placement, args.margin_deg)
+        placements[traj] = (task, placement)
         result.setdefault("placements", {})[traj] = info
     rollouts: dict = {}
     mode = args.mode
     for e in exps:
         first = mode == "auto"
-        res = run_experiment(e, placements[EXPERIMENTS[e][0]], args, rollouts, "both" if first else mode)
+        res = run_experiment(e, *placements[EXPERIMENTS[e][0]], args, rollouts, "both" if first else mode)
         if first:
             tm = res["timings"]
             # The batch runs servo and open loop (2N worlds); the loop ran N: compare per trial.
@@ -333,10 +394,10 @@ def main(argv=None) -> int:
         result["experiments"][str(e)] = res
         write_json_atomic(result, args.out)  # nothing lost if a later step fails
     if not args.no_faults:
-        result["fault"] = fault_study(placements["traj1"], args)
+        result["fault"] = fault_study(*placements["traj1"], args)
         write_json_atomic(result, args.out)
     if not args.no_agents:
-        result["agents"] = agents_study(placements["traj1"], args)
+        result["agents"] = agents_study(*placements["traj1"], args)
     result["total_s"] = time.perf_counter() - t_start
     result["machine"]["loadavg_end"] = list(os.getloadavg())
     result["meets_targets"] = all(r["meets_targets"] for r in result["experiments"].values())
