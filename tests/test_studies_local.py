@@ -289,3 +289,20 @@ def test_sigkill_mid_study_then_resume(folder, done, cache, tmp_path):
         after = store.records()
     assert len(after) == 60 and sorted(r.seed for r in after) == list(range(60))  # none lost, none twice
     assert after[:len(before)] == before  # the rows from before the kill untouched
+
+
+def test_runs_share_their_folds(folder, cache):
+    """A run that differs from an earlier one only in seed reuses its folded tables (the
+    fold was most of a run's time) and gets the score of a run that folds its own."""
+    from jaxsoft.studies.run import execute_run, load_base_tasks
+
+    runs = [r for r in study_runs(load_study(folder / "study.toml")) if r.sweep == "pop" and r.overrides.population == 8]
+    base = load_base_tasks(runs)
+    tables, folds = {}, {}
+    first = execute_run(runs[0], base[runs[0].task.path], tables, folds=folds, cache_dir=cache)
+    kept = {k: id(v) for k, v in folds.items()}
+    second = execute_run(runs[1], base[runs[1].task.path], tables, folds=folds, cache_dir=cache)
+    alone = execute_run(runs[1], base[runs[1].task.path], {}, cache_dir=cache)
+    assert first.ok and second.ok and runs[0].seed != runs[1].seed
+    assert kept and {k: id(v) for k, v in folds.items()} == kept  # nothing folded again
+    assert second.score == alone.score and second.bases == alone.bases

@@ -29,7 +29,10 @@ class Execution:
     """What an executor gets besides the runs.
 
     base_tasks: {task path: PlacementTask, or the error loading it}; tables: {table key:
-    Table} already read for the runs (executors may add to it); cache_dir: the table cache;
+    Table} already read for the runs (executors may add to it); folds: {fold key:
+    FoldedTable}, filled as runs fold their tables (a run that differs from an earlier one
+    only in seed or GA settings folds nothing: the fold was most of a run's time);
+    cache_dir: the table cache;
     workers: how many runs at once (None: the executor's default); ray_address: a Ray
     cluster to join (None: start a local one); cancel: a flag (``is_set()``) checked
     between runs.
@@ -37,6 +40,7 @@ class Execution:
 
     base_tasks: dict
     tables: dict = field(default_factory=dict)
+    folds: dict = field(default_factory=dict)
     cache_dir: str | None = None
     workers: int | None = None
     ray_address: str | None = None

@@ -26,4 +26,5 @@ def execute(runs, ctx, emit) -> None:
     """Execute ``runs`` here; ``emit(record)`` is called as each finishes."""
     for run in runs:
         check_cancelled(ctx.cancel, f"study {run.study}")
-        emit(execute_run(run, ctx.base_tasks[run.task.path], ctx.tables, cache_dir=ctx.cache_dir, cancel=ctx.cancel))
+        emit(execute_run(run, ctx.base_tasks[run.task.path], ctx.tables, folds=ctx.folds, cache_dir=ctx.cache_dir,
+                         cancel=ctx.cancel))

@@ -8,7 +8,8 @@ on. Only an interrupt (or a killed process) stops it, and then nothing is record
 run is redone when the study resumes.
 
 Workspace tables come from a dict shared by all runs of the executor ({table key: Table},
-filled on first use), so a table is read or built once per process, not per run; the
+filled on first use), so a table is read or built once per process, not per run, and so
+are its folds (a dict beside it, keyed by table and the task's fold settings); the
 GA's compiled program is cached by shape inside :func:`jaxsoft.place`, so runs that differ
 only in seed, perturbation sizes, mutation probability or object mass never recompile.
 """
@@ -126,10 +127,12 @@ def failed_record(run: RunSpec, base_task, error: str, *, started_at: str = "", 
                      finished_at=_now(), run_s=run_s, **fields)
 
 
-def execute_run(run: RunSpec, base_task, tables: dict, *, cache_dir=None, cancel=None) -> RunRecord:
+def execute_run(run: RunSpec, base_task, tables: dict, *, folds: dict | None = None, cache_dir=None,
+                cancel=None) -> RunRecord:
     """Place (and verify) one run; ``base_task`` is its loaded task (or the error loading it).
 
-    ``tables`` is the executor's shared table dict (see :func:`arm_tables`); ``cancel``
+    ``tables`` is the executor's shared table dict (see :func:`arm_tables`), ``folds`` its
+    shared dict of folded tables (:func:`jaxsoft.place`'s ``folds``; None: fold here); ``cancel``
     (``is_set()``) stops the placement between GA chunks (raises ``Cancelled``).
     """
     import jaxsoft
@@ -145,7 +148,7 @@ def execute_run(run: RunSpec, base_task, tables: dict, *, cache_dir=None, cancel
         t_tab, n_shared = time.perf_counter(), len(tables)
         tabs = arm_tables(task, tables, cache_dir=cache_dir)
         tables_s, tables_read = time.perf_counter() - t_tab, len(tables) - n_shared
-        result = jaxsoft.place(task, tables=tabs, cache_dir=cache_dir, progress=None, cancel=cancel,
+        result = jaxsoft.place(task, tables=tabs, folds=folds, cache_dir=cache_dir, progress=None, cancel=cancel,
                                ik_check=run.overrides.run_ik_check)
     except (KeyboardInterrupt, Cancelled):
         raise
