@@ -249,12 +249,15 @@ def test_cli_servo_success_path(tmp_path, capsys):
     from jaxsoft.cli.main import main
 
     out = tmp_path / "plots"
-    rc = main(["servo", "--robot", "king_louie", "--target", "0.6,0.2,0.1", "--duration", "1.0", "--method", "dls",
+    # 0.7,0.2,0.1 is inside King Louie's reach (0.6,0.2,0.1 is not: 70 mm from the
+    # nearest reachable point, by IK and by a 41^4 joint grid; tests/test_bad_input_servo.py).
+    rc = main(["servo", "--robot", "king_louie", "--target", "0.7,0.2,0.1", "--duration", "1.0", "--method", "dls",
                "--plot", str(out)])
     captured = capsys.readouterr()
     assert rc == 0, captured.err
     lines = captured.out.strip().splitlines()
     assert lines[0].split() == ["t", "[s]", "phase", "pos", "err", "[mm]"] and lines[-1].startswith("final: ")
+    assert "out of reach" not in captured.out + captured.err
     assert "king_louie: dls servo" in captured.err
     rows = np.loadtxt(out / "servo_response.csv", delimiter=",", skiprows=1)
     assert rows.shape == (20, 9) and np.all(np.isfinite(rows))  # 1 s at 20 Hz

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import sys
 
+from jaxsoft.validate import SEED, float_arg
+
 
 class _LawNames:
     """The registered servo laws as argparse ``choices``, read only when needed (the
@@ -38,10 +40,11 @@ def register(sub):
     p.add_argument("--method", choices=_LawNames(), default="dls", metavar="LAW",
                    help="servo law, one of %(choices)s (jaxsoft.control.laws; default %(default)s)")
     p.add_argument("--no-servo", action="store_true", help="IK and joint control only (the thesis's baseline)")
-    p.add_argument("--duration", type=float, default=20.0, help="simulated seconds (default 20)")
+    p.add_argument("--duration", type=float_arg(0, 600, lo_open=True), default=20.0,
+                   help="simulated seconds (default 20, at most 600)")
     p.add_argument("--gains", metavar="FILE",
                    help="gains file with a [ROBOT] table replacing the robot file's [servo] (default: the robot file)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the true arm and the noise")
+    p.add_argument("--seed", type=SEED, default=0, help="seed of the true arm and the noise")
     p.add_argument("--plot", metavar="DIR", help="write response plots (PNG) and the time series (CSV) to DIR")
     p.add_argument("--agent", metavar="HOST:PORT",
                    help="servo the arm of this agent (jaxsoft agent ...) instead of one simulated here; the "
@@ -82,8 +85,10 @@ def run(args) -> int:
     pos_noise, rot_noise, joint_noise = _numbers(args.noise, "--noise", (3,))
     if min(pos_noise, rot_noise, joint_noise) < 0:
         raise InputDataError(f"--noise: expected values >= 0, got {args.noise!r}")
-    if not (0 < args.duration <= 600):
-        raise InputDataError(f"--duration: expected 0 < seconds <= 600, got {args.duration}")
+    if args.plot:  # before the work, not after it
+        from jaxsoft.files import check_output_dir
+
+        check_output_dir(args.plot, "--plot")
     error = ModelPerturbation.parse(args.model_error)
     robot = load_robot(args.robot)
     config = load_servo_config(robot, args.method, args.gains)
@@ -114,9 +119,9 @@ def run(args) -> int:
     print(f"{'t [s]':>7} {'phase':>10} {'pos err [mm]':>13}" + ("" if position_only else f" {'rot err [deg]':>14}"))
 
     def show(sample) -> None:
-        if not rows and servo.ik is not None and not bool(servo.ik.success):
-            print(f"warning: IK on the nominal model missed the target by {float(servo.ik.pos_err) * 1e3:.1f} mm "
-                  "(outside the model's reach?); servoing anyway", file=sys.stderr)
+        if not rows and servo.out_of_reach:
+            print(f"warning: the target is out of reach: IK on the nominal model missed it by "
+                  f"{float(servo.ik.pos_err) * 1e3:.1f} mm; servoing to the nearest reachable pose", file=sys.stderr)
         if not t_servo and not args.no_servo and sample.phase != "joint":
             t_servo.append(sample.t)
         # the true tip where the arm is simulated, else the tracker's
@@ -137,6 +142,10 @@ def run(args) -> int:
     final = rows[-1]
     print(f"final: {final[-2] * 1e3:.2f} mm" + ("" if position_only else f", {np.degrees(final[-1]):.3f} deg")
           + (f" after {final[0]:.1f} s ({servo.phase})" if not args.no_servo else " (IK + joint control only)"))
+    if servo.out_of_reach:
+        print("the target is out of reach: this is the nearest reachable pose (IK start "
+              f"{float(servo.ik.pos_err) * 1e3:.1f} mm" + ("" if position_only else
+                                                         f", {np.degrees(float(servo.ik.rot_err)):.2f} deg") + ")")
     if args.plot:
         _write_plots(args, rows, T_des, t_servo[0] if t_servo else None, position_only, robot.name)
     return 0

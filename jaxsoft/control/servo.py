@@ -33,15 +33,32 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsoft.control.laws import LawInput, gain_specs, get_law
-from jaxsoft.control.laws.base import gain_problem
+from jaxsoft.control.laws.base import gain_problem, task_weights
 from jaxsoft.errors import ConfigError, InputDataError
 from jaxsoft.geometry import rotation_error_vector
 from jaxsoft.kinematics import clamp_to_limits
 from jaxsoft.robot.model import Robot
 
-# Phases of Algorithm 3.
-JOINT, SERVO, CONVERGED, TIMEOUT = 0, 1, 2, 3
-PHASE_NAMES = ("joint", "servo", "converged", "timeout")
+# Phases of Algorithm 3, and OUT_OF_REACH: a target the IK could not reach, at whose
+# nearest reachable pose the servo has settled (it holds the best command).
+JOINT, SERVO, CONVERGED, TIMEOUT, OUT_OF_REACH = 0, 1, 2, 3, 4
+PHASE_NAMES = ("joint", "servo", "converged", "timeout", "out of reach")
+
+# The servo's guard on targets out of reach (every law; only where the IK could not
+# reach the target, ServoState.reachable False). The error is the IK's, |W dx|
+# (jaxsoft.control.laws.base.task_weights), low-passed over ticks (ERROR_FILTER of the new
+# measurement each tick) against sensor noise. When it exceeds the first servo tick's
+# (the IK start's) by more than REGRESS (relative, and at least 2 tol_pos_m), the command
+# returns to the best one so far and the step is halved (down to MIN_STEP_SCALE), so the
+# error cannot grow beyond the start's; each tick without a regression restores 10 %.
+# Such a target whose error has not improved by IMPROVEMENT (relative, and at least
+# tol_pos_m) for STALL_S seconds of servoing is out of reach: the servo holds the best
+# command and ends.
+ERROR_FILTER = 0.5
+REGRESS = 0.05
+IMPROVEMENT = 0.01
+STALL_S = 2.0
+MIN_STEP_SCALE = 1.0 / 64
 
 
 @dataclass(frozen=True)
@@ -127,7 +144,12 @@ class ServoState(NamedTuple):
     phase: () int32 (JOINT, SERVO, CONVERGED, TIMEOUT); in_tol: () int32 ticks in a row
     within tolerance; t: () time since start [s]; t_servo: () time in the servo phase [s];
     faults: () int32 ticks skipped for non-finite feedback; law: the servo law's own
-    state (``()`` for the stateless laws).
+    state (``()`` for the stateless laws). The guard on targets out of reach (see
+    ``REGRESS``): err: () low-passed error |W dx|; err_start: () its value at the first
+    servo tick; err_best: () the lowest so far and q_best: (n,) the command then; stall:
+    () int32 servo ticks since it last improved; step_scale: () factor on the law's step;
+    reachable: () bool, whether the IK reached the target (False: a stall ends the servo
+    as OUT_OF_REACH).
     """
 
     q_cmd: jax.Array
@@ -139,15 +161,27 @@ class ServoState(NamedTuple):
     t_servo: jax.Array
     faults: jax.Array
     law: Any = ()
+    err: Any = None
+    err_start: Any = None
+    err_best: Any = None
+    q_best: Any = None
+    stall: Any = None
+    step_scale: Any = None
+    reachable: Any = None
 
 
-def servo_init(config: ServoConfig, q_cmd) -> ServoState:
-    """State at the start of Algorithm 3 with the IK command ``q_cmd`` (n,) (line 3)."""
+def servo_init(config: ServoConfig, q_cmd, reachable=True) -> ServoState:
+    """State at the start of Algorithm 3 with the IK command ``q_cmd`` (n,) (line 3).
+    ``reachable``: whether the IK reached the target (False lets the servo end as
+    OUT_OF_REACH once it stops improving)."""
     q_cmd = jnp.asarray(q_cmd)
     z = jnp.zeros((), q_cmd.dtype)
+    inf = jnp.full((), jnp.inf, q_cmd.dtype)
     return ServoState(q_cmd=q_cmd, dx=jnp.zeros(config.task_dim, q_cmd.dtype), dx_prev_valid=jnp.array(False),
                       phase=jnp.array(JOINT, jnp.int32), in_tol=jnp.array(0, jnp.int32), t=z, t_servo=z,
-                      faults=jnp.array(0, jnp.int32), law=get_law(config.law).init(config, q_cmd))
+                      faults=jnp.array(0, jnp.int32), law=get_law(config.law).init(config, q_cmd),
+                      err=inf, err_start=inf, err_best=inf, q_best=q_cmd, stall=jnp.array(0, jnp.int32),
+                      step_scale=jnp.ones((), q_cmd.dtype), reachable=jnp.asarray(reachable, bool))
 
 
 def task_error(T_des, T_act, position_only: bool):
@@ -195,15 +229,20 @@ def servo_step(robot: Robot, config: ServoConfig, state: ServoState, T_des, T_me
     T_ref = T_des[None] if T_ref is None else T_ref
     dq, law_state = get_law(config.law).step(robot, config, state.law,
                                              LawInput(q_est, state.q_cmd, dx, dx_dot, T_des, T_meas, T_ref))
-    dq = jnp.clip(dq, -config.dq_max_rad, config.dq_max_rad)
-    move = servoing & finite & ~in_tol
-    q_cmd = jnp.where(move, clamp_to_limits(robot, state.q_cmd + dq), state.q_cmd)
+    keep = servoing & finite
+    guard = _guard(robot, config, state, dx, keep)
+    dq = jnp.clip(dq * guard.step_scale, -config.dq_max_rad, config.dq_max_rad)
+    move = keep & ~in_tol & ~guard.regress
+    q_from = jnp.where(guard.regress, guard.q_best, state.q_cmd)  # back to the best command
+    q_cmd = jnp.where(move, clamp_to_limits(robot, q_from + dq), q_from)
 
-    count = jnp.where(servoing & finite, jnp.where(in_tol, state.in_tol + 1, 0), state.in_tol)
+    count = jnp.where(keep, jnp.where(in_tol, state.in_tol + 1, 0), state.in_tol)
     t_servo = jnp.where(servoing, state.t_servo + dt, state.t_servo)
     phase = jnp.where(servoing & (count >= config.settle_samples), CONVERGED, phase)
+    out_of_reach = (phase == SERVO) & ~state.reachable & (guard.stall * dt >= STALL_S)
+    q_cmd = jnp.where(out_of_reach, guard.q_best, q_cmd)
+    phase = jnp.where(out_of_reach, OUT_OF_REACH, phase)
     phase = jnp.where((phase == SERVO) & (t_servo >= config.timeout_s), TIMEOUT, phase)
-    keep = servoing & finite
     return ServoState(
         q_cmd=q_cmd,
         dx=jnp.where(keep, dx, state.dx),
@@ -214,7 +253,41 @@ def servo_step(robot: Robot, config: ServoConfig, state: ServoState, T_des, T_me
         t_servo=t_servo,
         faults=state.faults + (~finite).astype(jnp.int32),
         law=jax.tree_util.tree_map(lambda new, old: jnp.where(keep, new, old), law_state, state.law),
+        err=guard.err, err_start=guard.err_start, err_best=guard.err_best, q_best=guard.q_best,
+        stall=guard.stall, step_scale=guard.step_scale, reachable=state.reachable,
     )
+
+
+class _Guard(NamedTuple):
+    err: jax.Array
+    err_start: jax.Array
+    err_best: jax.Array
+    q_best: jax.Array
+    stall: jax.Array
+    step_scale: jax.Array
+    regress: jax.Array
+
+
+def _guard(robot, config, state, dx, keep) -> _Guard:
+    """The guard on targets out of reach (see ``REGRESS``) after a measurement ``dx``
+    (used when ``keep``: servoing with finite feedback)."""
+    e_now = jnp.linalg.norm(task_weights(robot, config).astype(dx.dtype) * dx)
+    first = ~jnp.isfinite(state.err)
+    err = jnp.where(first, e_now, (1 - ERROR_FILTER) * state.err + ERROR_FILTER * e_now)
+    err_start = jnp.where(first, err, state.err_start)
+    better = err < state.err_best
+    improved = err < state.err_best - jnp.maximum(IMPROVEMENT * state.err_best, config.tol_pos_m)
+    # Only for a target the IK could not reach: a reachable one may leave its start error
+    # behind for good reasons (a reference that moves, a step the arm has yet to follow).
+    regress = ~state.reachable & ~first & (err > err_start + jnp.maximum(REGRESS * err_start, 2 * config.tol_pos_m))
+    scale = jnp.where(regress, jnp.maximum(state.step_scale / 2, MIN_STEP_SCALE),
+                      jnp.minimum(state.step_scale * 1.1, 1.0))
+    pick = lambda new, old: jnp.where(keep, new, old)  # noqa: E731
+    return _Guard(err=pick(err, state.err), err_start=pick(err_start, state.err_start),
+                  err_best=pick(jnp.minimum(err, state.err_best), state.err_best),
+                  q_best=pick(jnp.where(better, state.q_cmd, state.q_best), state.q_best),
+                  stall=pick(jnp.where(improved, 0, state.stall + 1), state.stall).astype(jnp.int32),
+                  step_scale=pick(scale, state.step_scale), regress=keep & regress)
 
 
 _servo_step_jit = jax.jit(servo_step)
@@ -265,7 +338,8 @@ class HybridServo:
                                position_only=self.config.position_only)
             q_cmd = np.asarray(self.ik.q)
         self.T_des = T_des
-        self.state = servo_init(self.config, jnp.asarray(q_cmd, jnp.float32))
+        self.state = servo_init(self.config, jnp.asarray(q_cmd, jnp.float32),
+                                reachable=self.ik is None or bool(self.ik.success))
         return np.asarray(self.state.q_cmd)
 
     def update(self, T_meas, q_est) -> np.ndarray:
@@ -293,4 +367,10 @@ class HybridServo:
 
     @property
     def done(self) -> bool:
-        return self.state is not None and int(self.state.phase) in (CONVERGED, TIMEOUT)
+        return self.state is not None and int(self.state.phase) in (CONVERGED, TIMEOUT, OUT_OF_REACH)
+
+    @property
+    def out_of_reach(self) -> bool:
+        """The IK could not reach the target (the servo then settles at the nearest
+        reachable pose, ending as OUT_OF_REACH once it stops improving)."""
+        return self.state is not None and not bool(self.state.reachable)

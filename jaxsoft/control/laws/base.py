@@ -27,6 +27,7 @@ import dataclasses
 from typing import Any, Callable, NamedTuple
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 SIZES = ("task", "joints", "scalar")
@@ -124,3 +125,26 @@ class ServoLaw(NamedTuple):
 def stateless_init(config, q_cmd):
     """``init`` of a law without state."""
     return ()
+
+
+def task_weights(robot, config):
+    """(m,) weights of the task-space error: 1 for the position rows [m], the IK's rotation
+    weight (:func:`jaxsoft.ik.default_rot_weight`, a third of the reach [m/rad]) for the
+    rotation rows, so that the servo and the IK agree on which pose is nearest when the
+    target cannot be reached (``|W dx|`` is the error both minimise)."""
+    from jaxsoft.ik import default_rot_weight
+
+    if config.position_only:
+        return jnp.ones(3)
+    rw = default_rot_weight(robot)
+    return jnp.concatenate([jnp.ones(3), jnp.full(3, rw)])
+
+
+def limit_blocked(robot, q_cmd, dq):
+    """(n,) bool: joints at a limit (within a hair) that the step ``dq`` pushes further out.
+    A law that mixes joints (DLS) must solve again without them: clamping them alone
+    leaves the other joints moving as if they had moved, which at a limit drives the
+    tip away from the target."""
+    lo, hi = jnp.asarray(robot.q_min, q_cmd.dtype), jnp.asarray(robot.q_max, q_cmd.dtype)
+    eps = 1e-4
+    return ((q_cmd >= hi - eps) & (dq > 0)) | ((q_cmd <= lo + eps) & (dq < 0))
