@@ -11,7 +11,10 @@ Sec. 3.1 of the thesis (Algorithms 1-2, Eqs. 3.3-3.7), in named steps:
    ``jax.jacfwd`` Jacobians from the closed-form start and ``n_restarts - 1`` random
    rotations, all in one vmapped, jitted call (the thesis ran BFGS from 50 random
    starts), then for ``"poses"`` the noise-weighted polish;
-5. :func:`make_result`: float64 residuals and the :class:`CalibrationResult`.
+5. :func:`make_result`: float64 residuals, the judgement of the fit
+   (:mod:`jaxsoft.calibration.consistency`: residuals far beyond sensor noise or a result
+   that does not predict held-out motions give status ``"inconsistent"`` with the likely
+   causes) and the :class:`CalibrationResult`.
 
 Steps 1-3 and 5 are NumPy float64 on small arrays; step 4 is jitted functions of static
 shape: the samples and motions are padded (weight 0) to a few bucket sizes
@@ -21,11 +24,13 @@ persistent compilation cache keeps across runs.
 
 from __future__ import annotations
 
+import logging
 from functools import partial
 from typing import NamedTuple
 
 import numpy as np
 
+from jaxsoft.calibration import consistency
 from jaxsoft.calibration.deltas import delta_transforms, motion_pairs, resolve_pairing, screw_angle_gap
 from jaxsoft.calibration.diagnostics import Observability, check_pair, format_rows, observability
 from jaxsoft.calibration.noise import NOISE_COMPONENTS, NOISE_FRAMES, SensorNoise, estimate_noise, noise_variances
@@ -41,6 +46,7 @@ WARN_SMALL_FRACTION = 0.1  # warn when this fraction of the motions is too small
 MIN_SAMPLES_NOISE_ESTIMATE = 6  # 5 variances from 6 n residuals after 12 parameters
 NOISE_ROUNDS = 2  # estimate the noise, weigh, re-estimate at the new estimate, weigh again
 MIN_SAMPLE_BUCKET = 16
+logger = logging.getLogger(__name__)
 
 
 def sample_bucket(n: int) -> int:
@@ -165,6 +171,7 @@ class Solution(NamedTuple):
     restart_costs: np.ndarray
     weighting: str
     variances: np.ndarray | None
+    noise_ratio: float | None = None  # RMS whitened residual under a given noise model
 
 
 def check_options(model, robust, noise, n_restarts):
@@ -278,17 +285,27 @@ def solve(T_A_a, T_B_b, mo: Motions, *, model, n_restarts, key, robust, robust_s
             v[4] = max(v[4], tiny)
             Xj, Yj, _, r_k, G_k = weighted(*args, w_s, Xj, Yj, np.asarray(v, dtype), iters=int(polish_iters),
                                            loss=robust, c=np.asarray(robust_scale, dtype))
+    ratio = None
+    if weighting == "noise model":  # does the given noise explain the residuals?
+        ratio = consistency.noise_ratio(np.asarray(r_k), np.asarray(G_k), v, np.asarray(sample_used))
     return Solution(orthonormalise(np.asarray(Xj, np.float64)), orthonormalise(np.asarray(Yj, np.float64)),
                     np.asarray(X0, np.float64), int(out.best), np.asarray(out.restart_costs, np.float64),
-                    weighting, v)
+                    weighting, v, ratio)
 
 
-def make_result(T_A_a, T_B_b, mo: Motions, ev: Assessment, sol: Solution, *, model, pairing, robust
-                ) -> CalibrationResult:
-    """Step 5: the float64 residuals of the solution and the result."""
+def make_result(T_A_a, T_B_b, mo: Motions, ev: Assessment, sol: Solution, *, model, pairing, robust,
+                names=("T_A_a", "T_B_b")) -> CalibrationResult:
+    """Step 5: the float64 residuals of the solution, the judgement of the fit (not of
+    degenerate data: its status says so already) and the result."""
     rot_m, trans_m = motion_residuals(mo.A, mo.B, sol.X)
     rot_s, trans_s = sample_residuals(T_A_a, T_B_b, sol.X, sol.Y)
-    status = "degenerate" if ev.degenerate else ("warning" if ev.warnings else "ok")
+    judged = None if ev.degenerate or not mo.used.any() else consistency.judge(
+        T_A_a, T_B_b, mo.i, mo.j, mo.A, mo.B, mo.used, mo.sample_used, sol.X, noise_ratio_=sol.noise_ratio,
+        names=names)
+    bad = list(judged.reasons + judged.causes) if judged is not None and judged.reasons else []
+    if bad:
+        logger.warning("calibration inconsistent: %s", "; ".join(bad))
+    status = ("degenerate" if ev.degenerate else "inconsistent" if bad else "warning" if ev.warnings else "ok")
     u = mo.used
     v = sol.variances
     return CalibrationResult(
@@ -297,10 +314,11 @@ def make_result(T_A_a, T_B_b, mo: Motions, ev: Assessment, sol: Solution, *, mod
         rms_rot_deg=float(np.degrees(np.sqrt(np.mean(rot_m[u] ** 2)))),
         rms_trans_mm=float(1e3 * np.sqrt(np.mean(trans_m[u] ** 2))),
         sample_rot_err_deg=np.degrees(rot_s), sample_trans_err_mm=1e3 * trans_s,
-        diagnostic=ev.diagnostic, status=status, warnings=tuple(ev.degenerate + ev.warnings), model=model,
+        diagnostic=ev.diagnostic, status=status, warnings=tuple(ev.degenerate + bad + ev.warnings), model=model,
         pairing=pairing, robust=robust, best_restart=sol.best_restart, weighting=sol.weighting,
         noise_sigma=None if v is None else {k: float(np.sqrt(x)) for k, x in zip(NOISE_COMPONENTS, v)},
-        restart_costs=sol.restart_costs, X_closed_form=sol.X_closed_form)
+        restart_costs=sol.restart_costs, X_closed_form=sol.X_closed_form,
+        consistency=None if judged is None else judged.to_dict())
 
 
 def calibrate_sensors(
@@ -319,6 +337,7 @@ def calibrate_sensors(
     iters: int = 10,
     polish_iters: int = 10,
     strict: bool = True,
+    names: tuple[str, str] = ("T_A_a", "T_B_b"),
 ) -> CalibrationResult:
     """Find ``X = T_a_b`` from poses of sensor a in frame A and of sensor b in frame B.
 
@@ -343,6 +362,12 @@ def calibrate_sensors(
         squares); ``None`` only by the rotation/translation scales of the data.
     strict: raise :class:`DegenerateDataError` on unobservable data; if False, return a
         result with ``status == "degenerate"`` and the reason in ``warnings``.
+    names: what to call the two streams in messages (the CLI passes the file names).
+
+    A fit that does not explain its data (residuals far beyond sensor noise, or an X that
+    does not predict held-out motions: :mod:`jaxsoft.calibration.consistency`) is returned
+    with ``status == "inconsistent"``, the reasons and likely causes first in ``warnings``
+    (logged too) and the numbers in ``consistency``; it is never ``"ok"``.
     """
     noise = check_options(model, robust, noise, n_restarts)
     T_A_a, T_B_b = check_pair(T_A_a, T_B_b)
@@ -359,4 +384,4 @@ def calibrate_sensors(
     sol = solve(T_A_a, T_B_b, mo, model=model, n_restarts=n_restarts, key=key, robust=robust,
                 robust_scale=robust_scale, noise=noise, iters=iters, polish_iters=polish_iters)
     return make_result(T_A_a, T_B_b, mo, ev, sol, model=model, pairing=resolve_pairing(T_A_a.shape[0], pairs),
-                       robust=robust)
+                       robust=robust, names=names)

@@ -2,8 +2,9 @@
 
 One pose per row: ``t, x, y, z, qw, qx, qy, qz`` (seconds, metres, unit quaternion; the
 quaternion is normalised on read). An optional header row naming these eight columns (in
-any order; other columns are ignored) and ``#`` comment lines are allowed. Errors name the
-file and the line.
+any order; other columns are ignored) and ``#`` comment lines are allowed. Every row has
+the header's number of values (eight without a header): a row with more is refused, not
+read by position. Errors name the file and the line.
 """
 
 from __future__ import annotations
@@ -55,6 +56,7 @@ def read_pose_csv(path) -> PoseStream:
     except OSError as exc:
         raise InputDataError(f"{src}: cannot read pose file ({exc.strerror or exc})") from None
     cols = list(range(8))
+    width = len(COLUMNS)  # values a row may have: the header's count
     rows, lines = [], []
     header_seen = False
     for lineno, rec in enumerate(csv.reader(text.splitlines()), start=1):
@@ -68,11 +70,16 @@ def read_pose_csv(path) -> PoseStream:
                 raise InputDataError(f"{src}: line {lineno}: header lacks column(s) {', '.join(missing)} "
                                      f"(expected {', '.join(COLUMNS)})")
             cols = [names.index(c) for c in COLUMNS]
+            width = len(names)
             header_seen = True
             continue
         if len(cells) <= max(cols):
             raise InputDataError(f"{src}: line {lineno}: expected {len(COLUMNS)} values "
                                  f"({', '.join(COLUMNS)}), got {len(cells)}")
+        if len(cells) > width:
+            raise InputDataError(f"{src}: line {lineno}: {len(cells)} values, more than the "
+                                 f"{'header' if header_seen else 'columns'} ({width}: "
+                                 f"{', '.join(names if header_seen else COLUMNS)}): a shifted or merged row?")
         try:
             vals = [float(cells[k]) for k in cols]
         except ValueError:

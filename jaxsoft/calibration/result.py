@@ -31,7 +31,7 @@ class CalibrationResult:
     sample_rot_err_deg: np.ndarray  # (n,) disagreement of T_A_a and T_A_B T_B_b inv(X), degrees
     sample_trans_err_mm: np.ndarray  # (n,) and in mm (the thesis's Eq. 3.8 vs 3.9 check)
     diagnostic: Observability
-    status: str  # "ok" | "warning" | "degenerate"
+    status: str  # "ok" | "warning" | "inconsistent" (the fit does not explain the data) | "degenerate"
     warnings: tuple[str, ...]
     model: str
     pairing: str
@@ -41,6 +41,7 @@ class CalibrationResult:
     noise_sigma: dict | None  # sqrt of the variance components used (rad, m per axis)
     restart_costs: np.ndarray = field(repr=False)  # (n_restarts,) final cost of each start
     X_closed_form: np.ndarray = field(repr=False)  # (4, 4) the Park-Martin start
+    consistency: dict | None = None  # consistency.Consistency.to_dict() (None: not judged, degenerate)
 
     def to_dict(self, *, motions: bool | None = None) -> dict:
         """Stable-key JSON form (the CLI's ``--json``); :meth:`from_dict` reads it back.
@@ -81,6 +82,7 @@ class CalibrationResult:
             "sample_trans_err_mm": self.sample_trans_err_mm.tolist(),
             "restart_costs": self.restart_costs.tolist(),
             "X_closed_form": self.X_closed_form.tolist(),
+            "consistency": self.consistency,
             "motions": [
                 {"i": int(i), "j": int(j), "used": bool(u), "rot_err_deg": float(r), "trans_err_mm": float(t)}
                 for (i, j), u, r, t in zip(self.pairs, used, self.motion_rot_err_deg, self.motion_trans_err_mm)
@@ -102,7 +104,8 @@ class CalibrationResult:
             diagnostic=Observability.from_dict(d["diagnostic"]), status=d["status"], warnings=tuple(d["warnings"]),
             model=d["model"], pairing=d["pairing"], robust=d["robust"], best_restart=int(d["best_restart"]),
             weighting=d["weighting"], noise_sigma=d["noise_sigma"],
-            restart_costs=np.asarray(d["restart_costs"], float), X_closed_form=np.asarray(d["X_closed_form"], float))
+            restart_costs=np.asarray(d["restart_costs"], float), X_closed_form=np.asarray(d["X_closed_form"], float),
+            consistency=d.get("consistency"))
 
     def summary(self, extra_warnings=()) -> str:
         """The result as a few lines of text (the CLI's report); ``extra_warnings`` (e.g.

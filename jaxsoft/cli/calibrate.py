@@ -3,6 +3,9 @@
 Each file holds one sensor's poses in its own reference frame (``t, x, y, z, qw, qx, qy,
 qz``); rows are paired by timestamp, and the result is ``X = T_a_b`` (sensor b in sensor
 a's frame), ``T_A_B`` (Eq. 3.3), residuals, the observability diagnostic and a status.
+Exit code 0 for ``ok`` or ``warning``; 1 for ``inconsistent`` (the fit does not explain the
+data: the report lists the likely causes) and, with ``--allow-degenerate``, ``degenerate``;
+2 for bad input (one line naming the file and row).
 """
 
 from __future__ import annotations
@@ -59,7 +62,7 @@ def run(args) -> int:
     res = calibrate_sensors(
         paired.T_A_a, paired.T_B_b, model=args.model, pairs=pairs, n_restarts=args.restarts,
         key=jax.random.key(args.seed), robust=args.robust, screw_tol_deg=args.screw_tol_deg,
-        min_motion_deg=args.min_motion_deg, strict=not args.allow_degenerate)
+        min_motion_deg=args.min_motion_deg, strict=not args.allow_degenerate, names=(args.a_csv, args.b_csv))
     warnings = list(a.warnings) + list(b.warnings)
     if paired.dropped_a or paired.dropped_b:
         warnings.append(f"unpaired samples dropped: {paired.dropped_a} of {len(a.t)} in {args.a_csv}, "
@@ -74,4 +77,4 @@ def run(args) -> int:
     else:
         print(f"paired samples     {n} ({args.a_csv}, {args.b_csv})")
         print(res.summary(warnings))
-    return 1 if res.status == "degenerate" else 0
+    return 1 if res.status in ("degenerate", "inconsistent") else 0
