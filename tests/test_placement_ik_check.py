@@ -27,7 +27,7 @@ from pin_reference import PinChain
 # One big bin per 0.5 m and one orientation bin: every candidate scores alike, so only
 # the IK check tells them apart.
 SPEC = TableSpec(lower=(-3.0, -3.0, -3.0), upper=(3.0, 3.0, 3.0), d_xyz=(0.5, 0.5, 0.5), d_rot=2 * math.pi)
-K = 6
+K = 12  # as tests/test_verify.py: one compiled planner (8 paths of 12 poses) for both
 
 
 def _task(kaa, T_w_o):
@@ -52,7 +52,7 @@ def test_ik_check_moves_only_an_arm_that_cannot_follow(kaa):
     lower, upper = np.array([-1.5, -1.5]), np.array([1.5, 1.5])
     perturb = np.array([0.2, 0.2])
     key = jax.random.key(0)
-    search = SearchSettings(n_sampled=256, n_checked=16)
+    search = SearchSettings(n_sampled=256, path_checked=16)
 
     # From the origin the arm follows: nothing moves.
     ok = check_ik(task, obj, np.zeros(2), lower, upper, perturb, key=key, search=search)

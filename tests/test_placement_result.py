@@ -136,7 +136,8 @@ def test_unreachable_task_finishes_and_names_poses(tables):
     assert not res.feasible
     assert sorted(res.never_reached()) == [(2, "left"), (2, "right")]
     text = res.summary()
-    assert "NOT REACHABLE" in text and "poses 2" in text
+    # misses as counts and ranges (issue 20), per arm
+    assert "NOT REACHABLE" in text and "arm 'left': 1 pose (2); arm 'right': 1 pose (2)" in text
     d = res.to_dict()
     assert d["never_reached"] == [{"index": 2, "arm": "left"}, {"index": 2, "arm": "right"}]
     assert d["poses"][2]["arms"][0]["status"] == "outside"

@@ -1,6 +1,7 @@
-"""Placement verification on a small result directory written here (the result.json
-schema of the placement engineer): per-pose errors checked against Pinocchio, unreachable
-arm reported, perturbation study, plots, CLI exit codes and one-line errors."""
+"""Placement verification on a small result directory written here (a full result.json, as
+``jaxsoft place`` writes it): per-pose errors checked against Pinocchio, unreachable arm
+reported, perturbation study, plots, CLI exit codes and one-line errors; a workspace set
+verified pose by pose with its corner-to-corner paths, and missed poses as ranges."""
 
 from __future__ import annotations
 
@@ -14,6 +15,8 @@ import pytest
 from jaxsoft import kinematics as kin
 from jaxsoft.cli.main import main
 from jaxsoft.errors import InputDataError
+from jaxsoft.placement.config import task_from_dict
+from jaxsoft.placement.result import PlacementResult, write_result
 from jaxsoft.robot.registry import robot_urdf
 from jaxsoft.robot.urdf import pin_model_from_urdf
 from jaxsoft.tracking import tip_targets
@@ -31,9 +34,9 @@ def _yaw(T, deg):
 
 
 def _write_result(tmp_path, kaa, far_arm=True):
-    """Kaa's base at (1, 2, 0.5) yawed 30 deg; the object follows a straight reachable line
-    (FK of Kaa through the base, grasp offset); a second Kaa placed 10 m away (unreachable;
-    the same robot, so no second compile)."""
+    """A full result.json (what ``jaxsoft place`` writes): Kaa's base at (1, 2, 0.5) yawed
+    30 deg; the object follows a straight reachable line (FK of Kaa through the base, grasp
+    offset); a second Kaa placed 10 m away (unreachable; the same robot, so no second compile)."""
     T_w_a = _yaw(np.eye(4), 30.0)
     T_w_a[:3, 3] = [1.0, 2.0, 0.5]
     T_o_e = np.eye(4)
@@ -43,25 +46,29 @@ def _write_result(tmp_path, kaa, far_arm=True):
     poses = np.repeat(T_w_o0[None], K, 0)
     # The line of test_joint_paths in Kaa's base frame (offset in the world by R_w_a d).
     poses[:, :3, 3] += np.linspace(-0.5, 0.5, K)[:, None] * (T_w_a[:3, :3] @ np.array([0.0, 0.2, 0.15]))
-    arms = [{"name": "kaa", "robot": "kaa", "limits": "sim", "T_o_e": T_o_e.tolist()}]
-    bases = [{"arm": "kaa", "xyz": T_w_a[:3, 3].tolist(), "euler_xzx_deg": [0.0, 30.0, 0.0],
-              "matrix": T_w_a.tolist(), "free": ["x", "y", "z", "b"]}]
+    arms = [{"name": "kaa", "robot": "kaa", "limits": "sim", "grasp": {"matrix": T_o_e.tolist()},
+             "base": {"x": [0.0, 2.0], "y": [1.0, 3.0], "z": [0.0, 1.0], "b_deg": [-180.0, 180.0]}}]
+    base_vars = [[1.0, 2.0, 0.5, 0.0, math.radians(30.0), 0.0]]
     if far_arm:
-        T_far = np.eye(4)
-        T_far[:3, 3] = [11.0, 2.0, 0.5]
-        arms.append({"name": "far", "robot": "kaa", "limits": "sim", "T_o_e": np.eye(4).tolist()})
-        bases.append({"arm": "far", "xyz": T_far[:3, 3].tolist(), "euler_xzx_deg": [0.0, 0.0, 0.0],
-                      "matrix": T_far.tolist(), "free": ["x", "y", "b"]})
-    result = {
-        "score": 1.0, "arms": arms, "bases": bases, "object_poses": [T.tolist() for T in poses],
-        "object_mass_kg": 1.0,
-        "poses": [{"index": k, "arms": [{"arm": a["name"], "status": "direct", "manipulability": 0.5} for a in arms]}
-                  for k in range(K)],
-        "settings": {"perturb_m": 0.1, "perturb_deg": 10.0}, "seed": 0,
-        "timings": {"tables_s": 0.0, "compile_s": 0.0, "optimize_s": 0.0},
-    }
-    (tmp_path / "result.json").write_text(json.dumps(result))
+        arms.append({"name": "far", "robot": "kaa", "limits": "sim", "grasp": {"xyz": [0.0, 0.0, 0.0]},
+                     "base": {"x": [10.0, 12.0], "y": [1.0, 3.0], "z": 0.5, "b_deg": [-180.0, 180.0]}})
+        base_vars.append([11.0, 2.0, 0.5, 0.0, 0.0, 0.0])
+    task = task_from_dict({"name": "verify", "object_mass_kg": 1.0,
+                           "poses": {"kind": "list", "poses": [{"matrix": T.tolist()} for T in poses]},
+                           "optimizer": {"perturb_m": 0.1, "perturb_deg": 10.0}, "arms": arms})
+    write_result(_result(task, np.array(base_vars)), tmp_path)
     return T_w_a, T_o_e, poses
+
+
+def _result(task, base_vars):
+    """A PlacementResult at the given bases (as place() returns, without a GA run)."""
+    K, A = task.n_poses, task.n_arms
+    return PlacementResult(task=task, best_x=np.concatenate([v[a.free_mask] for v, a in zip(base_vars, task.arms)]),
+                           score=1.0, base_vars=base_vars, status=np.zeros((K, A), np.int8),
+                           values=np.full((K, A), 0.5), max_history=np.zeros(1), mean_history=np.zeros(1),
+                           ever_reached=np.ones((K, A), bool), n_evaluated=1, population=1,
+                           timings={"tables_s": 0.0, "fold_s": 0.0, "compile_s": 0.0, "optimize_s": 0.0},
+                           w_scale=[1.0] * A, weight_per_arm_n=4.9)
 
 
 def test_verify_dir_reports_errors_perturbation_and_plots(tmp_path, kaa):

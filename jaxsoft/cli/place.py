@@ -24,9 +24,11 @@ def register(sub):
     p.add_argument("--mutation-prob", type=FRACTION, help="override optimizer.mutation_prob")
     p.add_argument("--cache-dir", help="table cache directory (default: $JAXSOFT_CACHE or ~/.cache/jaxsoft/tables)")
     p.add_argument("--no-ik-check", action="store_true",
-                   help="skip planning every arm's joint path from the best design (and moving bases that fail it)")
+                   help="skip the IK check of the best design (every arm's joint path, or for a set every pose) "
+                        "and moving the bases that fail it")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress output on stderr")
+    p.add_argument("--verbose", action="store_true", help="list every missed pose range (default: counts and the first ranges)")
     p.set_defaults(func=run)
 
 
@@ -52,7 +54,7 @@ def run(args) -> int:
     if args.json:
         print(json.dumps(result.to_dict(), indent=1))
     else:
-        print(result.summary())
+        print(result.summary(verbose=args.verbose))
         print(f"wrote {path}" + "".join(f", {p}" for p in plots))
     # A task that no design can reach finished, but its "best" means nothing: exit 1.
     return 1 if result.never_reached() else 0

@@ -13,8 +13,9 @@ def register(sub):
         "verify", help="check a placement: joint paths along the object path and their tracking errors",
         description="Plan each arm's joint path along the object path from the placed bases (IK seeded by the "
                     "previous pose), report the position and orientation error of FK of that path at every pose, "
-                    "and write DIR/verify.json and DIR/verify_*.png. Exit code 1 when some pose is off by more "
-                    "than --max-pos-err-m.")
+                    "and write DIR/verify.json and DIR/verify_*.png. A workspace set is solved pose by pose, then "
+                    "its corner-to-corner paths (and the task's [[check.paths]]) are planned and reported beside "
+                    "the thesis's numbers. Exit code 1 when some pose is off by more than --max-pos-err-m.")
     p.add_argument("dir", metavar="DIR", help="placement output directory (holds result.json)")
     p.add_argument("--perturb", type=int_arg(0, 100_000), default=0, metavar="N",
                    help="also plan from N randomly perturbed bases and compare (thesis Figs. 4.19-4.21)")
@@ -29,6 +30,7 @@ def register(sub):
                         "reach); a small value makes unreachable poses trade orientation for position")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--json", action="store_true", help="print verify.json to stdout instead of the summary")
+    p.add_argument("--verbose", action="store_true", help="list every missed pose range (default: counts and the first ranges)")
     p.add_argument("--quiet", action="store_true", help="no progress output on stderr")
     p.set_defaults(func=run)
 
@@ -47,6 +49,6 @@ def run(args) -> int:
     if args.json:
         print(json.dumps(report.to_dict(), indent=1))
     else:
-        print(report.summary())
+        print(report.summary(verbose=args.verbose))
         print(f"wrote {args.dir.rstrip('/')}/verify.json" + "".join(f", {p}" for p in report.plots))
     return 1 if report.max_pos_err_m > args.max_pos_err_m else 0

@@ -1,22 +1,38 @@
-"""The IK check of a placement: the tables' verdict, confirmed by joint paths (and repaired).
+"""The IK check of a placement: the tables' verdict, confirmed by IK (and repaired).
 
 The objective (Algorithm 5) judges reachability by 6-D bins (default 0.1 m and 30 deg), so
 a design it rates "reached" can still miss a pose by centimetres once the arm has to hit
 it exactly within its joint limits, or reach every pose only by flipping a wrist between
 two of them. The thesis found this afterwards (Sec. 4.3); here it is checked before the
-result is written and, where it fails, repaired (beyond the thesis):
+result is written and, where it fails, repaired (beyond the thesis).
 
-1. Plan each arm's joint path along the object path from the GA's design
-   (:func:`jaxsoft.tracking.track_path`, the planner and measurement ``jaxsoft verify``
-   uses too). An arm *follows* the path when IK meets its tolerances at every pose and no
-   joint changes by more than the jump bound between neighbouring poses.
-2. For an arm that does not, search its own base variables only. Each round samples
-   candidates uniformly around the current centre (the GA's perturbation sizes, doubled
-   every round), ranks them by the arm's part of the score (:func:`arm_scores`: its pose
-   values and separable terms, coupled terms whole; no more penalised poses than before),
-   and plans paths for ``n_checked`` of them in one batched call. The best-scoring
-   candidate that follows the path wins; if none does, the candidate closest to following
-   (fewest missed poses, then jumps, then error) becomes the next centre.
+What is checked depends on the task's poses (``task.pose_order``):
+
+- a **path** (ordered): each arm's joint path along the object path, planned by
+  :func:`jaxsoft.tracking.track_path` (the planner ``jaxsoft verify`` uses too). The arm
+  *follows* when IK meets its tolerances at every pose and no joint changes by more than
+  the jump bound between neighbouring poses;
+- a **set** (a workspace): every pose solved on its own (:func:`jaxsoft.tracking.reach_poses`,
+  all poses of all candidate bases in few batched calls); no continuity between unrelated
+  poses. The arm *reaches the set* when IK meets its tolerances at every pose.
+
+Either way every pose must also pass the task's per-pose criteria
+(:mod:`jaxsoft.placement.criteria`: manipulability and payload floors, and any passed in).
+
+An arm that fails gets its own base variables searched, in rounds. Each round samples
+``n_sampled`` candidate bases (uniform in a box), ranks them by the arm's part of the
+score (:func:`arm_scores`, admissible: no more table-penalised poses than before) and takes
+``n_checked`` of them (half the best-scoring, half drawn from the rest: the bins' ranking
+says little about joint limits). A path's candidates are planned (the best-scoring
+``path_checked``); a set's are first ranked by a quick IK check (how much of a subsample
+of the poses they reach, the poses the best base so far misses over-represented) and the
+best few get the full check. A path is searched
+locally (the box around the GA's base doubles every round); a set may need its base
+moved far, so it is searched in stages: ``coarse`` rounds over the arm's whole search
+box, then ``fine`` rounds in a box that halves around the best so far. The best base
+found wins: one that follows (for a path, the best-scoring of those), else the one
+closest to following (fewest missed poses, then jumps, then error). Each round's
+candidates and coverage are recorded and reported.
 
 Arms are checked in task order, each from the design the previous ones left.
 """
@@ -32,11 +48,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsoft.geometry_np import rotation_angle
+from jaxsoft.placement.criteria import PoseCriterion, task_criteria, with_criteria
 from jaxsoft.placement.objective import PlacementObjective, arm_scores, design_bases
-from jaxsoft.placement.result import ArmIKCheck, IKCheck, failing_text
+from jaxsoft.placement.poses import PoseGrid
+from jaxsoft.placement.result import ArmIKCheck, IKCheck, SearchRound, failing_text
 from jaxsoft.placement.task import PlacementTask
 from jaxsoft.progress import CancelFlag, ProgressFn, check_cancelled, report
-from jaxsoft.tracking import PathCheck, check_paths, track_path
+from jaxsoft.tracking import PathCheck, check_paths, reach_poses, track_paths
 
 log = logging.getLogger(__name__)
 
@@ -45,23 +63,39 @@ _arm_scores = jax.jit(arm_scores, static_argnames=("arm",))
 
 @dataclass(frozen=True)
 class SearchSettings:
-    """How hard the IK check searches for a base that follows (module docstring).
+    """How hard the IK check searches for a base that passes (module docstring).
 
-    rounds: search rounds per failing arm (the sampling box doubles every round);
-    n_sampled: candidates scored by the objective per round; n_checked: of those, how many
-    get their paths planned (half the best-scoring, half drawn from the rest).
+    rounds: local rounds of a path (the box doubles every round) and fine rounds of a set
+    (the box halves, from 2**(rounds-1) perturbation sizes down to one); coarse_rounds: a
+    set's rounds over the whole search box first; n_sampled: candidates scored by the
+    objective per round; n_checked: of those, how many a set's round gives the quick IK
+    check; n_full: how many of those get the full check; path_checked: how many a path's
+    round plans (the best-scoring first; planner calls of 8); n_subsample: poses of a set's quick
+    check (None: as many as fill one IK call with the candidates and the incumbent);
+    quick_iters: IK iterations per attempt in it (the full check uses the planner's).
     """
 
     rounds: int = 4
     n_sampled: int = 2048
-    n_checked: int = 32
+    n_checked: int = 31
+    path_checked: int = 16
+    coarse_rounds: int = 2
+    n_full: int = 2
+    n_subsample: int | None = None
+    quick_iters: int = 40
+
+    def subsample_size(self) -> int:
+        from jaxsoft.tracking import SET_CHUNK
+
+        return self.n_subsample or max(8, SET_CHUNK // (self.n_checked + 1))
 
 
 @dataclass(frozen=True)
 class ArmProblem:
-    """Everything one arm's check and search use: its index and robot, the object path and
-    grasp, which entries of the design vector are its free variables (idx), the search box
-    and perturbation sizes (D,), and the path planner's keyword arguments."""
+    """Everything one arm's check and search use: its index and robot, the task (object
+    poses, grasp, whether they are a path or a set), which entries of the design vector
+    are its free variables (idx), the search box and perturbation sizes (D,), the IK
+    settings (``plan_kwargs``: tolerances, restarts, jump bound) and the per-pose criteria."""
 
     task: PlacementTask
     obj: PlacementObjective
@@ -72,38 +106,64 @@ class ArmProblem:
     upper: np.ndarray
     perturb: np.ndarray
     plan_kwargs: dict
+    criteria: tuple = ()
+
+    @property
+    def is_set(self) -> bool:
+        return self.task.is_set
+
+    @property
+    def name(self) -> str:
+        return self.task.arms[self.arm].name
+
+
+@dataclass(frozen=True)
+class SearchOutcome:
+    """Where one arm's search stands: the design x (D,), the check and configurations q
+    (K, n) from it, the arm's score there, and how many candidate bases were fully checked."""
+
+    x: np.ndarray
+    check: PathCheck
+    q: np.ndarray
+    score: float
+    checked: int
 
 
 def check_ik(task: PlacementTask, obj: PlacementObjective, x, lower, upper, perturb, *, key,
              search: SearchSettings = SearchSettings(), jump_margin: float = 0.75,
-             progress: ProgressFn | None = None, cancel: CancelFlag | None = None, **plan_kwargs) -> IKCheck:
-    """Check that every arm follows the object path from design ``x`` and move the bases
-    of the arms that do not (module docstring).
+             criteria: tuple[PoseCriterion, ...] = (), progress: ProgressFn | None = None,
+             cancel: CancelFlag | None = None, **plan_kwargs) -> IKCheck:
+    """Check that every arm meets the object poses from design ``x`` (a path: follows it;
+    a set: reaches every pose) and move the bases of the arms that do not (module docstring).
 
     Args:
-        task: the placement task (arms, grasps, object poses); obj: its objective.
+        task: the placement task (arms, grasps, object poses, path or set, [check]); obj: its objective.
         x: (D,) the design (free variables); lower, upper, perturb: (D,) the search box and
             the GA's perturbation sizes.
         key: ``jax.random`` key (candidates and IK restarts).
         search: how many rounds and candidates the search of a failing arm uses.
         jump_margin: the check bounds joint jumps by this fraction of ``max_jump_rad``.
-        progress: "ik_check" events, one per arm; cancel: checked between arms and rounds.
-        plan_kwargs: passed to :func:`jaxsoft.joint_paths.plan_joint_path` (tolerances, max_jump_rad).
+        criteria: per-pose criteria beyond the task's own ``[check]`` floors.
+        progress: "ik_check" events, one per arm and one per search round; cancel:
+            checked between arms and rounds.
+        plan_kwargs: passed to :func:`jaxsoft.joint_paths.plan_joint_path` (tolerances,
+            max_jump_rad, n_restarts, ...) and, for a set, to :func:`jaxsoft.ik.solve_ik`.
 
     Returns:
         :class:`~jaxsoft.placement.result.IKCheck`: the design and what happened to each arm.
     """
     t0 = time.perf_counter()
     plan_kwargs = _with_jump_margin(plan_kwargs, jump_margin)
+    criteria = task_criteria(task) + tuple(criteria)
     x_ga = np.asarray(x, np.float64)
     x = x_ga.copy()
     reports = []
     for i in range(task.n_arms):
         check_cancelled(cancel, "the IK check")
-        prob = arm_problem(task, obj, i, lower, upper, perturb, plan_kwargs)
+        prob = arm_problem(task, obj, i, lower, upper, perturb, plan_kwargs, criteria)
         r, x = check_arm(prob, x, key=jax.random.fold_in(key, i), search=search, progress=progress, cancel=cancel)
         reports.append(r)
-        report(progress, "ik_check", i + 1, task.n_arms)
+        report(progress, "ik_check", i + 1, task.n_arms, r.summary())
     return IKCheck(x=x, x_ga=x_ga, arms=tuple(reports), time_s=time.perf_counter() - t0)
 
 
@@ -117,92 +177,149 @@ def _with_jump_margin(plan_kwargs: dict, jump_margin: float) -> dict:
 
 
 def arm_problem(task: PlacementTask, obj: PlacementObjective, arm: int, lower, upper, perturb,
-                plan_kwargs: dict) -> ArmProblem:
+                plan_kwargs: dict, criteria: tuple = ()) -> ArmProblem:
     """The :class:`ArmProblem` of arm ``arm``."""
     spec = task.arms[arm]
     free = np.asarray(obj.free).reshape(obj.n_arms, 6)[arm]
     idx = np.asarray(obj.src).reshape(obj.n_arms, 6)[arm][free]
     return ArmProblem(task, obj, arm, spec.load_robot(), idx,
-                      *(np.asarray(a, np.float64) for a in (lower, upper, perturb)), plan_kwargs)
+                      *(np.asarray(a, np.float64) for a in (lower, upper, perturb)), plan_kwargs, tuple(criteria))
 
 
 def check_arm(prob: ArmProblem, x: np.ndarray, *, key, search: SearchSettings = SearchSettings(),
               progress: ProgressFn | None = None, cancel: CancelFlag | None = None) -> tuple[ArmIKCheck, np.ndarray]:
-    """Check one arm from design x (D,) and, if it does not follow, search its base.
+    """Check one arm from design x (D,) and, if it fails, search its base.
     Returns (what happened, the design with this arm's base as found)."""
-    name = prob.task.arms[prob.arm].name
-    before, before_q = plan_paths(prob, x[None], jax.random.fold_in(key, 0))
+    what = "its poses" if prob.is_set else "its joint path"
+    report(progress, "ik_check", prob.arm, prob.task.n_arms,
+           f"IK check: arm {prob.name!r}: {what} from the GA's base ({prob.task.n_poses:,} poses) ...")
+    before, before_q = full_check(prob, x[None], jax.random.fold_in(key, 0))
     before, before_q = before[0], before_q[0]
     sc0, pen0 = (np.asarray(v) for v in _arm_scores(prob.obj, jnp.asarray(x[None], prob.obj.p_w_e.dtype), prob.arm))
     score0, pen0 = float(sc0[0]), int(pen0[0])
-    found = SearchOutcome(x, before, before_q, score0, 0)
+    found, rounds = SearchOutcome(x, before, before_q, score0, 0), ()
     if not before.follows and prob.idx.size:
-        msg = (f"IK check: arm {name!r} does not follow the path from the GA's base ({failing_text(before)}); "
-               "searching nearby bases")
+        verb = "reach every pose" if prob.is_set else "follow the path"
+        msg = (f"IK check: arm {prob.name!r} does not {verb} from the GA's base ({failing_text(before)}); "
+               f"searching {'the whole box, then nearby' if prob.is_set else 'nearby bases'}")
         log.info(msg)
         report(progress, "ik_check", prob.arm, prob.task.n_arms, msg)
-        found = search_base(prob, found, pen0, key=key, search=search, cancel=cancel)
+        found, rounds = search_base(prob, found, pen0, key=key, search=search, progress=progress, cancel=cancel)
     T0, T1 = design_arm_bases(prob, np.stack([x, found.x]))
-    return ArmIKCheck(arm=name, before=before, after=found.check, moved_m=float(np.linalg.norm(T1[:3, 3] - T0[:3, 3])),
+    return ArmIKCheck(arm=prob.name, before=before, after=found.check,
+                      moved_m=float(np.linalg.norm(T1[:3, 3] - T0[:3, 3])),
                       moved_deg=float(np.degrees(rotation_angle(T0[:3, :3].T @ T1[:3, :3]))),
                       score_before=score0, score_after=found.score, candidates_checked=found.checked,
-                      T_w_a_before=T0, T_w_a_after=T1, q=found.q), found.x
+                      T_w_a_before=T0, T_w_a_after=T1, q=found.q, search=rounds), found.x
 
 
-@dataclass(frozen=True)
-class SearchOutcome:
-    """Where one arm's search stands: the design x (D,), the check and joint path q (K, n)
-    from it, the arm's score there, and how many candidate bases were path-checked."""
-
-    x: np.ndarray
-    check: PathCheck
-    q: np.ndarray
-    score: float
-    checked: int
+def stages(prob: ArmProblem, search: SearchSettings) -> list[tuple[str, float | None]]:
+    """The search's rounds as (stage, box scale in perturbation sizes, None = the whole box)."""
+    if prob.is_set:
+        return ([("coarse", None)] * search.coarse_rounds
+                + [("fine", 2.0 ** (search.rounds - 1 - r)) for r in range(search.rounds)])
+    return [("local", 2.0 ** r) for r in range(search.rounds)]
 
 
 def search_base(prob: ArmProblem, start: SearchOutcome, pen0: int, *, key, search: SearchSettings,
-                cancel: CancelFlag | None = None) -> SearchOutcome:
-    """Move the arm's base until its path follows (module docstring, step 2); the best
-    found (``start`` if nothing is better)."""
-    best, center, checked = start, start.x, 0
-    for r in range(search.rounds):
+                progress: ProgressFn | None = None,
+                cancel: CancelFlag | None = None) -> tuple[SearchOutcome, tuple[SearchRound, ...]]:
+    """Move the arm's base until it passes (module docstring): (the best found, ``start``
+    if nothing is better; the record of every round)."""
+    best, checked, rounds = start, 0, []
+    plan = stages(prob, search)
+    for r, (stage, scale) in enumerate(plan):
         check_cancelled(cancel, "the IK check")
-        X, sc = candidate_designs(prob, center, pen0, key=key, round_=r, search=search)
+        X, sc = candidate_designs(prob, best.x, pen0, key=key, round_=r, search=search, scale=scale,
+                                  n=search.n_checked if prob.is_set else search.path_checked)
         if not len(X):
             continue
-        checks, qs = plan_paths(prob, X, jax.random.fold_in(key, r + 1))
-        checked += len(X)
-        ok = [j for j, c in enumerate(checks) if c.follows]
-        if ok:
-            j = max(ok, key=lambda j: sc[j])
-            return SearchOutcome(X[j], checks[j], qs[j], float(sc[j]), checked)
-        j = min(range(len(checks)), key=lambda j: (badness(checks[j]), -sc[j]))
-        if badness(checks[j]) < badness(best.check):  # closest to following: the next centre
-            center = X[j]
-            best = SearchOutcome(X[j], checks[j], qs[j], float(sc[j]), checked)
-    return SearchOutcome(best.x, best.check, best.q, best.score, checked)
+        kr = jax.random.fold_in(key, r + 1)
+        if prob.is_set:
+            poses = subsample(prob, best.check, search.subsample_size(), jax.random.fold_in(kr, 1))
+            # The incumbent is scored on the same poses, so a quick fraction above it means progress.
+            frac = quick_check(prob, np.concatenate([best.x[None], X]), poses, jax.random.fold_in(kr, 2), search)
+            inc, frac = frac[0], frac[1:]
+            pick = np.lexsort((-sc, -frac))[:search.n_full]
+        else:  # a path is short: plan them all (the planner alone: one compiled program per robot)
+            poses, inc, frac = None, float(best.check.coverage or 0.0), None
+            pick = np.arange(len(X))
+        checks, qs = full_check(prob, X[pick], jax.random.fold_in(kr, 3))
+        checked += len(pick)
+        for j, c, q in zip(pick, checks, qs):
+            if _rank(c, sc[j]) < _rank(best.check, best.score):
+                best = SearchOutcome(X[j], c, q, float(sc[j]), checked)
+        best = SearchOutcome(best.x, best.check, best.q, best.score, checked)
+        if frac is None:  # a path: the fraction of its poses each planned path reaches
+            frac = np.array([1.0 - len(c.unreached_poses) / prob.task.n_poses for c in checks])
+        rec = SearchRound(stage=stage, round=r, candidates=len(X),
+                          poses=len(poses) if poses is not None else prob.task.n_poses, quick_best=float(frac.max()),
+                          quick_mean=float(frac.mean()), quick_incumbent=float(inc), full_checked=len(pick),
+                          best_coverage=float(best.check.coverage or 0.0))
+        rounds.append(rec)
+        report(progress, "ik_check", prob.arm, prob.task.n_arms, f"IK check: arm {prob.name!r}, {rec.text()}")
+        if best.check.follows:
+            break
+    return best, tuple(rounds)
+
+
+def _rank(c: PathCheck, score: float) -> tuple:
+    """Smaller is better: fewest missed poses, then jumps, then (a follower) the higher
+    score, (else) the smaller worst error."""
+    head = (len(c.missed_poses), len(c.jumps_at_poses))
+    return head + ((0.0, -score) if c.follows else (c.max_pos_err_m, -score))
 
 
 def candidate_designs(prob: ArmProblem, center: np.ndarray, pen0: int, *, key, round_: int,
-                      search: SearchSettings) -> tuple[np.ndarray, np.ndarray]:
+                      search: SearchSettings, scale: float | None = 1.0,
+                      n: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Round ``round_``'s candidate designs for the arm: (X (C, D), their arm scores (C,)),
-    C <= n_checked, sampled in the perturbation box times 2**round_ around ``center``."""
+    C <= n (default ``search.n_checked``), sampled uniformly in the perturbation box times
+    ``scale`` around ``center`` (None: the arm's whole search box)."""
+    n = search.n_checked if n is None else n
     idx = prob.idx
     u = np.asarray(jax.random.uniform(jax.random.fold_in(key, 1000 + round_), (search.n_sampled, idx.size),
-                                      minval=-1.0, maxval=1.0), np.float64) * prob.perturb[idx] * 2.0 ** round_
+                                      minval=-1.0, maxval=1.0), np.float64)
     X = np.repeat(center[None], search.n_sampled, 0)
-    X[:, idx] = np.clip(center[idx] + u, prob.lower[idx], prob.upper[idx])
+    lo, hi = prob.lower[idx], prob.upper[idx]
+    if scale is None:
+        X[:, idx] = lo + 0.5 * (u + 1.0) * (hi - lo)
+    else:
+        X[:, idx] = np.clip(center[idx] + u * prob.perturb[idx] * scale, lo, hi)
     sc, pen = (np.asarray(v) for v in _arm_scores(prob.obj, jnp.asarray(X, prob.obj.p_w_e.dtype), prob.arm))
-    admissible = np.nonzero(pen <= pen0)[0]
+    admissible = np.nonzero(pen <= max(pen0, int(pen.min())))[0]
     # Half the best by score, half drawn from the rest: the bins' ranking says little
     # about which bases keep the joints clear of their limits.
     order = admissible[np.argsort(-sc[admissible])]
-    n_top = min(search.n_checked // 2, order.size)
+    n_top = min(n // 2, order.size)
     rest = order[n_top:]
     pick = np.asarray(jax.random.permutation(jax.random.fold_in(key, 2000 + round_), rest.size))
-    top = np.concatenate([order[:n_top], rest[pick[:search.n_checked - n_top]]])
+    top = np.concatenate([order[:n_top], rest[pick[:n - n_top]]])
     return X[top], sc[top]
+
+
+def subsample(prob: ArmProblem, check: PathCheck, n: int, key) -> np.ndarray:
+    """Pose indices of a set's quick check, sorted: a grid's corners, up to half the poses
+    ``check`` (the best base so far) misses, the rest evenly spread over the set."""
+    K = prob.task.n_poses
+    if K <= n:
+        return np.arange(K)
+    picked = list(grid_corners(prob.task.pose_set)) if isinstance(prob.task.pose_set, PoseGrid) else []
+    missed = np.setdiff1d(np.asarray(check.missed_poses, int), picked)
+    if missed.size:
+        perm = np.asarray(jax.random.permutation(key, missed.size))
+        picked += list(missed[perm[:max(0, n // 2 - len(picked))]])
+    rest = np.setdiff1d(np.arange(K), picked)
+    need = max(0, n - len(picked))
+    picked += list(rest[np.linspace(0, rest.size - 1, need).round().astype(int)]) if need and rest.size else []
+    return np.unique(np.asarray(picked, int))
+
+
+def grid_corners(grid: PoseGrid) -> tuple[int, ...]:
+    """Indices of a grid's (up to 8) corner poses (x slowest, z fastest, as grid_poses)."""
+    nx, ny, nz = grid.n
+    return tuple(sorted({ix * ny * nz + iy * nz + iz for ix in (0, nx - 1) for iy in (0, ny - 1)
+                         for iz in (0, nz - 1)}))
 
 
 def design_arm_bases(prob: ArmProblem, X) -> np.ndarray:
@@ -210,19 +327,37 @@ def design_arm_bases(prob: ArmProblem, X) -> np.ndarray:
     return np.asarray(design_bases(prob.obj, jnp.asarray(X, prob.obj.p_w_e.dtype)), np.float64)[:, prob.arm]
 
 
-def plan_paths(prob: ArmProblem, X, key) -> tuple[list[PathCheck], np.ndarray]:
-    """Plan the arm's joint path from its base in each design X (C, D): (a PathCheck per
-    design, joint paths q (C, K, n))."""
+def full_check(prob: ArmProblem, X, key) -> tuple[list[PathCheck], np.ndarray]:
+    """The check of the arm from its base in each design X (C, D): a path's joint paths or
+    a set's poses one by one, with the per-pose criteria: (a PathCheck per design,
+    configurations q (C, K, n))."""
     spec = prob.task.arms[prob.arm]
-    t = track_path(prob.robot, design_arm_bases(prob, X), prob.task.object_poses, spec.T_o_e, key=key,
-                   **prob.plan_kwargs)
-    return check_paths(t), np.asarray(t.q, np.float64)
+    T_w_a = design_arm_bases(prob, X)
+    if prob.is_set:
+        t = reach_poses(prob.robot, T_w_a, prob.task.object_poses, spec.T_o_e, key=key, **prob.plan_kwargs)
+        checks = check_paths(t, "set")
+    else:
+        t = track_paths(prob.robot, T_w_a, prob.task.object_poses, spec.T_o_e, key=key, **prob.plan_kwargs)
+        checks = check_paths(t)
+    return with_criteria(checks, prob.criteria, prob.robot, t, T_w_a), np.asarray(t.q, np.float64)
 
 
-def badness(c: PathCheck) -> tuple:
-    """How far a path is from following: (poses missed, jumps, worst error [m])."""
-    return (len(c.unreached_poses), len(c.jumps_at_poses), c.max_pos_err_m)
+def quick_check(prob: ArmProblem, X, poses, key, search: SearchSettings) -> np.ndarray:
+    """Fraction (C,) of the poses (indices; None: all, with the full IK settings) that the
+    arm reaches from its base in each design X (C, D), each on its own, criteria included."""
+    spec = prob.task.arms[prob.arm]
+    T_w_a = design_arm_bases(prob, X)
+    kw = dict(prob.plan_kwargs)
+    T_w_o = prob.task.object_poses
+    if poses is not None:
+        T_w_o = T_w_o[poses]
+        kw["max_iters"] = min(int(kw.get("max_iters", 100)), search.quick_iters)
+    t = reach_poses(prob.robot, T_w_a, T_w_o, spec.T_o_e, key=key, retries=0, **kw)
+    ok = np.asarray(t.reached, bool).copy()
+    for crit in prob.criteria:
+        ok &= np.asarray(crit.passes(prob.robot, t, T_w_a), bool)
+    return ok.mean(-1)
 
 
 __all__ = ["ArmProblem", "SearchOutcome", "SearchSettings", "check_ik", "check_arm", "search_base",
-           "candidate_designs", "plan_paths"]
+           "candidate_designs", "full_check", "quick_check", "stages", "subsample"]

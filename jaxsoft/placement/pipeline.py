@@ -199,12 +199,15 @@ def ga_estimate(task: PlacementTask, population: int, generations: int):
 
 def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = None,
           cancel: CancelFlag | None = None, tables=None, folds: dict | None = None, mesh=None, chunk=None,
-          chunk_generations: int | None = GA_CHUNK, ik_check: bool = True, cache_folds: bool = True) -> PlacementResult:
+          chunk_generations: int | None = GA_CHUNK, ik_check: bool = True, cache_folds: bool = True,
+          criteria: tuple = ()) -> PlacementResult:
     """Optimise the base poses of a task's arms (Algorithms 4-5 and the GA of Sec. 4.2.3).
 
-    With ``ik_check`` (default) every arm's joint path along the object path is then planned
-    from the best design, and the bases of arms that cannot follow it are moved to nearby
-    ones that can (:mod:`jaxsoft.placement.ik_check`); ``result.ik_check`` says what happened.
+    With ``ik_check`` (default) the best design is then checked by IK: every arm's joint path
+    along the object path (a set of poses: every pose on its own), with the task's per-pose
+    criteria and ``criteria`` (:mod:`jaxsoft.placement.criteria`); the bases of arms that
+    fail are moved to ones that pass (:mod:`jaxsoft.placement.ik_check`); ``result.ik_check``
+    says what happened.
 
     ``progress`` receives :class:`jaxsoft.progress.Progress` events for the stages
     "tables", "fold", "compile", "optimize" (after every ``chunk_generations``
@@ -262,9 +265,10 @@ def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = 
         from jaxsoft.placement.ik_check import check_ik
 
         check_cancelled(cancel, "place (before the IK check)")
-        report(progress, "ik_check", 0, task.n_arms, "IK check of every arm's joint path ...")
+        what = "every arm's reach of each pose (a set)" if task.is_set else "every arm's joint path"
+        report(progress, "ik_check", 0, task.n_arms, f"IK check of {what} ...")
         checked = check_ik(task, obj, best_x, lower, upper, perturb, key=jax.random.key(s.seed + 1),
-                           progress=progress, cancel=cancel)
+                           criteria=tuple(criteria), progress=progress, cancel=cancel)
         best_x = checked.x
     t5 = time.perf_counter()
     status, values = design_report(obj, folded, best_x)

@@ -33,7 +33,7 @@ from jaxsoft.geometry_np import pose_xyz_euler
 from jaxsoft.placement.config import exact_degrees, task_from_dict, task_to_dict
 from jaxsoft.placement.status import PoseStatus, is_neighbour, is_penalised
 from jaxsoft.placement.task import PlacementTask
-from jaxsoft.tracking import PathCheck
+from jaxsoft.tracking import PathCheck, poses_text
 
 REQUIRED_KEYS = ("score", "arms", "bases", "object_poses", "object_mass_kg", "poses", "settings", "seed", "timings")
 MATRIX_ATOL = 1e-6  # a base's matrix and its xyz / Euler angles must agree this well [m, rad]
@@ -41,12 +41,51 @@ MATRIX_ATOL = 1e-6  # a base's matrix and its xyz / Euler angles must agree this
 
 
 @dataclass(frozen=True)
+class SearchRound:
+    """One round of the IK check's base search (:func:`jaxsoft.placement.ik_check.search_base`):
+    its stage ("local" for a path; "coarse" over the whole box, then "fine", for a set),
+    number, candidate bases, poses of its quick check, the quick check's best and mean
+    fraction over the candidates and the incumbent's, how many candidates got the full
+    check, and the best base's coverage of all poses after the round."""
+
+    stage: str
+    round: int
+    candidates: int
+    poses: int
+    quick_best: float
+    quick_mean: float
+    quick_incumbent: float
+    full_checked: int
+    best_coverage: float
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "SearchRound":
+        return cls(stage=str(d["stage"]), round=int(d["round"]), candidates=int(d["candidates"]),
+                   poses=int(d["poses"]), quick_best=float(d["quick_best"]), quick_mean=float(d["quick_mean"]),
+                   quick_incumbent=float(d["quick_incumbent"]), full_checked=int(d["full_checked"]),
+                   best_coverage=float(d["best_coverage"]))
+
+    def text(self) -> str:
+        if self.stage == "local":  # a path: every candidate's joint path planned
+            return (f"{self.stage} round {self.round + 1}: {self.candidates} candidate paths planned, the best reaches "
+                    f"{100 * self.quick_best:.0f} % of the {self.poses} poses (mean {100 * self.quick_mean:.0f} %); "
+                    f"best so far {100 * self.best_coverage:.0f} %")
+        return (f"{self.stage} round {self.round + 1}: {self.candidates} candidates x {self.poses:,} poses, "
+                f"best reaches {100 * self.quick_best:.0f} % of them (mean {100 * self.quick_mean:.0f} %, "
+                f"current base {100 * self.quick_incumbent:.0f} %); {self.full_checked} fully checked, "
+                f"best so far covers {100 * self.best_coverage:.1f} % of all poses")
+
+
+@dataclass(frozen=True)
 class ArmIKCheck:
-    """What the IK check did to one arm (:mod:`jaxsoft.placement.ik_check`): its path check
+    """What the IK check did to one arm (:mod:`jaxsoft.placement.ik_check`): its check
     from the GA's base (``before``) and from the returned one (``after``), both bases
     T_w_a (4, 4) and how far apart they are [m, deg], the arm's score at both, how many
-    candidate bases were path-checked, and the planned joint path q (K, n) from the
-    returned base."""
+    candidate bases were fully checked, the configurations q (K, n) from the returned base
+    (a path's joint path, a set's per-pose solutions) and the search's rounds."""
 
     arm: str
     before: PathCheck
@@ -59,6 +98,7 @@ class ArmIKCheck:
     T_w_a_before: np.ndarray
     T_w_a_after: np.ndarray
     q: np.ndarray
+    search: tuple = ()
 
     @property
     def moved(self) -> bool:
@@ -69,7 +109,7 @@ class ArmIKCheck:
                 "moved_m": self.moved_m, "moved_deg": self.moved_deg, "score_before": self.score_before,
                 "score_after": self.score_after, "candidates_checked": self.candidates_checked,
                 "T_w_a_before": _mat(self.T_w_a_before), "T_w_a_after": _mat(self.T_w_a_after),
-                "q": _mat(self.q)}
+                "q": _mat(self.q), "search": [r.to_dict() for r in self.search]}
 
     @classmethod
     def from_dict(cls, d: dict) -> "ArmIKCheck":
@@ -78,19 +118,38 @@ class ArmIKCheck:
                    score_before=float(d["score_before"]), score_after=float(d["score_after"]),
                    candidates_checked=int(d["candidates_checked"]),
                    T_w_a_before=np.array(d["T_w_a_before"], float), T_w_a_after=np.array(d["T_w_a_after"], float),
-                   q=np.array(d["q"], float))
+                   q=np.array(d["q"], float), search=tuple(SearchRound.from_dict(r) for r in d.get("search", [])))
 
-    def summary(self) -> str:
-        """One line: followed, moved and followed, or no base found."""
+    def summary(self, verbose: bool = False) -> str:
+        """One line: passed, moved and passed, or no base found (missed poses as counts
+        and ranges; ``verbose``: every range)."""
         a = self.after
-        follows = f"follows (max {1e3 * a.max_pos_err_m:.2f} mm, {a.max_rot_err_deg:.2f} deg)"
+        is_set = a.kind == "set"
+        ok = "reaches every pose" if is_set else "follows"
+        errs = f"(max {1e3 * a.max_pos_err_m:.2f} mm, {a.max_rot_err_deg:.2f} deg)"
         if self.before.follows:
-            return f"IK check: {self.arm!r} {follows.replace('follows', 'follows the path', 1)}"
-        head = f"IK check: {self.arm!r} from the GA's base {failing_text(self.before)}; "
+            what = (f"reaches all {a.n_poses:,} poses of the set" if is_set and a.n_poses else
+                    "reaches every pose of the set" if is_set else "follows the path")
+            return f"IK check: {self.arm!r} {what} {errs}"
+        head = f"IK check: {self.arm!r} from the GA's base {failing_text(self.before, verbose)}; "
+        stages = _stage_counts(self.search)
         if a.follows:
-            return head + (f"moved {1e2 * self.moved_m:.1f} cm / {self.moved_deg:.1f} deg (score "
-                           f"{self.score_before:.2f} -> {self.score_after:.2f}): {follows}")
-        return head + f"NO base found that follows it ({self.candidates_checked} checked); best: {failing_text(a)}"
+            return head + (f"moved {1e2 * self.moved_m:.1f} cm / {self.moved_deg:.1f} deg after "
+                           f"{self.candidates_checked} candidates{stages} (score {self.score_before:.2f} -> "
+                           f"{self.score_after:.2f}): {ok} {errs}")
+        moved = (f"moved {1e2 * self.moved_m:.1f} cm / {self.moved_deg:.1f} deg to the best found"
+                 if self.moved else "kept (nothing better found)")
+        return head + (f"NO base found that {'reaches every pose' if is_set else 'follows it'} "
+                       f"({self.candidates_checked} checked{stages}); {moved}: {failing_text(a, verbose)}")
+
+
+def _stage_counts(rounds) -> str:
+    if not rounds:
+        return ""
+    counts: dict[str, int] = {}
+    for r in rounds:
+        counts[r.stage] = counts.get(r.stage, 0) + 1
+    return " in " + ", ".join(f"{n} {s} round{'s' if n > 1 else ''}" for s, n in counts.items())
 
 
 @dataclass(frozen=True)
@@ -105,7 +164,7 @@ class IKCheck:
 
     @property
     def follows(self) -> bool:
-        """Every arm follows the object path from the returned design."""
+        """Every arm meets every pose from the returned design (a path: follows it)."""
         return all(a.after.follows for a in self.arms)
 
     @property
@@ -121,20 +180,26 @@ class IKCheck:
         return cls(x=np.array(d["x"], float), x_ga=np.array(d["x_ga"], float),
                    arms=tuple(ArmIKCheck.from_dict(a) for a in d["arms"]), time_s=float(d["time_s"]))
 
-    def summary(self) -> str:
-        """One line per arm."""
-        return "\n".join(a.summary() for a in self.arms)
+    def summary(self, verbose: bool = False) -> str:
+        """One line per arm (``verbose``: every missed pose range)."""
+        return "\n".join(a.summary(verbose) for a in self.arms)
 
 
-def failing_text(c: PathCheck) -> str:
-    """What a path misses, in words ("follows" when nothing)."""
+def failing_text(c: PathCheck, verbose: bool = False) -> str:
+    """What a check misses, in words ("follows" when nothing): counts and ranges of poses,
+    never hundreds of numbers (``verbose``: every range)."""
     parts = []
+    if c.kind == "set" and c.n_poses:
+        met = c.n_poses - len(c.missed_poses)
+        parts.append(f"reaches {met:,}/{c.n_poses:,} poses ({100 * met / c.n_poses:.1f} %)")
     if c.unreached_poses:
-        parts.append(f"misses poses {list(c.unreached_poses)} by up to {1e3 * c.max_pos_err_m:.1f} mm / "
-                     f"{c.max_rot_err_deg:.1f} deg")
+        parts.append(f"misses {poses_text(c.unreached_poses, verbose=verbose)} by up to "
+                     f"{1e3 * c.max_pos_err_m:.1f} mm / {c.max_rot_err_deg:.1f} deg")
+    for name, poses in c.failed:
+        parts.append(f"{name} below its floor at {poses_text(poses, verbose=verbose)}")
     if c.jumps_at_poses:
-        parts.append(f"joint jumps at poses {list(c.jumps_at_poses)}")
-    return "; ".join(parts) or "follows"
+        parts.append(f"joint jumps at {poses_text(c.jumps_at_poses, verbose=verbose)}")
+    return "; ".join(parts) if c.missed_poses or c.jumps_at_poses else "follows"
 
 
 @dataclass(frozen=True)
@@ -254,8 +319,9 @@ class PlacementResult:
         except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
             raise InputDataError(f"{source}: not a valid placement result ({type(exc).__name__}: {exc})") from None
 
-    def summary(self) -> str:
-        """Human-readable summary: bases, score, reach fractions, timings."""
+    def summary(self, verbose: bool = False) -> str:
+        """Human-readable summary: bases, score, reach fractions, timings, the IK check
+        (missed poses as counts and ranges; ``verbose``: every range)."""
         t = self.task
         lines = [f"placement of {t.n_arms} arms over {t.n_poses} object poses ({t.name}), "
                  f"mass {t.object_mass_kg:g} kg ({self.weight_per_arm_n:.2f} N per arm)"]
@@ -277,34 +343,24 @@ class PlacementResult:
         if "ik_check_s" in tm:
             lines[-1] += f", IK check {tm['ik_check_s']:.1f} s"
         if self.ik_check is not None:
-            lines.append(self.ik_check.summary())
+            lines.append(self.ik_check.summary(verbose))
         never = self.never_reached()
         if never:
-            lines.append("NOT REACHABLE: no evaluated design reaches " + _pairs_text(never)
+            lines.append("NOT REACHABLE: no evaluated design reaches " + _pairs_text(never, verbose)
                          + "; the score is not a meaningful best")
         elif not self.feasible:
             pen = [(int(k), t.arms[i].name) for k, i in zip(*np.nonzero(self.penalised))]
-            lines.append("best design still penalised at " + _pairs_text(pen))
+            lines.append("best design still penalised at " + _pairs_text(pen, verbose))
         for w in self.warnings:
             lines.append("warning: " + w)
         return "\n".join(lines)
 
 
-def _pairs_text(pairs) -> str:
+def _pairs_text(pairs, verbose: bool = False) -> str:
     by_arm: dict[str, list[int]] = {}
     for k, n in pairs:
         by_arm.setdefault(n, []).append(k)
-    return "; ".join(f"arm {n!r} poses {_ranges(ks)}" for n, ks in by_arm.items())
-
-
-def _ranges(ks) -> str:
-    ks = sorted(ks)
-    out, start = [], ks[0]
-    for a, b in zip(ks, ks[1:] + [None]):
-        if b != a + 1:
-            out.append(f"{start}" if start == a else f"{start}-{a}")
-            start = b
-    return ",".join(out)
+    return "; ".join(f"arm {n!r}: {poses_text(ks, verbose=verbose)}" for n, ks in by_arm.items())
 
 
 def _arm_entry(a) -> dict:
@@ -336,28 +392,18 @@ def write_result(result: PlacementResult, out_dir) -> Path:
 
 
 def read_result(path) -> PlacementResult:
-    """The :class:`PlacementResult` in a result.json (a file or the directory holding it)."""
+    """The :class:`PlacementResult` in a result.json (a file or the directory holding it);
+    every field checked, errors name the file and the field."""
+    from jaxsoft.reading import read_json
+
     path = _result_path(path)
-    return PlacementResult.from_dict(read_result_data(path), source=str(path))
+    data = read_json(path, what="a placement result.json (from `jaxsoft place CONFIG --out DIR`)")
+    return PlacementResult.from_dict(data, source=str(path))
 
 
 def _result_path(path) -> Path:
     path = Path(path)
     return path / "result.json" if path.is_dir() else path
-
-
-def read_result_data(path) -> dict:
-    """The JSON data of a result.json (a file or the directory holding it), its stable keys checked."""
-    from jaxsoft.reading import read_json
-
-    path = _result_path(path)
-    if not path.exists():
-        raise InputDataError(f"{path}: no such file (run `jaxsoft place CONFIG --out DIR` first)")
-    data = read_json(path, "a placement result (result.json)")
-    missing = [k for k in REQUIRED_KEYS if k not in data]
-    if missing:
-        raise InputDataError(f"{path}: not a placement result, missing keys {', '.join(missing)}")
-    return data
 
 
 def _task_of(d: dict, source: str) -> PlacementTask:

@@ -1,6 +1,7 @@
-"""Verifying a placement: every arm's joint path along the object path from its placed
-base, measured by FK (:mod:`jaxsoft.tracking`), and optionally the same from randomly
-perturbed bases; in memory (:func:`verify_placement`) or for a result directory, writing
+"""Verifying a placement: every arm's tracking of the object poses from its placed base
+(a path: its joint path; a set: each pose on its own, then the paths planned through it),
+measured by FK (:mod:`jaxsoft.tracking`), and optionally the same from randomly perturbed
+bases; in memory (:func:`verify_placement`) or for a result directory, writing
 ``verify.json`` and the plots (:func:`verify_dir`)."""
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from pathlib import Path
 from jaxsoft.progress import ProgressFn, report
 from jaxsoft.verify.perturb import PerturbationStudy, PerturbedArm, perturb_bases
 from jaxsoft.verify.placed import Placement, read_placement, track_arm
-from jaxsoft.verify.report import ArmReport, VerifyReport
+from jaxsoft.verify.report import ArmReport, PathReport, VerifyReport
 
 DEFAULT_PERTURB_M = 0.1  # offsets of the study when the placement has none [m]
 DEFAULT_PERTURB_DEG = 10.0  # [deg]
@@ -21,7 +22,11 @@ DEFAULT_PERTURB_DEG = 10.0  # [deg]
 def verify_placement(placement: Placement, *, key, perturb: int = 0, perturb_m: float | None = None,
                      perturb_deg: float | None = None, progress: ProgressFn | None = None,
                      **plan_kwargs) -> VerifyReport:
-    """Plan and measure every arm's path from its placed base; nothing is written.
+    """Track every arm's poses from its placed base, measured by FK; nothing is written.
+
+    A path is planned as one joint path per arm; a set is solved pose by pose (each on its
+    own), and then its paths (a grid's four corner-to-corner diagonals, the task's own)
+    are planned as joint paths, the thesis's check of experiment 6.
 
     Args:
         placement: from :func:`~jaxsoft.verify.read_placement` or
@@ -29,24 +34,48 @@ def verify_placement(placement: Placement, *, key, perturb: int = 0, perturb_m: 
         key: ``jax.random`` key (IK restarts and perturbations).
         perturb: > 0 adds the perturbation study with that many random designs, offsets
             up to ``perturb_m`` [m] and ``perturb_deg`` [deg] (default: the placement's own
-            perturbation sizes, else 0.1 m and 10 deg).
-        progress: called with stages "verify" and "verify_perturb", one step per arm.
-        plan_kwargs: passed to :func:`jaxsoft.joint_paths.plan_joint_path`.
+            perturbation sizes, else 0.1 m and 10 deg): the same tracking of the poses from
+            every perturbed design.
+        progress: called with stages "verify", "verify_paths" and "verify_perturb", one step per arm.
+        plan_kwargs: passed to :func:`jaxsoft.joint_paths.plan_joint_path` (and, for a set's
+            poses, to :func:`jaxsoft.ik.solve_ik`).
 
     Returns:
         :class:`VerifyReport` (without plots).
     """
     import jax
 
+    from jaxsoft.placement.criteria import failures
+
     A = len(placement.arms)
+    kind = "set" if placement.is_set else "path"
+    robots = [arm.load_robot() for arm in placement.arms]
     t0 = time.perf_counter()
     arms = []
+    what = "solving each pose" if placement.is_set else "planning the joint path"
     for i, arm in enumerate(placement.arms):
-        report(progress, "verify", i, A, f"planning the joint path of arm {arm.name!r} ({i + 1}/{A})")
-        arms.append(ArmReport(arm.name, track_arm(arm, placement.object_poses, key=jax.random.fold_in(key, i),
-                                                  **plan_kwargs)))
+        report(progress, "verify", i, A, f"{what} of arm {arm.name!r} ({i + 1}/{A}, "
+                                         f"{placement.object_poses.shape[0]:,} poses)")
+        t = track_arm(arm, placement.object_poses, key=jax.random.fold_in(key, i), as_set=placement.is_set,
+                      robot=robots[i], **plan_kwargs)
+        failed = failures(placement.criteria, robots[i], t, arm.T_w_a)[0] if placement.criteria else ()
+        arms.append(ArmReport(arm.name, t, kind, tuple(failed)))
     report(progress, "verify", A, A)
     timings = {"plan_s": time.perf_counter() - t0}
+    paths = ()
+    if placement.paths:
+        t0 = time.perf_counter()
+        out = []
+        for j, (name, T_w_o) in enumerate(placement.paths):
+            report(progress, "verify_paths", j, len(placement.paths),
+                   f"planning path {name!r} ({j + 1}/{len(placement.paths)}, {T_w_o.shape[0]} poses) for every arm")
+            out.append(PathReport(name, tuple(
+                ArmReport(arm.name, track_arm(arm, T_w_o, key=jax.random.fold_in(key, 3000 + 16 * j + i),
+                                              robot=robots[i], **plan_kwargs))
+                for i, arm in enumerate(placement.arms))))
+        report(progress, "verify_paths", len(placement.paths), len(placement.paths))
+        paths = tuple(out)
+        timings["paths_s"] = time.perf_counter() - t0
     study = None
     if perturb > 0:
         max_m = perturb_m if perturb_m is not None else (placement.perturb_m or DEFAULT_PERTURB_M)
@@ -56,16 +85,16 @@ def verify_placement(placement: Placement, *, key, perturb: int = 0, perturb_m: 
         perturbed = []
         for i, arm in enumerate(placement.arms):
             report(progress, "verify_perturb", i, A,
-                   f"planning arm {arm.name!r} from {perturb} perturbed bases ({i + 1}/{A})")
+                   f"tracking arm {arm.name!r} from {perturb} perturbed bases ({i + 1}/{A})")
             t = track_arm(arm, placement.object_poses, key=jax.random.fold_in(key, 2000 + i), T_w_a=bases[:, i],
-                          **plan_kwargs)
+                          as_set=placement.is_set, robot=robots[i], **plan_kwargs)
             perturbed.append(PerturbedArm.from_tracking(arm.name, t))
         report(progress, "verify_perturb", A, A)
         timings["perturb_s"] = time.perf_counter() - t0
         study = PerturbationStudy(max_m=float(max_m), max_deg=float(max_deg), bases=bases, arms=tuple(perturbed))
     settings = {k: (float(v) if isinstance(v, float) else v) for k, v in plan_kwargs.items()}
     return VerifyReport(source=placement.source, n_poses=int(placement.object_poses.shape[0]), settings=settings,
-                        arms=tuple(arms), timings=timings, perturbation=study)
+                        arms=tuple(arms), timings=timings, perturbation=study, kind=kind, paths=paths)
 
 
 def verify_dir(out_dir, *, seed: int = 0, perturb: int = 0, perturb_m: float | None = None,
