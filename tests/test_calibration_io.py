@@ -56,7 +56,7 @@ def test_bad_files_name_file_and_line(tmp_path, text, match):
 
 
 def test_missing_file(tmp_path):
-    with pytest.raises(InputDataError, match="cannot read pose file"):
+    with pytest.raises(InputDataError, match=r"nope.csv: no such file \(expected a pose CSV file"):
         read_pose_csv(tmp_path / "nope.csv")
 
 

@@ -174,8 +174,20 @@ class Solution(NamedTuple):
     noise_ratio: float | None = None  # RMS whitened residual under a given noise model
 
 
-def check_options(model, robust, noise, n_restarts):
+def check_options(model, robust, noise, n_restarts, *, min_motion_deg=1.0, screw_tol_deg=None, robust_scale=3.0,
+                  iters=10, polish_iters=10):
     """Validate the options of :func:`calibrate_sensors`; returns ``noise`` normalised."""
+    from jaxsoft.validate import integer_problem, number_problem
+
+    for name, value, problem in [
+            ("n_restarts", n_restarts, integer_problem(n_restarts, 1)),
+            ("iters", iters, integer_problem(iters, 1)), ("polish_iters", polish_iters, integer_problem(polish_iters, 0)),
+            ("min_motion_deg", min_motion_deg, number_problem(min_motion_deg, 0, 180)),
+            ("robust_scale", robust_scale, number_problem(robust_scale, 0, lo_open=True)),
+            ("screw_tol_deg", screw_tol_deg,
+             None if screw_tol_deg is None else number_problem(screw_tol_deg, 0, 180, lo_open=True))]:
+        if problem:
+            raise InputDataError(f"{name}: {problem}")
     if model not in MODELS:
         raise InputDataError(f"model must be one of {', '.join(MODELS)}, not {model!r}")
     if robust not in ROBUST_LOSSES:
@@ -185,12 +197,10 @@ def check_options(model, robust, noise, n_restarts):
             raise InputDataError("noise must be 'auto', None or two SensorNoise (model='poses' only), "
                                  f"not {noise!r} with model={model!r}")
         noise = tuple(SensorNoise(*m) for m in noise)
-        if len(noise) != 2 or any(m.frame not in NOISE_FRAMES or not (m.sigma_rot_rad > 0 and m.sigma_trans_m > 0)
-                                  for m in noise):
+        if len(noise) != 2 or any(m.frame not in NOISE_FRAMES or number_problem(m.sigma_rot_rad, 0, lo_open=True)
+                                  or number_problem(m.sigma_trans_m, 0, lo_open=True) for m in noise):
             raise InputDataError("noise must be two SensorNoise(sigma_rot_rad > 0, sigma_trans_m > 0, frame) "
                                  f"with frame one of {', '.join(NOISE_FRAMES)}, not {noise!r}")
-    if n_restarts < 1:
-        raise InputDataError(f"n_restarts must be at least 1, not {n_restarts}")
     return noise
 
 
@@ -369,7 +379,9 @@ def calibrate_sensors(
     with ``status == "inconsistent"``, the reasons and likely causes first in ``warnings``
     (logged too) and the numbers in ``consistency``; it is never ``"ok"``.
     """
-    noise = check_options(model, robust, noise, n_restarts)
+    noise = check_options(model, robust, noise, n_restarts, min_motion_deg=min_motion_deg,
+                          screw_tol_deg=screw_tol_deg, robust_scale=robust_scale, iters=iters,
+                          polish_iters=polish_iters)
     T_A_a, T_B_b = check_pair(T_A_a, T_B_b)
     mo = select_motions(T_A_a, T_B_b, pairs, min_motion_deg, screw_tol_deg)
     ev = assess(mo, model, min_motion_deg, screw_tol_deg)

@@ -18,6 +18,7 @@ import numpy as np
 from jaxsoft.calibration.diagnostics import format_rows
 from jaxsoft.geometry_np import matrix_to_quat, quat_to_matrix
 from jaxsoft.errors import InputDataError
+from jaxsoft.reading import read_text
 
 COLUMNS = ("t", "x", "y", "z", "qw", "qx", "qy", "qz")
 QUAT_ZERO = 1e-9  # a quaternion shorter than this has no direction
@@ -51,10 +52,7 @@ def read_pose_csv(path) -> PoseStream:
     NaN/infinite value, a zero quaternion or a repeated timestamp."""
     path = Path(path)
     src = str(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise InputDataError(f"{src}: cannot read pose file ({exc.strerror or exc})") from None
+    text = read_text(path, "a pose CSV file (t, x, y, z, qw, qx, qy, qz)")  # the one reading path
     cols = list(range(8))
     width = len(COLUMNS)  # values a row may have: the header's count
     rows, lines = [], []

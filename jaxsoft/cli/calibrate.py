@@ -13,6 +13,10 @@ from __future__ import annotations
 import json
 import sys
 
+from jaxsoft.validate import SEED, float_arg, int_arg
+
+MAX_RESTARTS = 10_000  # each start is refined in one vmapped call: memory grows with the count
+
 
 def register(sub):
     p = sub.add_parser(
@@ -22,7 +26,7 @@ def register(sub):
     p.add_argument("a_csv", metavar="A.csv", help="poses of sensor a in its reference frame A")
     p.add_argument("b_csv", metavar="B.csv", help="poses of sensor b in its reference frame B")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
-    p.add_argument("--tolerance", type=float, default=0.01, metavar="S",
+    p.add_argument("--tolerance", type=float_arg(0), default=0.01, metavar="S",
                    help="pair rows whose timestamps differ by at most S seconds (default 0.01)")
     p.add_argument("--model", choices=["poses", "deltas"], default="poses",
                    help="poses: AX = YB on the samples (default); deltas: AX = XB on motions (thesis)")
@@ -30,12 +34,13 @@ def register(sub):
                    help="motions between all pairs of samples or consecutive ones "
                         "(default: all pairs, of 400 evenly spaced samples beyond 400)")
     p.add_argument("--robust", choices=["none", "huber", "cauchy"], default="none", help="robust loss")
-    p.add_argument("--screw-tol-deg", type=float, default=None, metavar="DEG",
+    p.add_argument("--screw-tol-deg", type=float_arg(0, 180, lo_open=True), default=None, metavar="DEG",
                    help="reject motions whose rotation angles differ by more than DEG between the sensors")
-    p.add_argument("--min-motion-deg", type=float, default=1.0, metavar="DEG",
+    p.add_argument("--min-motion-deg", type=float_arg(0, 180), default=1.0, metavar="DEG",
                    help="ignore motions rotating less than DEG (default 1)")
-    p.add_argument("--restarts", type=int, default=50, help="refinement starts (default 50, as the thesis)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the random restarts")
+    p.add_argument("--restarts", type=int_arg(1, MAX_RESTARTS), default=50,
+                   help=f"refinement starts (default 50, as the thesis; at most {MAX_RESTARTS:,})")
+    p.add_argument("--seed", type=SEED, default=0, help="seed of the random restarts")
     p.add_argument("--allow-degenerate", action="store_true",
                    help="print a result with status 'degenerate' instead of failing (exit code 1)")
     p.set_defaults(func=run)

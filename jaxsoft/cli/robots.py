@@ -46,7 +46,7 @@ def run(args) -> int:
     from jaxsoft.robot.registry import ModelFileError, robot_urdf, shipped_robots
 
     names = sorted(shipped_robots())
-    if args.urdf:
+    if args.urdf is not None:
         if args.urdf not in names:
             raise ModelFileError(f"unknown robot {args.urdf!r}: choose one of {', '.join(names)}")
         print(robot_urdf(args.urdf), end="")

@@ -75,7 +75,11 @@ def spec_from_args(args, robot):
         d["n_samples"] = args.n_samples
     if args.seed is not None:
         d["seed"] = args.seed
-    return replace_spec(default_spec(robot.name, robot), d, "command line", FLAGS)
+    spec = replace_spec(default_spec(robot.name, robot), d, "command line", FLAGS)
+    if args.n_samples is not None and spec.sampling == "grid":  # the grid would ignore it
+        raise ConfigError("command line", "--n-samples", "applies to --sampling random, sobol or product; "
+                          "the grid's size is set by --dq-deg")
+    return spec
 
 
 def run_build(args) -> int:
