@@ -71,6 +71,17 @@ def _sharded(score_fn, mesh):
     return jax.shard_map(local, mesh=mesh, in_specs=(P(), P(axis)), out_specs=(P(axis), P()), check_vma=False)
 
 
+def vary(k_cross, k_mut, k_mval, p1, p2, lower, upper, mutation_prob):
+    """Children (P, D) of parent pairs p1, p2 (P, D) (steps 2-3 above): each variable
+    parent 1's, parent 2's or their mean (1/3 each), then with probability
+    ``mutation_prob`` resampled uniformly in [lower, upper] (D,)."""
+    P, D = p1.shape
+    choice = jax.random.randint(k_cross, (P, D), 0, 3)
+    child = jnp.where(choice == 0, p1, jnp.where(choice == 1, p2, 0.5 * (p1 + p2)))
+    mutate = jax.random.uniform(k_mut, (P, D)) < mutation_prob
+    return jnp.where(mutate, jax.random.uniform(k_mval, (P, D), lower.dtype, lower, upper), child)
+
+
 class GAState(NamedTuple):
     """Everything the GA carries from one generation to the next (a pytree): the
     ``jax.random`` key, population (P, D), its scores (P,), the OR-accumulated flags and
@@ -132,10 +143,7 @@ def ga_program(score_fn, population: int, generations: int, chunk: int | None = 
             key, k_pa, k_pb, k_cross, k_mut, k_mval, k_pert = jax.random.split(key, 7)
             p1 = pop[jax.random.permutation(k_pa, P)]
             p2 = pop[jax.random.permutation(k_pb, P)]
-            choice = jax.random.randint(k_cross, (P, D), 0, 3)
-            child = jnp.where(choice == 0, p1, jnp.where(choice == 1, p2, 0.5 * (p1 + p2)))
-            mutate = jax.random.uniform(k_mut, (P, D)) < mutation_prob
-            child = jnp.where(mutate, jax.random.uniform(k_mval, (P, D), lower.dtype, lower, upper), child)
+            child = vary(k_cross, k_mut, k_mval, p1, p2, lower, upper, mutation_prob)
             best = pop[jnp.argmax(scores)]
             shrink = 1.0 - 0.5 * g / max(G - 1, 1)  # perturbation bounds shrink linearly to half
             pert = jnp.clip(best + jax.random.uniform(k_pert, (D,), lower.dtype, -1.0, 1.0) * perturb * shrink,

@@ -14,8 +14,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsoft.placement.ga import compile_program, ga_program, population_for, run_ga
-from jaxsoft.placement.objective import (FoldedTable, design_term_values, fold_bin_scores, make_objective,
-                                         pose_bins_of_designs, pose_values, score_population, weight_per_arm)
+from jaxsoft.placement.objective import (FoldedTable, channels_needed, design_term_values, fold_bin_scores,
+                                         make_objective, pose_bins_of_designs, pose_values, score_population,
+                                         weight_per_arm)
 from jaxsoft.placement.result import PlacementResult
 from jaxsoft.placement.status import PoseStatus
 from jaxsoft.placement.task import BASE_VARS, PlacementTask
@@ -131,6 +132,37 @@ def build_objective(task: PlacementTask, tables: dict, *, chunk=None, folds: dic
     return obj, folded, lower, upper, perturb
 
 
+def attach_channels(obj, task, tables: dict | None = None, *, cache_dir=None, progress: ProgressFn | None = None):
+    """The objective ``obj`` of ``task`` with the channels its design terms read (``obj``
+    itself when they read none). ``tables``: {arm_table_key: Table} already in memory;
+    the others are loaded (from the cache, or built)."""
+    from jaxsoft.placement.channels import fill_value, table_channel
+    from jaxsoft.tables.store import cache_path
+
+    names = channels_needed(obj)
+    if not names:
+        return obj
+    tables, robots = load_arm_tables(task, cache_dir=cache_dir, progress=progress, tables=tables)
+    weight = weight_per_arm(task.object_mass_kg, task.n_arms)
+    channels = {}
+    for name in names:
+        per_table = []
+        for k in table_keys(task):
+            path = cache_path(robots[k], tables[k].spec, cache_dir)
+            flat, vals = table_channel(name, tables[k], weight, robot=robots[k],
+                                       cache_path=path if path.exists() else None, progress=progress)
+            if not flat.size:  # no bin holds a value: one entry that matches no bin
+                flat = np.array([-1], np.int32)
+                vals = np.asarray(fill_value(name, weight), np.float32)[None]
+            per_table.append((jnp.asarray(flat), jnp.asarray(vals)))
+        channels[name] = tuple(per_table)
+    fill = []
+    for n in names:
+        v = np.asarray(fill_value(n, weight), float)
+        fill.append((n, tuple(v.tolist()) if v.ndim else float(v)))
+    return obj.replace(channels=channels, channel_fill=tuple(fill))
+
+
 def _read_folds(task: PlacementTask, folds: dict, keys: list, files: dict, progress) -> set:
     """Fill ``folds`` from the folds cached beside the tables of ``keys``; returns the keys found."""
     from jaxsoft.placement.folds import load_fold
@@ -235,6 +267,7 @@ def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = 
     if missing:
         report(progress, "fold", 0, 1, f"folding Algorithm 5 into the tables ({task.object_mass_kg:g} kg)")
     obj, folded, lower, upper, perturb = build_objective(task, tables, chunk=chunk, folds=folds)
+    obj = attach_channels(obj, task, tables, cache_dir=cache_dir, progress=progress)  # what design terms read
     del tables  # the folded scores are all the GA needs: free the raw tables (ours, if loaded here)
     for k in missing:
         if k in files and k not in given:  # folded from a cached table: cache the fold beside it
@@ -310,4 +343,4 @@ def _full_vars(task: PlacementTask, x) -> np.ndarray:
     return np.array(out)
 
 
-__all__ = ["place", "build_objective", "load_arm_tables", "design_report"]
+__all__ = ["place", "attach_channels", "build_objective", "load_arm_tables", "design_report"]

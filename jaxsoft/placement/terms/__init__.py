@@ -42,5 +42,13 @@ def term_class(kind: str) -> type[ObjectiveTerm] | None:
     return _TERMS.get(kind)
 
 
-__all__ = ["Algorithm5", "BinInputs", "BinTerm", "BinValues", "Design", "DesignTerm", "ObjectiveTerm",
+# The built-in terms beyond Algorithm 5 (issue 19): worst cases along the path.
+from jaxsoft.placement.terms.path_manipulability import PathManipulability  # noqa: E402
+from jaxsoft.placement.terms.path_payload import PathPayload  # noqa: E402
+from jaxsoft.placement.terms.velocity import VelocityTransmission  # noqa: E402
+
+for _cls in (PathPayload, PathManipulability, VelocityTransmission):
+    register_term(_cls)
+
+__all__ = ["Algorithm5", "PathManipulability", "PathPayload", "VelocityTransmission", "BinInputs", "BinTerm", "BinValues", "Design", "DesignTerm", "ObjectiveTerm",
            "register_term", "term_class", "term_kinds"]

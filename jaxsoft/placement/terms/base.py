@@ -60,7 +60,11 @@ class Design(NamedTuple):
     x (P, D): the design vectors (free variables); base_vars (P, A, 6): every arm's x, y,
     z [m] and XZX a, b, c [rad]; R_w_a (P, A, 3, 3) the base rotations (positions are
     ``base_vars[..., :3]``); p_w_e (A, K, 3): the tip targets of every arm and object pose
-    in the world; R_w_e (A, U, 3, 3) and rot_of_pose (K,): their orientations.
+    in the world; R_w_e (A, U, 3, 3) and rot_of_pose (K,): their orientations (with free
+    grasp variables p_w_e and R_w_e are per design: (P, A, K, 3) and (P, A, U, 3, 3));
+    grasp_vars (P, A, 6): the grasp variables (dx, dy, dz [m], rx, ry, rz [rad]);
+    at_poses: {channel: (P, K, A, ...)} the per-bin channels a term asked for
+    (:attr:`DesignTerm.channels`), read in the bins of every pose and arm.
     """
 
     x: object
@@ -69,6 +73,8 @@ class Design(NamedTuple):
     p_w_e: object
     R_w_e: object
     rot_of_pose: object
+    grasp_vars: object = None
+    at_poses: dict = {}
 
 
 class ObjectiveTerm(abc.ABC):
@@ -117,9 +123,12 @@ class BinTerm(ObjectiveTerm):
 
 
 class DesignTerm(ObjectiveTerm):
-    """A per-design term, evaluated inside the jitted objective."""
+    """A per-design term, evaluated inside the jitted objective. ``channels``: names of
+    per-bin data (:mod:`jaxsoft.placement.channels`) it reads in the poses' bins
+    (``design.at_poses``)."""
 
     separable: ClassVar[bool]
+    channels: ClassVar[tuple[str, ...]] = ()
 
     @abc.abstractmethod
     def values(self, design: Design):
