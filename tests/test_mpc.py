@@ -63,15 +63,23 @@ def test_prediction_model_against_scipy(kaa):
 
 def _problem(robot, config, rng, u_scale=0.3):
     n, N = robot.n_joints, config.gains.horizon
-    state = mpc_init(config, jnp.zeros(n))
-    x = jnp.asarray(rng.normal(size=(n, 4)) * 0.05)
-    T = jaxsoft.fk(robot, jnp.asarray(rng.uniform(-0.5, 0.5, n)))
-    goal = jnp.stack([make_transform(so3_exp(jnp.asarray(rng.normal(size=3) * 0.05)) @ T[:3, :3],
-                                     T[:3, 3] + jnp.asarray(rng.normal(size=3) * 0.05)) for _ in range(N)])
-    offset = jnp.asarray(np.concatenate([rng.normal(size=3) * 0.02, rng.normal(size=3) * 0.03]))
-    problem = HorizonProblem(robot, config, state.model, x, jnp.asarray(rng.normal(size=n) * 0.1), offset, goal,
-                             jnp.asarray(robot.q_min), jnp.asarray(robot.q_max))
+    x = rng.normal(size=(n, 4)) * 0.05
+    q = rng.uniform(-0.5, 0.5, n)
+    turns, shifts = np.stack([(rng.normal(size=3) * 0.05, rng.normal(size=3) * 0.05) for _ in range(N)], 1)
+    offset = np.concatenate([rng.normal(size=3) * 0.02, rng.normal(size=3) * 0.03])
+    u_prev = rng.normal(size=n) * 0.1
+    problem = _build_problem(robot, config, *(jnp.asarray(a) for a in (x, q, turns, shifts, offset, u_prev)))
     return problem, jnp.asarray(rng.uniform(-u_scale, u_scale, (N, n)))
+
+
+@jax.jit  # one program (op by op, the model's Riccati loop and the goals took seconds)
+def _build_problem(robot, config, x, q, turns, shifts, offset, u_prev):
+    """A horizon problem near FK(q): goals turned and shifted from it, (N, 3) each."""
+    state = mpc_init(config, jnp.zeros_like(q))
+    T = jaxsoft.fk(robot, q)
+    goal = jax.vmap(lambda r, d: make_transform(so3_exp(r) @ T[:3, :3], T[:3, 3] + d))(turns, shifts)
+    return HorizonProblem(robot, config, state.model, x, u_prev, offset, goal, jnp.asarray(robot.q_min),
+                          jnp.asarray(robot.q_max))
 
 
 @pytest.mark.parametrize("name", ["kaa", "king_louie"])
@@ -79,20 +87,25 @@ def test_residual_jacobian_matches_finite_differences(name):
     robot = jaxsoft.load_robot(name)
     with jax.enable_x64(True):
         robot64 = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), robot)
-        config = mpc_config(robot64)
+        config = mpc_config(robot64, horizon=6)  # every kind of row, fewer columns than the default 12 ticks
         problem, U = _problem(robot64, config, np.random.default_rng(1))
         # Some commands past their limits and some changes past the rate limit: the
         # penalty rows are active (and away from their kinks, for the differences).
         U = U.at[2, 0].set(robot64.q_max[0] + 0.05).at[5].add(0.2)
-        r, J = jax.jit(linearize)(problem, U)
-        assert r.dtype == jnp.float64
-        np.testing.assert_allclose(r, residuals(problem, U), atol=1e-10)
         eps = 1e-6
-        f = jax.jit(lambda V: residuals(problem, V))
-        J_fd = np.stack([(f(U.ravel().at[i].add(eps).reshape(U.shape)) - f(U.ravel().at[i].add(-eps).reshape(U.shape)))
-                         / (2 * eps) for i in range(U.size)], -1)
+
+        @jax.jit  # one program: the Jacobian and every central difference
+        def both(U):
+            r, J = linearize(problem, U)
+            steps = eps * jnp.eye(U.size, dtype=U.dtype).reshape((U.size,) + U.shape)
+            f = jax.vmap(lambda d: residuals(problem, U + d))
+            return r, J, residuals(problem, U), ((f(steps) - f(-steps)) / (2 * eps)).T
+
+        r, J, r_direct, J_fd = (np.asarray(a) for a in both(U))
+        assert r.dtype == np.float64 and J.shape == J_fd.shape == (r.size, U.size)
+        np.testing.assert_allclose(r, r_direct, atol=1e-10)
         scale = np.maximum(np.abs(J_fd).max(0), 1.0)
-        np.testing.assert_allclose(np.asarray(J) / scale, J_fd / scale, atol=1e-5)
+        np.testing.assert_allclose(J / scale, J_fd / scale, atol=1e-5)
 
 
 def test_solver_respects_joint_and_rate_limits(kaa):

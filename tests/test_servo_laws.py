@@ -109,25 +109,25 @@ def test_law_runs_in_the_jitted_vmapped_servo_step(integral_law, tmp_path, king_
     T_des = jaxsoft.fk(king_louie, q_t)
     q0 = q_t + 0.05
 
-    @jax.jit
+    waiting = config.replace(joint_wait_s=5.0)
+
+    @jax.jit  # one program for all three checks (op by op, the single steps took seconds)
     def run(q0):
         def tick(c, _):
             state, q = c
             q = q + 0.5 * (state.q_cmd - q)
             return (servo_step(king_louie, config, state, T_des, jaxsoft.fk(king_louie, q), q), q), state.law
 
-        return jax.lax.scan(tick, (servo_init(config, q0), q0), None, length=600)
+        # waiting for the joints (phase JOINT), and vmapped over arms as the MJX rollout does
+        s1 = servo_step(king_louie, waiting, servo_init(waiting, q0), T_des, jaxsoft.fk(king_louie, q0 + 0.2), q0 + 0.2)
+        batch = jax.vmap(lambda q: servo_step(king_louie, config, servo_init(config, q), T_des,
+                                              jaxsoft.fk(king_louie, q), q))(jnp.stack([q0, q0 + 0.01]))
+        return jax.lax.scan(tick, (servo_init(config, q0), q0), None, length=600), s1, batch
 
-    (state, _), integrals = run(q0)
+    ((state, _), integrals), s1, batch = run(q0)
     assert int(state.phase) == CONVERGED
     assert np.abs(np.asarray(integrals)).max() > 0  # the law's own state was carried
-    # waiting for the joints (phase JOINT): the law's state is not updated
-    s0 = servo_init(config.replace(joint_wait_s=5.0), q0)
-    s1 = servo_step(king_louie, config.replace(joint_wait_s=5.0), s0, T_des, jaxsoft.fk(king_louie, q0 + 0.2), q0 + 0.2)
-    assert int(s1.phase) == JOINT and np.array_equal(np.asarray(s1.law), np.zeros(3))
-    # vmapped over arms, as the MJX rollout does
-    batch = jax.vmap(lambda q: servo_step(king_louie, config, servo_init(config, q), T_des,
-                                          jaxsoft.fk(king_louie, q), q))(jnp.stack([q0, q0 + 0.01]))
+    assert int(s1.phase) == JOINT and np.array_equal(np.asarray(s1.law), np.zeros(3))  # not updated while waiting
     assert batch.law.shape == (2, 3) and batch.q_cmd.shape == (2, 4)
 
 

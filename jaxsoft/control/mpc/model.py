@@ -16,6 +16,7 @@ in the law's ``init``): new response parameters or weights do not recompile.
 
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -119,6 +120,7 @@ def decay(dt, tau, horizon: int):
     return jnp.where(tau > 0, jnp.exp(-t / jnp.where(tau > 0, tau, 1.0)), 0.0)
 
 
+@partial(jax.jit, static_argnames="dt")  # eager, its Riccati loop and scans compiled op by op: seconds
 def prediction_model(gains, dt: float) -> PredictionModel:
     """Compile an :class:`~jaxsoft.control.laws.mpc.MPCGains` for control ticks of ``dt`` [s]."""
     f = jnp.float32
