@@ -137,3 +137,13 @@ def test_row_with_more_columns_than_header_refused(tmp_path, capsys, pair, text,
     assert main(["calibrate", str(tmp_path / "a.csv"), str(bad)]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "bad.csv: line" in err
+
+
+def test_positions_too_large_to_compute_refused(tmp_path, capsys, pair):
+    """Positions of 1e30 m are judged (inconsistent, above); 1e300 m overflow the solve:
+    refused in one line naming the file, never NaN in the output."""
+    a = _csv(tmp_path / "a.csv", T, pair.T_A_a)
+    b = _csv(tmp_path / "b.csv", T, pair.T_B_b, scale=1e300)
+    assert main(["calibrate", a, b, "--json"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "b.csv: positions up to 4" in err and "too large to compute with" in err

@@ -309,6 +309,14 @@ def make_result(T_A_a, T_B_b, mo: Motions, ev: Assessment, sol: Solution, *, mod
     degenerate data: its status says so already) and the result."""
     rot_m, trans_m = motion_residuals(mo.A, mo.B, sol.X)
     rot_s, trans_s = sample_residuals(T_A_a, T_B_b, sol.X, sol.Y)
+    with np.errstate(over="ignore", invalid="ignore"):
+        rms = (np.sqrt(np.mean(rot_m[mo.used] ** 2)), np.sqrt(np.mean(trans_m[mo.used] ** 2)))
+    if not all(np.all(np.isfinite(x)) for x in (sol.X, sol.Y, rot_m, trans_m, rot_s, trans_s, *rms)):
+        # finite poses, a non-finite answer: only positions are unbounded, they overflowed
+        far = [float(np.max(np.abs(T[:, :3, 3]))) for T in (T_A_a, T_B_b)]
+        k = int(far[1] > far[0])
+        raise InputDataError(f"{names[k]}: positions up to {far[k]:.3g} m are too large to compute with (the "
+                             "solve overflows): check the position columns and their units (metres)")
     judged = None if ev.degenerate or not mo.used.any() else consistency.judge(
         T_A_a, T_B_b, mo.i, mo.j, mo.A, mo.B, mo.used, mo.sample_used, sol.X, noise_ratio_=sol.noise_ratio,
         names=names)
@@ -316,13 +324,11 @@ def make_result(T_A_a, T_B_b, mo: Motions, ev: Assessment, sol: Solution, *, mod
     if bad:
         logger.warning("calibration inconsistent: %s", "; ".join(bad))
     status = ("degenerate" if ev.degenerate else "inconsistent" if bad else "warning" if ev.warnings else "ok")
-    u = mo.used
     v = sol.variances
     return CalibrationResult(
         X=sol.X, T_A_B=sol.Y, pairs=np.stack([mo.i, mo.j], -1), motion_used=mo.used,
         motion_rot_err_deg=np.degrees(rot_m), motion_trans_err_mm=1e3 * trans_m,
-        rms_rot_deg=float(np.degrees(np.sqrt(np.mean(rot_m[u] ** 2)))),
-        rms_trans_mm=float(1e3 * np.sqrt(np.mean(trans_m[u] ** 2))),
+        rms_rot_deg=float(np.degrees(rms[0])), rms_trans_mm=float(1e3 * rms[1]),
         sample_rot_err_deg=np.degrees(rot_s), sample_trans_err_mm=1e3 * trans_s,
         diagnostic=ev.diagnostic, status=status, warnings=tuple(ev.degenerate + bad + ev.warnings), model=model,
         pairing=pairing, robust=robust, best_restart=sol.best_restart, weighting=sol.weighting,
@@ -383,6 +389,16 @@ def calibrate_sensors(
                           screw_tol_deg=screw_tol_deg, robust_scale=robust_scale, iters=iters,
                           polish_iters=polish_iters)
     T_A_a, T_B_b = check_pair(T_A_a, T_B_b)
+    with np.errstate(over="ignore", invalid="ignore"):  # huge positions: the result is checked for overflow
+        return _calibrate(T_A_a, T_B_b, noise, model=model, pairs=pairs, n_restarts=n_restarts, key=key,
+                          robust=robust, robust_scale=robust_scale, screw_tol_deg=screw_tol_deg,
+                          min_motion_deg=min_motion_deg, iters=iters, polish_iters=polish_iters, strict=strict,
+                          names=names)
+
+
+def _calibrate(T_A_a, T_B_b, noise, *, model, pairs, n_restarts, key, robust, robust_scale, screw_tol_deg,
+               min_motion_deg, iters, polish_iters, strict, names) -> CalibrationResult:
+    """Steps 2-5 of :func:`calibrate_sensors` on checked input."""
     mo = select_motions(T_A_a, T_B_b, pairs, min_motion_deg, screw_tol_deg)
     ev = assess(mo, model, min_motion_deg, screw_tol_deg)
     if ev.degenerate and strict:

@@ -18,7 +18,7 @@ import numpy as np
 from jaxsoft.calibration.diagnostics import format_rows
 from jaxsoft.geometry_np import matrix_to_quat, quat_to_matrix
 from jaxsoft.errors import InputDataError
-from jaxsoft.reading import read_text
+from jaxsoft.reading import read_csv_rows
 
 COLUMNS = ("t", "x", "y", "z", "qw", "qx", "qy", "qz")
 QUAT_ZERO = 1e-9  # a quaternion shorter than this has no direction
@@ -52,15 +52,11 @@ def read_pose_csv(path) -> PoseStream:
     NaN/infinite value, a zero quaternion or a repeated timestamp."""
     path = Path(path)
     src = str(path)
-    text = read_text(path, "a pose CSV file (t, x, y, z, qw, qx, qy, qz)")  # the one reading path
     cols = list(range(8))
     width = len(COLUMNS)  # values a row may have: the header's count
     rows, lines = [], []
     header_seen = False
-    for lineno, rec in enumerate(csv.reader(text.splitlines()), start=1):
-        if not rec or not "".join(rec).strip() or rec[0].lstrip().startswith("#"):
-            continue
-        cells = [c.strip() for c in rec]
+    for lineno, cells in read_csv_rows(path, "a pose CSV file (t, x, y, z, qw, qx, qy, qz)"):  # the one reading path
         if not rows and not header_seen and not _is_number(cells[0]):
             names = [c.lower() for c in cells]
             missing = [c for c in COLUMNS if c not in names]
@@ -92,7 +88,11 @@ def read_pose_csv(path) -> PoseStream:
     bad = ~np.all(np.isfinite(data), axis=1)
     if bad.any():
         raise InputDataError(f"{src}: NaN or infinite values on {_lines(lines[bad])}")
-    qn = np.linalg.norm(data[:, 4:8], axis=1)
+    # the norm of (1e308, 1e308, 0, 0) overflows: scale by the largest component first
+    q_max = np.max(np.abs(data[:, 4:8]), axis=1)
+    q_unit = data[:, 4:8] / np.where(q_max > 0, q_max, 1.0)[:, None]
+    with np.errstate(over="ignore"):
+        qn = q_max * np.linalg.norm(q_unit, axis=1)
     if (qn < QUAT_ZERO).any():
         raise InputDataError(f"{src}: zero quaternion (qw, qx, qy, qz) on {_lines(lines[qn < QUAT_ZERO])}")
     warnings = []
@@ -109,7 +109,7 @@ def read_pose_csv(path) -> PoseStream:
         raise InputDataError(f"{src}: repeated timestamp t = {data[dup[0], 0]:g} on lines "
                              f"{lines[dup[0]]} and {lines[dup[0] + 1]}")
     T = np.zeros((len(data), 4, 4))
-    T[:, :3, :3] = quat_to_matrix(data[:, 4:8] / qn[order][:, None])
+    T[:, :3, :3] = quat_to_matrix(q_unit[order])
     T[:, :3, 3] = data[:, 1:4]
     T[:, 3, 3] = 1.0
     return PoseStream(data[:, 0], T, lines, src, tuple(warnings))

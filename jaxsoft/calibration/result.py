@@ -80,7 +80,7 @@ class CalibrationResult:
             "noise_sigma": self.noise_sigma,
             "sample_rot_err_deg": self.sample_rot_err_deg.tolist(),
             "sample_trans_err_mm": self.sample_trans_err_mm.tolist(),
-            "restart_costs": self.restart_costs.tolist(),
+            "restart_costs": [float(c) if np.isfinite(c) else None for c in self.restart_costs],  # a diverged start: null
             "X_closed_form": self.X_closed_form.tolist(),
             "consistency": self.consistency,
             "motions": [
@@ -104,7 +104,7 @@ class CalibrationResult:
             diagnostic=Observability.from_dict(d["diagnostic"]), status=d["status"], warnings=tuple(d["warnings"]),
             model=d["model"], pairing=d["pairing"], robust=d["robust"], best_restart=int(d["best_restart"]),
             weighting=d["weighting"], noise_sigma=d["noise_sigma"],
-            restart_costs=np.asarray(d["restart_costs"], float), X_closed_form=np.asarray(d["X_closed_form"], float),
+            restart_costs=np.asarray([np.inf if c is None else c for c in d["restart_costs"]], float), X_closed_form=np.asarray(d["X_closed_form"], float),
             consistency=d.get("consistency"))
 
     def summary(self, extra_warnings=()) -> str:
