@@ -49,6 +49,7 @@ HELD_OUT_AXIS_RATIO = 0.1  # a half whose rotation axes are closer than this is 
 ANGLE_GAP_AGREE = 0.05  # median |angle(A) - angle(B)| / median angle of data that pair up
 UNEXPLAINED_FIXED = 0.1  # a re-read stream explains the other this well: that was the cause
 FAR_M = 1e6  # positions beyond this are not of a room-sized setup
+MAX_JUDGED_MOTIONS = 4096  # the checks' statistics on at most this many (evenly spaced) motions
 
 # quaternions as read (w, x, y, z) -> the ones meant, and how the file had them
 QUAT_ORDERS = (([3, 0, 1, 2], "scalar last (x, y, z, w)"), ([1, 2, 3, 0], "scalar first (w, x, y, z)"))
@@ -229,6 +230,11 @@ def judge(T_A_a, T_B_b, i, j, A, B, used, sample_used, X, *, noise_ratio_: float
     """The three checks of this module on a fit X (4, 4) of the motions (i, j, A, B, used)
     of the samples T_A_a, T_B_b (n, 4, 4) (``sample_used`` (n,) bool); ``noise_ratio_``
     from :func:`noise_ratio` when a noise model was given."""
+    idx = np.nonzero(used)[0]
+    if idx.size > MAX_JUDGED_MOTIONS:  # statistics: evenly spaced motions suffice (all pairs of 400: 79 800)
+        idx = idx[np.round(np.linspace(0, idx.size - 1, MAX_JUDGED_MOTIONS)).astype(np.int64)]
+    used = np.zeros_like(used)
+    used[idx] = True
     u_rot, u_t, r_rot, r_t = unexplained(A[used], B[used], X)
     reasons = []
     angle, shift = motion_sizes(A[used], B[used])
