@@ -12,7 +12,7 @@ generations, seeds 0..N-1, no IK check) three ways, each as the command a user t
 All read the tables from the user's table cache (built first if missing, timed apart) and
 each starts with an empty compilation cache. Results: benchmarks/results/studies.json.
 
-    python benchmarks/studies.py [--runs 100] [--separate 5] [--no-ray]
+    python benchmarks/studies.py [--runs 100] [--separate 5] [--no-ray] [--ray-runs N]
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import statistics
 import subprocess
 import sys
@@ -52,13 +53,21 @@ def prepare_tables() -> float:
     return time.perf_counter() - t
 
 
-def timed(cmd, env, ok_codes=(0,)) -> float:
-    t = time.perf_counter()
+def _children_cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def timed(cmd, env, ok_codes=(0,)) -> tuple[float, float]:
+    """(wall seconds, CPU seconds) of ``cmd``. The CPU time is the one to compare on a
+    shared machine: the wall time also counts the time other jobs held the cores (the CPU
+    seconds of Ray's workers are not counted: they are not our children)."""
+    t, c = time.perf_counter(), _children_cpu_s()
     proc = subprocess.run(cmd, env=env, check=False, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    dt = time.perf_counter() - t
+    dt, dc = time.perf_counter() - t, _children_cpu_s() - c
     if proc.returncode not in ok_codes:
         raise SystemExit(f"{' '.join(cmd[2:])} failed (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
-    return dt
+    return dt, dc
 
 
 def study_file(folder: Path, runs: int) -> Path:
@@ -72,12 +81,13 @@ def run_study_cli(folder: Path, runs: int, env, extra=()) -> dict:
     from jaxsoft.studies import StudyStore
 
     db = folder / f"study-{'-'.join(extra) or 'local'}.sqlite"
-    wall = timed(JAXSOFT + ["study", "run", str(study_file(folder, runs)), "--db", str(db), "--quiet", *extra], env)
+    wall, cpu = timed(JAXSOFT + ["study", "run", str(study_file(folder, runs)), "--db", str(db), "--quiet", *extra],
+                      env)
     with StudyStore(db, create=False) as store:
         rows = store.records()
     ok = [r for r in rows if r.ok]
     run_s = [r.run_s for r in rows]
-    return {"wall_s": wall, "runs": len(rows), "ok": len(ok), "per_run_s_median": statistics.median(run_s),
+    return {"wall_s": wall, "cpu_s": cpu, "runs": len(rows), "ok": len(ok), "per_run_s_median": statistics.median(run_s),
             "first_run_s": run_s[0], "compile_s_first": rows[0].timings.get("compile_s"),
             "fold_s_median": statistics.median(r.timings.get("fold_s", 0.0) for r in ok),
             "optimize_s_median": statistics.median(r.timings.get("optimize_s", 0.0) for r in ok),
@@ -85,15 +95,18 @@ def run_study_cli(folder: Path, runs: int, env, extra=()) -> dict:
 
 
 def separate_places(folder: Path, n: int, env) -> dict:
-    times = []
+    times, cpus = [], []
     for seed in range(n):
-        times.append(timed(JAXSOFT + ["place", str(TASK), "--seed", str(seed), "--no-ik-check", "--no-plots",
-                                      "--quiet", "--out", str(folder / f"place{seed}")], env))
-        print(f"  jaxsoft place seed {seed}: {times[-1]:.1f} s", flush=True)
+        wall, cpu = timed(JAXSOFT + ["place", str(TASK), "--seed", str(seed), "--no-ik-check", "--no-plots",
+                                     "--quiet", "--out", str(folder / f"place{seed}")], env)
+        times.append(wall)
+        cpus.append(cpu)
+        print(f"  jaxsoft place seed {seed}: {wall:.1f} s ({cpu:.1f} s CPU)", flush=True)
     scores = {}
     for seed in range(n):
         scores[seed] = json.loads((folder / f"place{seed}" / "result.json").read_text())["score"]
-    return {"measured": n, "wall_s": times, "first_s": times[0], "median_s": statistics.median(times),
+    return {"measured": n, "wall_s": times, "cpu_s": cpus, "first_s": times[0], "median_s": statistics.median(times),
+            "first_cpu_s": cpus[0], "median_after_first_cpu_s": statistics.median(cpus[1:]) if n > 1 else cpus[0],
             "median_after_first_s": statistics.median(times[1:]) if n > 1 else times[0], "scores": scores,
             "loadavg": list(os.getloadavg())}
 
@@ -103,6 +116,7 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", type=int, default=100, help="runs of each study (default 100)")
     ap.add_argument("--separate", type=int, default=5, help="separate jaxsoft place processes to time (default 5)")
     ap.add_argument("--no-ray", action="store_true", help="skip the Ray executor")
+    ap.add_argument("--ray-runs", type=int, default=None, help="runs of the Ray study (default: --runs)")
     args = ap.parse_args(argv)
     out = {"benchmark": "studies", "task": str(TASK.relative_to(ROOT)), "population": 3000, "generations": 200,
            "ik_check": False, "runs": args.runs, "machine": machine(), "loadavg_start": list(os.getloadavg())}
@@ -120,21 +134,27 @@ def main(argv=None) -> int:
         sep = separate_places(tmp, args.separate, env_for("separate"))
         # First process compiles (and fills the compilation cache); the others load it.
         sep["extrapolated_total_s"] = sep["first_s"] + (args.runs - 1) * sep["median_after_first_s"]
+        sep["extrapolated_total_cpu_s"] = sep["first_cpu_s"] + (args.runs - 1) * sep["median_after_first_cpu_s"]
         sep["extrapolated"] = args.separate < args.runs
         out["separate_place"] = sep
         print(f"  extrapolated to {args.runs}: {sep['extrapolated_total_s']:.1f} s", flush=True)
         if not args.no_ray:
-            print(f"jaxsoft study run --executor ray --workers 2, {args.runs} runs ...", flush=True)
-            out["ray_2_workers"] = run_study_cli(tmp, args.runs, env_for("ray"),
+            ray_runs = args.ray_runs or args.runs
+            print(f"jaxsoft study run --executor ray --workers 2, {ray_runs} runs ...", flush=True)
+            out["ray_2_workers"] = run_study_cli(tmp, ray_runs, env_for("ray"),
                                                  ("--executor", "ray", "--workers", "2"))
             print(f"  {out['ray_2_workers']['wall_s']:.1f} s", flush=True)
     loc = out["local"]
-    out["ratios"] = {"separate_over_local": out["separate_place"]["extrapolated_total_s"] / loc["wall_s"]}
+    out["ratios"] = {"separate_over_local": out["separate_place"]["extrapolated_total_s"] / loc["wall_s"],
+                     "separate_over_local_cpu": out["separate_place"]["extrapolated_total_cpu_s"] / loc["cpu_s"]}
     same = [s for s, v in out["separate_place"]["scores"].items() if abs(v - loc["scores"].get(s, float("nan"))) < 1e-9]
     out["checks"] = {"separate_equals_local_scores": len(same) == len(out["separate_place"]["scores"])}
     if "ray_2_workers" in out:
-        out["ratios"]["ray_over_local"] = out["ray_2_workers"]["wall_s"] / loc["wall_s"]
-        out["checks"]["ray_equals_local_scores"] = out["ray_2_workers"]["scores"] == loc["scores"]
+        # per run: the Ray study may have fewer runs (--ray-runs)
+        out["ratios"]["ray_over_local_per_run"] = ((out["ray_2_workers"]["wall_s"] / out["ray_2_workers"]["runs"])
+                                                   / (loc["wall_s"] / loc["runs"]))
+        ray = out["ray_2_workers"]["scores"]
+        out["checks"]["ray_equals_local_scores"] = all(loc["scores"].get(k) == v for k, v in ray.items())
     out["loadavg_end"] = list(os.getloadavg())
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     from jaxsoft.files import write_json_atomic
