@@ -73,7 +73,8 @@ CASES = [
     (["check", "--robot", "kaa", "--tip-link", "x"], r"tip link 'x' is not a link of .*kaa.*: valid links are base"),
     (["check", "--robot", "kaa", "--base-link", "x"], r"base link 'x' is not a link of .*valid links are"),
     (TB + ["--tip-link", "x"], r"tip link 'x' is not a link of"),
-    (TB + ["--limits", "bogus"], r"field 'limits': unknown joint-limit set 'bogus': choose one of sim, measured"),
+    (TB + ["--limits", "bogus"], r"command line: field '--limits': unknown joint-limit set 'bogus': choose one of sim, "
+                                 r"measured \(robot kaa\)"),
     (["check", "--robot", "nope"], r"unknown robot 'nope': choose one of baxter_left.*or give a path"),
     (["robots", "--urdf", "nope"], r"unknown robot 'nope': choose one of baxter_left"),
     (["robots", "--urdf", ""], r"unknown robot '': choose one of"),

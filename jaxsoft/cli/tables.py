@@ -82,9 +82,21 @@ def spec_from_args(args, robot):
     return spec
 
 
+def _load_robot(args):
+    """The robot of the flags; a bad --limits is reported against the flag, not the robot file."""
+    from jaxsoft.errors import ConfigError
+    from jaxsoft.robot.registry import load_robot
+
+    try:
+        return load_robot(args.robot, args.base_link, args.tip_link, **({"limits": args.limits} if args.limits else {}))
+    except ConfigError as exc:
+        if args.limits and exc.field == "limits":
+            raise ConfigError("command line", "--limits", f"{exc.problem} (robot {args.robot})") from None
+        raise
+
+
 def run_build(args) -> int:
     from jaxsoft.files import check_output_dir, check_output_file
-    from jaxsoft.robot.registry import load_robot
     from jaxsoft.sizes import check_fits
     from jaxsoft.tables.build import KNOB, build_table, estimate_build
     from jaxsoft.tables.store import cache_dir, cache_path, read_cached, save_table
@@ -93,7 +105,7 @@ def run_build(args) -> int:
         check_output_file(args.out, "--out")
     else:
         check_output_dir(cache_dir(args.cache_dir), "--cache-dir" if args.cache_dir else "table cache")
-    robot = load_robot(args.robot, args.base_link, args.tip_link, **({"limits": args.limits} if args.limits else {}))
+    robot = _load_robot(args)
     spec = spec_from_args(args, robot)
     path = args.out or cache_path(robot, spec, args.cache_dir)
     n = spec.n_configurations(robot)
