@@ -7,8 +7,8 @@ tens of degrees of residual. Three checks judge the fit (NumPy float64, after th
 - **explained motion**: the RMS motion residual (``A`` against ``X B inv(X)``) over the
   RMS size of the motions themselves, rotation (angle) and translation (distance). A
   fit that explains its data leaves residuals at sensor-noise level, a few percent of
-  the motions (at most 16 % on the noisiest data of our tests and benchmarks); data that
-  do not belong together leave 40-130 %. Above :data:`MAX_UNEXPLAINED` (30 %) the
+  the motions (at most 18 % on the noisiest data of our tests and benchmarks, held-out
+  included); data that do not belong together leave 60-130 % in rotation or translation. Above :data:`MAX_UNEXPLAINED` (30 %) the
   residuals are far beyond what sensor noise explains (the noise needed would be as large
   as the motions, and such data could not calibrate anything). Translation residuals
   under :data:`MIN_JUDGED_TRANS_M` are not judged (a body rotating in place about both
