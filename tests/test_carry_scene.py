@@ -215,6 +215,24 @@ def test_fault_checks_and_blame():
     sig = faults.check(lim, names, **bad)
     assert {s.signal for s in sig} == {"tip_pos_m", "disagreement_pos_m"} and all(s.arm == "soft" for s in sig)
     assert faults.blame(sig, names, bad["T_w_e_meas"], bad["T_w_e_des"], lim) == "soft"
+    # The soft arm sags (its joints off their command): the board turns in the rigid arm's
+    # grip, whose disagreement is the larger signal, but the arm not following is blamed.
+    sag = dict(good, q=[np.full(6, np.radians(lim.joint_deg * 1.1)), np.zeros(7)])
+    turned = np.eye(4)
+    turned[:3, :3] = so3_exp(np.array([np.radians(lim.disagreement_rot_deg * 2), 0.0, 0.0]))
+    sag["T_w_e_meas"] = [good["T_w_e_meas"][0], good["T_w_e_meas"][1] @ turned]
+    sig = faults.check(lim, names, **sag)
+    assert {(s.arm, s.signal) for s in sig} == {("soft", "joint_deg"), ("rigid", "disagreement_rot_deg")}
+    assert faults.blame(sig, names, sag["T_w_e_meas"], sag["T_w_e_des"], lim) == "soft"
+    # A disagreement alone (the soft arm stuck: its tip left its target, not yet over the
+    # limit): blamed on the arm furthest off its target, not on the gripper it shows in.
+    only = tuple(s for s in sig if s.arm == "rigid")
+    stuck = good["T_w_e_meas"][0].copy()
+    stuck[0, 3] -= 0.5 * lim.tip_pos_m
+    assert faults.blame(only, names, [stuck, sag["T_w_e_meas"][1]], sag["T_w_e_des"], lim) == "soft"
+    rigid_off = sag["T_w_e_meas"][1].copy()
+    rigid_off[0, 3] += 0.5 * lim.tip_pos_m
+    assert faults.blame(only, names, [good["T_w_e_meas"][0], rigid_off], sag["T_w_e_des"], lim) == "rigid"
     # The object alone is off (its tracker): blamed on the arm furthest off its target.
     obj = dict(good, T_w_o_meas=np.eye(4), internal_force=100.0)
     obj["T_w_o_meas"][0, 3] = 0.2

@@ -8,6 +8,16 @@ stops every arm before the next command. Signals that belong to one arm (its tip
 target, its joints off their command, its tip tracker disagreeing with the board's) name
 it; the object's error and the squeeze belong to no arm, and then the arm whose tip is
 furthest off its target (relative to the limit) is blamed.
+
+Not all arm signals are equal evidence. Joints off their command and a tip off its target
+say that this arm does not do what it is told. A tip tracker disagreeing with the board's
+says only that the board turned or slipped in that gripper, and when one arm sags the board
+turns in the grip of the *other* (the failing arm's tip goes along with the board): blamed
+on the disagreement, a limp or stuck Kaa was reported as a Baxter fault. So the blame goes
+to the largest "not following" signal when there is one; otherwise (a disagreement, the
+object, the squeeze) to the arm whose tip is furthest off its target, the one that left
+its path. (A grip that slips with both arms on their targets is then blamed on the arm with
+the larger residual: the fault is still detected and every arm stopped.)
 """
 
 from __future__ import annotations
@@ -92,14 +102,18 @@ def check(limits, names, *, T_w_o_des, T_w_o_meas, T_w_e_meas, T_w_e_des, T_o_e,
     return tuple(out)
 
 
+FOLLOWING = ("joint_deg", "tip_pos_m")  # an arm not following its own command (module docstring)
+
+
 def blame(signals, names, T_w_e_meas, T_w_e_des, limits) -> str:
-    """The arm a fault is blamed on: the largest arm signal relative to its limit; with none,
-    the arm whose tip is furthest off its target (relative to ``limits.tip_pos_m``)."""
-    own = [s for s in signals if s.arm is not None]
-    if own:
-        return max(own, key=lambda s: s.value / s.limit).arm
+    """The arm a fault is blamed on: the largest "not following" signal (:data:`FOLLOWING`)
+    relative to its limit; with none, the arm whose tip is furthest off its target
+    (T_w_e_meas, T_w_e_des: per arm (4, 4), world frame)."""
+    following = [s for s in signals if s.arm is not None and s.signal in FOLLOWING]
+    if following:
+        return max(following, key=lambda s: s.value / s.limit).arm
     err = [np.linalg.norm(T_w_e_meas[i][:3, 3] - T_w_e_des[i][:3, 3]) for i in range(len(names))]
     return names[int(np.argmax(err))]
 
 
-__all__ = ["Fault", "FaultSignal", "blame", "check"]
+__all__ = ["FOLLOWING", "Fault", "FaultSignal", "blame", "check"]
