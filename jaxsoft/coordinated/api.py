@@ -136,20 +136,31 @@ def warm_up(controllers: dict, plan) -> None:
         jax.block_until_ready(_jit(c.command)(params, s, q))
 
 
+# A lockstep scene advances one tick per command, not with the wall clock: the agents'
+# freshness checks (a command older than max_age_s is dropped, a stream quiet for watchdog_s
+# stops the arm) would measure how this machine schedules its threads, not the arm. On a
+# loaded 2-core machine a 50 ms-old command was dropped and the carry lost a tick; the
+# simulated agents allow seconds (the ROS bridge's test does the same).
+LOCKSTEP_AGENT = dict(watchdog_s=5.0, max_age_s=2.0)
+
+
 @contextlib.contextmanager
-def local_agents(rig, key: bytes | None = None):
+def local_agents(rig, key: bytes | None = None, config=None):
     """Serve each of a simulated rig's arms with an agent on 127.0.0.1 (a thread each) and
-    yield the rig driven through :class:`~jaxsoft.bridge.client.AgentClient` s."""
+    yield the rig driven through :class:`~jaxsoft.bridge.client.AgentClient` s. ``config``:
+    the agents' :class:`~jaxsoft.bridge.agent.AgentConfig` (default: :data:`LOCKSTEP_AGENT`
+    for the simulated, lockstep arms)."""
     import secrets
 
-    from jaxsoft.bridge.agent import Agent
+    from jaxsoft.bridge.agent import Agent, AgentConfig
     from jaxsoft.bridge.client import AgentClient
 
     key = key or secrets.token_hex(32).encode()
+    config = config or AgentConfig(**LOCKSTEP_AGENT)
     agents, threads, clients = [], [], {}
     try:
         for name, arm in rig.scene_arms.items():
-            agent = Agent(arm, key, bind=("127.0.0.1", 0))
+            agent = Agent(arm, key, bind=("127.0.0.1", 0), config=config)
             th = threading.Thread(target=agent.serve, name=f"agent-{name}", daemon=True)
             th.start()
             agents.append(agent)
@@ -280,5 +291,5 @@ def _plain(obj) -> dict:
     return out
 
 
-__all__ = ["BACKENDS", "SimOptions", "arm_robots", "carry", "controllers_for", "load_placement", "local_agents", "make_result",
+__all__ = ["BACKENDS", "LOCKSTEP_AGENT", "SimOptions", "arm_robots", "carry", "controllers_for", "load_placement", "local_agents", "make_result",
            "optimise_placement", "warm_up", "with_limit_margin"]

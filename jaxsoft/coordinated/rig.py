@@ -14,6 +14,7 @@ the scene's tracker, force sensing and attach step.
 
 from __future__ import annotations
 
+import collections
 import threading
 from typing import NamedTuple, Protocol
 
@@ -68,30 +69,40 @@ class Rig(Protocol):
 
 
 class _Lockstep:
-    """The scene and its pending commands: it ticks when every arm has one."""
+    """The scene and its pending commands: it ticks when every arm has one.
+
+    Commands wait in order, per arm: behind network agents an arm's next command can arrive
+    before another arm's current one (the other agent's thread was descheduled past its
+    client's ACK wait on a loaded machine), and it must wait its turn, not be lost. An arm
+    more than :attr:`MAX_AHEAD` commands ahead of another is an error (that arm is not
+    sending).
+    """
+
+    MAX_AHEAD = 300  # one second of ticks
 
     def __init__(self, sim):
         self.sim = sim
         self.lock = threading.RLock()
-        self.pending: dict = {}
         self.names = tuple(a.name for a in sim.scene.arms)
+        self.pending: dict = {n: collections.deque() for n in self.names}
         self.last = {n: np.asarray(sim.q_est[n], float) for n in self.names}
         self.applied: dict = {n: [] for n in self.names}  # per arm: (stamp, tick) of every command applied
 
     def submit(self, name, q, stamp) -> None:
         with self.lock:
-            if name in self.pending:
-                raise InputDataError(f"lockstep scene: arm {name!r} sent a second command before "
-                                     f"{', '.join(n for n in self.names if n not in self.pending)} sent one")
-            self.pending[name] = (np.asarray(q, float), stamp)
-            if len(self.pending) == len(self.names):
+            queue = self.pending[name]
+            if len(queue) >= self.MAX_AHEAD:
+                raise InputDataError(f"lockstep scene: arm {name!r} is {len(queue)} commands ahead of "
+                                     f"{', '.join(n for n in self.names if not self.pending[n])}, which sent none")
+            queue.append((np.asarray(q, float), stamp))
+            while all(self.pending[n] for n in self.names):
                 tick = self.sim.n_ticks
-                cmds = {n: self.pending[n][0] for n in self.names}
+                now = {n: self.pending[n].popleft() for n in self.names}
                 for n in self.names:
-                    self.applied[n].append((self.pending[n][1], tick))
+                    self.applied[n].append((now[n][1], tick))
+                cmds = {n: now[n][0] for n in self.names}
                 self.sim.tick(cmds)
                 self.last = cmds
-                self.pending = {}
 
 
 class SceneArm:
