@@ -17,7 +17,7 @@ from jaxsoft.geometry_np import orientation_error
 ROOT = Path(__file__).resolve().parents[1]
 PLACEMENT = ROOT / "benchmarks" / "results" / "carry_placement_traj1.json"
 CONFIG = ROOT / "configs" / "board_traj1.toml"
-SHORT = dict(duration_s=2.0, move_s=1.0, settle_s=1.5, attached_s=0.5, hold_s=0.5, plan_poses=9)
+SHORT = dict(duration_s=2.0, move_s=1.0, settle_s=1.0, attached_s=0.5, hold_s=0.3, plan_poses=9)
 
 
 @pytest.fixture(scope="module")
