@@ -160,14 +160,17 @@ def loop_trials(scene, plan, controllers, seeds, faults=()) -> tuple:
     t0 = time.perf_counter()
     logs = [run_carry(blind, make_sim_rig(scene, seed=s, faults=faults), controllers) for s in seeds]
     wall = time.perf_counter() - t0
-    names = plan.names
-    tr = Trials(T=np.stack([g.T_w_o_true for g in logs]), T_meas=np.stack([g.T_w_o_meas for g in logs]),
-                tips=np.stack([np.stack([g.arms[n].T_tip for n in names], 1) for g in logs]),
-                q=[np.stack([g.arms[n].q for g in logs]) for n in names],
-                q_cmd=[np.stack([g.arms[n].q_cmd for g in logs]) for n in names],
-                peak=np.stack([np.stack([g.arms[n].peak_force for n in names], -1) for g in logs]),
-                squeeze=np.stack([g.internal_force for g in logs]))
-    return tr, wall
+    return trials_of(logs, plan.names), wall
+
+
+def trials_of(logs, names) -> Trials:
+    """The runner's logs (one per trial, same length) as :class:`Trials`."""
+    return Trials(T=np.stack([g.T_w_o_true for g in logs]), T_meas=np.stack([g.T_w_o_meas for g in logs]),
+                  tips=np.stack([np.stack([g.arms[n].T_tip for n in names], 1) for g in logs]),
+                  q=[np.stack([g.arms[n].q for g in logs]) for n in names],
+                  q_cmd=[np.stack([g.arms[n].q_cmd for g in logs]) for n in names],
+                  peak=np.stack([np.stack([g.arms[n].peak_force for n in names], -1) for g in logs]),
+                  squeeze=np.stack([g.internal_force for g in logs]))
 
 
 def batch_part(lg, sl) -> Trials:
@@ -178,23 +181,50 @@ def batch_part(lg, sl) -> Trials:
                   squeeze=np.asarray(lg.internal_force[sl], float))
 
 
-def false_alarms(plan, tr: Trials) -> list:
+def signal_series(plan, tr: Trials, b: int = 0) -> dict:
+    """Every fault check's value in trial ``b`` at every period after the attach ("signal"
+    or "arm signal" -> (K,), NaN before): what the runner compares with its limits."""
+    from jaxsoft.coordinated import faults
+    from jaxsoft.coordinated.settings import FaultLimits
+
+    every = FaultLimits(**{f.name: 1e-12 for f in dataclasses.fields(FaultLimits)})  # every value is a signal
+    T_o_e = [a.T_o_e for a in plan.arms]
+    out: dict = {}
+    K = tr["T"].shape[1]
+    for k in range(plan.k_attach + 1, K):
+        des = [plan.T_w_o[k] @ T for T in T_o_e]
+        for v in faults.check(every, plan.names, T_w_o_des=plan.T_w_o[k], T_w_o_meas=tr["T_meas"][b, k],
+                              T_w_e_meas=list(tr["tips"][b, k]), T_w_e_des=des, T_o_e=T_o_e,
+                              q=[x[b, k] for x in tr["q"]], q_cmd=[x[b, k] for x in tr["q_cmd"]],
+                              internal_force=float(tr["squeeze"][b, k])):
+            out.setdefault(f"{v.arm} {v.signal}" if v.arm else v.signal, np.full(K, np.nan))[k] = v.value
+    return out
+
+
+def false_alarms(plan, tr: Trials, peaks: dict | None = None) -> list:
     """Per trial, where the runner's default fault checks would have stopped this fault-free
-    carry: None, or {t, arm, reason}."""
+    carry: None, or {t, arm, reason}. ``peaks``, if given, gets every check's largest value
+    over the trials ("signal" or "arm signal" -> value): the headroom under its limit."""
     from jaxsoft.coordinated import faults
 
     limits = plan.settings.limits
     T_o_e = [a.T_o_e for a in plan.arms]
     out = []
     for b in range(tr["T"].shape[0]):
+        series = signal_series(plan, tr, b)
+        if peaks is not None:
+            for name, v in series.items():
+                peaks[name] = max(peaks.get(name, 0.0), float(np.nanmax(v)))
         hit = None
-        for k in range(plan.k_attach + 1, plan.n_periods):
-            des = [plan.T_w_o[k] @ T for T in T_o_e]
-            sig = faults.check(limits, plan.names, T_w_o_des=plan.T_w_o[k], T_w_o_meas=tr["T_meas"][b, k],
-                               T_w_e_meas=list(tr["tips"][b, k]), T_w_e_des=des, T_o_e=T_o_e,
-                               q=[x[b, k] for x in tr["q"]], q_cmd=[x[b, k] for x in tr["q_cmd"]],
-                               internal_force=float(tr["squeeze"][b, k]))
+        for k in range(plan.k_attach + 1, tr["T"].shape[1]):
+            sig = []
+            for name, v in series.items():
+                arm, signal = name.split() if " " in name else (None, name)  # named for its limit
+                limit = getattr(limits, signal)
+                if limit is not None and v[k] > limit:
+                    sig.append(faults.FaultSignal(signal, arm, float(v[k]), float(limit)))
             if sig:
+                des = [plan.T_w_o[k] @ T for T in T_o_e]
                 hit = {"t": float(plan.t[k]), "arm": faults.blame(sig, plan.names, list(tr["tips"][b, k]), des, limits),
                        "reason": "; ".join(x.text() for x in sig)}
                 break
@@ -258,7 +288,9 @@ def run_experiment(e: int, task, placement, args, rollouts: dict, mode: str) -> 
         res["peak_force_median_n"] = {nm: float(np.median(pk[:, shifted, i].max(1)))
                                       for i, nm in enumerate(plan.names)}
         res["squeeze_median_max_n"] = float(np.median(tr["squeeze"][:, moving].max(1)))
-        alarms = false_alarms(plan, tr)
+        peaks: dict = {}
+        alarms = false_alarms(plan, tr, peaks)
+        res["fault_signal_max"] = peaks  # the fault checks' headroom on fault-free trials
         res["false_alarms"] = sum(a is not None for a in alarms)
         res["false_alarm_first"] = next((a for a in alarms if a is not None), None)
         out[label] = res
@@ -318,9 +350,18 @@ def fault_study(task, placement, args) -> dict:
         pe2, re2 = r2.object_errors()
         after = r2.t >= t_fault
         pk = np.stack([lg2.arms[n].peak_force for n in plan.names], -1)
+        # When each check would have tripped at its default limit (seconds after the fault).
+        series = signal_series(plan_blind, trials_of([lg2], plan.names))
+        crossing = {}
+        for name, v in series.items():
+            limit = getattr(settings.limits, name.split()[-1])
+            hit = np.nonzero(after[: len(v)] & (v > limit))[0] if limit is not None else []
+            crossing[name] = {"limit": limit, "max_after": float(np.nanmax(v[after[: len(v)]])),
+                              "crossed_after_s": float(plan.t[hit[0]] - t_fault) if len(hit) else None}
         res["undetected"] = {"max_pos_m": float(pe2[after].max()), "max_rot_deg": float(re2[after].max()),
                              "before_fault_max_pos_m": float(pe2[(r2.t >= plan.t[plan.k_stream]) & ~after].max()),
-                             "peak_force_after_n": {n: float(pk[after, i].max()) for i, n in enumerate(plan.names)}}
+                             "peak_force_after_n": {n: float(pk[after, i].max()) for i, n in enumerate(plan.names)},
+                             "signals": crossing}
         out[kind] = res
         log(f"fault {kind}: {res.get('arm')} at +{res.get('latency_s', float('nan')):.2f} s: {res.get('reason')}; "
             f"undetected the board goes {res['undetected']['max_pos_m'] * 100:.1f} cm, "
@@ -350,7 +391,10 @@ def agents_study(task, placement, args) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--trials", type=int, default=10, help="trials per experiment (default 10)")
-    ap.add_argument("--experiments", default="1,2,3,4")
+    ap.add_argument("--experiments", default="1,2,3,4", help="comma-separated, or 'none' (with --update)")
+    ap.add_argument("--update", action="store_true",
+                    help="keep what --out already holds and replace only what this run measures (e.g. "
+                         "--experiments none: the fault and agents studies again)")
     ap.add_argument("--mode", choices=("auto", "loop", "batch"), default="auto",
                     help="auto: time loop and batch on the first experiment, then use the faster")
     ap.add_argument("--plan-poses", type=int, default=61)
@@ -366,7 +410,18 @@ def main(argv=None) -> int:
 
     t_start = time.perf_counter()
     result = {"benchmark": "carry", "machine": machine(), "settings": vars(args), "experiments": {}}
-    exps = [int(x) for x in args.experiments.split(",")]
+    if args.update and Path(args.out).exists():
+        from jaxsoft.reading import read_json
+
+        old = read_json(args.out, expect=dict)
+        # Each part keeps the machine and settings of the run that measured it.
+        for part in ("experiments", "loop_vs_batch", "fault", "agents", "placements"):
+            if part in old:
+                result[part] = old[part]
+        result["earlier_runs"] = old.get("earlier_runs", []) + [{"machine": old.get("machine"),
+                                                                  "settings": old.get("settings"),
+                                                                  "total_s": old.get("total_s")}]
+    exps = [] if args.experiments == "none" else [int(x) for x in args.experiments.split(",")]
     placements = {}
     for traj in sorted({EXPERIMENTS[e][0] for e in exps} | ({"traj1"} if not (args.no_faults and args.no_agents)
                                                               else set())):
@@ -398,6 +453,7 @@ def main(argv=None) -> int:
         write_json_atomic(result, args.out)
     if not args.no_agents:
         result["agents"] = agents_study(*placements["traj1"], args)
+    result["experiments"] = dict(sorted(result["experiments"].items()))
     result["total_s"] = time.perf_counter() - t_start
     result["machine"]["loadavg_end"] = list(os.getloadavg())
     result["meets_targets"] = all(r["meets_targets"] for r in result["experiments"].values())
