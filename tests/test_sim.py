@@ -51,7 +51,9 @@ def test_mjx_batched_geometry_matches_fk(kaa):
     mx = mjx.put_model(mj_model(kaa, default_plant(kaa)))
     q = jnp.asarray(random_q(kaa, 4, seed=2), jnp.float32)
 
-    @partial(jax.jit, compiler_options=compiler_options())  # as the rollout: 15x faster compile
+    # As the rollout (15x faster compile), and LLVM unoptimised: half the compile again,
+    # for a one-off call.
+    @partial(jax.jit, compiler_options=dict(compiler_options(), xla_backend_optimization_level=0))
     def tip(geom, q):
         m = mx.tree_replace(geom)
         d = mjx.kinematics(m, mjx.make_data(m).replace(qpos=q))

@@ -13,6 +13,9 @@ share one rollout: every world carries a servo state per config (each law its ow
 and steps them all (cheap next to the physics); the command of the config its mode names
 drives the joints, the others hold theirs. One compile serves all. Shapes are static;
 one compile per (robot, plant, the configs' static settings, duration).
+
+:func:`make_world_stepper` is the same physics without the controller, one servo period
+per call, for controllers compiled on their own.
 """
 
 from __future__ import annotations
@@ -71,6 +74,59 @@ def _tip(d):
     return make_transform(d.site_xmat[0], d.site_xpos[0])
 
 
+def _ticks_per_servo(plant: SoftArmPlant, rate_hz: float) -> int:
+    """300 Hz joint ticks per servo tick (a whole number of tip sensor periods)."""
+    ratio = CONTROL_RATE_HZ / rate_hz
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) % plant.sensor_every:
+        from jaxsoft.errors import ConfigError
+
+        raise ConfigError("servo config", "rate_hz", f"must divide {CONTROL_RATE_HZ:g} Hz and the sensor rate "
+                          f"{plant.sensor_rate_hz:g} Hz, got {rate_hz!r}")
+    return int(round(ratio))
+
+
+def _world_start(m, q_start):
+    """One world at rest at ``q_start`` (n,): (MJX data, plant state)."""
+    from mujoco import mjx
+
+    d = mjx.make_data(m).replace(qpos=q_start, ctrl=q_start)
+    # The tip pose is all the start needs (kinematics, not a whole forward pass, which
+    # the rollout would compile twice): each mjx.step runs its own forward pass from the
+    # state (qpos, qvel, ctrl), and only mjx.step sets the solver's warm start.
+    d = mjx.kinematics(m, d)
+    return d, plant_init(q_start, _tip(d))
+
+
+def _servo_period(m, plant: SoftArmPlant, substeps: int, samples_per_servo: int, d, ps, q_cmd, key, k):
+    """One servo period of one world under the command ``q_cmd`` (n,): each tip sensor
+    period samples the tip, then runs its 300 Hz joint ticks (joint PI, pressure lag,
+    ``substeps`` MJX steps each). ``key``: the world's key, ``k``: the servo tick."""
+    from mujoco import mjx
+
+    per_sample = plant.sensor_every
+    k_T, k_q = jax.random.split(jax.random.fold_in(key, k))
+    # All of this servo period's noise at once (fewer, larger RNG calls).
+    q_noise = jax.random.normal(k_q, (samples_per_servo, per_sample) + q_cmd.shape, q_cmd.dtype)
+    T_keys = jax.random.split(k_T, samples_per_servo)
+
+    def sensor_period(c, xs):
+        d, ps = c
+        k_s, noise = xs
+        ps = sample_tip(plant, ps, _tip(d), k_s)
+
+        def joint(c, z):
+            d, ps = c
+            ps = joint_tick(plant, ps, q_cmd, d.qpos, z)
+            d = d.replace(ctrl=ps.theta_p)
+            for _ in range(substeps):
+                d = mjx.step(m, d)
+            return (d, ps), None
+
+        return jax.lax.scan(joint, (d, ps), noise)[0], None
+
+    return jax.lax.scan(sensor_period, (d, ps), (T_keys, q_noise))[0]
+
+
 def make_rollout(nominal: Robot, plant: SoftArmPlant, duration_s: float):
     """A jitted ``rollout(configs, true_arms, T_des, q_start, q_ik, mode, key) -> RolloutLog``.
 
@@ -102,22 +158,12 @@ def _rollout(mx, nominal, plant, substeps, duration_s, configs, true_arms, T_des
 
         raise ConfigError("servo config", "rate_hz", "configs in one rollout must share rate and task dimension")
 
-    ratio = CONTROL_RATE_HZ / config.rate_hz
-    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) % plant.sensor_every:
-        from jaxsoft.errors import ConfigError
-
-        raise ConfigError("servo config", "rate_hz", f"must divide {CONTROL_RATE_HZ:g} Hz and the sensor rate "
-                          f"{plant.sensor_rate_hz:g} Hz, got {config.rate_hz!r}")
-    ticks_per_servo = int(round(ratio))
-    per_sample = plant.sensor_every
-    samples_per_servo = ticks_per_servo // per_sample
+    samples_per_servo = _ticks_per_servo(plant, config.rate_hz) // plant.sensor_every
     n_servo = int(np.ceil(duration_s * config.rate_hz))
 
     def world(geom, T_des, q_start, q_ik, mode, key):
         m = mx.tree_replace(geom)
-        d = mjx.make_data(m).replace(qpos=q_start, ctrl=q_start)
-        d = mjx.forward(m, d)
-        ps = plant_init(q_start, _tip(d))
+        d, ps = _world_start(m, q_start)
         ss = tuple(servo_init(c, q_ik) for c in configs)
         active = jnp.maximum(mode, 0)  # whose phase and command a world logs (mode -1: config 0's)
 
@@ -129,28 +175,8 @@ def _rollout(mx, nominal, plant, substeps, duration_s, configs, true_arms, T_des
 
         def servo_tick(carry, k):
             d, ps, ss = carry
-            k_T, k_q = jax.random.split(jax.random.fold_in(key, k))
-            # All of this servo period's noise at once (fewer, larger RNG calls).
-            q_noise = jax.random.normal(k_q, (samples_per_servo, per_sample) + q_start.shape, q_start.dtype)
-            T_keys = jax.random.split(k_T, samples_per_servo)
             q_cmd = select(tuple(s.q_cmd for s in ss))
-
-            def sensor_period(c, xs):
-                d, ps = c
-                k_s, noise = xs
-                ps = sample_tip(plant, ps, _tip(d), k_s)
-
-                def joint(c, z):
-                    d, ps = c
-                    ps = joint_tick(plant, ps, q_cmd, d.qpos, z)
-                    d = d.replace(ctrl=ps.theta_p)
-                    for _ in range(substeps):
-                        d = mjx.step(m, d)
-                    return (d, ps), None
-
-                return jax.lax.scan(joint, (d, ps), noise)[0], None
-
-            (d, ps), _ = jax.lax.scan(sensor_period, (d, ps), (T_keys, q_noise))
+            d, ps = _servo_period(m, plant, substeps, samples_per_servo, d, ps, q_cmd, key, k)
             steps = [servo_step(nominal, c, s, T_des, ps.T_sensor, ps.q_est) for c, s in zip(configs, ss)]
             # A config moves its command only in the worlds it drives; IK only (mode -1):
             # config 0's bookkeeping runs, the command stays.
@@ -210,3 +236,59 @@ def run_in_chunks(rollout, configs: tuple, true_arms, T_des, q_start, q_ik, mode
     t = logs[0].t
     joined = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs)[:B], *(log._replace(t=None) for log in logs))
     return joined._replace(t=t), {"compile_s": t1 - t0, "run_s": t2 - t1, "chunks": n, "chunk": chunk}
+
+
+class Worlds(NamedTuple):
+    """The physics side of B worlds between servo ticks (leaves (B, ...)): the MJX data,
+    the arm-side plant state (its ``T_sensor`` and ``q_est`` are what a controller reads),
+    and each world's random key."""
+
+    data: object
+    plant: object
+    key: jax.Array
+
+
+class WorldStepper(NamedTuple):
+    """Many worlds' physics advanced one servo period per call, compiled apart from any
+    controller (:func:`make_world_stepper`)."""
+
+    start: object
+    period: object
+    rate_hz: float
+
+
+def make_world_stepper(nominal: Robot, plant: SoftArmPlant, rate_hz: float = 20.0) -> WorldStepper:
+    """The physics of :func:`make_rollout` without the controller, for a controller that
+    runs as its own compiled program: one that needs XLA's fusion, which the physics'
+    compile turns off (the task-space MPC's solver ran 27x slower without it), or one
+    driven by data outside the rollout (a reference that moves, a planned joint path).
+
+    ``start(true_arms, q_start (B, n), key) -> Worlds`` puts every world at rest;
+    ``period(true_arms, worlds, q_cmd (B, n), k) -> (Worlds, T_true (B, 4, 4))`` runs servo
+    period ``k`` (0, 1, ...) under the commands and returns the true tip poses at its end.
+    Same physics, sensors and noise as :func:`make_rollout` (the same functions; world
+    keys split from ``key`` as there); jitted, vmapped over the worlds.
+    """
+    from mujoco import mjx
+
+    mx = mjx.put_model(mj_model(nominal, plant))
+    substeps = int(plant.physics_substeps)
+    samples = _ticks_per_servo(plant, rate_hz) // plant.sensor_every
+
+    @partial(jax.jit, compiler_options=compiler_options())
+    def start(true_arms, q_start, key):
+        d, ps = jax.vmap(lambda geom, q: _world_start(mx.tree_replace(geom), q))(geometry_fields(true_arms), q_start)
+        return Worlds(d, ps, jax.random.split(key, q_start.shape[0]))
+
+    @partial(jax.jit, compiler_options=compiler_options(), donate_argnums=1)
+    def period(true_arms, worlds, q_cmd, k):
+        def one(geom, d, ps, q, key):
+            m = mx.tree_replace(geom)
+            d, ps = _servo_period(m, plant, substeps, samples, d, ps, q, key, k)
+            # site_x* lag the integration by one physics step; the truth uses fresh kinematics.
+            return d, ps, _tip(mjx.kinematics(m, d))
+
+        d, ps, T = jax.vmap(one)(geometry_fields(true_arms), worlds.data, worlds.plant, q_cmd, worlds.key)
+        return Worlds(d, ps, worlds.key), T
+
+    return WorldStepper(start, period, float(rate_hz))
