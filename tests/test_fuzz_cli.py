@@ -1,6 +1,6 @@
 """Fuzz the command line in-process (issue 12, "What it must show"): generated task
-configs (TOML) for ``place``, result.json files for ``verify`` and pose CSVs for
-``calibrate`` go through ``jaxsoft.cli.main.main([...])``; each must end in success
+configs (TOML) for ``place``, result.json files for ``verify``, pose CSVs for
+``calibrate`` and damaged table files for ``tables info`` go through ``jaxsoft.cli.main.main([...])``; each must end in success
 (exit 0 or 1) or a one-line JaxsoftError (exit 2), never another exception, and no output
 holds NaN or Infinity.
 
@@ -312,3 +312,45 @@ def test_calibrate_fuzz_program_is_one():
         with contextlib.redirect_stdout(out):
             assert main(["calibrate", os.path.join(d, "a.csv"), os.path.join(d, "b.csv"), *CAL_FLAGS]) == 0
         assert json.loads(out.getvalue())["status"] == "ok"
+
+
+# ------------------------------------------------------------------ tables info: table files
+
+
+@pytest.fixture(scope="module")
+def table_bytes(tmp_path_factory):
+    """A saved table (random values, no build) as bytes."""
+    import jax.numpy as jnp
+
+    from jaxsoft.tables import Table, TableSpec
+    from jaxsoft.tables.store import save_table
+
+    spec = TableSpec(lower=(0, 0, 0), upper=(1, 1, 1), d_xyz=(0.25, 0.25, 0.25), d_rot=math.radians(120))
+    rng = np.random.default_rng(0)
+    reached = rng.random(spec.size) < 0.2
+    val = lambda s: jnp.asarray(np.where(reached, rng.random(spec.size) * s, 0).astype(np.float32))  # noqa: E731
+    t = Table(reached=jnp.asarray(reached), w_max=val(0.3), payload_at_w=val(20), payload_best=val(30),
+              hits=jnp.asarray(reached.astype(np.int32)), spec=spec, robot_name="kaa",
+              robot_fingerprint="0123456789abcdef", n_configurations=100, n_outside=3)
+    return save_table(t, tmp_path_factory.mktemp("table") / "t.jxtable").read_bytes()
+
+
+@settings(FUZZ, max_examples=int(os.environ.get("JAXSOFT_FUZZ_EXAMPLES", 40)))
+@given(data=st.data(), edit=st.sampled_from(["truncate", "flip", "append", "splice"]))
+def test_fuzz_tables_info(table_bytes, data, edit):
+    """A damaged table file: ``tables info`` shows it (exit 0, when the damage missed
+    everything checked) or refuses it in one line naming the file."""
+    b = bytearray(table_bytes)
+    k = data.draw(st.integers(0, len(b) - 1), label="offset")
+    if edit == "truncate":
+        b = b[:k]
+    elif edit == "flip":
+        b[k] ^= data.draw(st.integers(1, 255), label="xor")
+    elif edit == "append":
+        b += data.draw(st.binary(min_size=1, max_size=16), label="tail")
+    else:
+        b[k:k] = data.draw(st.binary(min_size=1, max_size=16), label="insert")
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "t.jxtable"
+        path.write_bytes(bytes(b))
+        run_cli(["tables", "info", path, "--json"])
