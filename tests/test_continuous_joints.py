@@ -172,7 +172,7 @@ def test_place_and_verify(kinova, tmp_path):
     assert task.arms[0].load_robot().continuous == CONTINUOUS
     result = jaxsoft.place(task, cache_dir=tmp_path, ik_check=False)
     assert "kinova" in result.summary()
-    report = verify_placement(placement_from_result(result), key=jax.random.PRNGKey(3))
+    report = verify_placement(placement_from_result(result), key=jax.random.PRNGKey(3), n_starts=8)
     assert report.all_reached and report.max_pos_err_m < 2e-4 and report.arms[0].check.continuous
     q = np.asarray(report.arms[0].tracking.q)
     assert q.shape == (5, 6) and np.all(np.isfinite(q))

@@ -80,7 +80,7 @@ def test_batch_of_paths_and_position_only(kaa, king_louie):
     shifts = np.array([0.0, 0.02, -0.02])
     Tb = np.repeat(T[None], 3, 0)
     Tb[:, :, 0, 3] += shifts[:, None]
-    paths = plan_joint_path(kaa, Tb, key=jax.random.PRNGKey(3))
+    paths = plan_joint_path(kaa, Tb, key=jax.random.PRNGKey(3), n_starts=8)  # each a compile of its own: few starts
     assert paths.q.shape == (3, K, 6) and paths.reached.shape == (3, K)
     assert bool(np.all(paths.reached)) and bool(np.all(paths.smooth[0]))
     # A shifted line may leave the branch it started on (a 6-joint arm folds at the edge
@@ -92,7 +92,7 @@ def test_batch_of_paths_and_position_only(kaa, king_louie):
     # King Louie (4 joints) follows the positions of a line; orientation is free.
     T = _line(king_louie, [0.3, 0.4, -0.3, 0.6], [0.1, 0.2, 0.1])
     T[:, :3, :3] = np.eye(3)
-    path = plan_joint_path(king_louie, T, key=jax.random.PRNGKey(4))
+    path = plan_joint_path(king_louie, T, key=jax.random.PRNGKey(4), n_starts=8)
     assert bool(np.all(path.reached)) and bool(np.all(path.smooth))
 
 

@@ -52,17 +52,20 @@ def test_ik_check_moves_only_an_arm_that_cannot_follow(kaa):
     lower, upper = np.array([-1.5, -1.5]), np.array([1.5, 1.5])
     perturb = np.array([0.2, 0.2])
     key = jax.random.key(0)
-    search = SearchSettings(n_sampled=256, path_checked=16)
+    # One planner call per round (8 paths) of 8 starts each: the run is a small part of the
+    # test, the planner's compile the rest.
+    search = SearchSettings(n_sampled=256, path_checked=8)
+    fast = dict(n_starts=8)
 
     # From the origin the arm follows: nothing moves.
-    ok = check_ik(task, obj, np.zeros(2), lower, upper, perturb, key=key, search=search)
+    ok = check_ik(task, obj, np.zeros(2), lower, upper, perturb, key=key, search=search, **fast)
     assert ok.follows and ok.arms[0].before.follows and ok.arms[0].candidates_checked == 0
     np.testing.assert_array_equal(ok.x, np.zeros(2))
     assert not ok.moved and not ok.arms[0].moved
 
     # 0.8 m back along -x the path is out of reach.
     far = np.array([-0.8, 0.0])
-    ref = check_ik(task, obj, far, lower, upper, perturb, key=key, search=search)
+    ref = check_ik(task, obj, far, lower, upper, perturb, key=key, search=search, **fast)
     r = ref.arms[0]
     assert r.before.unreached_poses and not r.before.follows
     assert ref.follows and r.after.follows, ref.summary()

@@ -1,5 +1,6 @@
 """Workspace sets in the IK check (issue 20): a 3 x 3 x 3 grid checked as a set has no
-"joint jumps" between unrelated poses (its raster order as a path has); a corner out of
+"joint jumps" between unrelated poses (its raster order as a path has), and verify plans
+its corner-to-corner diagonals (the thesis's check of exp. 6); a corner out of
 reach from the GA's base is covered by the staged search (checked with Pinocchio); missed
 poses are reported as counts and ranges, the full list only when asked for."""
 
@@ -21,6 +22,7 @@ from jaxsoft.robot.registry import robot_urdf
 from jaxsoft.robot.urdf import pin_model_from_urdf
 from jaxsoft.tables import TableSpec
 from jaxsoft.tracking import PathCheck, poses_text
+from jaxsoft.verify import PlacedArm, Placement, VerifyReport, verify_placement
 
 from pin_reference import PinChain
 
@@ -34,6 +36,12 @@ SIZE = 0.16
 SPEC = TableSpec(lower=(-3.0, -3.0, -3.0), upper=(3.0, 3.0, 3.0), d_xyz=(0.5, 0.5, 0.5), d_rot=2 * math.pi)
 
 
+# The raster path and the diagonals verify plans have 27 poses each, 4 starts per path:
+# one compiled planner for both.
+N_PATH = 27
+FAST = dict(n_starts=4)
+
+
 def _task(kaa, poses_as=None):
     T0 = np.asarray(fk(kaa, np.array(Q0, np.float32)), float)
     poses = {"kind": "grid", "center": {"matrix": T0.tolist()}, "size_m": [SIZE] * 3, "n": [3, 3, 3]}
@@ -42,7 +50,7 @@ def _task(kaa, poses_as=None):
     arm = {"name": "kaa", "robot": "kaa", "limits": "sim", "grasp": {"xyz": [0.0, 0.0, 0.0]},
            "base": {"x": [-0.5, 0.5], "y": [-0.5, 0.5], "z": [-0.5, 0.5]}}
     return task_from_dict({"name": "grid", "object_mass_kg": 0.0, "poses": poses,
-                           "optimizer": {"perturb_m": 0.1}, "arms": [arm]})
+                           "optimizer": {"perturb_m": 0.1}, "arms": [arm], "check": {"diagonal_poses": N_PATH}})
 
 
 def _objective(task):
@@ -71,10 +79,29 @@ def test_a_grid_is_a_set_and_its_raster_order_is_not_a_path(kaa):
     # to jump where one grid row ends and the next begins; nothing was ever wrong there.
     as_path = _task(kaa, "path")
     assert not as_path.is_set
-    raster = check_ik(as_path, _objective(as_path), np.zeros(3), *BOX, key=key, search=SearchSettings(rounds=0))
+    raster = check_ik(as_path, _objective(as_path), np.zeros(3), *BOX, key=key, search=SearchSettings(rounds=0),
+                      **FAST)
     r = raster.arms[0]
     assert r.before.kind == "path" and r.before.jumps_at_poses and not raster.follows
     assert "joint jumps at" in r.summary()
+    # Verified as the thesis verified exp. 6: each pose on its own, then the four
+    # corner-to-corner paths through the grid's box as joint paths, beside its numbers.
+    assert [p.name for p in task.verify_paths()][0] == "diagonal x-y-z- -> x+y+z+" and not as_path.verify_paths()
+    placement = Placement(arms=(PlacedArm("kaa", "kaa", "sim", task.arms[0].T_o_e, a.T_w_a_after, np.zeros(6),
+                                          ("x", "y", "z")),), object_poses=task.object_poses, source="grid",
+                          pose_order="set", paths=tuple((p.name, p.poses()) for p in task.verify_paths()))
+    rep = verify_placement(placement, key=key, **FAST)
+    assert rep.kind == "set" and rep.arms[0].check.kind == "set" and rep.all_reached
+    assert rep.arms[0].check.jumps_at_poses == ()
+    assert [p.n_poses for p in rep.paths] == [N_PATH] * 4
+    for p in rep.paths:  # the diagonals stay inside the reachable box: every pose reached
+        c = p.arms[0].check
+        assert c.kind == "path" and c.all_reached and p.max_pos_err_m < 1.5e-4, p.name
+        T = p.arms[0].tracking  # the diagonal runs corner to corner
+        np.testing.assert_allclose(np.abs(T.p_des[-1] - T.p_des[0]), SIZE, atol=1e-9)
+    text = rep.summary()
+    assert "thesis exp. 6" in text and "8.5 deg" in text and "diagonal x+y+z- -> x-y-z+" in text
+    assert VerifyReport.from_dict(rep.to_dict()).summary() == text
 
 
 def test_search_covers_a_corner_out_of_reach_from_the_gas_base(kaa):

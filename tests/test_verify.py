@@ -74,7 +74,9 @@ def _result(task, base_vars):
 def test_verify_dir_reports_errors_perturbation_and_plots(tmp_path, kaa):
     T_w_a, T_o_e, poses = _write_result(tmp_path, kaa)
     events = []
-    typed = verify_dir(tmp_path, perturb=3, progress=events.append)
+    # 4 IK attempts per pose (the far arm spends them all at every pose), as the CLI test's
+    # --restarts 4: one compiled planner for the file.
+    typed = verify_dir(tmp_path, perturb=3, progress=events.append, n_restarts=4)
     report = typed.to_dict()
     on_disk = json.loads((tmp_path / "verify.json").read_text())
     assert on_disk == json.loads(json.dumps(report))
@@ -129,18 +131,21 @@ def test_tip_targets_is_eq_4_6(kaa):
     np.testing.assert_allclose(tip_targets(T_w_a, T_w_o, T_o_e), expect, atol=1e-12)
 
 
+FAST = ("--restarts", "4")
+
+
 def test_cli_exit_codes_and_errors(tmp_path, kaa, capsys):
     _write_result(tmp_path, kaa)
-    assert main(["verify", str(tmp_path), "--no-plots", "--quiet"]) == 1  # the far arm misses by metres
+    assert main(["verify", str(tmp_path), "--no-plots", "--quiet", *FAST]) == 1  # the far arm misses by metres
     out = capsys.readouterr().out
     assert "NOT REACHED" in out and "verify.json" in out
     good = tmp_path / "good"
     good.mkdir()
     _write_result(good, kaa, far_arm=False)
-    assert main(["verify", str(good), "--no-plots", "--json"]) == 0
+    assert main(["verify", str(good), "--no-plots", "--json", *FAST]) == 0
     assert json.loads(capsys.readouterr().out)["arms"][0]["all_reached"]
     # The success path as a user sees it: the summary on stdout, progress on stderr.
-    assert main(["verify", str(good), "--no-plots"]) == 0
+    assert main(["verify", str(good), "--no-plots", *FAST]) == 0
     cap = capsys.readouterr()
     assert f"{K}/{K}" in cap.out and "NOT REACHED" not in cap.out
     assert "jaxsoft verify: planning the joint path of arm 'kaa'" in cap.err

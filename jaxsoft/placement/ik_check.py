@@ -195,7 +195,9 @@ def check_arm(prob: ArmProblem, x: np.ndarray, *, key, search: SearchSettings = 
            f"IK check: arm {prob.name!r}: {what} from the GA's base ({prob.task.n_poses:,} poses) ...")
     before, before_q = full_check(prob, x[None], jax.random.fold_in(key, 0))
     before, before_q = before[0], before_q[0]
-    sc0, pen0 = (np.asarray(v) for v in _arm_scores(prob.obj, jnp.asarray(x[None], prob.obj.p_w_e.dtype), prob.arm))
+    # Scored in the candidates' batch shape (search.n_sampled rows): one compiled program.
+    X0 = np.repeat(x[None], search.n_sampled, 0)
+    sc0, pen0 = (np.asarray(v) for v in _arm_scores(prob.obj, jnp.asarray(X0, prob.obj.p_w_e.dtype), prob.arm))
     score0, pen0 = float(sc0[0]), int(pen0[0])
     found, rounds = SearchOutcome(x, before, before_q, score0, 0), ()
     if not before.follows and prob.idx.size:
