@@ -147,3 +147,23 @@ def test_positions_too_large_to_compute_refused(tmp_path, capsys, pair):
     assert main(["calibrate", a, b, "--json"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "b.csv: positions up to 4" in err and "too large to compute with" in err
+
+
+def test_clock_offset_found(tmp_path, capsys):
+    """A smooth motion whose b stream is stamped 1.5 s late (3 sample periods: the rows
+    still pair, with the wrong instants): inconsistent, and the offset is named."""
+    t = np.arange(16) * 0.5
+    w = np.stack([1.2 * np.sin(0.7 * t), 0.9 * np.cos(0.5 * t), 1.1 * np.sin(0.3 * t + 1)], 1)
+    T_w = make_transform(so3_exp(w), np.stack([0.3 * np.sin(t), 0.2 * np.cos(0.8 * t), 0.1 * t], 1))
+    X = make_transform(so3_exp([0.2, -0.4, 0.3]), [0.03, -0.05, 0.08])
+    Y = make_transform(so3_exp([0.1, 0.0, 1.5]), [2.0, -1.0, 0.3])
+    d = tracked_body(np.random.default_rng(0), T_w, X, Y, sigma_a=(0.002, 0.001), sigma_b=(0.004, 0.002))
+    write_pose_csv(tmp_path / "a.csv", t, d.T_A_a)
+    write_pose_csv(tmp_path / "b.csv", t, d.T_B_b)
+    assert main(["calibrate", str(tmp_path / "a.csv"), str(tmp_path / "b.csv"), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["status"] == "ok"
+    write_pose_csv(tmp_path / "b.csv", t + 1.5, d.T_B_b)
+    assert main(["calibrate", str(tmp_path / "a.csv"), str(tmp_path / "b.csv"), "--json"]) == 1
+    out = json.loads(capsys.readouterr().out)
+    assert out["status"] == "inconsistent" and out["paired"] == 13
+    assert any("unsynchronised clocks: " in w and "shifted by -1.5 s" in w for w in out["warnings"]), out["warnings"]

@@ -254,3 +254,38 @@ def judge(T_A_a, T_B_b, i, j, A, B, used, sample_used, X, *, noise_ratio_: float
     finite = lambda x: None if x is None else (float(x) if np.isfinite(x) else 1e300)  # noqa: E731 (JSON: no inf)
     return Consistency(finite(u_rot), finite(u_t), None if ho is None else finite(ho[0]),
                        None if ho is None else finite(ho[1]), finite(noise_ratio_), tuple(reasons), tuple(causes))
+
+
+MAX_LAG_STEPS = 200  # time offsets tried: up to this many sample periods either way
+
+
+def time_offset(a, b, tolerance: float, names=("a", "b")) -> str | None:
+    """A likely clock offset between two :class:`~jaxsoft.calibration.csv_io.PoseStream`:
+    b's timestamps shifted by whole sample periods of a (up to a quarter of the stream,
+    at most :data:`MAX_LAG_STEPS`) and re-paired; the X-free angle gap of the consecutive
+    motions at each shift. Returns the cause when one shift makes the streams agree
+    (gap under :data:`ANGLE_GAP_AGREE`, a third of the unshifted one or less), else None."""
+    from jaxsoft.calibration.csv_io import pair_by_time
+
+    if len(a.t) < 8 or len(b.t) < 8:
+        return None
+    dt = float(np.median(np.diff(a.t)))
+    if not dt > 0:
+        return None
+    k_max = min(len(a.t) // 4, MAX_LAG_STEPS)
+    gaps = {}
+    for k in range(-k_max, k_max + 1):
+        p = pair_by_time(a, b._replace(t=b.t + k * dt), tolerance)
+        n = p.T_A_a.shape[0]
+        if n < max(6, len(a.t) // 2):
+            continue
+        i = np.arange(n - 1)
+        gaps[k] = _angle_gap(delta_transforms(p.T_A_a, i, i + 1), delta_transforms(p.T_B_b, i, i + 1))
+    if 0 not in gaps or len(gaps) < 2:
+        return None
+    k = min(gaps, key=gaps.get)
+    if k == 0 or not (gaps[k] < ANGLE_GAP_AGREE and gaps[k] <= gaps[0] / 3):
+        return None
+    return (f"unsynchronised clocks: {names[1]}'s motions match {names[0]}'s when its timestamps are shifted by "
+            f"{k * dt:+.4g} s (median angle gap {gaps[k]:.1%} of the motions, {gaps[0]:.0%} as recorded): "
+            f"synchronise the clocks or add {k * dt:+.4g} s to its t column")

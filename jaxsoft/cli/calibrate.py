@@ -10,6 +10,7 @@ data: the report lists the likely causes) and, with ``--allow-degenerate``, ``de
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 
@@ -68,6 +69,12 @@ def run(args) -> int:
         paired.T_A_a, paired.T_B_b, model=args.model, pairs=pairs, n_restarts=args.restarts,
         key=jax.random.key(args.seed), robust=args.robust, screw_tol_deg=args.screw_tol_deg,
         min_motion_deg=args.min_motion_deg, strict=not args.allow_degenerate, names=(args.a_csv, args.b_csv))
+    if res.status == "inconsistent":  # with the timestamps: is one clock offset?
+        from jaxsoft.calibration.consistency import time_offset
+
+        lag = time_offset(a, b, args.tolerance, (args.a_csv, args.b_csv))
+        if lag:
+            res = dataclasses.replace(res, warnings=(lag,) + res.warnings)
     warnings = list(a.warnings) + list(b.warnings)
     if paired.dropped_a or paired.dropped_b:
         warnings.append(f"unpaired samples dropped: {paired.dropped_a} of {len(a.t)} in {args.a_csv}, "
