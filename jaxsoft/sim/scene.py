@@ -580,10 +580,11 @@ def tracker_sample(tracker: TrackerModel, T_true, bias, key):
     return noisy_pose(bias @ T_true, key, tracker.pos_noise_m, tracker.rot_noise_deg)
 
 
+@jax.jit  # called eagerly by the simulator: op by op it compiled ~40 small programs (8 s on 2 cores)
 def best_fit_object(T_w_e, T_o_e):
     """The object pose that best fits the tips: (A, 4, 4) x2 -> (4, 4), the mean of the
     positions and the rotation of the mean rotation vector (relative to the first) of
-    ``T_w_e[i] inv(T_o_e[i])``. Where an operator would attach the board."""
+    ``T_w_e[i] inv(T_o_e[i])``. Where an operator would attach the board. Jitted."""
     from jaxsoft.geometry import se3_inverse
 
     T = T_w_e @ se3_inverse(T_o_e)
