@@ -201,10 +201,10 @@ def load_arm_robot(robot: str, limits: str | None) -> Robot:
 def tip_targets(T_w_a, T_w_o, T_o_e) -> np.ndarray:
     """Eq. 4.6 / 5.1: ``T_a_e[k] = inv(T_w_a) T_w_o[k] T_o_e``, float64.
 
-    T_w_a (..., 4, 4) bases, T_w_o (K, 4, 4) object poses, T_o_e (4, 4) grasp ->
-    (..., K, 4, 4) tip poses in each base's frame.
+    T_w_a (..., 4, 4) bases, T_w_o (K, 4, 4) object poses (or (..., K, 4, 4): each base
+    its own poses), T_o_e (4, 4) grasp -> (..., K, 4, 4) tip poses in each base's frame.
     """
-    return np.einsum("...ij,kjl,lm->...kim", se3_inverse(T_w_a), np.asarray(T_w_o, float), np.asarray(T_o_e, float))
+    return se3_inverse(np.asarray(T_w_a, float))[..., None, :, :] @ np.asarray(T_w_o, float) @ np.asarray(T_o_e, float)
 
 
 def track_path(robot: Robot, T_w_a, T_w_o, T_o_e, *, key, **plan_kwargs) -> ArmTracking:
@@ -214,7 +214,8 @@ def track_path(robot: Robot, T_w_a, T_w_o, T_o_e, *, key, **plan_kwargs) -> ArmT
     Args:
         robot: the arm.
         T_w_a: (..., 4, 4) bases; leading dimensions are independent bases planned together.
-        T_w_o: (K, 4, 4) object poses in path order; T_o_e: (4, 4) the grasp.
+        T_w_o: (K, 4, 4) object poses in path order (or (..., K, 4, 4): a path per base);
+            T_o_e: (4, 4) the grasp.
         key: ``jax.random`` key of the IK restarts.
         plan_kwargs: passed to :func:`jaxsoft.joint_paths.plan_joint_path` (``tol_pos_m``,
             ``tol_rot_rad``, ``max_jump_rad``, ...).
@@ -240,14 +241,19 @@ def track_paths(robot: Robot, T_w_a, T_w_o, T_o_e, *, key, **plan_kwargs) -> Arm
     """:func:`track_path` from bases T_w_a (C, 4, 4), in planner calls of exactly
     :data:`PATH_CHUNK` bases (the last padded by repeating its last base), so any number of
     bases uses one compiled planner per robot and path length (the placement's IK check
-    and ``jaxsoft verify`` share it): a tracking of batch shape (C, K)."""
+    and ``jaxsoft verify`` share it): a tracking of batch shape (C, K). T_w_o: (K, 4, 4) the
+    object path of every base, or (C, K, 4, 4) a path per base (e.g. several paths from one
+    base, planned together)."""
     T_w_a = np.asarray(T_w_a, float).reshape(-1, 4, 4)
+    T_w_o = np.asarray(T_w_o, float)
+    per_base = T_w_o.ndim == 4
     parts = []
     for c, start in enumerate(range(0, len(T_w_a), PATH_CHUNK)):
         chunk = T_w_a[start:start + PATH_CHUNK]
         m = len(chunk)
-        padded = np.concatenate([chunk, np.repeat(chunk[-1:], PATH_CHUNK - m, 0)])
-        t = track_path(robot, padded, T_w_o, T_o_e, key=jax.random.fold_in(key, c), **plan_kwargs)
+        pad = lambda a: np.concatenate([a, np.repeat(a[-1:], PATH_CHUNK - m, 0)])  # noqa: E731
+        poses = pad(T_w_o[start:start + PATH_CHUNK]) if per_base else T_w_o
+        t = track_path(robot, pad(chunk), poses, T_o_e, key=jax.random.fold_in(key, c), **plan_kwargs)
         parts.append(t.base(slice(0, m)))
     if len(parts) == 1:
         return parts[0]
@@ -327,7 +333,7 @@ def measure(robot: Robot, T_w_a, T_w_o, T_o_e, q, reached, smooth, jump) -> ArmT
     T_w_o, T_o_e = np.asarray(T_w_o, float), np.asarray(T_o_e, float)
     T_a_act, w = _fk_manipulability(robot, np.asarray(q))
     T_w_act = np.einsum("...ij,...kjl->...kil", T_w_a, T_a_act)
-    T_w_des = np.broadcast_to(np.einsum("kij,jl->kil", T_w_o, T_o_e), T_w_act.shape)
+    T_w_des = np.broadcast_to(T_w_o @ T_o_e, T_w_act.shape)
     pos_err = np.linalg.norm(T_w_des[..., :3, 3] - T_w_act[..., :3, 3], axis=-1)
     rot_err = orientation_error(T_w_des[..., :3, :3], T_w_act[..., :3, :3])
     return ArmTracking(robot=robot.name, q=np.asarray(q), reached=np.asarray(reached, bool),

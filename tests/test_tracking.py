@@ -47,6 +47,12 @@ def test_tip_targets_batch_shapes():
     for i in range(3):
         for k in range(2):
             np.testing.assert_allclose(out[i, 0, k], np.linalg.inv(T_w_a[i, 0]) @ T_w_o[k] @ T_o_e, atol=1e-12)
+    # each base its own object poses (several paths from one base, planned together)
+    own = np.stack([T_w_o, T_w_o[::-1], T_w_o[:1].repeat(2, 0)])  # (3, K, 4, 4)
+    out = tip_targets(T_w_a[:, 0], own, T_o_e)
+    assert out.shape == (3, 2, 4, 4)
+    for i in range(3):
+        np.testing.assert_allclose(out[i], tip_targets(T_w_a[i, 0], own[i], T_o_e), atol=1e-12)
 
 
 def test_tracking_errors_match_pinocchio(kaa):

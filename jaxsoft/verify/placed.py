@@ -60,8 +60,9 @@ class Placement:
 def track_arm(arm: PlacedArm, T_w_o, *, key, T_w_a=None, as_set: bool = False, robot=None,
               **plan_kwargs) -> ArmTracking:
     """A placed arm's tracking of the poses T_w_o (K, 4, 4) from base(s) ``T_w_a`` (4, 4)
-    or (C, 4, 4) (default: the placed base): a joint path (:func:`jaxsoft.tracking.track_paths`)
-    or, ``as_set``, each pose on its own (:func:`jaxsoft.tracking.reach_poses`)."""
+    or (C, 4, 4) (default: the placed base): a joint path (:func:`jaxsoft.tracking.track_paths`;
+    T_w_o may also be (C, K, 4, 4), a path per base) or, ``as_set``, each pose on its own
+    (:func:`jaxsoft.tracking.reach_poses`)."""
     robot = robot or arm.load_robot()
     T = np.asarray(arm.T_w_a if T_w_a is None else T_w_a, float)
     one = T.ndim == 2

@@ -10,6 +10,8 @@ import dataclasses
 import time
 from pathlib import Path
 
+import numpy as np
+
 from jaxsoft.progress import ProgressFn, report
 from jaxsoft.verify.perturb import PerturbationStudy, PerturbedArm, perturb_bases
 from jaxsoft.verify.placed import Placement, read_placement, track_arm
@@ -65,16 +67,23 @@ def verify_placement(placement: Placement, *, key, perturb: int = 0, perturb_m: 
     paths = ()
     if placement.paths:
         t0 = time.perf_counter()
-        out = []
-        for j, (name, T_w_o) in enumerate(placement.paths):
-            report(progress, "verify_paths", j, len(placement.paths),
-                   f"planning path {name!r} ({j + 1}/{len(placement.paths)}, {T_w_o.shape[0]} poses) for every arm")
-            out.append(PathReport(name, tuple(
-                ArmReport(arm.name, track_arm(arm, T_w_o, key=jax.random.fold_in(key, 3000 + 16 * j + i),
-                                              robot=robots[i], **plan_kwargs))
-                for i, arm in enumerate(placement.arms))))
-        report(progress, "verify_paths", len(placement.paths), len(placement.paths))
-        paths = tuple(out)
+        n = len(placement.paths)
+        by_len: dict[int, list[int]] = {}  # paths of one length are planned together, per arm
+        for j, (_, T_w_o) in enumerate(placement.paths):
+            by_len.setdefault(T_w_o.shape[0], []).append(j)
+        tracked: dict[tuple[int, int], object] = {}
+        for g, (K, js) in enumerate(by_len.items()):
+            for i, arm in enumerate(placement.arms):
+                report(progress, "verify_paths", i + g * A, A * len(by_len),
+                       f"planning {len(js)} of {n} paths ({K} poses each) for arm {arm.name!r}")
+                T_w_o = np.stack([placement.paths[j][1] for j in js])
+                t = track_arm(arm, T_w_o, key=jax.random.fold_in(key, 3000 + 16 * g + i),
+                              T_w_a=np.repeat(arm.T_w_a[None], len(js), 0), robot=robots[i], **plan_kwargs)
+                for c, j in enumerate(js):
+                    tracked[j, i] = t.base(c)
+        report(progress, "verify_paths", A * len(by_len), A * len(by_len))
+        paths = tuple(PathReport(name, tuple(ArmReport(arm.name, tracked[j, i]) for i, arm in enumerate(placement.arms)))
+                      for j, (name, _) in enumerate(placement.paths))
         timings["paths_s"] = time.perf_counter() - t0
     study = None
     if perturb > 0:
