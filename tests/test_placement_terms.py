@@ -154,35 +154,33 @@ def test_clearance_term_moves_the_bases_apart(two_arms):
     assert d0 < 0.2, d0  # alone, both arms go to the same best spot
     assert 0.45 <= d1 <= 0.7, d1  # with the term they keep (nearly) 0.5 m apart, no more than needed
     # the table part of the score pays for it; the term itself is (nearly) satisfied
-    table = lambda x: float(pose_values(objective(), jnp.asarray(x[None], jnp.float32)).sum())
-    assert table(x1) < table(x0)
-    assert s1 == pytest.approx(table(x1) + float(term.values(_design(objective(term), x1))[0]), abs=1e-4)
-    assert s1 > table(x1) - 5.0
-
-
-def _design(obj, x):
-    from jaxsoft.placement.objective import design_inputs
-
-    return design_inputs(obj, jnp.asarray(np.atleast_2d(x), jnp.float32))
+    tables = np.asarray(jax.jit(pose_values)(objective(), jnp.asarray(np.stack([x0, x1]), jnp.float32)).sum((1, 2)))
+    t0, t1 = float(tables[0]), float(tables[1])
+    assert t1 < t0
+    clearance = jax.jit(design_term_values)(objective(term), jnp.asarray(x1[None], jnp.float32))[1]  # the coupled term
+    assert s1 == pytest.approx(t1 + float(clearance[0]), abs=1e-4)
+    assert s1 > t1 - 5.0
 
 
 def test_separable_and_coupled_parts_per_arm(two_arms):
     objective, _, lo, hi = two_arms
     obj = objective(KeepOut(x_m=-0.3, y_m=0.2, radius_m=0.3), BaseClearance(min_distance_m=0.5))
     x = jax.random.uniform(jax.random.key(2), (64, 4), jnp.float32, -1.0, 1.0)
-    per_arm, coupled = (np.asarray(v) for v in design_term_values(obj, x))
+
+    @jax.jit  # one program for all of them (eager, each operation compiled on its own: slower)
+    def parts(obj, x):
+        return (design_term_values(obj, x), pose_values(obj, x), score_designs(obj, x),
+                [arm_scores(obj, x, arm) for arm in (0, 1)], design_term_values(obj, x.at[:, 2:].add(0.3))[0])
+
+    (per_arm, coupled), pv, total, per_arm_scores, moved = jax.tree_util.tree_map(np.asarray, parts(obj, x))
     assert per_arm.shape == (64, 2) and coupled.shape == (64,)
     assert (per_arm < 0).any() and (coupled < 0).any()  # both terms are active somewhere
-    pv = np.asarray(pose_values(obj, x))
-    total = np.asarray(score_designs(obj, x))
     np.testing.assert_allclose(total, pv.sum((1, 2)) + per_arm.sum(1) + coupled, rtol=1e-6)
-    for arm in (0, 1):  # the IK check's per-arm score: own column, plus the coupled term whole
-        s, pen = (np.asarray(v) for v in arm_scores(obj, x, arm))
+    for arm, (s, pen) in enumerate(per_arm_scores):  # the IK check's: own column, the coupled term whole
         np.testing.assert_allclose(s, pv[..., arm].sum(-1) + per_arm[:, arm] + coupled, rtol=1e-6)
         np.testing.assert_array_equal(pen, (pv[..., arm] < 0).sum(-1))
     # moving only arm 1 changes arm 0's separable part not at all
-    x2 = x.at[:, 2:].add(0.3)
-    np.testing.assert_array_equal(np.asarray(design_term_values(obj, x2)[0])[:, 0], per_arm[:, 0])
+    np.testing.assert_array_equal(moved[:, 0], per_arm[:, 0])
 
 
 def test_bin_term_is_folded_into_the_tables(two_arms):
