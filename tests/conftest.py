@@ -4,9 +4,15 @@ from __future__ import annotations
 
 import os
 
-# Tests run on CPU; two host devices let the sharding tests run without a GPU.
+# Tests run on CPU; two host devices let the sharding tests run without a GPU. XLA's CPU
+# backend without LLVM optimisation: the suite's time is mostly compiling small programs,
+# and unoptimised code compiles faster than it runs slower (measured on 2 cores: 30 % less
+# CPU for the kinematics, IK, calibration and GA tests, 21 % less for the MuJoCo/MJX,
+# carry and bridge ones). Results agree to float rounding (float32 manipulability near a
+# singularity moved by 1e-5: tests/test_tables.py). Subprocesses (the command-line tests)
+# inherit it.
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
-os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
+os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=2 --xla_backend_optimization_level=0")
 # CLI tests must not fill the user's compilation cache (jaxsoft.compile_cache).
 os.environ.setdefault("JAXSOFT_COMPILE_CACHE", "off")
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+import select
 import shutil
 import signal
 import socket
@@ -143,6 +144,19 @@ def _expect(proc, word: str, timeout_s: float = 60) -> None:
     pytest.fail(f"fake arm node: no {word!r} ({proc.stderr.read()[-2000:] if proc.poll() is not None else ''})")
 
 
+def _prime(client, node, timeout_s: float = 60) -> None:
+    """Send the present positions every 0.1 s until the fake arm prints one."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        client.send(POSITIONS)
+        client.poll(0.01)
+        if select.select([node.stdout], [], [], 0.1)[0]:
+            line = node.stdout.readline()
+            if line.startswith("cmd "):
+                return
+    pytest.fail("no command reached the fake arm over ROS")
+
+
 def test_ros_backend_publishes_commands_and_reads_joint_state(ros_env, tmp_path):
     key_file = tmp_path / "agent.key"
     key_file.write_text("ros-test-key-0123456789abcdef\n")
@@ -168,13 +182,18 @@ def test_ros_backend_publishes_commands_and_reads_joint_state(ros_env, tmp_path)
         np.testing.assert_allclose(T[:3, 3], TIP[0], atol=1e-12)
         c = np.cos(np.pi / 4)
         np.testing.assert_allclose(T[:3, :3], [[c, -c, 0], [c, c, 0], [0, 0, 1]], atol=1e-12)
+        # Hold commands (the present positions) until one comes out at the arm: a ROS
+        # publisher drops what it publishes before the TCPROS link to the subscriber is up,
+        # which on a loaded machine can be after the subscriber already counts it.
+        _prime(client, node)
         # 50 commands at 100 Hz, a slow ramp (within the 60 deg/s limit: sent as is).
         sent = [[v + 0.0002 * k * (j + 1) for j, v in enumerate(POSITIONS)] for k in range(1, 51)]
         for q in sent:
             client.send(q)
             client.poll(0.01)
         client.flush(0.5)
-        assert client.stats.acked == 50 and client.stats.clamped == 0 and client.stats.rate_limited == 0
+        assert client.stats.clamped == 0 and client.stats.rate_limited == 0
+        assert client.stats.acked == client.stats.sent  # the hold commands and the 50
         client.close()  # BYE: the agent stops the arm (re-publishes the last command)
         time.sleep(0.3)
     finally:
@@ -185,5 +204,7 @@ def test_ros_backend_publishes_commands_and_reads_joint_state(ros_env, tmp_path)
     # Every stop (the BYE at the end; the watchdog too, if this machine kept the client
     # from sending for 100 ms) re-publishes the last command: a repeat, nothing else.
     collapsed = [q for k, q in enumerate(got) if k == 0 or q != got[k - 1]]
+    while collapsed and collapsed[0] == POSITIONS:  # the hold commands still in flight
+        collapsed.pop(0)
     assert collapsed == sent, f"{len(got)} commands received"
     assert len(got) > len(sent) and got[-1] == sent[-1]

@@ -134,7 +134,10 @@ def workdir(tmp_path_factory):
 @pytest.fixture(scope="module")
 def env(workdir):
     e = dict(os.environ)
-    e.update(JAX_PLATFORMS="cpu", JAXSOFT_CACHE=str(workdir / "tables"), PYTHONUNBUFFERED="1")
+    # One compilation cache for the planner and the command line run against it: the
+    # command line loads the GA program the planner compiled (same task, same shapes).
+    e.update(JAX_PLATFORMS="cpu", JAXSOFT_CACHE=str(workdir / "tables"), JAXSOFT_COMPILE_CACHE=str(workdir / "xla"),
+             PYTHONUNBUFFERED="1")
     return e
 
 

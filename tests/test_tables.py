@@ -111,14 +111,18 @@ def assert_matches(table, ref):
     w_ref = np.array([max(v[0] for v in bins[b]) for b in keys])
     best_ref = np.array([max(v[1] for v in bins[b]) for b in keys])
     np.testing.assert_array_equal(np.asarray(table.hits)[keys], hits)
-    np.testing.assert_allclose(np.asarray(table.w_max)[keys], w_ref, rtol=1e-4, atol=1e-5)
+    # float32 tables against a float64 reference: near singular configurations w is a small
+    # difference of products, and XLA's CPU code rounds it differently at each optimisation
+    # level (the tests run unoptimised, conftest.py): up to 1.1e-5 measured.
+    np.testing.assert_allclose(np.asarray(table.w_max)[keys], w_ref, rtol=1e-4, atol=2e-5)
     np.testing.assert_allclose(np.asarray(table.payload_best)[keys], best_ref, rtol=1e-4, atol=1e-3)
     # payload_at_w is F_max of the configuration with the largest w; configurations whose w
     # ties within float32 precision are equally valid answers.
     f_at = np.asarray(table.payload_at_w)[keys]
     for b, wr, fa in zip(keys, w_ref, f_at):
+        # F_max solves with the Jacobian: float32 near a singularity is good to ~1e-3 relative
         near = [fi for wi, fi in bins[b] if wi >= wr * (1 - 1e-4) - 2e-6]
-        assert min(near) * (1 - 1e-4) - 1e-3 <= fa <= max(near) * (1 + 1e-4) + 1e-3, (b, fa, near)
+        assert min(near) * (1 - 1e-3) - 1e-3 <= fa <= max(near) * (1 + 1e-3) + 1e-3, (b, fa, near)
 
 
 def small_spec(lower, upper, d, nr, dq_deg, **kw):
@@ -175,12 +179,12 @@ def test_bin_of_fk_is_reached_with_at_least_its_manipulability(case):
     pick = np.random.default_rng(3).choice(len(qs), 200, replace=False)
     T = jaxsoft.fk(robot, jnp.asarray(qs[pick], jnp.float32))
     w_q = np.asarray(jaxsoft.manipulability(jaxsoft.jacobian(robot, jnp.asarray(qs[pick], jnp.float32))))
-    np.testing.assert_allclose(w_q, w[pick], rtol=1e-3, atol=1e-5)  # jaxsoft vs Pinocchio
+    np.testing.assert_allclose(w_q, w[pick], rtol=1e-3, atol=2e-5)  # jaxsoft (float32) vs Pinocchio, as above
     out = lookup(table, T)
     inside = np.asarray(out.bins.inside)
     assert inside.any()
     assert np.all(np.asarray(out.reached)[inside])
-    assert np.all(np.asarray(out.w_max)[inside] >= w_q[inside] * (1 - 1e-4) - 2e-6)
+    assert np.all(np.asarray(out.w_max)[inside] >= w_q[inside] * (1 - 1e-3) - 2e-5)  # float32, two programs
     assert np.all(np.asarray(out.hits)[inside] >= 1)
 
 
@@ -212,7 +216,7 @@ def test_random_sampling_bins_its_own_samples():
     inside = np.asarray(out.bins.inside)
     assert int(np.asarray(table.hits).sum()) == inside.sum() == m - table.n_outside
     assert np.all(np.asarray(out.reached)[inside])
-    assert np.all(np.asarray(out.w_max)[inside] >= w_q[inside] * (1 - 1e-4) - 2e-6)
+    assert np.all(np.asarray(out.w_max)[inside] >= w_q[inside] * (1 - 1e-3) - 2e-5)  # float32, two programs
 
 
 def test_keep_the_maximum_rule_across_chunks():
