@@ -56,6 +56,17 @@ def test_not_a_database(tmp_path):
         StudyStore(bad)
     with pytest.raises(StudyDatabaseError, match="no such study database"):
         StudyStore(tmp_path / "missing.sqlite", create=False)
+    # Reading (report, status) never turns a user's file into a database: an empty file,
+    # a text file and another program's SQLite database are refused and left as they were.
+    empty, other = tmp_path / "empty.sqlite", tmp_path / "other.sqlite"
+    empty.touch()
+    with sqlite3.connect(other) as db:
+        db.execute("CREATE TABLE notes (text)")
+    for path in (empty, bad, other):
+        before = path.read_bytes()
+        with pytest.raises(StudyDatabaseError, match="not a study database"):
+            StudyStore(path, create=False)
+        assert path.read_bytes() == before
 
 
 def _writer(path, study, n):

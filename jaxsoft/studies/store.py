@@ -63,6 +63,8 @@ class StudyStore:
         self.path = Path(path)
         if not create and not self.path.is_file():
             raise StudyDatabaseError(f"{self.path}: no such study database (run `jaxsoft study run` first)")
+        if not create:
+            _check_study_database(self.path)  # before anything writes: never turn a user's file into one
         self.path.parent.mkdir(parents=True, exist_ok=True)
         try:
             # isolation_level=None: no implicit transactions; every write opens its own.
@@ -201,3 +203,20 @@ def _from_row(row) -> RunRecord:
 
 def _now() -> str:
     return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="milliseconds")
+
+
+def _check_study_database(path: Path) -> None:
+    """Raise StudyDatabaseError unless ``path`` is a SQLite file with a study schema (read
+    only: an empty or foreign file is left exactly as it was)."""
+    with open(path, "rb") as f:
+        header = f.read(16)
+    if header != b"SQLite format 3\x00":
+        raise StudyDatabaseError(f"{path}: not a study database (not an SQLite file)")
+    try:
+        db = sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True)
+        try:
+            db.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
+        finally:
+            db.close()
+    except sqlite3.DatabaseError as exc:
+        raise StudyDatabaseError(f"{path}: not a study database ({exc})") from None
