@@ -191,6 +191,7 @@ def test_cli_carry_writes_result_and_plot(setup, tmp_path, capsys):
     (["--controller", "nobody=joint"], "--controller 'nobody=joint'"),
     (["--controller", "kaa=warp"], "unknown controller 'warp'"),
     (["--duration", "-3"], "--duration"),
+    (["--out", str(CONFIG)], "exists and is not a folder"),  # checked before the carry runs
 ])
 def test_cli_bad_input_is_one_line(argv, words, capsys):
     from jaxsoft.cli.main import main

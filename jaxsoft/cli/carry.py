@@ -79,6 +79,9 @@ def run(args) -> int:
     settings = settings.replace(duration_s=args.duration, rate_hz=args.rate, servo_law=args.servo_law,
                                 controllers=tuple(sorted(controllers.items())))
     out = args.out or os.path.join("runs", f"{task.name}-carry")
+    from jaxsoft.files import check_output_dir
+
+    check_output_dir(out, "--out")  # before the carry runs, not after
     sim = SimOptions(exact=args.exact, faults=_faults(args.fault))
     with progress_output("carry", quiet=args.quiet or args.json) as progress:
         result = carry(task, placement=args.placement, settings=settings, backend=args.backend,
