@@ -85,7 +85,7 @@ def test_ray_gives_the_local_rows_even_with_a_worker_sigkilled_mid_run(local_ray
     t.join()
     assert killed, "no Ray worker was found running a study task"
     assert (out.ran, out.failed) == (4, 0)  # the killed run was run again
-    assert puts == [dict, dict]  # the tables and the tasks, once each for all 4 runs
+    assert puts == [dict, dict, dict]  # the folds, the tables and the tasks, once each for all 4 runs
     run_study(path, db=tmp_path / "local.sqlite", cache_dir=cache)
     a, b = rows(tmp_path / "ray.sqlite"), rows(tmp_path / "local.sqlite")
     assert set(a) == set(b) and len(a) == 4 and sorted(r.seed for r in a.values()) == [0, 1, 2, 3]

@@ -2,7 +2,8 @@
 
 Ray is the distributed engine (scheduling, retries, the object store); this module only
 hands it the runs. The driver (this process) reads the workspace tables once and puts
-them, with the loaded tasks, in Ray's object store (``ray.put``): every task gets the
+them, with the loaded tasks and the tables folded once for all runs, in Ray's object store
+(``ray.put``): every task gets the
 same object references, so the tables travel to each node once and are read there
 without a copy (NumPy buffers in shared memory), not shipped with every run. Each worker
 process keeps the GA's compiled programs between its runs. Records come back to the
@@ -18,13 +19,14 @@ shut down at the end.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 
 import numpy as np
 
 from jaxsoft.errors import Cancelled, ExecutorError
-from jaxsoft.studies.run import execute_run, failed_record
+from jaxsoft.studies.run import execute_run, failed_record, prepare_folds
 
 MAX_RETRIES = 3  # runs of a task whose worker died before it is recorded as failed
 log = logging.getLogger(__name__)
@@ -39,13 +41,13 @@ def _ray():
     return ray
 
 
-def _remote_run(run, base_tasks, tables, cache_dir, compile_cache_dir):
+def _remote_run(run, base_tasks, tables, folds, cache_dir, compile_cache_dir):
     """Body of one Ray task (module level, so workers import it instead of unpickling code)."""
     if compile_cache_dir:
         from jaxsoft.compile_cache import enable_compilation_cache
 
         enable_compilation_cache(compile_cache_dir)
-    return execute_run(run, base_tasks[run.task.path], dict(tables), cache_dir=cache_dir)
+    return execute_run(run, base_tasks[run.task.path], dict(tables), folds=dict(folds), cache_dir=cache_dir)
 
 
 def _host_arrays(table):
@@ -76,6 +78,11 @@ def execute(runs, ctx, emit) -> None:
             raise ExecutorError(f"cannot start or reach Ray{' at ' + ctx.ray_address if ctx.ray_address else ''}: "
                                 f"{' '.join(str(exc).split())}") from None
     try:
+        # The driver folds each table once for all runs (a worker's runs cannot share a
+        # dict of folds the way the local executor's do; folding was most of a run).
+        prepare_folds(runs, ctx.base_tasks, ctx.tables, ctx.folds)
+        folds = ray.put({k: dataclasses.replace(f, score=np.asarray(f.score), status=np.asarray(f.status))
+                         for k, f in ctx.folds.items()})
         tables = ray.put({k: _host_arrays(t) for k, t in ctx.tables.items()})
         tasks = ray.put(ctx.base_tasks)
         remote = ray.remote(num_cpus=1, max_retries=MAX_RETRIES)(_remote_run)
@@ -89,7 +96,7 @@ def execute(runs, ctx, emit) -> None:
                 raise Cancelled(f"study {runs[0].study}: cancelled")
             while queue and len(pending) < limit:
                 run = queue.pop()
-                pending[remote.remote(run, tasks, tables, ctx.cache_dir, compile_cache)] = run
+                pending[remote.remote(run, tasks, tables, folds, ctx.cache_dir, compile_cache)] = run
             done, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
             for ref in done:
                 run = pending.pop(ref)

@@ -108,6 +108,27 @@ def prepare_tables(runs, base_tasks: dict, shared: dict, *, cache_dir=None, prog
             log.info("tables for %s not loaded: %s", run.task.label, exc)
 
 
+def prepare_folds(runs, base_tasks: dict, tables: dict, folds: dict) -> None:
+    """Fold into ``folds`` ({fold key: FoldedTable}) the tables of every run, once per fold
+    key (runs that differ in seed or GA settings share one), from ``tables`` (filled by
+    :func:`prepare_tables`). For executors whose workers cannot share a dict (Ray): the
+    driver folds once and every worker reads the folds. A run that cannot fold is left
+    alone: it fails when it runs, and is recorded then."""
+    from jaxsoft.placement.pipeline import build_objective, fold_key, table_keys
+
+    for run in runs:
+        base = base_tasks[run.task.path]
+        if isinstance(base, str):
+            continue
+        try:
+            task = apply_overrides(base, run.overrides, run.seed)
+            if all(fold_key(task, k) in folds for k in table_keys(task)):
+                continue
+            build_objective(task, arm_tables(task, tables), folds=folds)
+        except JaxsoftError as exc:
+            log.info("tables of %s not folded: %s", run.task.label, exc)
+
+
 def _identity(run: RunSpec, base_task) -> dict:
     import jax
 
