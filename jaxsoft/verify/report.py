@@ -193,8 +193,8 @@ class VerifyReport:
                  f"  worst orientation error: optimum {al['optimum_max_rot_err_deg']:.3f} deg, perturbed median "
                  f"{rm} deg (p10 {r10}, p90 {r90})"]
         for name, a in p["arms"].items():
-            lines.append(f"  {name}: min manipulability optimum {a['optimum']['min_manipulability']:.4f}, perturbed "
-                         f"median {a['perturbed']['min_manipulability']['median']:.4f}; unreached poses optimum "
+            lines.append(f"  {name}: min manipulability optimum {a['optimum']['min_manipulability']:.3g}, perturbed "
+                         f"median {a['perturbed']['min_manipulability']['median']:.3g}; unreached poses optimum "
                          f"{a['optimum']['unreached_poses']}, perturbed median {a['perturbed']['unreached_poses']['median']:g}")
         return lines
 
@@ -205,7 +205,8 @@ def _arm_table(arms, verbose: bool) -> list[str]:
     for a in arms:
         c = a.check
         K = c.n_poses
-        w = "" if c.min_manipulability is None else f"{c.min_manipulability:>9.4f}"
+        # a set's smallest can be tiny (a pose at the edge of the workspace): significant digits
+        w = "" if c.min_manipulability is None else f"{c.min_manipulability:>9.3g}"
         lines.append(f"{a.arm:<12}{a.robot:<14}{K - len(c.missed_poses):>6}/{K:<4}{1e3 * c.max_pos_err_m:>12.3f}"
                      f"{1e3 * c.mean_pos_err_m:>13.3f}{c.max_rot_err_deg:>13.3f}{c.max_jump_deg:>14.1f}{w}")
         if c.unreached_poses:
