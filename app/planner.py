@@ -243,7 +243,7 @@ class Planner:
         with self._ui:
             task = self.session.task
             self._geometries = [arm_geometry(a.load_robot()) for a in task.arms]
-            self._q_rest = [0.5 * (np.asarray(g.robot.q_min) + np.asarray(g.robot.q_max)) for g in self._geometries]
+            self._q_rest = [0.5 * np.add(*g.robot.sampling_limits()) for g in self._geometries]  # 0 for a continuous joint
             self.view.build(task, self.session.bases(), self._geometries, self._q_rest)
             self._build_arm_gui()
             self.dd_table_arm.options = [a.name for a in task.arms]

@@ -139,7 +139,7 @@ def _king_louie_session(rng, robot, n, T_w_base, X, T_A_B, sigma_a, sigma_b):
     import jaxsoft
     from jaxsoft.calibration.simulate import tracked_body
 
-    q = rng.uniform(robot.q_min, robot.q_max, (n, robot.n_joints))
+    q = rng.uniform(*robot.sampling_limits(), (n, robot.n_joints))
     T_base_e = np.asarray(jaxsoft.fk(robot, q), np.float64)
     return q, tracked_body(rng, T_w_base @ T_base_e, X, T_A_B, sigma_a=sigma_a, sigma_b=sigma_b)
 
@@ -168,7 +168,7 @@ def thesis_case(seed: int = 1, n_cal: int = 30, n_eval: int = 200):
     T_mw_mb_cal = make_transform(random_rotation(rng, n_cal), rng.uniform(-0.5, 0.5, (n_cal, 3)))
     base = tracked_body(rng, T_mw_mb_cal, se3_inverse(X_b), se3_inverse(T_vw_mw), sigma_a=mocap, sigma_b=vive)
     # evaluation: base fixed, arm moving
-    q = rng.uniform(robot.q_min, robot.q_max, (n_eval, robot.n_joints))
+    q = rng.uniform(*robot.sampling_limits(), (n_eval, robot.n_joints))
     T_mb_me = np.asarray(jaxsoft.fk(robot, q), np.float64)
     ev_e = tracked_body(rng, T_mw_mb @ T_mb_me, se3_inverse(X_e), se3_inverse(T_vw_mw), sigma_a=mocap, sigma_b=vive)
     ev_b = tracked_body(rng, np.broadcast_to(T_mw_mb, (n_eval, 4, 4)), se3_inverse(X_b), se3_inverse(T_vw_mw),

@@ -313,7 +313,7 @@ def _pytorch_kinematics(robot, urdf, T64, check, mid):
     chain = chain.to(dtype=torch.float32)
     lim = torch.tensor(np.stack([robot.q_min, robot.q_max], -1), dtype=torch.float32)
     rng = np.random.default_rng(0)
-    retry = np.concatenate([mid[None], rng.uniform(robot.q_min, robot.q_max, (15, robot.n_joints))])
+    retry = np.concatenate([mid[None], rng.uniform(*robot.sampling_limits(), (15, robot.n_joints))])
     ik = pk.PseudoInverseIK(chain, retry_configs=torch.tensor(retry, dtype=torch.float32), joint_limits=lim,
                             early_stopping_any_converged=True, pos_tolerance=1e-4, rot_tolerance=1e-3)
     target = pk.Transform3d(matrix=torch.tensor(T64, dtype=torch.float32))
@@ -382,12 +382,12 @@ def bench_peers(label: str, n_targets: int = PEER_TARGETS, n_restarts: int = 32)
     name, base, tip = PEER_ROBOTS[label]
     robot = jaxsoft.load_robot(name, base, tip) if base else jaxsoft.load_robot(name)
     rng = np.random.default_rng(2015)
-    q_true = rng.uniform(robot.q_min, robot.q_max, size=(n_targets, robot.n_joints))
+    q_true = rng.uniform(*robot.sampling_limits(), size=(n_targets, robot.n_joints))
     check = _Check(robot, None)
     T64 = np.stack([check.ref.fk(q) for q in q_true])
     check.T64 = T64
     T32 = T64.astype(np.float32)
-    mid = 0.5 * (np.asarray(robot.q_min, float) + np.asarray(robot.q_max, float))
+    mid = 0.5 * np.add(*robot.sampling_limits())
     urdf = _kinematic_urdf(robot)
     out = {"robot": label, "chain": f"{robot.base_link} -> {robot.tip_link}", "n_targets": n_targets, "solvers": {}}
     key = jax.random.PRNGKey(0)
