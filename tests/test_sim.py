@@ -141,12 +141,17 @@ def test_zero_error_zero_noise_arm_settles_on_nominal_fk(king_louie):
     assert np.abs(fresh.q_true - q_cmd).max() > np.deg2rad(5)
 
 
-def test_mjx_rollout_smoke(king_louie):
+def test_mjx_rollout_smoke(king_louie, monkeypatch):
     """make_rollout on 2 worlds for a few servo ticks (one compile): shapes, finite logs,
     IK-only worlds hold their command, and a world follows the config its mode names
     whatever that config's place in the tuple (the other config's state does not leak)."""
     from jaxsoft.control.gains import load_servo_config
+    from jaxsoft.sim import batch
     from jaxsoft.sim.batch import make_rollout
+
+    # LLVM unoptimised for a 3-tick rollout: a quarter less compile, the same numbers.
+    monkeypatch.setattr(batch, "CPU_COMPILER_OPTIONS", {**batch.CPU_COMPILER_OPTIONS,
+                                                        "xla_backend_optimization_level": 0})
 
     rollout = make_rollout(king_louie, default_plant(king_louie), duration_s=0.15)  # 3 servo ticks
     arms = perturb_robots(king_louie, ModelPerturbation(), jax.random.key(0), 2)
