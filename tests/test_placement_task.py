@@ -114,6 +114,18 @@ def test_bad_configs_name_file_and_field(tmp_path, edit, field):
     assert str(p) in msg and f"'{field}'" in msg, msg
 
 
+def test_arms_of_the_wrong_type_are_not_called_missing(tmp_path):
+    import tomllib
+
+    from jaxsoft.placement.config import task_from_dict
+
+    data = tomllib.loads(GOOD)
+    with pytest.raises(ConfigError, match="field 'arms': expected \\[\\[arms\\]\\] tables .*got int"):
+        task_from_dict(data | {"arms": 5}, "t.toml")
+    with pytest.raises(ConfigError, match="field 'arms': missing"):
+        task_from_dict({k: v for k, v in data.items() if k != "arms"}, "t.toml")
+
+
 def test_grasp_not_rigid(tmp_path):
     bad = 'grasp = { matrix = [[1, 0, 0, 0], [0, 2, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]] }'
     p = write(tmp_path, GOOD.replace('grasp = { xyz = [0.0, -0.25, 0.0], euler_xzx_deg = [0.0, 90.0, 0.0] }', bad))

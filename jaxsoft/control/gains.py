@@ -97,7 +97,7 @@ def config_from_table(robot, law: str, table: dict, source: str, where: str) -> 
     return config.validate(robot, f"{source} [{where}.{law}]")
 
 
-def load_servo_config(robot, method: str = "transpose", path: str | Path | None = None) -> ServoConfig:
+def load_servo_config(robot, method: str = "dls", path: str | Path | None = None) -> ServoConfig:
     """The :class:`ServoConfig` of ``robot`` and servo law ``method``: from the robot
     file's ``[servo]`` table, or from the gains file ``path`` (its ``[robot.name]`` table)."""
     if path is None:

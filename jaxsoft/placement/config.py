@@ -137,7 +137,9 @@ def task_from_dict(data: dict, source: str = "<dict>", default_name: str = "task
     poses_as = _parse_poses_as(data["poses"], source)
     check = _parse_check(data.get("check", {}), source)
     arms_data = data.get("arms")
-    if not isinstance(arms_data, list) or not arms_data:
+    if arms_data is not None and not isinstance(arms_data, list):
+        raise ConfigError(source, "arms", f"expected [[arms]] tables (a list of tables), got {type(arms_data).__name__}")
+    if not arms_data:
         raise ConfigError(source, "arms", "missing: give at least one [[arms]] table")
     arms = tuple(_parse_arm(a, source, i) for i, a in enumerate(arms_data))
     names = [a.name for a in arms]

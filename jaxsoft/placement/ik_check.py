@@ -27,7 +27,7 @@ says little about joint limits). A path's candidates are planned (the best-scori
 ``path_checked``); a set's are first ranked by a quick IK check (how much of a subsample
 of the poses they reach, the poses the best base so far misses over-represented) and the
 best few get the full check. A path is searched
-locally (the box around the GA's base doubles every round); a set may need its base
+locally (a box around the best base so far, doubling every round); a set may need its base
 moved far, so it is searched in stages: ``coarse`` rounds over the arm's whole search
 box, then ``fine`` rounds in a box that halves around the best so far. The best base
 found wins: one that follows (for a path, the best-scoring of those), else the one
