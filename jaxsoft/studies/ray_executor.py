@@ -80,7 +80,7 @@ def execute(runs, ctx, emit) -> None:
     try:
         # The driver folds each table once for all runs (a worker's runs cannot share a
         # dict of folds the way the local executor's do; folding was most of a run).
-        prepare_folds(runs, ctx.base_tasks, ctx.tables, ctx.folds)
+        prepare_folds(runs, ctx.base_tasks, ctx.tables, ctx.folds, cache_dir=ctx.cache_dir)
         folds = ray.put({k: dataclasses.replace(f, score=np.asarray(f.score), status=np.asarray(f.status))
                          for k, f in ctx.folds.items()})
         tables = ray.put({k: _host_arrays(t) for k, t in ctx.tables.items()})

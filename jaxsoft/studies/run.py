@@ -108,7 +108,7 @@ def prepare_tables(runs, base_tasks: dict, shared: dict, *, cache_dir=None, prog
             log.info("tables for %s not loaded: %s", run.task.label, exc)
 
 
-def prepare_folds(runs, base_tasks: dict, tables: dict, folds: dict) -> None:
+def prepare_folds(runs, base_tasks: dict, tables: dict, folds: dict, *, cache_dir=None) -> None:
     """Fold into ``folds`` ({fold key: FoldedTable}) the tables of every run, once per fold
     key (runs that differ in seed or GA settings share one), from ``tables`` (filled by
     :func:`prepare_tables`). For executors whose workers cannot share a dict (Ray): the
@@ -124,7 +124,7 @@ def prepare_folds(runs, base_tasks: dict, tables: dict, folds: dict) -> None:
             task = apply_overrides(base, run.overrides, run.seed)
             if all(fold_key(task, k) in folds for k in table_keys(task)):
                 continue
-            build_objective(task, arm_tables(task, tables), folds=folds)
+            build_objective(task, arm_tables(task, tables, cache_dir=cache_dir), folds=folds)
         except JaxsoftError as exc:
             log.info("tables of %s not folded: %s", run.task.label, exc)
 
