@@ -126,3 +126,11 @@ def read_csv_rows(path, what: str = "a CSV file", error=InputDataError) -> list[
         raise _fail(error, path, f"line {reader.line_num}: not valid CSV ({exc})") from None
     return rows
 
+
+def is_number(cell: str) -> bool:
+    """Whether a CSV cell parses as a number (a header cell does not)."""
+    try:
+        float(cell)
+        return True
+    except ValueError:
+        return False

@@ -18,7 +18,7 @@ import numpy as np
 from jaxsoft.calibration.diagnostics import format_rows
 from jaxsoft.geometry_np import matrix_to_quat, quat_to_matrix
 from jaxsoft.errors import InputDataError
-from jaxsoft.reading import read_csv_rows
+from jaxsoft.reading import is_number, read_csv_rows
 
 COLUMNS = ("t", "x", "y", "z", "qw", "qx", "qy", "qz")
 QUAT_ZERO = 1e-9  # a quaternion shorter than this has no direction
@@ -57,7 +57,7 @@ def read_pose_csv(path) -> PoseStream:
     rows, lines = [], []
     header_seen = False
     for lineno, cells in read_csv_rows(path, "a pose CSV file (t, x, y, z, qw, qx, qy, qz)"):  # the one reading path
-        if not rows and not header_seen and not _is_number(cells[0]):
+        if not rows and not header_seen and not is_number(cells[0]):
             names = [c.lower() for c in cells]
             missing = [c for c in COLUMNS if c not in names]
             if missing:
@@ -77,7 +77,7 @@ def read_pose_csv(path) -> PoseStream:
         try:
             vals = [float(cells[k]) for k in cols]
         except ValueError:
-            bad = next(cells[k] for k in cols if not _is_number(cells[k]))
+            bad = next(cells[k] for k in cols if not is_number(cells[k]))
             raise InputDataError(f"{src}: line {lineno}: {bad!r} is not a number") from None
         rows.append(vals)
         lines.append(lineno)
@@ -155,13 +155,6 @@ def write_pose_csv(path, t, T) -> None:
         for ti, Ti, qi in zip(t, T, q):
             w.writerow([repr(float(ti))] + [repr(float(v)) for v in Ti[:3, 3]] + [repr(float(v)) for v in qi])
 
-
-def _is_number(s: str) -> bool:
-    try:
-        float(s)
-        return True
-    except ValueError:
-        return False
 
 
 def _lines(lines) -> str:

@@ -40,6 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsoft.errors import ConfigError, InputDataError
+from jaxsoft.reading import is_number
 
 MIN_TAU_S = 1e-3  # below this the lag is no lag: the model stays well conditioned
 FIELDS = ("tau_s", "omega_rad_s", "zeta")
@@ -287,7 +288,7 @@ def read_response_csv(path, n_joints: int | None = None) -> ResponseLog:
         try:
             vals = [float(cells[k]) for k in order]
         except ValueError:
-            bad = next(cells[k] for k in order if not _is_number(cells[k]))
+            bad = next(cells[k] for k in order if not is_number(cells[k]))
             raise InputDataError(f"{src}: line {line}: {bad!r} is not a number") from None
         if not all(np.isfinite(vals)):
             raise InputDataError(f"{src}: line {line}: NaN or infinite value")
@@ -310,10 +311,3 @@ def read_response_csv(path, n_joints: int | None = None) -> ResponseLog:
     scale = np.pi / 180.0 if unit == "deg" else 1.0
     return ResponseLog(data[:, 0], data[:, 1:1 + n] * scale, data[:, 1 + n:] * scale, src)
 
-
-def _is_number(s: str) -> bool:
-    try:
-        float(s)
-        return True
-    except ValueError:
-        return False

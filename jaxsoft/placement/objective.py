@@ -398,17 +398,23 @@ def arm_scores(obj: PlacementObjective, x, arm: int):
     return score, (v < 0).sum(-1)
 
 
+def population_chunks(x, chunk: int):
+    """x (P, D) as (n, b, D) chunks of b = min(chunk, P) designs, the last padded with
+    copies of the first design, and ``valid`` (n, b) bool marking the real ones."""
+    P, D = x.shape
+    b = min(chunk, P)
+    n = -(-P // b)
+    pad = n * b - P
+    xs = jnp.concatenate([x, jnp.broadcast_to(x[:1], (pad, D))]) if pad else x
+    return xs.reshape(n, b, D), (jnp.arange(n * b) < P).reshape(n, b)
+
+
 def score_population(obj: PlacementObjective, x):
     """Scores (P,) of a population x (P, D), in chunks of ``obj.chunk`` designs (bounded
     memory), and ``ok`` (K, A) int32: 1 where some design reached pose k with arm i
     (not penalised). This is the GA's scoring function; vmapped via batching, jittable."""
-    P, D = x.shape
-    b = min(obj.chunk, P)
-    n = -(-P // b)
-    pad = n * b - P
-    xs = jnp.concatenate([x, jnp.broadcast_to(x[:1], (pad, D))]) if pad else x
-    xs = xs.reshape(n, b, D)
-    valid = (jnp.arange(n * b) < P).reshape(n, b)
+    P = x.shape[0]
+    xs, valid = population_chunks(x, obj.chunk)
 
     def step(ok, args):
         xc, vc = args

@@ -325,15 +325,10 @@ class PlacementObjectives:
     with_score: bool = True
 
     def __call__(self, obj, x):
-        from jaxsoft.placement.objective import _pose_eval, design_term_columns
+        from jaxsoft.placement.objective import _pose_eval, design_term_columns, population_chunks
 
-        P, D = x.shape
-        b = min(obj.chunk, P)
-        n = -(-P // b)
-        pad = n * b - P
-        xs = jnp.concatenate([x, jnp.broadcast_to(x[:1], (pad, D))]) if pad else x
-        xs = xs.reshape(n, b, D)
-        valid = (jnp.arange(n * b) < P).reshape(n, b)
+        P = x.shape[0]
+        xs, valid = population_chunks(x, obj.chunk)
 
         def step(ok, args):
             xc, vc = args
@@ -352,7 +347,7 @@ class PlacementObjectives:
 
         ok0 = jnp.zeros((obj.n_poses, obj.n_arms), bool)
         ok, F = jax.lax.scan(step, ok0, (xs, valid))
-        return F.reshape(n * b, -1)[:P], ok.astype(jnp.int32)
+        return F.reshape(-1, F.shape[-1])[:P], ok.astype(jnp.int32)
 
 
 __all__ = ["ParetoResult", "ParetoState", "PlacementObjectives", "crowding", "dominates", "front_of", "hypervolume",
