@@ -60,3 +60,16 @@ def random_q(robot, n, seed=0):
     rng = np.random.default_rng(seed)
     lo, hi = robot.sampling_limits()  # one turn for a continuous joint
     return rng.uniform(lo, hi, size=(n, robot.n_joints))
+
+
+@pytest.fixture(scope="module")
+def own_table_cache(tmp_path_factory):
+    """Tables (and the planner's mesh caches) in a temporary folder for one test module,
+    not the user's ~/.cache (use with ``pytestmark = pytest.mark.usefixtures(...)``)."""
+    old = os.environ.get("JAXSOFT_CACHE")
+    os.environ["JAXSOFT_CACHE"] = str(tmp_path_factory.mktemp("cache"))
+    yield
+    if old is None:
+        os.environ.pop("JAXSOFT_CACHE", None)
+    else:
+        os.environ["JAXSOFT_CACHE"] = old

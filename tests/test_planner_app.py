@@ -12,18 +12,7 @@ import numpy as np
 import pytest
 
 
-@pytest.fixture(scope="module", autouse=True)
-def own_cache(tmp_path_factory):
-    """Tables and mesh caches in a temporary folder, not the user's ~/.cache."""
-    import os
-
-    old = os.environ.get("JAXSOFT_CACHE")
-    os.environ["JAXSOFT_CACHE"] = str(tmp_path_factory.mktemp("cache"))
-    yield
-    if old is None:
-        os.environ.pop("JAXSOFT_CACHE", None)
-    else:
-        os.environ["JAXSOFT_CACHE"] = old
+pytestmark = pytest.mark.usefixtures("own_table_cache")  # tables and mesh caches in a temporary folder
 
 TASK = """
 name = "planner_app"
