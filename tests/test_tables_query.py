@@ -8,7 +8,7 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
@@ -108,6 +108,7 @@ def test_pi_wrap_and_canonical_sign():
 
 @settings(max_examples=200, deadline=None)
 @given(st.lists(st.floats(-1, 1, allow_nan=False), min_size=4, max_size=4).filter(lambda v: np.linalg.norm(v) > 1e-3))
+@example([1e-6, -1.0, 1.0, 1.0])  # a half turn within float32: either sign of the axis
 def test_rotation_vector_matches_scipy_and_geometry(v):
     quat = np.asarray(v, np.float64) / np.linalg.norm(v)
     R = Rotation.from_quat([quat[1], quat[2], quat[3], quat[0]])
@@ -120,7 +121,14 @@ def test_rotation_vector_matches_scipy_and_geometry(v):
         np.testing.assert_allclose(r, r_ref, atol=1e-6)
         np.testing.assert_allclose(r_mat, r_ref, atol=2e-5)
     # one representative per orientation: equal to geometry.canonical_rotvec up to the wrap
-    np.testing.assert_allclose(np.mod(r - r_geo + math.pi, 2 * math.pi) - math.pi, 0, atol=1e-6)
+    d = np.mod(r - r_geo + math.pi, 2 * math.pi) - math.pi
+    if theta > math.pi - 1e-3 and np.abs(d).max() > 1e-6:
+        # within float32 of a half turn (|w| ~ 1e-6), r and -r name one rotation and the
+        # two float32 programs may pick either: the same rotation is what must hold
+        np.testing.assert_allclose(Rotation.from_rotvec(r).as_matrix(), Rotation.from_rotvec(r_geo).as_matrix(),
+                                   atol=1e-5)
+    else:
+        np.testing.assert_allclose(d, 0, atol=1e-6)
 
 
 @settings(max_examples=100, deadline=None)
