@@ -17,6 +17,7 @@ from jaxsoft.collision import (Boxes, Capsules, HalfSpaces, arm_capsules, capsul
                                capsule_halfspace, clearance_summary, collision_from_dict, collision_to_dict,
                                path_clearance, posed_capsules)
 from jaxsoft.collision.check import ArmBody, ClearanceSummary
+from jaxsoft.collision.scene import CollisionSettings
 from jaxsoft.collision.arm_model import BASE_FRAME, FITTED_RADIUS_M, fitted_radii
 from jaxsoft.errors import ConfigError
 from jaxsoft.geometry_np import pose_xyz_euler, random_rotation
@@ -284,3 +285,18 @@ def test_collision_config_round_trip_and_errors():
         with pytest.raises(ConfigError) as e:
             collision_from_dict(bad, "t.toml", _parse_pose)
         assert e.value.field == field and "t.toml" in str(e.value)
+
+
+def test_task_config_reads_and_writes_its_collision_table():
+    from jaxsoft.placement.config import read_toml, task_from_dict, task_to_dict
+
+    d = read_toml("configs/exp1_kaa_baxter.toml")
+    assert task_from_dict(d, "exp1.toml").collision == CollisionSettings()
+    d["collision"] = {"margin_m": 0.01, "obstacles": [{"kind": "floor", "z_m": -0.9}]}
+    t = task_from_dict(d, "exp1.toml")
+    assert t.collision.margin_m == 0.01 and t.collision.obstacles[0].z_m == -0.9
+    assert task_from_dict(task_to_dict(t), "again.toml").collision == t.collision
+    d["collision"] = {"obstacle": []}
+    with pytest.raises(ConfigError) as e:
+        task_from_dict(d, "exp1.toml")
+    assert e.value.field == "collision.obstacle"

@@ -38,6 +38,13 @@ The file format (all sections but ``[optimizer]`` and ``[[arms]].table`` require
     end = { xyz = [...] }
     n = 19
 
+    [collision]                       # optional: obstacles, the object's box, a contact margin
+    margin_m = 0.02                   #   (jaxsoft.collision.scene); arm-arm contact is always checked
+    [[collision.obstacles]]
+    kind = "box"                      # "box" (center, size_m) | "table" | "floor" (z_m)
+    center = { xyz = [0.6, 0.0, -0.2] }
+    size_m = [0.8, 1.2, 0.05]
+
     [optimizer]                       # optional; every key optional
     population = 3000
     generations = 200
@@ -87,6 +94,7 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxsoft.collision.scene import CollisionSettings, collision_from_dict, collision_to_dict
 from jaxsoft.errors import ConfigError
 from jaxsoft.files import atomic_open
 from jaxsoft.geometry_np import is_rigid, matrix_to_euler_xzx, pose_xyz_euler
@@ -96,7 +104,7 @@ from jaxsoft.placement.task import (BASE_VARS, POSE_ORDERS, ArmSpec, BaseVariabl
 
 BASE_KEYS = ("x", "y", "z", "a_deg", "b_deg", "c_deg")  # config keys of BASE_VARS (angles in degrees)
 
-_TOP = {"name", "description", "object_mass_kg", "seed", "poses", "optimizer", "arms", "terms", "check"}
+_TOP = {"name", "description", "object_mass_kg", "seed", "poses", "optimizer", "arms", "terms", "check", "collision"}
 _OPT = tuple(f.name for f in dataclasses.fields(GASettings) if f.name != "seed")  # seed is top-level
 _ARM = {"name", "robot", "limits", "grasp", "base", "table", "base_link", "tip_link", "joint_limits_deg"}
 _BASE = set(BASE_KEYS) | {"allow_tilt"}
@@ -158,9 +166,10 @@ def task_from_dict(data: dict, source: str = "<dict>", default_name: str = "task
                     "object_mass_kg = 0 to score manipulability only, or set allow_tilt = true to accept a "
                     "flagged result")
     terms = _parse_terms(data.get("terms", []), source)
+    collision = collision_from_dict(data.get("collision", {}), source, _parse_pose)
     return PlacementTask(name=name, arms=arms, object_poses=pose_set.poses(), object_mass_kg=float(mass),
                          settings=settings, description=description, source=source, pose_set=pose_set,
-                         terms=terms, poses_as=poses_as, check=check)
+                         terms=terms, poses_as=poses_as, check=check, collision=collision)
 
 
 def _no_unknown(d, allowed, source, prefix):
@@ -510,6 +519,8 @@ def task_to_dict(task: PlacementTask) -> dict:
         if c.paths:
             d["check"]["paths"] = [{"name": p.name, "start": _pose_dict(p.path.T_start),
                                     "end": _pose_dict(p.path.T_end), "n": int(p.path.n)} for p in c.paths]
+    if task.collision != CollisionSettings():
+        d["collision"] = collision_to_dict(task.collision, _pose_dict)
     return d
 
 

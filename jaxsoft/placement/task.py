@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from jaxsoft import validate
+from jaxsoft.collision.scene import CollisionSettings
 from jaxsoft.errors import ConfigError
 from jaxsoft.placement.poses import PoseGrid, PosePath, PoseSet
 
@@ -164,6 +165,9 @@ class PlacementTask:
     terms: tuple = ()  # objective terms beyond Algorithm 5 (jaxsoft.placement.terms), in config order
     poses_as: str = ""  # "path" or "set" as the config said; "" = the default of the pose kind
     check: CheckSettings = field(default_factory=CheckSettings)
+    # What the arms must stay clear of ([collision]; jaxsoft.collision): obstacles, the
+    # object's box, the contact margin. Arm-arm contact is checked whatever it lists.
+    collision: CollisionSettings = field(default_factory=CollisionSettings)
 
     @property
     def poses_kind(self) -> str:
