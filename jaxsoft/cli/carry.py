@@ -6,6 +6,7 @@ import json
 import os
 import sys
 
+from jaxsoft.cli.options import add_cache_dir, add_output_flags
 from jaxsoft.validate import POSITIVE, SEED
 
 
@@ -32,10 +33,9 @@ def register(sub):
     p.add_argument("--fault", metavar="ARM:T_S[:KIND]", action="append", default=[],
                    help="inject a valve fault on a simulated soft arm at T_S [s] of the run: limp (default) or stuck")
     p.add_argument("--exact", action="store_true", help="simulate without model, base or tracker errors (noise stays)")
-    p.add_argument("--cache-dir", help="table cache directory (when the placement is optimised)")
-    p.add_argument("--json", action="store_true", help="print the result's metrics as JSON instead of the summary")
-    p.add_argument("--no-plots", action="store_true", help="skip the PNG plot")
-    p.add_argument("--quiet", action="store_true", help="no progress output on stderr")
+    add_cache_dir(p, help="table cache directory (when the placement is optimised)")
+    add_output_flags(p, json_help="print the result's metrics as JSON instead of the summary",
+                     plots_help="skip the PNG plot")
     p.set_defaults(func=run)
 
 

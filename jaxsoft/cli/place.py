@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 
+from jaxsoft.cli.options import add_cache_dir, add_output_flags
 from jaxsoft.validate import COUNT, FRACTION, NON_NEGATIVE, SEED, int_arg
 
 
@@ -15,20 +16,17 @@ def register(sub):
                     "a jitted genetic algorithm. Writes DIR/result.json, DIR/convergence.png and DIR/scene.png.")
     p.add_argument("config", help="task config (TOML), e.g. configs/exp1_kaa_baxter.toml")
     p.add_argument("--out", metavar="DIR", help="output directory (default: runs/<task name>)")
-    p.add_argument("--json", action="store_true", help="print the result JSON to stdout instead of the summary")
     p.add_argument("--population", type=int_arg(4), help="override optimizer.population")
     p.add_argument("--generations", type=COUNT, help="override optimizer.generations")
     p.add_argument("--seed", type=SEED, help="override the seed")
     p.add_argument("--perturb-m", type=NON_NEGATIVE, help="override optimizer.perturb_m")
     p.add_argument("--perturb-deg", type=NON_NEGATIVE, help="override optimizer.perturb_deg")
     p.add_argument("--mutation-prob", type=FRACTION, help="override optimizer.mutation_prob")
-    p.add_argument("--cache-dir", help="table cache directory (default: $JAXSOFT_CACHE or ~/.cache/jaxsoft/tables)")
+    add_cache_dir(p)
     p.add_argument("--no-ik-check", action="store_true",
                    help="skip the IK check of the best design (every arm's joint path, or for a set every pose) "
                         "and moving the bases that fail it")
-    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
-    p.add_argument("--quiet", action="store_true", help="no progress output on stderr")
-    p.add_argument("--verbose", action="store_true", help="list every missed pose range (default: counts and the first ranges)")
+    add_output_flags(p, json_help="print the result JSON to stdout instead of the summary", verbose=True)
     p.set_defaults(func=run)
 
 

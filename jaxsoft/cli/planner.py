@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from jaxsoft.cli.options import add_cache_dir
 from jaxsoft.validate import int_arg
 
 
@@ -18,7 +19,7 @@ def register(sub):
                                                           "the URL printed has the port actually used")
     p.add_argument("--host", default="127.0.0.1",
                    help="address to bind (default 127.0.0.1, this machine only; 0.0.0.0 exposes it to the network)")
-    p.add_argument("--cache-dir", help="table cache directory (default: $JAXSOFT_CACHE or ~/.cache/jaxsoft/tables)")
+    add_cache_dir(p)
     p.add_argument("--state-file", metavar="FILE",
                    help="write what the planner shows (task, progress, score, joint state) as JSON to FILE after "
                         "every change, for scripts and tests")

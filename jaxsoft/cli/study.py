@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import sys
 
+from jaxsoft.cli.options import add_cache_dir, add_output_flags
 from jaxsoft.validate import COUNT
 
 
@@ -29,7 +30,7 @@ def register(sub):
                         "one; implies --executor ray")
     r.add_argument("--workers", type=COUNT, metavar="N", help="Ray: runs at once (default: all CPUs of the local Ray)")
     r.add_argument("--db", metavar="PATH", help="study database (default: runs/studies/<study name>.sqlite)")
-    r.add_argument("--cache-dir", help="table cache directory (default: $JAXSOFT_CACHE or ~/.cache/jaxsoft/tables)")
+    add_cache_dir(r)
     r.add_argument("--retry-failed", action="store_true", help="run failed runs again (default: keep their rows)")
     r.add_argument("--dry-run", action="store_true", help="list the sweeps and how many runs are left; run nothing")
     r.add_argument("--quiet", action="store_true", help="no progress output on stderr")
@@ -49,8 +50,8 @@ def register(sub):
     rp.add_argument("--study", metavar="NAME", help="only this study (default: every study in the database)")
     rp.add_argument("--out", metavar="DIR", help="write report.json, report.txt and the plots here")
     rp.add_argument("--csv", metavar="FILE", help="write every row as CSV")
-    rp.add_argument("--no-plots", action="store_true", help="with --out: skip the PNG plots")
-    rp.add_argument("--json", action="store_true", help="print the report as JSON instead of the table")
+    add_output_flags(rp, json_help="print the report as JSON instead of the table",
+                     plots_help="with --out: skip the PNG plots", quiet=False)
     rp.set_defaults(func=report)
 
 

@@ -6,6 +6,7 @@ import json
 import math
 import time
 
+from jaxsoft.cli.options import add_cache_dir
 from jaxsoft.validate import COUNT, FINITE, POSITIVE, SEED, float_arg
 
 
@@ -32,7 +33,7 @@ def register(sub):
     b.add_argument("--seed", type=SEED)
     b.add_argument("--method", choices=("auto", "factorized", "direct"), default="auto")
     b.add_argument("--out", help="write the table to this file (.jxtable) instead of the cache")
-    b.add_argument("--cache-dir", help="cache directory (default $JAXSOFT_CACHE or ~/.cache/jaxsoft/tables)")
+    add_cache_dir(b)
     b.add_argument("--force", action="store_true",
                    help="rebuild even if the cache holds the table (a damaged cached table is always rebuilt)")
     b.add_argument("--max-hours", type=POSITIVE, default=24.0 * 7,

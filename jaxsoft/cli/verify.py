@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 
+from jaxsoft.cli.options import add_output_flags
 from jaxsoft.validate import NON_NEGATIVE, POSITIVE, SEED, int_arg
 
 
@@ -28,10 +29,7 @@ def register(sub):
     p.add_argument("--rot-weight", type=POSITIVE, metavar="M_PER_RAD",
                    help="IK weight of the orientation error against position (default: a third of the arm's "
                         "reach); a small value makes unreachable poses trade orientation for position")
-    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
-    p.add_argument("--json", action="store_true", help="print verify.json to stdout instead of the summary")
-    p.add_argument("--verbose", action="store_true", help="list every missed pose range (default: counts and the first ranges)")
-    p.add_argument("--quiet", action="store_true", help="no progress output on stderr")
+    add_output_flags(p, json_help="print verify.json to stdout instead of the summary", verbose=True)
     p.set_defaults(func=run)
 
 
