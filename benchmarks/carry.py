@@ -32,12 +32,12 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402
-import platform  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
+from machine import machine_info  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
@@ -63,14 +63,6 @@ ABSOLUTE = {1: {"pos_median_max_m": 0.03, "rot_median_max_deg": 3.0}}
 
 def log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
-
-
-def machine() -> dict:
-    import jax
-
-    return {"platform": platform.platform(), "cpu_count": os.cpu_count(), "jax": jax.__version__,
-            "devices": [str(d) for d in jax.devices()], "xla_flags": os.environ.get("XLA_FLAGS", ""),
-            "loadavg": list(os.getloadavg())}
 
 
 def placement_for(traj: str, reuse: bool, margin_deg: float) -> tuple:
@@ -409,7 +401,7 @@ def main(argv=None) -> int:
     from jaxsoft.files import write_json_atomic
 
     t_start = time.perf_counter()
-    result = {"benchmark": "carry", "machine": machine(), "settings": vars(args), "experiments": {}}
+    result = {"benchmark": "carry", "machine": machine_info(), "settings": vars(args), "experiments": {}}
     if args.update and Path(args.out).exists():
         from jaxsoft.reading import read_json
 

@@ -18,25 +18,18 @@ import os
 os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
 
 import json  # noqa: E402
-import platform  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
+from machine import machine_info
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 RESULTS = HERE / "results" / "placement.json"
 TARGETS_S = {"exp1_kaa_baxter": 5.0, "exp4_four_kaa": 10.0, "exp6_workspace": 60.0}
-
-
-def machine() -> dict:
-    import jax
-
-    return {"platform": platform.platform(), "cpu_count": os.cpu_count(), "processor": platform.processor(),
-            "jax": jax.__version__, "devices": [str(d) for d in jax.devices()]}
 
 
 def load(name: str):
@@ -226,7 +219,7 @@ def main(argv) -> int:
     t_tables = time.perf_counter() - t0
     print(f"tables ready in {t_tables:.1f} s (from the cache or built)", flush=True)
     gens = 20 if quick else 200
-    out = {"machine": machine(), "quick": quick, "tables_s": t_tables, "experiments": {}}
+    out = {"machine": machine_info(), "quick": quick, "tables_s": t_tables, "experiments": {}}
     if ga_only:
         print(json.dumps(bench_experiment("exp1_kaa_baxter", tables, 3000, gens, mesh_compare=False), indent=1))
         return 0

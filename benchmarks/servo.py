@@ -18,12 +18,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from machine import machine_info
 
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
@@ -36,13 +36,6 @@ THESIS = {"king_louie": {"ik_only_mm": 67.0, "servo_mm": 2.2, "overshoot_pct_xyz
 
 def log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
-
-
-def machine() -> dict:
-    import jax
-
-    return {"platform": platform.platform(), "cpu_count": os.cpu_count(), "processor": platform.processor(),
-            "jax": jax.__version__, "devices": [str(d) for d in jax.devices()]}
 
 
 def pct(v, q) -> float:
@@ -303,7 +296,7 @@ def main(argv=None) -> int:
                     help="redo the summary and plots from the saved raw series (no simulation)")
     args = ap.parse_args(argv)
     RESULTS.mkdir(parents=True, exist_ok=True)
-    results = {"benchmark": "servo", "machine": machine(), "loadavg_start": list(os.getloadavg()),
+    results = {"benchmark": "servo", "machine": machine_info(), "loadavg_start": list(os.getloadavg()),
                "settings": {"arms": args.arms, "duration_s": args.duration, "seed": args.seed,
                             "physics": "MJX, implicitfast, 300 Hz (one physics step per joint-control tick)",
                             "servo_rate_hz": 20, "sensor_rate_hz": 100},

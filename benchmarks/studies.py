@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import resource
 import statistics
 import subprocess
@@ -28,19 +27,13 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from machine import machine_info
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 RESULTS = HERE / "results" / "studies.json"
 TASK = ROOT / "configs" / "exp1_kaa_baxter.toml"
 JAXSOFT = [sys.executable, "-m", "jaxsoft.cli.main"]
-
-
-def machine() -> dict:
-    import jax
-
-    return {"platform": platform.platform(), "cpu_count": os.cpu_count(), "python": platform.python_version(),
-            "jax": jax.__version__}
 
 
 def prepare_tables() -> float:
@@ -119,7 +112,7 @@ def main(argv=None) -> int:
     ap.add_argument("--ray-runs", type=int, default=None, help="runs of the Ray study (default: --runs)")
     args = ap.parse_args(argv)
     out = {"benchmark": "studies", "task": str(TASK.relative_to(ROOT)), "population": 3000, "generations": 200,
-           "ik_check": False, "runs": args.runs, "machine": machine(), "loadavg_start": list(os.getloadavg())}
+           "ik_check": False, "runs": args.runs, "machine": machine_info(), "loadavg_start": list(os.getloadavg())}
     with tempfile.TemporaryDirectory(prefix="jaxsoft-bench-studies-") as tmp:
         tmp = Path(tmp)
         out["tables_prepare_s"] = prepare_tables()

@@ -23,7 +23,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import platform
 import resource
 import shutil
 import subprocess
@@ -31,6 +30,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from machine import machine_info, loadavg
 
 HERE = Path(__file__).resolve().parent
 OUT = HERE / "results" / "tables.json"
@@ -48,19 +48,6 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def load():
-    return [round(x, 2) for x in os.getloadavg()]
-
-
-def machine() -> dict:
-    import jax
-
-    dev = jax.devices()[0]
-    return {"platform": platform.platform(), "cpu_count": os.cpu_count(), "processor": platform.processor(),
-            "jax": jax.__version__, "device": f"{dev.platform}:{getattr(dev, 'device_kind', '')}",
-            "loadavg_start": load()}
-
-
 # ----------------------------------------------------------------- child: one build, own RSS
 
 
@@ -73,7 +60,7 @@ def child_build(name: str, spec_json: str | None, warm: bool, save: str | None) 
     robot = jaxsoft.load_robot(name)
     spec = TableSpec.from_dict(json.loads(spec_json)) if spec_json else default_spec(name)
     out = {"robot": name, "sampling": spec.sampling, "configurations": spec.n_configurations(robot),
-           "bins": spec.size, "loadavg_before": load()}
+           "bins": spec.size, "loadavg_before": loadavg()}
     t0 = time.perf_counter()
     table = build_table(robot, spec, progress=False)
     jax.block_until_ready(table.w_max)
@@ -88,7 +75,7 @@ def child_build(name: str, spec_json: str | None, warm: bool, save: str | None) 
     if save:
         save_table(table, save)
     out["peak_rss_mb"] = peak_rss_mb()
-    out["loadavg_after"] = load()
+    out["loadavg_after"] = loadavg()
     return out
 
 
@@ -101,7 +88,7 @@ def child_load(path: str) -> dict:
     t0 = time.perf_counter()
     table = load_table(path)
     jax.block_until_ready(table.w_max)
-    return {"load_s": time.perf_counter() - t0, "loadavg": load()}
+    return {"load_s": time.perf_counter() - t0, "loadavg": loadavg()}
 
 
 def in_child(*args) -> dict:
@@ -161,7 +148,7 @@ def pinocchio_loop(name: str, n: int) -> dict:
             if key not in table or w > table[key][0]:
                 table[key] = (w, f)
     dt = time.perf_counter() - t0
-    return {"robot": name, "configurations": n, "seconds": dt, "configs_per_s": n / dt, "loadavg": load()}
+    return {"robot": name, "configurations": n, "seconds": dt, "configs_per_s": n / dt, "loadavg": loadavg()}
 
 
 def direct_vs_factorized(quick: bool) -> dict:
@@ -184,7 +171,7 @@ def direct_vs_factorized(quick: bool) -> dict:
         out[f"{label}_configs_per_s"] = out["configurations"] / out[f"{label}_warm_s"]
         out[f"{label}_reached"] = t.n_reached
     out["ratio_factorized_over_direct"] = out["factorized_configs_per_s"] / out["direct_configs_per_s"]
-    out["loadavg"] = load()
+    out["loadavg"] = loadavg()
     return out
 
 
@@ -201,7 +188,7 @@ def coverage(n: int) -> dict:
         t = build_table(robot, TableSpec(**{**base, "sampling": mode, "n_samples": n}), progress=False)
         out[f"{mode}_reached"] = t.n_reached
         out[f"{mode}_s"] = time.perf_counter() - t0
-    out["loadavg"] = load()
+    out["loadavg"] = loadavg()
     return out
 
 
@@ -238,7 +225,7 @@ def main(argv) -> int:
     import jaxsoft  # noqa: F401
     from jaxsoft.tables import TableSpec, default_spec
 
-    res = {"machine": machine()}
+    res = {"machine": machine_info()}
     print(f"machine: {res['machine']}", flush=True)
     tmp = Path(tempfile.mkdtemp(prefix="jaxsoft-bench-"))
     kaa_file = str(tmp / "kaa.jxtable")
@@ -312,7 +299,7 @@ def main(argv) -> int:
         "peak_rss_lt_2GB": max(kaa["peak_rss_mb"], bax["peak_rss_mb"]) < 2048,
         "kaa_load_lt_1s": res["kaa_load"]["median_s"] < 1.0,
     }
-    res["machine"]["loadavg_end"] = load()
+    res["machine"]["loadavg_end"] = loadavg()
     print(f"targets: {res['targets']}")
     from jaxsoft.files import write_json_atomic
 
