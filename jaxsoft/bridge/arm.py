@@ -117,3 +117,15 @@ def pose_3x4(T) -> list:
 
 def all_finite(values) -> bool:
     return all(math.isfinite(v) for v in values)
+
+
+def checked_command(info: ArmInfo, q) -> tuple:
+    """A joint command q (n,) [rad] as floats, checked against the arm's joint count:
+    every backend's ``send`` refuses a wrong length or a non-finite position the same way."""
+    from jaxsoft.errors import InputDataError
+
+    q = tuple(float(v) for v in q)
+    if len(q) != info.n_joints or not all_finite(q):
+        raise InputDataError(f"command for {info.name}: expected {info.n_joints} finite joint positions, "
+                             f"got {list(q)}")
+    return q

@@ -25,9 +25,9 @@ import sys
 import threading
 import time
 
-from jaxsoft.bridge.arm import ArmInfo, JointState, all_finite
+from jaxsoft.bridge.arm import ArmInfo, JointState, checked_command
 from jaxsoft.bridge.arm_file import ArmSpec
-from jaxsoft.errors import ArmBackendError, InputDataError
+from jaxsoft.errors import ArmBackendError
 
 BAXTER_POSITION_MODE = 1
 ROS_PACKAGES = {"rospy": "python3-rospy", "std_msgs": "python3-std-msgs", "sensor_msgs": "python3-sensor-msgs",
@@ -140,10 +140,7 @@ class RosArm:
         self._tip = quaternion_pose((p.x, p.y, p.z), (o.x, o.y, o.z, o.w))
 
     def send(self, q, t: float | None = None) -> None:
-        q = tuple(float(v) for v in q)
-        if len(q) != self._info.n_joints or not all_finite(q):
-            raise InputDataError(f"command for {self._info.name}: expected {self._info.n_joints} finite joint "
-                                 f"positions, got {list(q)}")
+        q = checked_command(self._info, q)
         self._pub.publish(self._message(q))
         self._q_cmd = q
 

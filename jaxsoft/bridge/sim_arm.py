@@ -17,8 +17,7 @@ import time
 
 import numpy as np
 
-from jaxsoft.bridge.arm import ArmInfo, JointState, all_finite, pose_rows
-from jaxsoft.errors import InputDataError
+from jaxsoft.bridge.arm import ArmInfo, JointState, checked_command, pose_rows
 
 DEFAULT_DQ_MAX_DEG_S = 90.0  # ASSUMED velocity limit of a soft arm's joint commands
 
@@ -86,10 +85,7 @@ class SimArm:
         return self._thread is not None
 
     def send(self, q, t: float | None = None) -> None:
-        q = tuple(float(v) for v in q)
-        if len(q) != self._info.n_joints or not all_finite(q):
-            raise InputDataError(f"command for {self._info.name}: expected {self._info.n_joints} finite joint "
-                                 f"positions, got {list(q)}")
+        q = checked_command(self._info, q)
         if self.realtime:
             self._q_cmd = q  # the thread's next tick takes it
             return

@@ -130,12 +130,9 @@ class SceneArm:
         return self._info
 
     def send(self, q, t: float | None = None) -> None:
-        from jaxsoft.bridge.arm import all_finite
+        from jaxsoft.bridge.arm import checked_command
 
-        q = tuple(float(v) for v in q)
-        if len(q) != self._info.n_joints or not all_finite(q):
-            raise InputDataError(f"command for {self.name}: expected {self._info.n_joints} finite joint positions, "
-                                 f"got {list(q)}")
+        q = checked_command(self._info, q)
         self.stopped = False
         self._shared.submit(self.name, q, t)
 
