@@ -54,6 +54,15 @@ The file format (all sections but ``[optimizer]`` and ``[[arms]].table`` require
     penalty = -100.0
     center_rule = "algorithm5"        # or "fallthrough" (see objective.py)
 
+    [pareto]                          # optional: `jaxsoft place --pareto` (NSGA-II), every key optional
+    objectives = ["score", "path_payload", "path_manipulability"]   # "score" (Algorithm 5 + the other
+    #                                 #   [[terms]]) and registered design-term kinds (their [[terms]]
+    #                                 #   entry, else their defaults); all maximised, at least 2
+    population = 400
+    generations = 100
+    weights = [1.0, 1.0, 1.0]         # which design of the front the IK check gets (objectives scaled
+    #                                 #   to [0, 1] over the front; default equal)
+
     [[arms]]
     name = "kaa"
     robot = "kaa"                     # a load_robot name, or a URDF path (relative: to this file)
@@ -70,6 +79,10 @@ The file format (all sections but ``[optimizer]`` and ``[[arms]].table`` require
     b_deg = [-180.0, 180.0]           # with a = c = 0, b is the yaw about the vertical
     c_deg = 0.0
     allow_tilt = false                # see below
+    [arms.grasp_offset]               # optional: grasp variables, co-optimised with the bases (default all 0)
+    dy = [-0.1, 0.1]                  # offsets of T_o_e along the object's x, y, z axes [m]: dx, dy, dz
+    ry_deg = [-30.0, 30.0]            # rotations about the object's x, y, z axes through the grasp point
+    #                                 #   [deg]: rx_deg, ry_deg, rz_deg (R = Rz Ry Rx R_o_e); number = fixed
     [arms.table]                      # optional overrides of the robot's default TableSpec
     d_xyz_m = 0.1                     # or [dx, dy, dz]
     d_rot_deg = 30.0
@@ -99,14 +112,17 @@ from jaxsoft.errors import ConfigError
 from jaxsoft.files import atomic_open
 from jaxsoft.geometry_np import is_rigid, matrix_to_euler_xzx, pose_xyz_euler
 from jaxsoft.placement.poses import PoseGrid, PoseList, PosePath
-from jaxsoft.placement.task import (BASE_VARS, POSE_ORDERS, ArmSpec, BaseVariable, CheckSettings, GASettings,
-                                   NamedPath, PlacementTask, check_settings)
+from jaxsoft.placement.task import (BASE_VARS, GRASP_VARS, PARETO_SCORE, POSE_ORDERS, ArmSpec, BaseVariable,
+                                   CheckSettings, GASettings, NamedPath, ParetoSettings, PlacementTask, check_settings)
 
 BASE_KEYS = ("x", "y", "z", "a_deg", "b_deg", "c_deg")  # config keys of BASE_VARS (angles in degrees)
+GRASP_KEYS = ("dx", "dy", "dz", "rx_deg", "ry_deg", "rz_deg")  # config keys of GRASP_VARS ([arms.grasp_offset])
 
-_TOP = {"name", "description", "object_mass_kg", "seed", "poses", "optimizer", "arms", "terms", "check", "collision"}
+_TOP = {"name", "description", "object_mass_kg", "seed", "poses", "optimizer", "arms", "terms", "check", "collision",
+        "pareto"}
 _OPT = tuple(f.name for f in dataclasses.fields(GASettings) if f.name != "seed")  # seed is top-level
-_ARM = {"name", "robot", "limits", "grasp", "base", "table", "base_link", "tip_link", "joint_limits_deg"}
+_ARM = {"name", "robot", "limits", "grasp", "grasp_offset", "base", "table", "base_link", "tip_link",
+        "joint_limits_deg"}
 _BASE = set(BASE_KEYS) | {"allow_tilt"}
 _TABLE = {"d_xyz_m": "d_xyz", "d_rot_deg": "d_rot", "dq_deg": "dq", "sampling": "sampling",
           "n_samples": "n_samples", "seed": "seed", "lower_m": "lower", "upper_m": "upper"}
@@ -154,8 +170,8 @@ def task_from_dict(data: dict, source: str = "<dict>", default_name: str = "task
     for i, n in enumerate(names):
         if n in names[:i]:
             raise ConfigError(source, f"arms[{i}].name", f"duplicate arm name {n!r}")
-    if not any(a.free_mask.any() for a in arms):
-        raise ConfigError(source, "arms[*].base", "no free base variable: give at least one as [min, max]")
+    if not any(a.free_mask.any() or a.grasp_free_mask.any() for a in arms):
+        raise ConfigError(source, "arms[*].base", "no free base or grasp variable: give at least one as [min, max]")
     if mass > 0:
         for i, a in enumerate(arms):
             if a.tilts and not a.allow_tilt:
@@ -167,9 +183,10 @@ def task_from_dict(data: dict, source: str = "<dict>", default_name: str = "task
                     "flagged result")
     terms = _parse_terms(data.get("terms", []), source)
     collision = collision_from_dict(data.get("collision", {}), source, _parse_pose)
+    pareto = _parse_pareto(data["pareto"], source) if "pareto" in data else None
     return PlacementTask(name=name, arms=arms, object_poses=pose_set.poses(), object_mass_kg=float(mass),
                          settings=settings, description=description, source=source, pose_set=pose_set,
-                         terms=terms, poses_as=poses_as, check=check, collision=collision)
+                         terms=terms, poses_as=poses_as, check=check, collision=collision, pareto=pareto)
 
 
 def _no_unknown(d, allowed, source, prefix):
@@ -366,19 +383,14 @@ def _parse_arm(d, source, i) -> ArmSpec:
                                               "[min, max] = free)")
     b = d["base"]
     _no_unknown(b, _BASE, source, p + "base.")
-    base = []
-    for var, key in zip(BASE_VARS, BASE_KEYS):
-        f = f"{p}base.{key}"
-        v = b.get(key, 0.0)
-        to_si = math.radians if key.endswith("_deg") else float
-        if isinstance(v, list):
-            lo, hi = _vector(v, 2, source, f)
-            if lo > hi:
-                raise ConfigError(source, f, f"bounds [min, max] with min > max: [{lo:g}, {hi:g}]")
-            base.append(BaseVariable(var, to_si(lo), to_si(hi), lo < hi))
-        else:
-            x = to_si(_as_float(v, source, f))
-            base.append(BaseVariable(var, x, x, False))
+    base = _parse_variables(b, BASE_VARS, BASE_KEYS, source, p + "base.")
+    grasp_offset = ()
+    if "grasp_offset" in d:
+        g = d["grasp_offset"]
+        _no_unknown(g, set(GRASP_KEYS), source, p + "grasp_offset.")
+        grasp_offset = _parse_variables(g, GRASP_VARS, GRASP_KEYS, source, p + "grasp_offset.")
+        if not any(v.free or v.value for v in grasp_offset):  # all fixed at 0: the grasp as given
+            grasp_offset = ()
     allow_tilt = _get(b, "allow_tilt", bool, source, p + "base.allow_tilt", False)
     table = []
     t = d.get("table", {})
@@ -405,8 +417,8 @@ def _parse_arm(d, source, i) -> ArmSpec:
             if key.endswith("_deg"):
                 v = math.radians(v)
         table.append((spec_field, v))
-    arm = ArmSpec(name=name, robot=robot, limits=limits, T_o_e=T_o_e, base=tuple(base),
-                  table=tuple(table), allow_tilt=allow_tilt, joint_limits=joint_limits, **chain)
+    arm = ArmSpec(name=name, robot=robot, limits=limits, T_o_e=T_o_e, base=base, table=tuple(table),
+                  allow_tilt=allow_tilt, joint_limits=joint_limits, grasp_offset=grasp_offset, **chain)
     loaded = None
     if chain["base_link"] or chain["tip_link"] or joint_limits is not None or robot.endswith(".urdf"):
         loaded = _check_arm_robot(arm, source, p)
@@ -418,6 +430,75 @@ def _parse_arm(d, source, i) -> ArmSpec:
         replace_spec(default_spec(loaded.name if loaded else robot, loaded), dict(table), source,
                      {f: f"{p}table.{k}" for k, f in _TABLE.items()})
     return arm
+
+
+def _parse_variables(d: dict, names, keys, source: str, prefix: str) -> tuple[BaseVariable, ...]:
+    """Design variables from a table of ``keys`` (missing: fixed at 0): a number is fixed,
+    [min, max] free (min == max: fixed there); a key ending in _deg is in degrees (SI here)."""
+    out = []
+    for var, key in zip(names, keys):
+        f = prefix + key
+        v = d.get(key, 0.0)
+        to_si = math.radians if key.endswith("_deg") else float
+        if isinstance(v, list):
+            lo, hi = _vector(v, 2, source, f)
+            if lo > hi:
+                raise ConfigError(source, f, f"bounds [min, max] with min > max: [{lo:g}, {hi:g}]")
+            out.append(BaseVariable(var, to_si(lo), to_si(hi), lo < hi))
+        else:
+            x = to_si(_as_float(v, source, f))
+            out.append(BaseVariable(var, x, x, False))
+    return tuple(out)
+
+
+def _variables_dict(variables, keys) -> dict:
+    """The config table of design variables (inverse of :func:`_parse_variables`)."""
+    out = {}
+    for v, key in zip(variables, keys):
+        conv = exact_degrees if key.endswith("_deg") else float
+        out[key] = [conv(v.lower), conv(v.upper)] if v.free else conv(v.value)
+    return out
+
+
+_PARETO = {"objectives", "population", "generations", "weights"}
+
+
+def pareto_objective_kinds() -> tuple[str, ...]:
+    """The names a ``[pareto]`` objective may take: "score" and the registered design terms."""
+    from jaxsoft.placement.terms import DesignTerm, term_class, term_kinds
+
+    return (PARETO_SCORE,) + tuple(k for k in term_kinds() if issubclass(term_class(k), DesignTerm))
+
+
+def _parse_pareto(d, source) -> ParetoSettings:
+    """``[pareto]``: the objectives by name, NSGA-II's sizes, the default pick's weights."""
+    from jaxsoft import validate
+
+    _no_unknown(d, _PARETO, source, "pareto.")
+    dflt = ParetoSettings()
+    objectives = d.get("objectives", list(dflt.objectives))
+    choices = pareto_objective_kinds()
+    if not isinstance(objectives, list) or not all(isinstance(o, str) for o in objectives):
+        raise ConfigError(source, "pareto.objectives", f"expected a list of names (of {', '.join(choices)}), "
+                                                       f"got {objectives!r}")
+    for i, o in enumerate(objectives):
+        if o not in choices:
+            raise ConfigError(source, f"pareto.objectives[{i}]", f"unknown objective {o!r}: choose from "
+                                                                 f"{', '.join(choices)}")
+        if o in objectives[:i]:
+            raise ConfigError(source, f"pareto.objectives[{i}]", f"objective {o!r} given twice")
+    if len(objectives) < 2:
+        raise ConfigError(source, "pareto.objectives", f"a front needs at least 2 objectives, got {objectives!r}")
+    kw = {k: _get(d, k, int, source, f"pareto.{k}", getattr(dflt, k)) for k in ("population", "generations")}
+    validate.integer(kw["population"], "pareto.population", source, lo=4)
+    validate.integer(kw["generations"], "pareto.generations", source, lo=1)
+    weights = ()
+    if "weights" in d:
+        w = _vector(d["weights"], len(objectives), source, "pareto.weights")
+        if np.any(w < 0) or not w.sum() > 0:
+            raise ConfigError(source, "pareto.weights", f"expected numbers >= 0, not all 0, got {w.tolist()}")
+        weights = tuple(float(x) for x in w)
+    return ParetoSettings(objectives=tuple(objectives), weights=weights, **kw)
 
 
 def _check_limit_set(robot: str, limits: str, source: str, fieldname: str) -> None:
@@ -521,6 +602,12 @@ def task_to_dict(task: PlacementTask) -> dict:
                                     "end": _pose_dict(p.path.T_end), "n": int(p.path.n)} for p in c.paths]
     if task.collision != CollisionSettings():
         d["collision"] = collision_to_dict(task.collision, _pose_dict)
+    if task.pareto is not None:
+        pa = task.pareto
+        d["pareto"] = {"objectives": list(pa.objectives), "population": int(pa.population),
+                       "generations": int(pa.generations)}
+        if pa.weights:
+            d["pareto"]["weights"] = [float(w) for w in pa.weights]
     return d
 
 
@@ -585,13 +672,12 @@ def _arm_dict(a: ArmSpec) -> dict:
     if a.joint_limits is not None:
         d["joint_limits_deg"] = [[exact_degrees(lo), exact_degrees(hi)] for lo, hi in a.joint_limits]
     d["grasp"] = _pose_dict(a.T_o_e)
-    base = {}
-    for v, key in zip(a.base, BASE_KEYS):
-        conv = exact_degrees if key.endswith("_deg") else float
-        base[key] = [conv(v.lower), conv(v.upper)] if v.free else conv(v.value)
+    base = _variables_dict(a.base, BASE_KEYS)
     if a.allow_tilt:
         base["allow_tilt"] = True
     d["base"] = base
+    if a.grasp_offset:
+        d["grasp_offset"] = _variables_dict(a.grasp_offset, GRASP_KEYS)
     field_key = {f: k for k, f in _TABLE.items()}
     table = {}
     for f, v in a.table:

@@ -19,7 +19,8 @@ What is checked depends on the task's poses (``task.pose_order``):
 Either way every pose must also pass the task's per-pose criteria
 (:mod:`jaxsoft.placement.criteria`: manipulability and payload floors, and any passed in).
 
-An arm that fails gets its own base variables searched, in rounds. Each round samples
+An arm that fails gets its own base variables searched (and its grasp variables, where
+``[arms.grasp_offset]`` frees some: they are per arm too), in rounds. Each round samples
 ``n_sampled`` candidate bases (uniform in a box), ranks them by the arm's part of the
 score (:func:`arm_scores`, admissible: no more table-penalised poses than before) and takes
 ``n_checked`` of them (half the best-scoring, half drawn from the rest: the bins' ranking
@@ -182,6 +183,9 @@ def arm_problem(task: PlacementTask, obj: PlacementObjective, arm: int, lower, u
     spec = task.arms[arm]
     free = np.asarray(obj.free).reshape(obj.n_arms, 6)[arm]
     idx = np.asarray(obj.src).reshape(obj.n_arms, 6)[arm][free]
+    if obj.grasps_free:  # the arm's free grasp variables are searched with its base
+        g_free = np.asarray(obj.grasp_free).reshape(obj.n_arms, 6)[arm]
+        idx = np.concatenate([idx, np.asarray(obj.grasp_src).reshape(obj.n_arms, 6)[arm][g_free]])
     return ArmProblem(task, obj, arm, spec.load_robot(), idx,
                       *(np.asarray(a, np.float64) for a in (lower, upper, perturb)), plan_kwargs, tuple(criteria))
 
@@ -208,11 +212,13 @@ def check_arm(prob: ArmProblem, x: np.ndarray, *, key, search: SearchSettings = 
         report(progress, "ik_check", prob.arm, prob.task.n_arms, msg)
         found, rounds = search_base(prob, found, pen0, key=key, search=search, progress=progress, cancel=cancel)
     T0, T1 = design_arm_bases(prob, np.stack([x, found.x]))
+    G0, G1 = design_arm_grasps(prob, np.stack([x, found.x]))
     return ArmIKCheck(arm=prob.name, before=before, after=found.check,
                       moved_m=float(np.linalg.norm(T1[:3, 3] - T0[:3, 3])),
                       moved_deg=float(np.degrees(rotation_angle(T0[:3, :3].T @ T1[:3, :3]))),
                       score_before=score0, score_after=found.score, candidates_checked=found.checked,
-                      T_w_a_before=T0, T_w_a_after=T1, q=found.q, search=rounds), found.x
+                      T_w_a_before=T0, T_w_a_after=T1, q=found.q, search=rounds,
+                      **({"T_o_e_before": G0, "T_o_e_after": G1} if prob.obj.grasps_free else {})), found.x
 
 
 def stages(prob: ArmProblem, search: SearchSettings) -> list[tuple[str, float | None]]:
@@ -329,17 +335,41 @@ def design_arm_bases(prob: ArmProblem, X) -> np.ndarray:
     return np.asarray(design_bases(prob.obj, jnp.asarray(X, prob.obj.p_w_e.dtype)), np.float64)[:, prob.arm]
 
 
+def design_arm_grasps(prob: ArmProblem, X) -> np.ndarray:
+    """The arm's grasp T_o_e (C, 4, 4) in designs X (C, D), float64 (the task's grasp
+    offset by the design's grasp variables, :meth:`~jaxsoft.placement.task.ArmSpec.grasp_at`)."""
+    spec, obj, X = prob.task.arms[prob.arm], prob.obj, np.asarray(X, np.float64)
+    if not obj.grasps_free:
+        return np.repeat(np.asarray(spec.grasp_at([v.value for v in spec.grasp_vars]))[None], len(X), 0)
+    rows = slice(6 * prob.arm, 6 * prob.arm + 6)
+    free = np.asarray(obj.grasp_free)[rows]
+    g = np.where(free, X[:, np.asarray(obj.grasp_src)[rows]], np.asarray(obj.grasp_fixed, np.float64)[rows])
+    return np.stack([spec.grasp_at(row) for row in g])
+
+
+def tracked_poses(prob: ArmProblem, X, poses=None) -> tuple[np.ndarray, np.ndarray]:
+    """What the arm tracks in designs X (C, D): (object poses, grasp) for the tracking
+    functions. With every grasp fixed these are the task's object poses (K', 4, 4) and
+    the arm's grasp; with free grasps the tip targets per design, T_w_o[k] T_o_e[c]
+    (C, K', 4, 4), and the identity grasp. ``poses``: indices of a subset of the poses."""
+    T_w_o = prob.task.object_poses if poses is None else prob.task.object_poses[poses]
+    T_o_e = design_arm_grasps(prob, X)
+    if not prob.obj.grasps_free:
+        return T_w_o, T_o_e[0]
+    return np.asarray(T_w_o, float)[None] @ T_o_e[:, None], np.eye(4)
+
+
 def full_check(prob: ArmProblem, X, key) -> tuple[list[PathCheck], np.ndarray]:
     """The check of the arm from its base in each design X (C, D): a path's joint paths or
     a set's poses one by one, with the per-pose criteria: (a PathCheck per design,
     configurations q (C, K, n))."""
-    spec = prob.task.arms[prob.arm]
     T_w_a = design_arm_bases(prob, X)
+    T_w_o, T_o_e = tracked_poses(prob, X)
     if prob.is_set:
-        t = reach_poses(prob.robot, T_w_a, prob.task.object_poses, spec.T_o_e, key=key, **prob.plan_kwargs)
+        t = reach_poses(prob.robot, T_w_a, T_w_o, T_o_e, key=key, **prob.plan_kwargs)
         checks = check_paths(t, "set")
     else:
-        t = track_paths(prob.robot, T_w_a, prob.task.object_poses, spec.T_o_e, key=key, **prob.plan_kwargs)
+        t = track_paths(prob.robot, T_w_a, T_w_o, T_o_e, key=key, **prob.plan_kwargs)
         checks = check_paths(t)
     return with_criteria(checks, prob.criteria, prob.robot, t, T_w_a), np.asarray(t.q, np.float64)
 
@@ -347,14 +377,12 @@ def full_check(prob: ArmProblem, X, key) -> tuple[list[PathCheck], np.ndarray]:
 def quick_check(prob: ArmProblem, X, poses, key, search: SearchSettings) -> np.ndarray:
     """Fraction (C,) of the poses (indices; None: all, with the full IK settings) that the
     arm reaches from its base in each design X (C, D), each on its own, criteria included."""
-    spec = prob.task.arms[prob.arm]
     T_w_a = design_arm_bases(prob, X)
     kw = dict(prob.plan_kwargs)
-    T_w_o = prob.task.object_poses
+    T_w_o, T_o_e = tracked_poses(prob, X, poses)
     if poses is not None:
-        T_w_o = T_w_o[poses]
         kw["max_iters"] = min(int(kw.get("max_iters", 100)), search.quick_iters)
-    t = reach_poses(prob.robot, T_w_a, T_w_o, spec.T_o_e, key=key, retries=0, **kw)
+    t = reach_poses(prob.robot, T_w_a, T_w_o, T_o_e, key=key, retries=0, **kw)
     ok = np.asarray(t.reached, bool).copy()
     for crit in prob.criteria:
         ok &= np.asarray(crit.passes(prob.robot, t, T_w_a), bool)
@@ -362,4 +390,5 @@ def quick_check(prob: ArmProblem, X, poses, key, search: SearchSettings) -> np.n
 
 
 __all__ = ["ArmProblem", "SearchOutcome", "SearchSettings", "check_ik", "check_arm", "search_base",
-           "candidate_designs", "full_check", "quick_check", "stages", "subsample"]
+           "candidate_designs", "design_arm_grasps", "full_check", "quick_check", "stages", "subsample",
+           "tracked_poses"]

@@ -152,7 +152,7 @@ jax.tree_util.register_dataclass(
 
 # Grasp variables in design-vector order: offsets along the object's x, y, z axes [m],
 # then rotations about them [rad] (at the grasp point; R = Rz(rz) Ry(ry) Rx(rx) R_o_e).
-GRASP_VARS = ("dx", "dy", "dz", "rx", "ry", "rz")
+from jaxsoft.placement.task import GRASP_VARS  # noqa: E402  (defined beside BASE_VARS)
 
 
 def unique_rotations(R, tol: float = 1e-9):

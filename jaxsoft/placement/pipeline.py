@@ -97,13 +97,18 @@ def fold_key(task: PlacementTask, table_key) -> tuple:
             tuple(x for x in task.terms if isinstance(x, BinTerm)))
 
 
-def build_objective(task: PlacementTask, tables: dict, *, chunk=None, folds: dict | None = None):
+def build_objective(task: PlacementTask, tables: dict, *, chunk=None, folds: dict | None = None,
+                    design_terms: tuple | None = None):
     """Fold the tables for the task's load and assemble the objective (Algorithm 5 and the
     task's other terms: bin terms folded into the tables, design terms in the objective).
 
     ``folds`` (optional, {:func:`fold_key`: FoldedTable}) is read and filled: a study that
     runs many seeds of one task folds each table once (tables are then needed only for
-    the folds it does not hold).
+    the folds it does not hold). ``design_terms``: the objective's design terms (default:
+    the task's; the multi-objective GA adds its objectives').
+
+    The design vector holds every arm's free base variables, then every arm's free grasp
+    variables (``[arms.grasp_offset]``).
 
     Returns (objective, folded tables in objective order, lower (D,), upper (D,), perturb (D,)).
     """
@@ -122,13 +127,20 @@ def build_objective(task: PlacementTask, tables: dict, *, chunk=None, folds: dic
     table_of_arm = [keys.index(arm_table_key(a)) for a in task.arms]
     fixed = np.array([[v.value for v in a.base] for a in task.arms])
     free = np.array([a.free_mask for a in task.arms])
+    grasp_fixed = np.array([[v.value for v in a.grasp_vars] for a in task.arms])
+    grasp_free = np.array([a.grasp_free_mask for a in task.arms])
+    if design_terms is None:
+        design_terms = tuple(x for x in task.terms if isinstance(x, DesignTerm))
     obj = make_objective(folded, table_of_arm, task.object_poses, np.stack([a.T_o_e for a in task.arms]),
-                         fixed, free, penalty=s.penalty, chunk=chunk,
-                         design_terms=tuple(x for x in task.terms if isinstance(x, DesignTerm)))
-    lower = np.array([v.lower for a in task.arms for v in a.base if v.free])
-    upper = np.array([v.upper for a in task.arms for v in a.base if v.free])
-    perturb = np.array([s.perturb_m if v.name in "xyz" else math.radians(s.perturb_deg)
-                        for a in task.arms for v in a.base if v.free])
+                         fixed, free, penalty=s.penalty, chunk=chunk, design_terms=tuple(design_terms),
+                         grasp_fixed=grasp_fixed, grasp_free=grasp_free)
+    # The design vector: every arm's free base variables, then every arm's free grasp variables.
+    free_vars = [v for a in task.arms for v in a.base if v.free] + [v for a in task.arms for v in a.grasp_vars
+                                                                    if v.free]
+    lower = np.array([v.lower for v in free_vars])
+    upper = np.array([v.upper for v in free_vars])
+    perturb = np.array([s.perturb_m if v.name in ("x", "y", "z", "dx", "dy", "dz") else math.radians(s.perturb_deg)
+                        for v in free_vars])
     return obj, folded, lower, upper, perturb
 
 
@@ -315,7 +327,7 @@ def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = 
                                 "so the load check is not valid for tilted designs")
     return PlacementResult(
         task=task, best_x=best_x, score=score,
-        base_vars=np.asarray(_full_vars(task, best_x)),
+        base_vars=np.asarray(_full_vars(task, best_x)), grasp_vars=_full_vars(task, best_x, grasps=True),
         status=status, values=values,
         max_history=np.asarray(res.max_history, np.float64), mean_history=np.asarray(res.mean_history, np.float64),
         ever_reached=np.asarray(res.flags) > 0, n_evaluated=int(population * (s.generations + 1)),
@@ -327,12 +339,13 @@ def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = 
         warnings=tuple(warnings), ik_check=checked)
 
 
-def _full_vars(task: PlacementTask, x) -> np.ndarray:
-    """(A, 6) base variables (x, y, z, a, b, c) of a design vector of free variables."""
-    out, j = [], 0
+def _full_vars(task: PlacementTask, x, grasps: bool = False) -> np.ndarray:
+    """(A, 6) base variables (x, y, z, a, b, c) of a design vector of free variables, or
+    with ``grasps`` its grasp variables (dx, dy, dz, rx, ry, rz; after the bases in x)."""
+    out, j = [], 0 if not grasps else sum(int(a.free_mask.sum()) for a in task.arms)
     for a in task.arms:
         row = []
-        for v in a.base:
+        for v in (a.grasp_vars if grasps else a.base):
             if v.free:
                 row.append(float(x[j]))
                 j += 1

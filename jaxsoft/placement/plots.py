@@ -55,10 +55,10 @@ def plot_scene(result, path) -> Path:
             ms=2, lw=0.8, label="object path")
     pts = [T_w_o[:, :3, 3]]
     stride = max(1, task.n_poses // 40)
-    for i, (arm, T_w_a) in enumerate(zip(task.arms, result.bases)):
+    for i, (arm, T_w_a, T_o_e) in enumerate(zip(task.arms, result.bases, result.grasps)):
         _triad(ax, T_w_a, 0.3, lw=2.5)
         ax.text(*T_w_a[:3, 3], f"  {arm.name}", fontsize=9)
-        T_w_e = T_w_o @ arm.T_o_e
+        T_w_e = T_w_o @ T_o_e
         pts += [T_w_e[:, :3, 3], T_w_a[None, :3, 3]]
         cols = [_STATUS_COLOURS[PoseStatus(s)] for s in result.status[:, i]]
         ax.scatter(T_w_e[:, 0, 3], T_w_e[:, 1, 3], T_w_e[:, 2, 3], c=cols, s=8)

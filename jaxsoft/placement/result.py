@@ -5,12 +5,17 @@ One convention for every result type here: ``to_dict()`` (plain JSON data),
 ``PlacementResult.to_dict()``, with these stable keys (read by ``jaxsoft verify DIR``)::
 
     score, feasible, arms [{name, robot, limits, T_o_e}], bases [{arm, xyz, euler_xzx_deg,
-    matrix (T_w_a), free}], object_poses (K 4x4 T_w_o), object_mass_kg, weight_per_arm_n,
+    matrix (T_w_a), free}], grasps [{arm, offsets {dx, dy, dz [m], rx_deg, ry_deg, rz_deg},
+    T_o_e (the optimised grasp), free}], object_poses (K 4x4 T_w_o), object_mass_kg, weight_per_arm_n,
     poses [{index, arms [{arm, status, manipulability, score}]}], never_reached
     [{index, arm}], fractions {arm: {direct, neighbour, penalty}}, history {max, mean},
     settings, seed, timings {tables_s, fold_s, compile_s, optimize_s[, ik_check_s]},
     n_evaluated, w_scale, warnings, ik_check (null, or :meth:`IKCheck.to_dict`), task (the
-    task config, :func:`jaxsoft.placement.config.task_to_dict`, plus its source)
+    task config, :func:`jaxsoft.placement.config.task_to_dict`, plus its source)[, pareto
+    (:meth:`jaxsoft.placement.front.ParetoFront.to_dict`: the front this design was picked from)]
+
+``arms[].T_o_e`` is the task's grasp; ``grasps[].T_o_e`` the design's (the same unless
+``[arms.grasp_offset]`` freed or offset it), which verification tracks.
 
 ``status`` is one of "direct", "face", "edge", "corner", "penalty", "outside";
 ``manipulability`` is the scaled score term (each arm's table maximum is 1; neighbour
@@ -99,17 +104,22 @@ class ArmIKCheck:
     T_w_a_after: np.ndarray
     q: np.ndarray
     search: tuple = ()
+    T_o_e_before: np.ndarray | None = None  # the arm's grasps, when the task frees some grasp variable
+    T_o_e_after: np.ndarray | None = None
 
     @property
     def moved(self) -> bool:
-        return not np.array_equal(self.T_w_a_before, self.T_w_a_after)
+        return not (np.array_equal(self.T_w_a_before, self.T_w_a_after)
+                    and np.array_equal(self.T_o_e_before, self.T_o_e_after))
 
     def to_dict(self) -> dict:
         return {"arm": self.arm, "before": self.before.to_dict(), "after": self.after.to_dict(),
                 "moved_m": self.moved_m, "moved_deg": self.moved_deg, "score_before": self.score_before,
                 "score_after": self.score_after, "candidates_checked": self.candidates_checked,
                 "T_w_a_before": _mat(self.T_w_a_before), "T_w_a_after": _mat(self.T_w_a_after),
-                "q": _mat(self.q), "search": [r.to_dict() for r in self.search]}
+                "q": _mat(self.q), "search": [r.to_dict() for r in self.search]} | (
+                    {} if self.T_o_e_after is None else {"T_o_e_before": _mat(self.T_o_e_before),
+                                                         "T_o_e_after": _mat(self.T_o_e_after)})
 
     @classmethod
     def from_dict(cls, d: dict) -> "ArmIKCheck":
@@ -118,7 +128,8 @@ class ArmIKCheck:
                    score_before=float(d["score_before"]), score_after=float(d["score_after"]),
                    candidates_checked=int(d["candidates_checked"]),
                    T_w_a_before=np.array(d["T_w_a_before"], float), T_w_a_after=np.array(d["T_w_a_after"], float),
-                   q=np.array(d["q"], float), search=tuple(SearchRound.from_dict(r) for r in d.get("search", [])))
+                   q=np.array(d["q"], float), search=tuple(SearchRound.from_dict(r) for r in d.get("search", [])),
+                   **{k: np.array(d[k], float) for k in ("T_o_e_before", "T_o_e_after") if d.get(k) is not None})
 
     def summary(self, verbose: bool = False) -> str:
         """One line: passed, moved and passed, or no base found (missed poses as counts
@@ -207,7 +218,9 @@ class PlacementResult:
     """best_x (D,) free variables of the best design; base_vars (A, 6) its x, y, z [m] and
     XZX a, b, c [rad] per arm; status (K, A) int (:class:`PoseStatus` values) and values
     (K, A) its score terms; max_history, mean_history (G,) per generation; ever_reached
-    (K, A) bool: some evaluated design reached pose k with arm i; n_evaluated designs."""
+    (K, A) bool: some evaluated design reached pose k with arm i; n_evaluated designs;
+    grasp_vars (A, 6) the design's grasp variables (dx, dy, dz [m], rx, ry, rz [rad];
+    None: all 0); pareto: the front the design was picked from (``place --pareto``)."""
 
     task: PlacementTask
     best_x: np.ndarray
@@ -225,6 +238,8 @@ class PlacementResult:
     weight_per_arm_n: float
     warnings: tuple = ()
     ik_check: IKCheck | None = None  # when place() checked the joint paths
+    grasp_vars: np.ndarray | None = None
+    pareto: object = None  # a jaxsoft.placement.front.ParetoFront
 
     @property
     def bases(self) -> np.ndarray:
@@ -235,6 +250,16 @@ class PlacementResult:
     def penalised(self) -> np.ndarray:
         """(K, A) bool: pose k and arm i score the penalty in the best design."""
         return self.values < 0
+
+    @property
+    def grasp_values(self) -> np.ndarray:
+        """(A, 6) the design's grasp variables (zeros when the result has none)."""
+        return np.zeros((self.task.n_arms, 6)) if self.grasp_vars is None else np.asarray(self.grasp_vars, float)
+
+    @property
+    def grasps(self) -> np.ndarray:
+        """T_o_e (A, 4, 4) of the best design: each arm's grasp offset by its grasp variables."""
+        return np.stack([a.grasp_at(g) for a, g in zip(self.task.arms, self.grasp_values)])
 
     @property
     def feasible(self) -> bool:
@@ -268,6 +293,9 @@ class PlacementResult:
                        "euler_xzx_deg": [exact_degrees(float(x)) for x in v[3:]], "matrix": _mat(T),
                        "free": [b.name for b in a.base if b.free]}
                       for a, v, T in zip(t.arms, self.base_vars, self.bases)],
+            "grasps": [{"arm": a.name, "offsets": _offsets_dict(g), "T_o_e": _mat(T),
+                        "free": [v.name for v in a.grasp_vars if v.free]}
+                       for a, g, T in zip(t.arms, self.grasp_values, self.grasps)],
             "object_poses": [_mat(T) for T in t.object_poses],
             "object_mass_kg": float(t.object_mass_kg),
             "weight_per_arm_n": float(self.weight_per_arm_n),
@@ -287,7 +315,7 @@ class PlacementResult:
             "warnings": list(self.warnings),
             "ik_check": None if self.ik_check is None else self.ik_check.to_dict(),
             "task": task_to_dict(t) | {"source": t.source},
-        }
+        } | ({} if self.pareto is None else {"pareto": self.pareto.to_dict()})
 
     @classmethod
     def from_dict(cls, d: dict, source: str = "<dict>") -> "PlacementResult":
@@ -304,8 +332,15 @@ class PlacementResult:
             status, values = _pose_table(d["poses"], task, source)
             never = {(int(e["index"]), str(e["arm"])) for e in d.get("never_reached", [])}
             ik = d.get("ik_check")
+            grasp_vars = _grasp_vars(d.get("grasps"), task, source)
+            pareto = None
+            if d.get("pareto") is not None:
+                from jaxsoft.placement.front import ParetoFront
+
+                pareto = ParetoFront.from_dict(d["pareto"])
             return cls(
-                task=task, best_x=np.concatenate([v[a.free_mask] for v, a in zip(base_vars, task.arms)]),
+                task=task, best_x=np.concatenate([v[a.free_mask] for v, a in zip(base_vars, task.arms)]
+                                                 + [g[a.grasp_free_mask] for g, a in zip(grasp_vars, task.arms)]),
                 score=float(d["score"]), base_vars=base_vars, status=status, values=values,
                 max_history=np.array(d["history"]["max"], float), mean_history=np.array(d["history"]["mean"], float),
                 ever_reached=np.array([[(k, a.name) not in never for a in task.arms] for k in range(task.n_poses)]),
@@ -313,7 +348,8 @@ class PlacementResult:
                                                                                  task.settings.population)),
                 timings={k: float(v) for k, v in d["timings"].items()}, w_scale=[float(x) for x in d["w_scale"]],
                 weight_per_arm_n=float(d["weight_per_arm_n"]), warnings=tuple(str(w) for w in d.get("warnings", [])),
-                ik_check=None if ik is None else IKCheck.from_dict(ik))
+                ik_check=None if ik is None else IKCheck.from_dict(ik),
+                grasp_vars=None if d.get("grasps") is None else grasp_vars, pareto=pareto)
         except InputDataError:
             raise
         except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
@@ -334,6 +370,12 @@ class PlacementResult:
             lines.append(f"{a.name:<12}{a.robot_label[:13]:<14}{v[0]:>8.3f}{v[1]:>8.3f}{v[2]:>8.3f}"
                          f"{deg[0]:>8.1f}{deg[1]:>8.1f}{deg[2]:>8.1f}"
                          f"{100 * f['direct']:>7.0f}%{100 * f['neighbour']:>7.0f}%{100 * f['penalty']:>7.0f}%")
+        for a, g in zip(t.arms, self.grasp_values):
+            if a.grasp_offset:  # the grasp has variables: say where the design holds the object
+                parts = [f"{v.name} {1e3 * x:+.1f} mm" if v.name[0] == "d" else f"{v.name} {math.degrees(x):+.1f} deg"
+                         for v, x in zip(a.grasp_vars, g) if v.free or x]
+                lines.append(f"grasp of {a.name}: " + ", ".join(parts) + " (offsets of its T_o_e along / about "
+                             "the object's axes)")
         n_terms = t.n_poses * t.n_arms
         lines.append(f"score {self.score:.3f} (max possible {n_terms}: {t.n_poses} poses x {t.n_arms} arms x 1); "
                      f"{self.n_evaluated} designs evaluated")
@@ -434,6 +476,37 @@ def _base_vars(bases, j: int, arm: str, source: str) -> np.ndarray:
         raise InputDataError(f"{source}: field 'bases[{j}].matrix': contradicts its xyz and euler_xzx_deg (by up "
                              f"to {err:.3g}); edit both or neither")
     return v
+
+
+def _offsets_dict(g) -> dict:
+    """Grasp variables (6,) as result.json writes them: dx, dy, dz [m], rx_deg, ry_deg, rz_deg."""
+    from jaxsoft.placement.config import GRASP_KEYS
+
+    return {k: (exact_degrees(float(v)) if k.endswith("_deg") else float(v)) for k, v in zip(GRASP_KEYS, g)}
+
+
+def _grasp_vars(grasps, task: PlacementTask, source: str) -> np.ndarray:
+    """(A, 6) grasp variables [m, rad] of result.json's ``grasps`` (absent: an older result,
+    the task's fixed values), each checked against its T_o_e."""
+    from jaxsoft.placement.config import GRASP_KEYS
+
+    if grasps is None:
+        return np.array([[v.value for v in a.grasp_vars] for a in task.arms])
+    if not isinstance(grasps, list) or len(grasps) != task.n_arms:
+        raise InputDataError(f"{source}: field 'grasps': expected {task.n_arms} entries (one per arm, in arm order)")
+    out = []
+    for j, (a, e) in enumerate(zip(task.arms, grasps)):
+        if not isinstance(e, dict) or e.get("arm") != a.name:
+            raise InputDataError(f"{source}: field 'grasps[{j}]': expected the grasp of arm {a.name!r}")
+        off = e["offsets"]
+        g = np.array([math.radians(float(off[k])) if k.endswith("_deg") else float(off[k]) for k in GRASP_KEYS])
+        T = np.array(e["T_o_e"], float)
+        err = float(np.abs(a.grasp_at(g) - T).max()) if T.shape == (4, 4) else math.inf
+        if not err <= MATRIX_ATOL:
+            raise InputDataError(f"{source}: field 'grasps[{j}].T_o_e': contradicts the task's grasp offset by its "
+                                 f"offsets (by up to {err:.3g}); edit both or neither")
+        out.append(g)
+    return np.stack(out)
 
 
 def _pose_table(poses, task: PlacementTask, source: str) -> tuple[np.ndarray, np.ndarray]:

@@ -25,13 +25,17 @@ POSE_ORDERS = ("path", "set")  # the poses are a path (ordered, continuity matte
 
 # Base variables in design-vector order: translation [m], then XZX Euler angles [rad].
 BASE_VARS = ("x", "y", "z", "a", "b", "c")
+# Grasp variables in design-vector order (after every arm's base variables): offsets along
+# the object's x, y, z axes [m], then rotations about them [rad] through the grasp point
+# (:func:`offset_grasp`).
+GRASP_VARS = ("dx", "dy", "dz", "rx", "ry", "rz")
 
 
 @dataclass(frozen=True)
 class BaseVariable:
-    """One base variable: fixed (``lower == upper == value``) or free in ``[lower, upper]``.
+    """One base (or grasp) variable: fixed (``lower == upper == value``) or free in ``[lower, upper]``.
 
-    SI units: metres for x, y, z and radians for a, b, c.
+    SI units: metres for x, y, z (dx, dy, dz) and radians for a, b, c (rx, ry, rz).
     """
 
     name: str
@@ -54,7 +58,9 @@ class ArmSpec:
     joint, or None) replaces the limit set's limits. ``T_o_e`` (4, 4) is the grasp (end
     effector in the object frame); ``base`` the six variables in :data:`BASE_VARS` order;
     ``table`` overrides of the robot's default table spec (TableSpec field name -> value,
-    SI units).
+    SI units); ``grasp_offset`` the six grasp variables in :data:`GRASP_VARS` order, each
+    fixed or free like a base variable (() = all fixed at 0: the grasp as given), which
+    offset ``T_o_e`` (:func:`offset_grasp`).
     """
 
     name: str
@@ -67,6 +73,20 @@ class ArmSpec:
     base_link: str | None = None
     tip_link: str | None = None
     joint_limits: tuple[tuple[float, float], ...] | None = None
+    grasp_offset: tuple[BaseVariable, ...] = ()  # six in GRASP_VARS order; () = all fixed at 0
+
+    @property
+    def grasp_vars(self) -> tuple[BaseVariable, ...]:
+        """The six grasp variables (:data:`GRASP_VARS`): the config's, or all fixed at 0."""
+        return self.grasp_offset or tuple(BaseVariable(n, 0.0, 0.0, False) for n in GRASP_VARS)
+
+    @property
+    def grasp_free_mask(self) -> np.ndarray:
+        return np.array([v.free for v in self.grasp_vars])
+
+    def grasp_at(self, g) -> np.ndarray:
+        """The grasp T_o_e (4, 4) with grasp variables g (6,) (:func:`offset_grasp`)."""
+        return offset_grasp(self.T_o_e, g)
 
     @property
     def robot_label(self) -> str:
@@ -95,6 +115,21 @@ class ArmSpec:
         return abs(math.cos(a.value) * math.cos(c.value) - 1.0) > 1e-9
 
 
+def offset_grasp(T_o_e, g) -> np.ndarray:
+    """A grasp T_o_e (4, 4) offset by grasp variables g (6,) (:data:`GRASP_VARS`), float64:
+    its position moved by (dx, dy, dz) along the object's axes, its rotation turned by
+    Rz(rz) Ry(ry) Rx(rx) about the object's axes through the grasp point."""
+    g = np.asarray(g, float)
+    c, s = np.cos(g[3:]), np.sin(g[3:])
+    Rx = np.array([[1, 0, 0], [0, c[0], -s[0]], [0, s[0], c[0]]])
+    Ry = np.array([[c[1], 0, s[1]], [0, 1, 0], [-s[1], 0, c[1]]])
+    Rz = np.array([[c[2], -s[2], 0], [s[2], c[2], 0], [0, 0, 1]])
+    T = np.array(T_o_e, float)
+    T[:3, :3] = Rz @ Ry @ Rx @ T[:3, :3]
+    T[:3, 3] = T[:3, 3] + g[:3]
+    return T
+
+
 @dataclass(frozen=True)
 class GASettings:
     """Genetic-algorithm settings (Sec. 4.2.3, Table 4.2) and the objective's constants."""
@@ -107,6 +142,22 @@ class GASettings:
     penalty: float = -100.0
     center_rule: str = "algorithm5"
     seed: int = 0
+
+
+PARETO_SCORE = "score"  # the Pareto objective of Algorithm 5 plus the task's terms that are not objectives
+
+
+@dataclass(frozen=True)
+class ParetoSettings:
+    """The multi-objective GA (``[pareto]``, ``jaxsoft place --pareto``): the objectives by
+    name (:data:`PARETO_SCORE` and registered design-term kinds, all maximised), NSGA-II's
+    population and generations, and the weights (one per objective, >= 0; () = equal)
+    that pick the design of the front the IK check gets unless another is asked for."""
+
+    objectives: tuple[str, ...] = (PARETO_SCORE, "path_payload", "path_manipulability")
+    population: int = 400
+    generations: int = 100
+    weights: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True, eq=False)
@@ -168,6 +219,7 @@ class PlacementTask:
     # What the arms must stay clear of ([collision]; jaxsoft.collision): obstacles, the
     # object's box, the contact margin. Arm-arm contact is checked whatever it lists.
     collision: CollisionSettings = field(default_factory=CollisionSettings)
+    pareto: ParetoSettings | None = None  # [pareto]: the multi-objective GA's settings (None: not given)
 
     @property
     def poses_kind(self) -> str:
@@ -203,7 +255,12 @@ class PlacementTask:
 
     @property
     def n_free(self) -> int:
-        return int(sum(a.free_mask.sum() for a in self.arms))
+        """Free variables of the design vector: every arm's base, then every arm's grasp."""
+        return int(sum(a.free_mask.sum() + a.grasp_free_mask.sum() for a in self.arms))
+
+    @property
+    def grasps_free(self) -> bool:
+        return any(a.grasp_free_mask.any() for a in self.arms)
 
     def with_settings(self, **changes) -> "PlacementTask":
         """The task with some optimizer settings replaced (CLI overrides), validated."""

@@ -16,7 +16,8 @@ from jaxsoft.tracking import ArmTracking, reach_poses, track_paths
 
 @dataclass(frozen=True)
 class PlacedArm:
-    """One arm of a placement: names, grasp ``T_o_e`` (4, 4), base ``T_w_a`` (4, 4), its six
+    """One arm of a placement: names, grasp ``T_o_e`` (4, 4: the design's, optimised
+    grasp variables included), base ``T_w_a`` (4, 4), its six
     base variables (x, y, z [m], XZX a, b, c [rad]) and which of them were free."""
 
     name: str
@@ -76,11 +77,12 @@ def placement_from_result(result) -> Placement:
     from jaxsoft.placement.criteria import task_criteria
 
     task = result.task
-    arms = tuple(PlacedArm(name=a.name, robot=a.robot, limits=a.limits, T_o_e=np.asarray(a.T_o_e, float),
+    # The design's grasps (the task's, offset by the optimised grasp variables where free).
+    arms = tuple(PlacedArm(name=a.name, robot=a.robot, limits=a.limits, T_o_e=np.asarray(G, float),
                            T_w_a=np.asarray(T, float), base_vars=np.asarray(v, float),
                            free=tuple(b.name for b in a.base if b.free), base_link=a.base_link,
                            tip_link=a.tip_link, joint_limits=a.joint_limits)
-                 for a, T, v in zip(task.arms, result.bases, result.base_vars))
+                 for a, T, v, G in zip(task.arms, result.bases, result.base_vars, result.grasps))
     return Placement(arms=arms, object_poses=np.asarray(task.object_poses, float), source=task.source or task.name,
                      perturb_m=task.settings.perturb_m, perturb_deg=task.settings.perturb_deg,
                      pose_order=task.pose_order, paths=tuple((p.name, p.poses()) for p in task.verify_paths()),
