@@ -8,9 +8,11 @@ and ``jaxsoft verify`` record the poses each criterion fails (``PathCheck.failed
 pose that fails one is missed like an unreached one.
 
 Built in, from a task's ``[check]`` table: :class:`MinManipulability` (Eq. 4.1) and
-:class:`MinPayload` (Eq. 4.5). A new requirement (a collision check, say) is one more
-subclass: ``passes(robot, tracking, T_w_a) -> (..., K) bool``, passed to ``check_ik(...,
-criteria=...)`` or returned by :func:`task_criteria`.
+:class:`MinPayload` (Eq. 4.5). A new requirement is one more subclass: ``passes(robot,
+tracking, T_w_a) -> (..., K) bool``, passed to ``check_ik(..., criteria=...)`` or returned
+by :func:`task_criteria`; one that depends on which pose it is also overrides ``on_poses``.
+The collision criteria (:mod:`jaxsoft.placement.clearance`) are per arm and couple the
+arms: the IK check builds them arm by arm from the paths already accepted.
 """
 
 from __future__ import annotations
@@ -33,6 +35,12 @@ class PoseCriterion(abc.ABC):
     @abc.abstractmethod
     def passes(self, robot, tracking: ArmTracking, T_w_a: np.ndarray) -> np.ndarray:
         """(..., K) bool for a tracking of batch shape (..., K) from bases T_w_a (..., 4, 4)."""
+
+    def on_poses(self, poses) -> "PoseCriterion":
+        """The criterion for the task's poses ``poses`` (indices) only, for a tracking of
+        those poses (the IK check's quick check of a set). A criterion that does not
+        depend on which pose it is (a floor on the configuration) is itself."""
+        return self
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,9 @@ What is checked depends on the task's poses (``task.pose_order``):
   poses. The arm *reaches the set* when IK meets its tolerances at every pose.
 
 Either way every pose must also pass the task's per-pose criteria
-(:mod:`jaxsoft.placement.criteria`: manipulability and payload floors, and any passed in).
+(:mod:`jaxsoft.placement.criteria`: manipulability and payload floors, and any passed in)
+and keep the arm clear of the scene, the object and the arms checked before it
+(:mod:`jaxsoft.placement.clearance`: a pose in contact is missed like an unreached one).
 
 An arm that fails gets its own base variables searched (and its grasp variables, where
 ``[arms.grasp_offset]`` frees some: they are per arm too), in rounds. Each round samples
@@ -49,6 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsoft.geometry_np import rotation_angle
+from jaxsoft.placement.clearance import ClearanceCheck
 from jaxsoft.placement.criteria import PoseCriterion, task_criteria, with_criteria
 from jaxsoft.placement.objective import PlacementObjective, arm_scores, design_bases
 from jaxsoft.placement.poses import PoseGrid
@@ -132,8 +135,8 @@ class SearchOutcome:
 
 def check_ik(task: PlacementTask, obj: PlacementObjective, x, lower, upper, perturb, *, key,
              search: SearchSettings = SearchSettings(), jump_margin: float = 0.75,
-             criteria: tuple[PoseCriterion, ...] = (), progress: ProgressFn | None = None,
-             cancel: CancelFlag | None = None, **plan_kwargs) -> IKCheck:
+             criteria: tuple[PoseCriterion, ...] = (), collisions: bool = True,
+             progress: ProgressFn | None = None, cancel: CancelFlag | None = None, **plan_kwargs) -> IKCheck:
     """Check that every arm meets the object poses from design ``x`` (a path: follows it;
     a set: reaches every pose) and move the bases of the arms that do not (module docstring).
 
@@ -145,6 +148,9 @@ def check_ik(task: PlacementTask, obj: PlacementObjective, x, lower, upper, pert
         search: how many rounds and candidates the search of a failing arm uses.
         jump_margin: the check bounds joint jumps by this fraction of ``max_jump_rad``.
         criteria: per-pose criteria beyond the task's own ``[check]`` floors.
+        collisions: check contact along the paths (:mod:`jaxsoft.placement.clearance`:
+            arm-arm, and arm-object and arm-scene where the task's ``[collision]`` gives
+            them) and report the clearances (``IKCheck.clearance``).
         progress: "ik_check" events, one per arm and one per search round; cancel:
             checked between arms and rounds.
         plan_kwargs: passed to :func:`jaxsoft.joint_paths.plan_joint_path` (tolerances,
@@ -156,16 +162,20 @@ def check_ik(task: PlacementTask, obj: PlacementObjective, x, lower, upper, pert
     t0 = time.perf_counter()
     plan_kwargs = _with_jump_margin(plan_kwargs, jump_margin)
     criteria = task_criteria(task) + tuple(criteria)
+    coupled = ClearanceCheck.of_task(task) if collisions else None
     x_ga = np.asarray(x, np.float64)
     x = x_ga.copy()
     reports = []
     for i in range(task.n_arms):
         check_cancelled(cancel, "the IK check")
-        prob = arm_problem(task, obj, i, lower, upper, perturb, plan_kwargs, criteria)
+        # Contact: against the scene, the object and the paths of the arms accepted before this one.
+        mine = () if coupled is None else coupled.criteria(i, {j: (a.T_w_a_after, a.q) for j, a in enumerate(reports)})
+        prob = arm_problem(task, obj, i, lower, upper, perturb, plan_kwargs, criteria + mine)
         r, x = check_arm(prob, x, key=jax.random.fold_in(key, i), search=search, progress=progress, cancel=cancel)
         reports.append(r)
         report(progress, "ik_check", i + 1, task.n_arms, r.summary())
-    return IKCheck(x=x, x_ga=x_ga, arms=tuple(reports), time_s=time.perf_counter() - t0)
+    clearance = None if coupled is None else coupled.summary([a.T_w_a_after for a in reports], [a.q for a in reports])
+    return IKCheck(x=x, x_ga=x_ga, arms=tuple(reports), time_s=time.perf_counter() - t0, clearance=clearance)
 
 
 def _with_jump_margin(plan_kwargs: dict, jump_margin: float) -> dict:
@@ -385,6 +395,7 @@ def quick_check(prob: ArmProblem, X, poses, key, search: SearchSettings) -> np.n
     t = reach_poses(prob.robot, T_w_a, T_w_o, T_o_e, key=key, retries=0, **kw)
     ok = np.asarray(t.reached, bool).copy()
     for crit in prob.criteria:
+        crit = crit if poses is None else crit.on_poses(poses)
         ok &= np.asarray(crit.passes(prob.robot, t, T_w_a), bool)
     return ok.mean(-1)
 

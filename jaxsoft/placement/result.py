@@ -166,12 +166,16 @@ def _stage_counts(rounds) -> str:
 @dataclass(frozen=True)
 class IKCheck:
     """Result of :func:`jaxsoft.placement.ik_check.check_ik`: the design x (D,) it returns,
-    the GA's design x_ga (D,) it started from, one :class:`ArmIKCheck` per arm, and its time [s]."""
+    the GA's design x_ga (D,) it started from, one :class:`ArmIKCheck` per arm, its time [s]
+    and the returned design's clearances along the paths (a
+    :class:`jaxsoft.collision.ClearanceSummary`: per arm pair, per arm against the object
+    and the scene; None when not checked)."""
 
     x: np.ndarray
     x_ga: np.ndarray
     arms: tuple[ArmIKCheck, ...]
     time_s: float
+    clearance: object = None
 
     @property
     def follows(self) -> bool:
@@ -184,16 +188,25 @@ class IKCheck:
 
     def to_dict(self) -> dict:
         return {"follows": self.follows, "time_s": self.time_s, "x": [float(v) for v in self.x],
-                "x_ga": [float(v) for v in self.x_ga], "arms": [a.to_dict() for a in self.arms]}
+                "x_ga": [float(v) for v in self.x_ga], "arms": [a.to_dict() for a in self.arms],
+                "clearance": None if self.clearance is None else self.clearance.to_dict()}
 
     @classmethod
     def from_dict(cls, d: dict) -> "IKCheck":
+        from jaxsoft.collision import ClearanceSummary
+
+        c = d.get("clearance")
         return cls(x=np.array(d["x"], float), x_ga=np.array(d["x_ga"], float),
-                   arms=tuple(ArmIKCheck.from_dict(a) for a in d["arms"]), time_s=float(d["time_s"]))
+                   arms=tuple(ArmIKCheck.from_dict(a) for a in d["arms"]), time_s=float(d["time_s"]),
+                   clearance=None if c is None else ClearanceSummary.from_dict(c))
 
     def summary(self, verbose: bool = False) -> str:
-        """One line per arm (``verbose``: every missed pose range)."""
-        return "\n".join(a.summary(verbose) for a in self.arms)
+        """One line per arm (``verbose``: every missed pose range), then the clearances."""
+        lines = [a.summary(verbose) for a in self.arms]
+        if self.clearance is not None and self.clearance.all:
+            lines.append("smallest clearance along the paths:")
+            lines += ["  " + ln for ln in self.clearance.text().splitlines()]
+        return "\n".join(lines)
 
 
 def failing_text(c: PathCheck, verbose: bool = False) -> str:

@@ -1,0 +1,134 @@
+"""Collisions in the IK check and in verification (jaxsoft.placement.clearance): two Kaas
+side by side on parallel copies of one path, 0.16 m apart, touch (their 0.1 m links);
+without the collision check the IK check keeps them there, with it the second arm is
+moved until its path is clear of the first's. Both checked independently: the capsules'
+distances by brute-force point sampling of their segments along the planned paths."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import jax
+import numpy as np
+import pytest
+
+from jaxsoft.collision import Boxes, CollisionSettings, Obstacle, arm_capsules, posed_capsules
+from jaxsoft.kinematics import fk
+from jaxsoft.placement.clearance import ClearanceCheck
+from jaxsoft.placement.config import task_from_dict
+from jaxsoft.placement.ik_check import SearchSettings, check_ik
+from jaxsoft.placement.objective import FoldedTable, make_objective
+from jaxsoft.placement.result import IKCheck
+from jaxsoft.tables import TableSpec
+from jaxsoft.tracking import ArmTracking
+
+SPEC = TableSpec(lower=(-3.0, -3.0, -3.0), upper=(3.0, 3.0, 3.0), d_xyz=(0.5, 0.5, 0.5), d_rot=2 * math.pi)
+K = 12  # as tests/test_placement_ik_check.py: one compiled planner (8 paths of 12 poses)
+D = 0.16  # the arms' distance [m]: below their first links' radii (0.1 + 0.1)
+
+
+def _pair_task(kaa):
+    """Arm a fixed at the origin; arm b free, its grasp D along world y from a's: from
+    (0, D) it tracks the same joint path as a (the object path keeps its orientation)."""
+    F0 = np.asarray(fk(kaa, np.array([0.1, 0.5, -0.2, -0.6, 0.2, 0.3], np.float32)), float)
+    T_w_o = np.repeat(F0[None], K, 0)
+    T_w_o[:, 2, 3] += np.linspace(0.0, 0.1, K)
+    G = np.eye(4)
+    G[:3, 3] = F0[:3, :3].T @ np.array([0.0, D, 0.0])
+    arms = [{"name": "a", "robot": "kaa", "limits": "sim", "grasp": {"xyz": [0.0, 0.0, 0.0]},
+             "base": {"x": 0.0, "y": 0.0, "z": 0.0}},
+            {"name": "b", "robot": "kaa", "limits": "sim", "grasp": {"matrix": G.tolist()},
+             "base": {"x": [-1.5, 1.5], "y": [-1.5, 1.5], "z": 0.0}}]
+    task = task_from_dict({"name": "pair", "object_mass_kg": 0.0, "optimizer": {"perturb_m": 0.2},
+                           "poses": {"kind": "list", "poses": [{"matrix": T.tolist()} for T in T_w_o]}, "arms": arms})
+    n = int(np.prod(SPEC.shape))
+    folded = FoldedTable(score=np.ones(n, np.float32), status=np.zeros(n, np.int8), spec=SPEC, w_scale=1.0,
+                         weight_per_arm_n=0.0)
+    obj = make_objective([folded], [0, 0], task.object_poses, np.stack([a.T_o_e for a in task.arms]),
+                         [[v.value for v in a.base] for a in task.arms], [a.free_mask for a in task.arms])
+    return task, obj
+
+
+def sampled_capsule_distance(a1, b1, r1, a2, b2, r2, n=161):
+    """Brute force: the smallest distance between n points along each segment, minus the radii."""
+    t = np.linspace(0.0, 1.0, n)[:, None]
+    p = a1 + t * (b1 - a1)
+    q = a2 + t * (b2 - a2)
+    return float(np.sqrt(((p[:, None] - q[None]) ** 2).sum(-1)).min()) - r1 - r2
+
+
+def sampled_arm_clearance(kaa, checks) -> float:
+    """The smallest clearance between the two arms over the path, by point sampling."""
+    caps = arm_capsules(kaa, "kaa")
+    posed = [posed_capsules(caps, kaa, np.asarray(c.T_w_a_after, np.float32), np.asarray(c.q, np.float32))
+             for c in checks]
+    r = np.asarray(caps.radius)
+    out = math.inf
+    for k in range(K):
+        for i in range(caps.n):
+            for j in range(caps.n):
+                out = min(out, sampled_capsule_distance(np.asarray(posed[0].a[k, i]), np.asarray(posed[0].b[k, i]),
+                                                        r[i], np.asarray(posed[1].a[k, j]),
+                                                        np.asarray(posed[1].b[k, j]), r[j]))
+    return out
+
+
+@pytest.mark.slow  # the planner compile
+def test_ik_check_moves_an_arm_off_the_other_arms_path(kaa):
+    task, obj = _pair_task(kaa)
+    x = np.array([0.0, D])  # the GA's design: both follow, side by side
+    kw = dict(key=jax.random.key(0), search=SearchSettings(n_sampled=256, path_checked=8), n_starts=8)
+    box = (np.array([-1.5, -1.5]), np.array([1.5, 1.5]), np.array([0.2, 0.2]))
+
+    free = check_ik(task, obj, x, *box, collisions=False, **kw)
+    assert free.follows and not free.moved and free.clearance is None
+    touching = sampled_arm_clearance(kaa, free.arms)
+    assert touching < -0.03  # the first links overlap by ~4-5 cm
+
+    ok = check_ik(task, obj, x, *box, **kw)
+    a, b = ok.arms
+    assert a.before.follows and not a.moved  # the first arm keeps its path
+    assert dict(b.before.failed) == {"clearance to 'a'": tuple(range(K))}  # reached everywhere, but in contact
+    assert ok.follows and b.moved and b.after.follows, ok.summary()
+    pair = ok.clearance.arm_pairs[0]
+    assert (pair.a, pair.b) == ("a", "b") and pair.clearance_m >= 0.0 and not ok.clearance.collides
+    sampled = sampled_arm_clearance(kaa, ok.arms)
+    assert sampled >= 0.0
+    assert pair.clearance_m == pytest.approx(sampled, abs=2e-3)  # sampling 161 points: within a few mm
+    assert "smallest clearance along the paths" in ok.summary() and "a - b:" in ok.summary()
+    back = IKCheck.from_dict(json.loads(json.dumps(ok.to_dict())))
+    assert back.clearance == ok.clearance and back.summary() == ok.summary()
+
+
+def test_clearance_criteria_match_the_summary_and_restrict_to_poses(kaa):
+    """Each criterion's clearance per pose equals the summary's minimum; on_poses picks poses."""
+    task, _ = _pair_task(kaa)
+    shelf = Obstacle("box", "shelf", tuple(map(tuple, np.eye(4).tolist())), (0.3, 0.3, 0.3))
+    col = CollisionSettings((shelf, Obstacle("floor", "floor", z_m=-0.5)), tuple(map(tuple, np.eye(4).tolist())),
+                            (0.1, 0.1, 0.1), margin_m=0.01)
+    chk = ClearanceCheck.of_arms(task.arms, task.object_poses, col)
+    rng = np.random.default_rng(0)
+    q = [rng.uniform(-1, 1, (K, 6)), rng.uniform(-1, 1, (K, 6))]
+    T = np.stack([np.eye(4), np.eye(4)])
+    T[1, 1, 3] = 0.5
+    s = chk.summary(T, q)
+    crit = {c.name: c for c in chk.criteria(1, {0: (T[0], q[0])})}
+    assert set(crit) == {"clearance to 'a'", "clearance to the object", "clearance to the scene"}
+    d = {n: c.clearance(kaa, q[1], T[1]) for n, c in crit.items()}
+    assert d["clearance to 'a'"].min() == pytest.approx(s.arm_pairs[0].clearance_m, abs=1e-6)
+    assert d["clearance to the object"].min() == pytest.approx(s.arm_object[1].clearance_m, abs=1e-6)
+    assert d["clearance to the scene"].min() == pytest.approx(s.arm_scene[1].clearance_m, abs=1e-6)
+    # Batched over candidate bases (C, 4, 4) as the IK check calls it.
+    Tc = np.repeat(T[1][None], 3, 0)
+    t = ArmTracking("kaa", *(np.repeat(v[None], 3, 0) for v in
+                             (q[1], np.ones(K, bool), np.ones(K, bool), np.zeros(K), np.zeros(K), np.zeros(K),
+                              np.ones(K), np.zeros((K, 3)), np.zeros((K, 3)))))
+    for n, c in crit.items():
+        assert c.passes(kaa, t, Tc).shape == (3, K)
+        np.testing.assert_array_equal(c.passes(kaa, t, Tc)[1], d[n] >= 0.01)
+        sub = c.on_poses(np.array([2, 5, 7]))
+        np.testing.assert_allclose(sub.clearance(kaa, q[1][[2, 5, 7]], T[1]), d[n][[2, 5, 7]], atol=1e-6)
+    assert isinstance(crit["clearance to the object"].target, Boxes)
+    # One arm and no obstacles: nothing to check.
+    assert ClearanceCheck.of_arms(task.arms[:1], task.object_poses, CollisionSettings()) is None
