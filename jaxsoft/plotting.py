@@ -30,6 +30,21 @@ def save_figure(fig, path, **savefig_kwargs) -> Path:
     return path
 
 
+def label_axes(ax, *, xlabel=None, ylabel=None, title=None, legend: dict | None = None, grid: str = "major"):
+    """The common finish of a 2D panel: axis labels and title (where given), a light grid
+    (``grid``: "major" or "both" for log axes) and a legend with matplotlib's ``legend``
+    keywords (None: no legend)."""
+    if xlabel is not None:
+        ax.set_xlabel(xlabel)
+    if ylabel is not None:
+        ax.set_ylabel(ylabel)
+    if title is not None:
+        ax.set_title(title)
+    ax.grid(alpha=0.3, which=grid)
+    if legend is not None:
+        ax.legend(**legend)
+
+
 def equal_axes_3d(ax, mid, half):
     """Equal scale on all three axes of a 3D plot (a cube of half-width ``half`` at ``mid``)
     so straight paths look straight; labels in metres."""

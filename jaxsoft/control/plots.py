@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from jaxsoft.plotting import pyplot, save_figure
+from jaxsoft.plotting import label_axes, pyplot, save_figure
 
 
 def plot_position_response(path, t, p, p_des, *, p_ik=None, t_servo=None, title=""):
@@ -20,10 +20,7 @@ def plot_position_response(path, t, p, p_des, *, p_ik=None, t_servo=None, title=
     ax_err.semilogy(t, 1e3 * np.linalg.norm(p - p_des, axis=-1), color="k", lw=2, label="servo")
     if p_ik is not None:
         ax_err.semilogy(t, 1e3 * np.linalg.norm(p_ik - p_des, axis=-1), color="k", lw=1, alpha=0.5, label="IK only")
-    ax_err.set_ylabel("|p - p_d| [mm]")
-    ax_err.set_xlabel("time [s]")
-    ax_err.grid(alpha=0.3, which="both")
-    ax_err.legend(fontsize=7)
+    label_axes(ax_err, xlabel="time [s]", ylabel="|p - p_d| [mm]", legend=dict(fontsize=7), grid="both")
     colors = ("tab:blue", "tab:orange", "tab:green")
     for i, (axis, c) in enumerate(zip("xyz", colors)):
         ax.axhline(p_des[i], color=c, ls="--", lw=1, label=f"{axis}_d")
@@ -33,10 +30,7 @@ def plot_position_response(path, t, p, p_des, *, p_ik=None, t_servo=None, title=
     if t_servo is not None:
         ax.axvline(t_servo, color="grey", lw=0.8, ls=":", label="servo starts")
         ax_err.axvline(t_servo, color="grey", lw=0.8, ls=":")
-    ax.set_ylabel("tip position [m]")
-    ax.set_title(title)
-    ax.legend(ncol=3, fontsize=7)
-    ax.grid(alpha=0.3)
+    label_axes(ax, ylabel="tip position [m]", title=title, legend=dict(ncol=3, fontsize=7))
     save_figure(fig, path, bbox_inches="tight")
 
 
@@ -51,11 +45,7 @@ def plot_orientation_response(path, t, r, r_des, *, t_servo=None, title=""):
         ax.plot(t, np.degrees(r[:, i]), color=c, lw=2, label=f"a_{axis}")
     if t_servo is not None:
         ax.axvline(t_servo, color="grey", lw=0.8, ls=":", label="servo starts")
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("tip axis-angle [deg]")
-    ax.set_title(title)
-    ax.legend(ncol=4, fontsize=7)
-    ax.grid(alpha=0.3)
+    label_axes(ax, xlabel="time [s]", ylabel="tip axis-angle [deg]", title=title, legend=dict(ncol=4, fontsize=7))
     save_figure(fig, path, bbox_inches="tight")
 
 
@@ -68,9 +58,6 @@ def plot_error_distributions(path, errors: dict, *, unit="mm", title=""):
         v = np.sort(np.asarray(v))
         ax.step(v, np.arange(1, len(v) + 1) / len(v), where="post", label=label)
     ax.set_xscale("log")
-    ax.set_xlabel(f"final error [{unit}]")
-    ax.set_ylabel("fraction of arms")
-    ax.set_title(title)
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3, which="both")
+    label_axes(ax, xlabel=f"final error [{unit}]", ylabel="fraction of arms", title=title, legend=dict(fontsize=8),
+               grid="both")
     save_figure(fig, path, bbox_inches="tight")

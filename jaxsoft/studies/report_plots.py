@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxsoft.plotting import pyplot, save_figure
+from jaxsoft.plotting import label_axes, pyplot, save_figure
 from jaxsoft.studies.record import RunRecord
 from jaxsoft.studies.report import common_overrides, study_report
 
@@ -81,11 +81,8 @@ def _population(rows):
         label = f"{_task_names(sum(groups, []))}, perturbation {k[3]:g} m / {k[4]:g} deg"
         _band(ax, xs, groups, label, f"C{i}")
     ax.set_xscale("log")
-    ax.set_xlabel("population")
-    ax.set_ylabel("best score (Algorithm 5)")
-    ax.set_title("score against population: median, 10-90 % of seeds, each seed")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    label_axes(ax, xlabel="population", ylabel="best score (Algorithm 5)",
+               title="score against population: median, 10-90 % of seeds, each seed", legend=dict(fontsize=7))
     return fig
 
 
@@ -103,11 +100,9 @@ def _perturbation(rows):
         _band(ax, [ticks.index(x) for x in xs], groups, f"{_task_names(sum(groups, []))}, population {k[2]}",
               f"C{i}")
     ax.set_xticks(range(len(ticks)), [f"{m:g} m / {d:g} deg" for m, d in ticks])
-    ax.set_xlabel("perturbation sizes of the best design's copy (position / angle)")
-    ax.set_ylabel("best score (Algorithm 5)")
-    ax.set_title("score against perturbation size: median, 10-90 % of seeds, each seed")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    label_axes(ax, xlabel="perturbation sizes of the best design's copy (position / angle)",
+               ylabel="best score (Algorithm 5)",
+               title="score against perturbation size: median, 10-90 % of seeds, each seed", legend=dict(fontsize=7))
     return fig
 
 
@@ -134,11 +129,9 @@ def _convergence(rows):
         floor.append(lo[min(n - 1, max(n // 10, 1))])  # past the first generations' penalties
     top = max(max(r.history_max) for g in by_setting.values() for r in g)
     ax.set_ylim(min(floor) - 0.05 * abs(top - min(floor)) - 1e-9, top + 0.05 * abs(top - min(floor)) + 1e-9)
-    ax.set_xlabel("generation")
-    ax.set_ylabel("best score so far")
-    ax.set_title("convergence: median and 10-90 % band across seeds")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    label_axes(ax, xlabel="generation", ylabel="best score so far",
+               title="convergence: median and 10-90 % band across seeds",
+               legend=dict(fontsize=6, loc="upper left", bbox_to_anchor=(1.01, 1.0)))
     fig.tight_layout()
     return fig
 
