@@ -38,13 +38,15 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from servo import machine, stats, step_response  # noqa: E402  (one definition of these)
+from machine import machine_info  # noqa: E402
+from servo import stats, step_response  # noqa: E402  (one definition of these)
 
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 LAWS = ("transpose", "dls", "mpc")  # compared; "ik_only" is the open-loop baseline
 TRAJECTORIES = {"traj1": [0.4, 0.0, 0.1], "traj2": [0.4, 0.4, 0.0]}  # tip displacement [m], Ch. 5
-HOLD_S = 2.0  # the arm holds the start pose this long before the trajectory, and the end pose after
+HOLD_S = 5.0  # the arm holds the start pose this long before the trajectory, and the end pose after
+# (5 s: every law has settled at the start, so the maximum over the motion measures the tracking)
 # The thesis's board errors (Kaa + Baxter, Sec. 5.3): max of the median over 10 trials for
 # trajectory 1, the maximum of its one run for trajectory 2.
 THESIS_MM = {"traj1_30s": 75.0, "traj1_10s": 100.0, "traj2_30s": 120.0, "traj2_10s": 140.0}
@@ -716,7 +718,7 @@ def main(argv=None) -> int:
         for name in args.robots.split(","):
             print(f"# {name}\n{toml_lines(fit_robot(name, args.seed))}")
         return 0
-    results = {"benchmark": "mpc", "machine": machine(), "loadavg_start": list(os.getloadavg()),
+    results = {"benchmark": "mpc", "machine": machine_info(), "loadavg_start": list(os.getloadavg()),
                "settings": {k: v for k, v in vars(args).items() if k not in ("out", "fit_only")},
                "thesis_mm": THESIS_MM, "robots": {}}
     from jaxsoft.files import atomic_path
