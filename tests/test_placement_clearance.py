@@ -132,3 +132,38 @@ def test_clearance_criteria_match_the_summary_and_restrict_to_poses(kaa):
     assert isinstance(crit["clearance to the object"].target, Boxes)
     # One arm and no obstacles: nothing to check.
     assert ClearanceCheck.of_arms(task.arms[:1], task.object_poses, CollisionSettings()) is None
+
+
+@pytest.mark.slow  # the planner compile
+def test_verify_reports_contact_and_clearances(tmp_path, kaa):
+    """verify on the touching pair: both arms fail at every pose by contact with the other,
+    the report's clearance is the point-sampled one; from (0.3, -0.2) the second is clear."""
+    from jaxsoft.placement.result import PlacementResult, write_result
+    from jaxsoft.verify import VerifyReport, verify_dir
+
+    task, _ = _pair_task(kaa)
+    A = task.n_arms
+    for xy, touching in (((0.0, D), True), ((0.3, -0.2), False)):
+        base_vars = np.array([[0.0] * 6, [*xy, 0.0, 0.0, 0.0, 0.0]])
+        res = PlacementResult(task=task, best_x=np.array(xy), score=1.0, base_vars=base_vars,
+                              status=np.zeros((K, A), np.int8), values=np.full((K, A), 0.5), max_history=np.zeros(1),
+                              mean_history=np.zeros(1), ever_reached=np.ones((K, A), bool), n_evaluated=1,
+                              population=1, timings={"tables_s": 0.0, "fold_s": 0.0, "compile_s": 0.0,
+                                                     "optimize_s": 0.0}, w_scale=[1.0] * A, weight_per_arm_n=0.0)
+        out = tmp_path / f"b{int(touching)}"
+        write_result(res, out)
+        rep = verify_dir(out, plots=False, n_starts=8)
+        pair = rep.clearance.arm_pairs[0]
+        T = np.stack([np.eye(4), np.eye(4)])
+        T[1, :2, 3] = xy
+        checks = [type("C", (), {"T_w_a_after": T[i], "q": a.tracking.q}) for i, a in enumerate(rep.arms)]
+        assert pair.clearance_m == pytest.approx(sampled_arm_clearance(kaa, checks), abs=2e-3)
+        back = VerifyReport.from_dict(json.loads((out / "verify.json").read_text()))
+        assert back.clearance == rep.clearance and back.summary() == rep.summary()
+        if touching:
+            assert pair.clearance_m < -0.03 and not rep.follows and rep.all_reached
+            assert dict(rep.arms[1].check.failed) == {"clearance to 'a'": tuple(range(K))}
+            assert dict(rep.arms[0].check.failed) == {"clearance to 'b'": tuple(range(K))}
+            assert "CONTACT" in rep.summary()
+        else:
+            assert pair.clearance_m > 0.0 and rep.follows and "CONTACT" not in rep.summary()

@@ -52,6 +52,7 @@ class Placement:
     pose_order: str = "path"
     paths: tuple = ()
     criteria: tuple = ()
+    collision: object = None  # the task's jaxsoft.collision.CollisionSettings (None: arm-arm contact only)
 
     @property
     def is_set(self) -> bool:
@@ -86,7 +87,7 @@ def placement_from_result(result) -> Placement:
     return Placement(arms=arms, object_poses=np.asarray(task.object_poses, float), source=task.source or task.name,
                      perturb_m=task.settings.perturb_m, perturb_deg=task.settings.perturb_deg,
                      pose_order=task.pose_order, paths=tuple((p.name, p.poses()) for p in task.verify_paths()),
-                     criteria=task_criteria(task))
+                     criteria=task_criteria(task), collision=task.collision)
 
 
 def read_placement(path) -> Placement:

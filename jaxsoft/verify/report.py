@@ -97,7 +97,9 @@ class VerifyReport:
     source: the placement's file or name; n_poses: K; settings: the seed and the joint-path
     planner's options; arms: one :class:`ArmReport` per arm; timings [s]; perturbation:
     the study, if one was run; plots: the PNG files written; kind: "path" or "set" (the
-    task's poses); paths: for a set, a :class:`PathReport` per path planned through it.
+    task's poses); paths: for a set, a :class:`PathReport` per path planned through it;
+    clearance: the smallest clearance along the poses per arm pair and per arm against the
+    object and the scene (:class:`jaxsoft.collision.ClearanceSummary`; None: not checked).
     """
 
     source: str
@@ -109,6 +111,7 @@ class VerifyReport:
     plots: tuple = field(default=())
     kind: str = "path"
     paths: tuple = ()
+    clearance: object = None
 
     @property
     def max_pos_err_m(self) -> float:
@@ -133,6 +136,8 @@ class VerifyReport:
                "max_rot_err_deg": self.max_rot_err_deg, "all_reached": self.all_reached, "follows": self.follows}
         if self.paths:
             out["paths"] = [p.to_dict() for p in self.paths]
+        if self.clearance is not None:
+            out["clearance"] = self.clearance.to_dict()
         if self.perturbation is not None:
             out["perturb"] = self.perturbation.to_dict([a.check for a in self.arms])
         out["timings"] = {k: float(v) for k, v in self.timings.items()}
@@ -143,11 +148,14 @@ class VerifyReport:
     @classmethod
     def from_dict(cls, d: dict) -> VerifyReport:
         """Inverse of :meth:`to_dict` (e.g. of a ``verify.json``)."""
+        from jaxsoft.collision import ClearanceSummary
+
         return cls(source=d["source"], n_poses=int(d["n_poses"]), settings=dict(d.get("settings", {})),
                    arms=tuple(ArmReport.from_dict(a) for a in d["arms"]), timings=dict(d.get("timings", {})),
                    perturbation=PerturbationStudy.from_dict(d["perturb"]) if d.get("perturb") else None,
                    plots=tuple(d.get("plots", ())), kind=str(d.get("kind", "path")),
-                   paths=tuple(PathReport.from_dict(p) for p in d.get("paths", [])))
+                   paths=tuple(PathReport.from_dict(p) for p in d.get("paths", [])),
+                   clearance=ClearanceSummary.from_dict(d["clearance"]) if d.get("clearance") else None)
 
     def summary(self, verbose: bool = False) -> str:
         """Human-readable summary: a table per arm, a set's paths beside the thesis's
@@ -157,6 +165,10 @@ class VerifyReport:
         what = "a set: each pose on its own" if self.kind == "set" else "a path"
         lines = [f"verify {self.source}: {K:,} poses ({what})"]
         lines.extend(_arm_table(self.arms, verbose))
+        if self.clearance is not None and self.clearance.all:
+            lines.append("smallest clearance along the poses (capsules; contact below "
+                         f"{1e3 * self.clearance.margin_m:g} mm):")
+            lines += ["  " + ln for ln in self.clearance.text().splitlines()]
         if self.paths:
             lines.append(f"paths through the set (joint paths planned along each; thesis exp. 6: "
                          f"{THESIS_EXP6_DIAGONALS}):")

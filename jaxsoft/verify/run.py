@@ -22,7 +22,7 @@ DEFAULT_PERTURB_DEG = 10.0  # [deg]
 
 
 def verify_placement(placement: Placement, *, key, perturb: int = 0, perturb_m: float | None = None,
-                     perturb_deg: float | None = None, progress: ProgressFn | None = None,
+                     perturb_deg: float | None = None, collisions: bool = True, progress: ProgressFn | None = None,
                      **plan_kwargs) -> VerifyReport:
     """Track every arm's poses from its placed base, measured by FK; nothing is written.
 
@@ -38,6 +38,9 @@ def verify_placement(placement: Placement, *, key, perturb: int = 0, perturb_m: 
             up to ``perturb_m`` [m] and ``perturb_deg`` [deg] (default: the placement's own
             perturbation sizes, else 0.1 m and 10 deg): the same tracking of the poses from
             every perturbed design.
+        collisions: check every arm's configurations against the other arms', the object's
+            box and the scene at every pose (:mod:`jaxsoft.placement.clearance`; a pose in
+            contact fails like an unreached one) and report the clearances.
         progress: called with stages "verify", "verify_paths" and "verify_perturb", one step per arm.
         plan_kwargs: passed to :func:`jaxsoft.joint_paths.plan_joint_path` (and, for a set's
             poses, to :func:`jaxsoft.ik.solve_ik`).
@@ -47,6 +50,7 @@ def verify_placement(placement: Placement, *, key, perturb: int = 0, perturb_m: 
     """
     import jax
 
+    from jaxsoft.placement.clearance import ClearanceCheck
     from jaxsoft.placement.criteria import failures
 
     A = len(placement.arms)
@@ -64,6 +68,18 @@ def verify_placement(placement: Placement, *, key, perturb: int = 0, perturb_m: 
         arms.append(ArmReport(arm.name, t, kind, tuple(failed)))
     report(progress, "verify", A, A)
     timings = {"plan_s": time.perf_counter() - t0}
+    clearance = None
+    coupled = ClearanceCheck.of_arms(placement.arms, placement.object_poses, placement.collision,
+                                     robots) if collisions else None
+    if coupled is not None:  # every arm against all the others' paths (all known here)
+        t0 = time.perf_counter()
+        qs = [a.tracking.q for a in arms]
+        for i, (arm, rep) in enumerate(zip(placement.arms, arms)):
+            mine = coupled.criteria(i, {j: (b.T_w_a, qs[j]) for j, b in enumerate(placement.arms) if j != i})
+            arms[i] = ArmReport(rep.arm, rep.tracking, kind, rep.failed + tuple(failures(mine, robots[i], rep.tracking,
+                                                                                         arm.T_w_a)[0]))
+        clearance = coupled.summary([a.T_w_a for a in placement.arms], qs)
+        timings["clearance_s"] = time.perf_counter() - t0
     paths = ()
     if placement.paths:
         t0 = time.perf_counter()
@@ -103,7 +119,8 @@ def verify_placement(placement: Placement, *, key, perturb: int = 0, perturb_m: 
         study = PerturbationStudy(max_m=float(max_m), max_deg=float(max_deg), bases=bases, arms=tuple(perturbed))
     settings = {k: (float(v) if isinstance(v, float) else v) for k, v in plan_kwargs.items()}
     return VerifyReport(source=placement.source, n_poses=int(placement.object_poses.shape[0]), settings=settings,
-                        arms=tuple(arms), timings=timings, perturbation=study, kind=kind, paths=paths)
+                        arms=tuple(arms), timings=timings, perturbation=study, kind=kind, paths=paths,
+                        clearance=clearance)
 
 
 def verify_dir(out_dir, *, seed: int = 0, perturb: int = 0, perturb_m: float | None = None,
