@@ -19,6 +19,7 @@ from jaxsoft.placement.clearance import ClearanceCheck
 from jaxsoft.placement.config import task_from_dict
 from jaxsoft.placement.ik_check import SearchSettings, check_ik
 from jaxsoft.placement.objective import FoldedTable, make_objective
+from jaxsoft.errors import ConfigError
 from jaxsoft.placement.result import IKCheck
 from jaxsoft.tables import TableSpec
 from jaxsoft.tracking import ArmTracking
@@ -167,3 +168,83 @@ def test_verify_reports_contact_and_clearances(tmp_path, kaa):
             assert "CONTACT" in rep.summary()
         else:
             assert pair.clearance_m > 0.0 and rep.follows and "CONTACT" not in rep.summary()
+
+
+# ------------------------------------------------------------ the GA's clearance term
+
+GA_SPEC = TableSpec(lower=(-1.0, -1.0, -0.5), upper=(1.0, 1.0, 0.5), d_xyz=(0.05, 0.05, 0.5), d_rot=2 * math.pi)
+
+
+def _bump_objective(task, *terms):
+    """Both arms' tables one bump, best with the tip at (0.3, -0.2) of the base, the same
+    grasp: alone, both bases want the same spot (tests/test_placement_terms.py's task)."""
+    from jaxsoft.placement.objective import fold_bin_scores
+
+    nx, ny = GA_SPEC.shape[:2]
+    cx = GA_SPEC.lower[0] + (np.arange(nx) + 0.5) * GA_SPEC.d_xyz[0]
+    cy = GA_SPEC.lower[1] + (np.arange(ny) + 0.5) * GA_SPEC.d_xyz[1]
+    w = np.exp(-((cx[:, None] - 0.3) ** 2 + (cy[None, :] + 0.2) ** 2) / 0.3)
+    w = np.broadcast_to(w[:, :, None, None, None, None], GA_SPEC.shape).astype(np.float32).reshape(-1)
+    folded = fold_bin_scores(np.ones(GA_SPEC.size, bool), w, np.full(GA_SPEC.size, 100.0, np.float32), GA_SPEC,
+                             weight_per_arm_n=1.0)
+    free = np.zeros((2, 6), bool)
+    free[:, :2] = True
+    return make_objective([folded], [0, 0], task.object_poses, np.stack([a.T_o_e for a in task.arms]),
+                          np.zeros((2, 6)), free, design_terms=tuple(t.for_task(task) for t in terms))
+
+
+def _first_links_clearance(kaa, bases, n_angles=24, n=41) -> float:
+    """Brute force: the smallest distance between the two Kaas' first links (capsules
+    posed by FK) over a grid of both first joints' angles (whole turns), by point sampling."""
+    caps = arm_capsules(kaa, "kaa")
+    q = np.zeros((n_angles, kaa.n_joints), np.float32)
+    q[:, 0] = np.linspace(-math.pi, math.pi, n_angles, endpoint=False)
+    seg = []
+    for T in bases:
+        c = posed_capsules(caps, kaa, np.asarray(T, np.float32), q)  # (n_angles, C, 3)
+        t = np.linspace(0.0, 1.0, n)[None, :, None]
+        a, b = np.asarray(c.a[:, 0])[:, None], np.asarray(c.b[:, 0])[:, None]
+        seg.append((a + t * (b - a)).reshape(-1, 3))
+    d = np.sqrt(((seg[0][:, None] - seg[1][None]) ** 2).sum(-1)).min()
+    return float(d) - 2 * float(caps.radius[0])
+
+
+def test_clearance_term_keeps_overlapping_bases_apart(kaa):
+    from jaxsoft.geometry_np import pose_xyz_euler
+    from jaxsoft.placement.ga import run_ga
+    from jaxsoft.placement.objective import design_term_columns, pose_values, score_population
+    from jaxsoft.placement.terms import Clearance, term_class
+
+    arms = [{"name": n, "robot": "kaa", "limits": "sim", "grasp": {"xyz": [0.0, 0.0, 0.0]},
+             "base": {"x": [-1.0, 1.0], "y": [-1.0, 1.0], "z": 0.0}} for n in ("a", "b")]
+    poses = [{"xyz": [0.1 * k, 0.05 * k, 0.0]} for k in range(3)]
+    task = task_from_dict({"name": "bump", "object_mass_kg": 0.0, "poses": {"kind": "list", "poses": poses},
+                           "arms": arms, "terms": [{"kind": "clearance", "weight": 1000.0}]})
+    assert task.terms == (Clearance(weight=1000.0),) and term_class("clearance") is Clearance
+    lo, hi = np.full(4, -1.0), np.full(4, 1.0)
+    best = {}
+    for name, terms in (("free", ()), ("term", task.terms)):
+        obj = _bump_objective(task, *terms)
+        res = run_ga(score_population, obj, lo, hi, np.full(4, 0.1), key=jax.random.key(0), population=128,
+                     generations=30)
+        best[name] = (np.asarray(res.best_x, np.float64), float(res.best_score))
+    term_obj = _bump_objective(task, *task.terms)
+    X = jax.numpy.asarray(np.stack([best["free"][0], best["term"][0]]), jax.numpy.float32)
+    (term,) = design_term_columns(term_obj, X)
+    tables = np.asarray(pose_values(term_obj, X).sum((1, 2)))
+    bases = {k: [pose_xyz_euler(np.r_[x[2 * i:2 * i + 2], 0.0], np.zeros(3)) for i in range(2)]
+             for k, (x, _) in best.items()}
+    # Alone, both bases go to the same spot: their first links (0.3 m long, r 0.1) overlap.
+    assert np.linalg.norm(best["free"][0][:2] - best["free"][0][2:]) < 0.2
+    assert float(term[0]) < -100.0 and _first_links_clearance(kaa, bases["free"]) < -0.15
+    # With the term they keep clear: the swept first links are 0.4 m in radius.
+    assert float(term[1]) > -1.0 and _first_links_clearance(kaa, bases["term"]) > -1e-3
+    assert np.linalg.norm(best["term"][0][:2] - best["term"][0][2:]) >= 0.8 - 1e-3
+    assert tables[1] < tables[0] and best["term"][1] == pytest.approx(tables[1] + float(term[1]), abs=1e-3)
+    # The config form: weight and margin only (the geometry comes from the task).
+    assert Clearance(weight=1000.0).for_task(task).to_config() == {"kind": "clearance", "weight": 1000.0,
+                                                                    "margin_m": 0.0}
+    with pytest.raises(ConfigError) as e:
+        task_from_dict({"name": "bump", "object_mass_kg": 0.0, "poses": {"kind": "list", "poses": poses},
+                        "arms": arms, "terms": [{"kind": "clearance", "bodies": []}]}, "t.toml")
+    assert e.value.field == "terms[0].bodies"

@@ -131,6 +131,7 @@ def build_objective(task: PlacementTask, tables: dict, *, chunk=None, folds: dic
     grasp_free = np.array([a.grasp_free_mask for a in task.arms])
     if design_terms is None:
         design_terms = tuple(x for x in task.terms if isinstance(x, DesignTerm))
+    design_terms = tuple(t.for_task(task) for t in design_terms)  # e.g. the clearance term's geometry
     obj = make_objective(folded, table_of_arm, task.object_poses, np.stack([a.T_o_e for a in task.arms]),
                          fixed, free, penalty=s.penalty, chunk=chunk, design_terms=tuple(design_terms),
                          grasp_fixed=grasp_fixed, grasp_free=grasp_free)

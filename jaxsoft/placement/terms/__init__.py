@@ -42,13 +42,14 @@ def term_class(kind: str) -> type[ObjectiveTerm] | None:
     return _TERMS.get(kind)
 
 
-# The built-in terms beyond Algorithm 5 (issue 19): worst cases along the path.
+# The built-in terms beyond Algorithm 5 (issue 19): worst cases along the path, clearance.
 from jaxsoft.placement.terms.path_manipulability import PathManipulability  # noqa: E402
 from jaxsoft.placement.terms.path_payload import PathPayload  # noqa: E402
 from jaxsoft.placement.terms.velocity import VelocityTransmission  # noqa: E402
+from jaxsoft.placement.terms.clearance import Clearance  # noqa: E402
 
-for _cls in (PathPayload, PathManipulability, VelocityTransmission):
+for _cls in (PathPayload, PathManipulability, VelocityTransmission, Clearance):
     register_term(_cls)
 
-__all__ = ["Algorithm5", "PathManipulability", "PathPayload", "VelocityTransmission", "BinInputs", "BinTerm", "BinValues", "Design", "DesignTerm", "ObjectiveTerm",
+__all__ = ["Algorithm5", "Clearance", "PathManipulability", "PathPayload", "VelocityTransmission", "BinInputs", "BinTerm", "BinValues", "Design", "DesignTerm", "ObjectiveTerm",
            "register_term", "term_class", "term_kinds"]

@@ -133,3 +133,9 @@ class DesignTerm(ObjectiveTerm):
     @abc.abstractmethod
     def values(self, design: Design):
         """(P, A) per-arm values if ``separable``, else (P,) per design (jittable)."""
+
+    def for_task(self, task) -> "DesignTerm":
+        """The term as the objective of ``task`` uses it: a term that needs more of the task
+        than the :class:`Design` (the arms' collision models, the obstacles) returns a copy
+        with it filled in (hashable fields). The pipeline calls it; default: the term itself."""
+        return self
