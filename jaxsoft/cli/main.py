@@ -10,6 +10,9 @@ import sys
 # Subcommands are the modules of this package that define ``register``; these come first
 # in ``--help``, any others follow alphabetically.
 ORDER = ["place", "verify", "tables", "calibrate", "servo", "robots", "check"]
+# The package's other modules: its entry point and what the subcommands share. Listed by
+# name, so that ``jaxsoft --help`` need not import every subcommand to find them.
+SUPPORT = ("main", "__init__", "progress_view", "options")
 
 
 def _subcommand_modules() -> list[str]:
@@ -17,7 +20,7 @@ def _subcommand_modules() -> list[str]:
 
     import jaxsoft.cli as pkg
 
-    found = {m.name for m in pkgutil.iter_modules(pkg.__path__) if m.name not in ("main", "__init__", "progress_view")}
+    found = {m.name for m in pkgutil.iter_modules(pkg.__path__) if m.name not in SUPPORT}
     return [n for n in ORDER if n in found] + sorted(found - set(ORDER))
 
 
