@@ -34,10 +34,15 @@ def compilation_cache_dir() -> Path | None:
     return Path(base) / "jaxsoft" / "xla"
 
 
-def enable_compilation_cache(path=None, min_compile_time_s: float = 1.0) -> Path | None:
+def enable_compilation_cache(path=None, min_compile_time_s: float = 0.0) -> Path | None:
     """Cache compiled programs that took at least ``min_compile_time_s`` to compile in
     ``path`` (default :func:`compilation_cache_dir`). Returns the directory, or None when
-    turned off."""
+    turned off.
+
+    The default caches every program: the small ones (a servo step, 0.1-0.5 s to compile;
+    the eager operations around the kernels, 30-50 ms each) add up to seconds per command
+    on a 2-core machine, and a cache hit costs milliseconds (``jaxsoft servo`` with a warm
+    cache: 2.6 -> 1.6 CPU s past the imports, against the former threshold of 1 s)."""
     import jax
 
     path = Path(path) if path is not None else compilation_cache_dir()

@@ -77,7 +77,7 @@ def run(args) -> int:
     from jaxsoft.control.gains import load_servo_config
     from jaxsoft.control.servo import HybridServo, target_pose
     from jaxsoft.errors import InputDataError
-    from jaxsoft.geometry import orientation_error, so3_log
+    from jaxsoft.geometry_np import orientation_error, so3_log  # per sample: NumPy, not eager JAX dispatches
     from jaxsoft.robot.registry import load_robot
     from jaxsoft.sim.error_model import ModelPerturbation
 

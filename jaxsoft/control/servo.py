@@ -291,18 +291,19 @@ def _guard(robot, config, state, dx, keep) -> _Guard:
 
 
 _servo_step_jit = jax.jit(servo_step)
+_servo_init_jit = jax.jit(servo_init)  # one program, not a dozen eager ops
 
 
 def target_pose(target) -> np.ndarray:
     """A (4, 4) target from a pose or from ``(x, y, z[, rx, ry, rz])`` (rotation vector, rad)."""
-    from jaxsoft.geometry import make_transform, so3_exp
+    from jaxsoft.geometry_np import make_transform, so3_exp  # NumPy: eager JAX compiled ~36 ops (~1.8 s)
 
     a = np.asarray(target, float)
     if a.shape == (4, 4):
         T = a
     elif a.shape in ((3,), (6,)):
         r = a[3:] if a.shape == (6,) else np.zeros(3)
-        T = np.asarray(make_transform(so3_exp(jnp.asarray(r)), jnp.asarray(a[:3])), float)
+        T = make_transform(so3_exp(r), a[:3])
     else:
         raise InputDataError(f"servo target: expected a (4, 4) pose or 3 or 6 numbers, got shape {a.shape}")
     if not np.all(np.isfinite(T)):
@@ -325,6 +326,8 @@ class HybridServo:
         self.state: ServoState | None = None
         self.T_des: np.ndarray | None = None
         self.ik = None
+        self._T_des32 = None  # T_des as the step takes it
+        self._host = (None, 0, True)  # (state, its phase, its reachable) read back once per state
 
     def start(self, target, q_est, *, key, q_cmd=None) -> np.ndarray:
         """Lines 1-4: IK for ``target`` on the nominal model (seeded at ``q_est``), or the given
@@ -338,8 +341,9 @@ class HybridServo:
                                position_only=self.config.position_only)
             q_cmd = np.asarray(self.ik.q)
         self.T_des = T_des
-        self.state = servo_init(self.config, jnp.asarray(q_cmd, jnp.float32),
-                                reachable=self.ik is None or bool(self.ik.success))
+        self._T_des32 = np.asarray(T_des, np.float32)
+        self.state = _servo_init_jit(self.config, np.asarray(q_cmd, np.float32),
+                                     self.ik is None or bool(self.ik.success))
         return np.asarray(self.state.q_cmd)
 
     def update(self, T_meas, q_est) -> np.ndarray:
@@ -350,8 +354,9 @@ class HybridServo:
         if T_meas.shape != (4, 4) or not np.all(np.isfinite(T_meas)):
             raise InputDataError(f"servo feedback: tip pose must be a finite (4, 4) matrix, got {T_meas.tolist()}")
         q_est = self._check_joints(q_est)
-        self.state = _servo_step_jit(self.robot, self.config, self.state, jnp.asarray(self.T_des, jnp.float32),
-                                     jnp.asarray(T_meas, jnp.float32), jnp.asarray(q_est, jnp.float32))
+        # NumPy float32 in (the same rounding as an eager convert, without its dispatch)
+        self.state = _servo_step_jit(self.robot, self.config, self.state, self._T_des32, T_meas.astype(np.float32),
+                                     q_est.astype(np.float32))
         return np.asarray(self.state.q_cmd)
 
     def _check_joints(self, q_est) -> np.ndarray:
@@ -361,16 +366,23 @@ class HybridServo:
             raise InputDataError(f"servo feedback: joint estimates must be {n} finite numbers, got {q.tolist()}")
         return q
 
+    def _read_back(self) -> tuple:
+        """(phase, reachable) of the current state, read from the device once per state."""
+        if self._host[0] is not self.state:
+            phase, reachable = jax.device_get((self.state.phase, self.state.reachable))
+            self._host = (self.state, int(phase), bool(reachable))
+        return self._host[1:]
+
     @property
     def phase(self) -> str:
-        return PHASE_NAMES[int(self.state.phase)] if self.state is not None else "idle"
+        return PHASE_NAMES[self._read_back()[0]] if self.state is not None else "idle"
 
     @property
     def done(self) -> bool:
-        return self.state is not None and int(self.state.phase) in (CONVERGED, TIMEOUT, OUT_OF_REACH)
+        return self.state is not None and self._read_back()[0] in (CONVERGED, TIMEOUT, OUT_OF_REACH)
 
     @property
     def out_of_reach(self) -> bool:
         """The IK could not reach the target (the servo then settles at the nearest
         reachable pose, ending as OUT_OF_REACH once it stops improving)."""
-        return self.state is not None and not bool(self.state.reachable)
+        return self.state is not None and not self._read_back()[1]

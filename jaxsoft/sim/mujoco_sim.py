@@ -2,17 +2,39 @@
 
 Faster than MJX for a single arm (a few microseconds per physics step) and shaped like
 a real arm: read the sensors, send a joint command. The arm-side logic (joint PI, lag,
-sensor noise) is the same :mod:`jaxsoft.sim.plant` code the MJX batch scans.
+sensor noise) is the same :mod:`jaxsoft.sim.plant` code the MJX batch scans. Each tick
+runs it in NumPy on host arrays (a few microseconds; the JAX dispatches it took per tick
+cost more than the physics); the random draws, the same keys and values as per-tick JAX
+calls would draw, come from one jitted call per :data:`DRAW_BLOCK` ticks.
 """
 
 from __future__ import annotations
+
+from functools import partial
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from jaxsoft.robot.model import Robot
-from jaxsoft.sim.plant import SoftArmPlant, joint_tick, plant_init, sample_tip
+from jaxsoft.sim.plant import SoftArmPlant, joint_tick, plant_init, pose_noise
+
+DRAW_BLOCK = 300  # ticks of random draws made at once (1 s at 300 Hz)
+
+
+@partial(jax.jit, static_argnames=("pos_noise_m", "rot_noise_deg", "n_joints", "block"))
+def tick_draws(key, n0, *, pos_noise_m: float, rot_noise_deg: float, n_joints: int, block: int = DRAW_BLOCK):
+    """The random draws of ticks ``n0 .. n0 + block - 1``: tick ``n`` splits
+    ``fold_in(key, n)`` into a tip-sensor key (:func:`~jaxsoft.sim.plant.pose_noise` with
+    the plant's noise levels) and a joint-noise key (standard normal, (n_joints,)). Returns
+    ``(R_noise (block, 3, 3), p_noise (block, 3), q_noise (block, n_joints))``, float32."""
+
+    def one(n):
+        k_T, k_q = jax.random.split(jax.random.fold_in(key, n))
+        R_n, p_n = pose_noise(k_T, pos_noise_m, rot_noise_deg, jnp.float32)
+        return R_n, p_n, jax.random.normal(k_q, (n_joints,), jnp.float32)
+
+    return jax.vmap(one)(n0 + jnp.arange(block, dtype=jnp.uint32))
 
 
 class SoftArmSim:
@@ -36,11 +58,11 @@ class SoftArmSim:
         self.data.qpos[:] = q0
         self.data.ctrl[:] = q0
         mujoco.mj_forward(self.model, self.data)
-        self.state = plant_init(jnp.asarray(q0, jnp.float32), jnp.asarray(self.T_true, jnp.float32))
+        state = plant_init(np.asarray(q0, np.float32), np.asarray(self.T_true, np.float32))
+        self.state = type(state)(*(np.asarray(v, float) for v in state))  # host arrays (see tick)
         self.key = key
         self.n_ticks = 0
-        self._sample = jax.jit(lambda s, T, k: sample_tip(plant, s, T, k))
-        self._joint = jax.jit(lambda s, q_cmd, q, k: joint_tick(plant, s, q_cmd, q, jax.random.normal(k, q.shape, q.dtype)))
+        self._draws, self._draws_from = None, 0
 
     @property
     def time(self) -> float:
@@ -69,11 +91,22 @@ class SoftArmSim:
         """One 300 Hz tick: sensors sampled, joint PI run, physics advanced."""
         import mujoco
 
-        k_T, k_q = jax.random.split(jax.random.fold_in(self.key, self.n_ticks))
-        if self.n_ticks % self.plant.sensor_every == 0:
-            self.state = self._sample(self.state, jnp.asarray(self.T_true, jnp.float32), k_T)
-        self.state = self._joint(self.state, jnp.asarray(q_cmd, jnp.float32), jnp.asarray(self.data.qpos, jnp.float32), k_q)
-        self.data.ctrl[:] = np.asarray(self.state.theta_p, float)
+        n = self.n_ticks
+        i = n - self._draws_from
+        if self._draws is None or not 0 <= i < DRAW_BLOCK:
+            draws = tick_draws(self.key, np.uint32(n), pos_noise_m=float(self.plant.pos_noise_m),
+                               rot_noise_deg=float(self.plant.rot_noise_deg), n_joints=self.robot.n_joints)
+            self._draws = tuple(np.asarray(a, float) for a in draws)
+            self._draws_from, i = n, 0
+        R_n, p_n, q_noise = (a[i] for a in self._draws)
+        state = self.state
+        if n % self.plant.sensor_every == 0:  # plant.sample_tip, on the host
+            T = np.eye(4)
+            T[:3, :3] = R_n @ self.data.site_xmat[self._site].reshape(3, 3)
+            T[:3, 3] = self.data.site_xpos[self._site] + p_n
+            state = state._replace(T_sensor=T)
+        self.state = joint_tick(self.plant, state, np.asarray(q_cmd, float), self.data.qpos.copy(), q_noise, xp=np)
+        self.data.ctrl[:] = self.state.theta_p
         # mj_step computes kinematics before integrating, so the sensors read the pose at
         # the start of the last physics step: a one-step latency, as in the MJX batch.
         for _ in range(int(self.plant.physics_substeps)):

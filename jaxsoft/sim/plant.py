@@ -139,29 +139,37 @@ def plant_init(q0, T0) -> PlantState:
     return PlantState(jnp.zeros_like(q0), q0, jnp.asarray(T0, q0.dtype), q0)
 
 
-def joint_control(plant: SoftArmPlant, integral, theta_p, q_cmd, q_est):
+def joint_control(plant: SoftArmPlant, integral, theta_p, q_cmd, q_est, xp=jnp):
     """One 300 Hz tick of the joint controller and the pressure lag.
 
     (n,) each -> (integral, theta_p): the new PI integral and equilibrium angles, which
     the simulator applies as the joints' spring set points until the next tick.
+    ``xp``: the array module, ``jax.numpy`` (jit, scan) or ``numpy`` (the single-arm
+    simulator's tick on host arrays: a few microseconds instead of JAX dispatches).
     """
     e = q_cmd - q_est
     lim = plant.joint_integral_limit
-    near = jnp.abs(e) <= np.deg2rad(plant.joint_integral_band_deg)
-    integral = jnp.clip(integral + jnp.where(near, e, 0.0) * plant.control_dt, -lim, lim)
+    near = xp.abs(e) <= np.deg2rad(plant.joint_integral_band_deg)
+    integral = xp.minimum(xp.maximum(integral + xp.where(near, e, 0.0) * plant.control_dt, -lim), lim)  # clip
     u = q_cmd + plant.joint_kp * e + plant.joint_ki * integral
     theta_p = theta_p + plant.pressure_alpha * (u - theta_p)
     return integral, theta_p
 
 
-def noisy_pose(T, key, pos_noise_m, rot_noise_deg):
-    """A tracker sample of the true pose ``T`` (4, 4): ``(exp(n_r) R, p + n_p)``, with
-    ``n_p``, ``n_r`` Gaussian of RMS magnitude ``pos_noise_m`` and ``rot_noise_deg``."""
+def pose_noise(key, pos_noise_m, rot_noise_deg, dtype):
+    """The noise of one tracker sample: ``(exp(n_r) (3, 3), n_p (3,))``, with ``n_p``,
+    ``n_r`` Gaussian of RMS magnitude ``pos_noise_m`` and ``rot_noise_deg``."""
     kp, kr = jax.random.split(key)
     s = 1.0 / np.sqrt(3.0)
-    n_p = pos_noise_m * s * jax.random.normal(kp, (3,), T.dtype)
-    n_r = np.deg2rad(rot_noise_deg) * s * jax.random.normal(kr, (3,), T.dtype)
-    return make_transform(so3_exp(n_r) @ T[:3, :3], T[:3, 3] + n_p)
+    n_p = pos_noise_m * s * jax.random.normal(kp, (3,), dtype)
+    n_r = np.deg2rad(rot_noise_deg) * s * jax.random.normal(kr, (3,), dtype)
+    return so3_exp(n_r), n_p
+
+
+def noisy_pose(T, key, pos_noise_m, rot_noise_deg):
+    """A tracker sample of the true pose ``T`` (4, 4): ``(exp(n_r) R, p + n_p)`` (:func:`pose_noise`)."""
+    R_n, n_p = pose_noise(key, pos_noise_m, rot_noise_deg, T.dtype)
+    return make_transform(R_n @ T[:3, :3], T[:3, 3] + n_p)
 
 
 def sample_tip(plant: SoftArmPlant, state: PlantState, T_true, key) -> PlantState:
@@ -169,12 +177,13 @@ def sample_tip(plant: SoftArmPlant, state: PlantState, T_true, key) -> PlantStat
     return state._replace(T_sensor=noisy_pose(T_true, key, plant.pos_noise_m, plant.rot_noise_deg))
 
 
-def joint_tick(plant: SoftArmPlant, state: PlantState, q_cmd, q_true, q_noise) -> PlantState:
+def joint_tick(plant: SoftArmPlant, state: PlantState, q_cmd, q_true, q_noise, xp=jnp) -> PlantState:
     """One 300 Hz tick on the arm: estimate the joints, run the joint PI and the lag.
 
     q_cmd (n,) from the servo, q_true (n,) from the physics, q_noise (n,) standard normal
     draws for the joint estimates. ``state.theta_p`` of the result is the set point.
+    ``xp``: the array module (see :func:`joint_control`).
     """
     q_est = q_true + np.deg2rad(plant.joint_noise_deg) * q_noise
-    integral, theta_p = joint_control(plant, state.integral, state.theta_p, q_cmd, q_est)
+    integral, theta_p = joint_control(plant, state.integral, state.theta_p, q_cmd, q_est, xp)
     return state._replace(integral=integral, theta_p=theta_p, q_est=q_est)
