@@ -194,3 +194,70 @@ def test_ik_check_searches_the_grasp_and_verify_tracks_it(grasp_case, tmp_path, 
     for k in range(K):
         T_w_e = chain.fk(arm.tracking.q[k])
         assert np.linalg.norm(T_w_e[:3, 3] - (T_w_o[k] @ T_o_e)[:3, 3]) < 2e-4
+
+
+# ------------------------------------------------------------- jaxsoft place --pareto
+
+def dominated(F) -> np.ndarray:
+    """(N,) bool: some other row is >= in every objective and > in one (plain NumPy, maximised)."""
+    F = np.asarray(F, float)
+    out = np.zeros(len(F), bool)
+    for i in range(len(F)):
+        for j in range(len(F)):
+            if i != j and np.all(F[j] >= F[i]) and np.any(F[j] > F[i]):
+                out[i] = True
+    return out
+
+
+@pytest.mark.slow  # coarse tables built, NSGA-II and the planner compiled
+def test_cli_pareto_writes_a_front_and_picks_by_index_and_weights(tmp_path, capsys):
+    from jaxsoft.cli.main import main as cli_main
+    from jaxsoft.placement.config import to_toml
+    from jaxsoft.placement.front import pick_design
+
+    d = _exp1_dict()
+    d["arms"] = d["arms"][:1]  # Kaa alone, coarse tables (built into the test's cache in seconds)
+    d["arms"][0]["table"] = {"dq_deg": 45.0, "d_xyz_m": 0.4, "d_rot_deg": 90.0}
+    d["poses"]["n"] = K
+    d["pareto"] = {"objectives": ["score", "path_manipulability", "path_payload"], "population": 32,
+                   "generations": 8}
+    cfg = tmp_path / "pareto.toml"
+    cfg.write_text(to_toml(d))
+    common = ["--cache-dir", str(tmp_path / "tables"), "--quiet"]
+    assert cli_main(["place", str(cfg), "--pareto", "--no-ik-check", "--out", str(tmp_path / "a")] + common) == 0
+    out = capsys.readouterr().out
+    assert "Pareto front:" in out and "picked design" in out
+    data = json.loads((tmp_path / "a" / "result.json").read_text())
+    front = data["pareto"]
+    names = front["objectives"]
+    F = np.array([[e["objectives"][n] for n in names] for e in front["designs"]])
+    assert names == ["score", "path_manipulability", "path_payload"] and len(F) >= 1
+    assert not dominated(F).any()  # every reported design is non-dominated
+    scaled = (F - F.min(0)) / np.where(F.max(0) > F.min(0), F.max(0) - F.min(0), 1.0)
+    assert front["picked"] == {"index": int(np.argmax(scaled.sum(1))), "by": "weights", "weights": [1.0, 1.0, 1.0]}
+    picked = front["designs"][front["picked"]["index"]]
+    assert data["bases"][0]["xyz"] == picked["bases"][0]["xyz"]  # no IK check: the picked design as it is
+    assert (tmp_path / "a" / "front.png").stat().st_size > 10_000 and (tmp_path / "a" / "scene.png").exists()
+
+    # Picking again from the written front, by index (in Python) and by weights (the CLI);
+    # the picked design goes through the IK check (one small search round here).
+    last = len(F) - 1
+    task = load_task(cfg)
+    b = pick_design(task, read_result(tmp_path / "a").pareto, index=last, cache_dir=tmp_path / "tables",
+                    ik_kwargs=dict(search=SearchSettings(rounds=1, n_sampled=256, path_checked=8), n_starts=8))
+    assert b.pareto.picked == last and b.pareto.picked_by == "index" and b.ik_check is not None
+    assert b.ik_check.x_ga.tolist() == front["designs"][last]["x"]
+    assert cli_main(["place", str(cfg), "--pareto", "--front", str(tmp_path / "a"), "--weights", "0,1,0",
+                     "--no-ik-check", "--out", str(tmp_path / "c")] + common) == 0
+    c = json.loads((tmp_path / "c" / "result.json").read_text())
+    assert c["pareto"]["picked"]["index"] == int(np.argmax(F[:, 1])) and c["pareto"]["picked"]["by"] == "weights"
+    capsys.readouterr()
+
+    # Bad picks: one line each, exit 2.
+    for argv, word in ((["--pick", "1"], "--pareto"), (["--pareto", "--front", str(tmp_path / "a"), "--pick",
+                                                        str(len(F))], "out of range"),
+                       (["--pareto", "--front", str(tmp_path / "a"), "--weights", "1,1"], "3 finite numbers"),
+                       (["--pareto", "--weights", "1,-1,0"], ">= 0")):
+        assert cli_main(["place", str(cfg), "--out", str(tmp_path / "x")] + argv + common) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and word in err, err

@@ -267,29 +267,11 @@ def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = 
     """
     s = task.settings
     estimate = check_fits(ga_estimate(task, s.population, s.generations), GA_KNOB)  # before any table is loaded
-    t0 = time.perf_counter()
-    folds = {} if folds is None else folds
-    given = set(tables or {})  # tables in memory: folded here, never cached (not the files' contents)
-    missing = [k for k in table_keys(task) if fold_key(task, k) not in folds]
-    files = _table_files(task, cache_dir) if cache_folds and missing else {}
-    from_disk = _read_folds(task, folds, [k for k in missing if k not in given], files, progress)
-    missing = [k for k in missing if k not in from_disk]
-    if missing:
-        tables, _ = load_arm_tables(task, cache_dir=cache_dir, progress=progress, tables=tables, keys=missing)
-    t1 = time.perf_counter()
-    if missing:
-        report(progress, "fold", 0, 1, f"folding Algorithm 5 into the tables ({task.object_mass_kg:g} kg)")
-    obj, folded, lower, upper, perturb = build_objective(task, tables, chunk=chunk, folds=folds)
-    obj = attach_channels(obj, task, tables, cache_dir=cache_dir, progress=progress)  # what design terms read
-    del tables  # the folded scores are all the GA needs: free the raw tables (ours, if loaded here)
-    for k in missing:
-        if k in files and k not in given:  # folded from a cached table: cache the fold beside it
-            from jaxsoft.placement.folds import save_fold
-
-            save_fold(files[k], _fold_disk_key(task, k), folds[fold_key(task, k)])
-    t2 = time.perf_counter()
-    report(progress, "fold", 1, 1)
+    prep = prepare_objective(task, cache_dir=cache_dir, progress=progress, tables=tables, folds=folds, chunk=chunk,
+                             cache_folds=cache_folds)
+    obj, lower, upper, perturb = prep.obj, prep.lower, prep.upper, prep.perturb
     check_cancelled(cancel, "place")
+    t2 = time.perf_counter()
     population = population_for(mesh, s.population)
     prog = ga_program(score_population, population, s.generations, chunk_generations, mesh)
     args = (jnp.asarray(lower, jnp.float32), jnp.asarray(upper, jnp.float32), jnp.asarray(perturb, jnp.float32),
@@ -304,8 +286,77 @@ def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = 
                  generations=s.generations, mutation_prob=args[3], program=prog, progress=progress, cancel=cancel)
     res = jax.block_until_ready(res)
     t4 = time.perf_counter()
-    best_x = np.asarray(res.best_x, np.float64)
-    score = float(res.best_score)
+    return checked_result(task, prep, np.asarray(res.best_x, np.float64), float(res.best_score),
+                          ik_check=ik_check, criteria=criteria, progress=progress, cancel=cancel,
+                          max_history=np.asarray(res.max_history, np.float64),
+                          mean_history=np.asarray(res.mean_history, np.float64),
+                          ever_reached=np.asarray(res.flags) > 0, n_evaluated=int(population * (s.generations + 1)),
+                          population=population,
+                          timings=prep.timings | {"compile_s": t3 - t2, "optimize_s": t4 - t3})
+
+
+@dataclasses.dataclass(frozen=True)
+class PreparedObjective:
+    """A task's objective ready for a GA (:func:`prepare_objective`): the objective, its
+    folded tables, the design vector's bounds and perturbation sizes (D,), the time spent
+    on tables and folding, and ``extended``: the objective with more design terms (the
+    multi-objective GA's objectives), or None."""
+
+    obj: object
+    folded: list
+    lower: np.ndarray
+    upper: np.ndarray
+    perturb: np.ndarray
+    timings: dict
+    extended: object = None
+
+
+def prepare_objective(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = None, tables=None,
+                      folds: dict | None = None, chunk=None, cache_folds: bool = True,
+                      extra_terms: tuple = ()) -> PreparedObjective:
+    """Tables (from ``tables``, the folds cache, the table cache, or built), folded for the
+    task, and the objective with the channels its design terms read (:func:`place`'s
+    first stages; ``extra_terms``: design terms of an ``extended`` objective besides)."""
+    t0 = time.perf_counter()
+    folds = {} if folds is None else folds
+    given = set(tables or {})  # tables in memory: folded here, never cached (not the files' contents)
+    missing = [k for k in table_keys(task) if fold_key(task, k) not in folds]
+    files = _table_files(task, cache_dir) if cache_folds and missing else {}
+    from_disk = _read_folds(task, folds, [k for k in missing if k not in given], files, progress)
+    missing = [k for k in missing if k not in from_disk]
+    if missing:
+        tables, _ = load_arm_tables(task, cache_dir=cache_dir, progress=progress, tables=tables, keys=missing)
+    t1 = time.perf_counter()
+    if missing:
+        report(progress, "fold", 0, 1, f"folding Algorithm 5 into the tables ({task.object_mass_kg:g} kg)")
+    obj, folded, lower, upper, perturb = build_objective(task, tables, chunk=chunk, folds=folds)
+    obj = attach_channels(obj, task, tables, cache_dir=cache_dir, progress=progress)  # what design terms read
+    extended = None
+    if extra_terms:
+        extended = build_objective(task, tables, chunk=chunk, folds=folds, design_terms=obj.design_terms
+                                   + tuple(extra_terms))[0]
+        extended = attach_channels(extended, task, tables, cache_dir=cache_dir, progress=progress)
+    del tables  # the folded scores are all the GA needs: free the raw tables (ours, if loaded here)
+    for k in missing:
+        if k in files and k not in given:  # folded from a cached table: cache the fold beside it
+            from jaxsoft.placement.folds import save_fold
+
+            save_fold(files[k], _fold_disk_key(task, k), folds[fold_key(task, k)])
+    t2 = time.perf_counter()
+    report(progress, "fold", 1, 1)
+    return PreparedObjective(obj, folded, lower, upper, perturb, {"tables_s": t1 - t0, "fold_s": t2 - t1}, extended)
+
+
+def checked_result(task: PlacementTask, prep: PreparedObjective, best_x, score: float, *, ik_check: bool = True,
+                   criteria: tuple = (), progress: ProgressFn | None = None, cancel: CancelFlag | None = None,
+                   timings: dict, ik_kwargs: dict | None = None, **fields) -> PlacementResult:
+    """The :class:`PlacementResult` of design ``best_x`` (D,) (scored ``score`` by the GA),
+    after the IK check (with ``ik_check``; it may move bases and grasps, and the score is
+    then recomputed; ``ik_kwargs``: more arguments of
+    :func:`~jaxsoft.placement.ik_check.check_ik`, e.g. ``search``); ``fields``: the GA's
+    own (histories, evaluations, population)."""
+    obj, folded = prep.obj, prep.folded
+    t4 = time.perf_counter()
     checked = None
     if ik_check:
         from jaxsoft.placement.ik_check import check_ik
@@ -313,8 +364,9 @@ def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = 
         check_cancelled(cancel, "place (before the IK check)")
         what = "every arm's reach of each pose (a set)" if task.is_set else "every arm's joint path"
         report(progress, "ik_check", 0, task.n_arms, f"IK check of {what} ...")
-        checked = check_ik(task, obj, best_x, lower, upper, perturb, key=jax.random.key(s.seed + 1),
-                           criteria=tuple(criteria), progress=progress, cancel=cancel)
+        checked = check_ik(task, obj, best_x, prep.lower, prep.upper, prep.perturb,
+                           key=jax.random.key(task.settings.seed + 1), criteria=tuple(criteria), progress=progress,
+                           cancel=cancel, **(ik_kwargs or {}))
         best_x = checked.x
     t5 = time.perf_counter()
     status, values = design_report(obj, folded, best_x)
@@ -329,15 +381,10 @@ def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = 
     return PlacementResult(
         task=task, best_x=best_x, score=score,
         base_vars=np.asarray(_full_vars(task, best_x)), grasp_vars=_full_vars(task, best_x, grasps=True),
-        status=status, values=values,
-        max_history=np.asarray(res.max_history, np.float64), mean_history=np.asarray(res.mean_history, np.float64),
-        ever_reached=np.asarray(res.flags) > 0, n_evaluated=int(population * (s.generations + 1)),
-        population=population,
-        timings={"tables_s": t1 - t0, "fold_s": t2 - t1, "compile_s": t3 - t2, "optimize_s": t4 - t3}
-        | ({"ik_check_s": t5 - t4} if ik_check else {}),
+        status=status, values=values, timings=timings | ({"ik_check_s": t5 - t4} if ik_check else {}),
         w_scale=[folded[t].w_scale for t in obj.table_of_arm],
         weight_per_arm_n=weight_per_arm(task.object_mass_kg, task.n_arms),
-        warnings=tuple(warnings), ik_check=checked)
+        warnings=tuple(warnings), ik_check=checked, **fields)
 
 
 def _full_vars(task: PlacementTask, x, grasps: bool = False) -> np.ndarray:
@@ -357,4 +404,5 @@ def _full_vars(task: PlacementTask, x, grasps: bool = False) -> np.ndarray:
     return np.array(out)
 
 
-__all__ = ["place", "attach_channels", "build_objective", "load_arm_tables", "design_report"]
+__all__ = ["place", "attach_channels", "build_objective", "checked_result", "load_arm_tables", "design_report",
+           "prepare_objective", "PreparedObjective"]

@@ -74,9 +74,38 @@ def plot_scene(result, path) -> Path:
     return path
 
 
+def plot_front(front, path, title: str = "") -> Path:
+    """The Pareto front (:class:`~jaxsoft.placement.front.ParetoFront`): every pair of
+    objectives as a scatter of the front's designs (each maximised), the picked design
+    ringed and the designs labelled by index."""
+    plt = pyplot()
+    path = Path(path)
+    F, names = np.asarray(front.F, float), front.objectives
+    pairs = [(i, j) for i in range(len(names)) for j in range(i + 1, len(names))]
+    fig, axes = plt.subplots(1, len(pairs), figsize=(4.6 * len(pairs), 4.2), squeeze=False)
+    for ax, (i, j) in zip(axes[0], pairs):
+        ax.scatter(F[:, i], F[:, j], s=18, c=np.arange(len(F)), cmap="viridis", zorder=2)
+        ax.scatter(F[front.picked, i], F[front.picked, j], s=140, facecolors="none", edgecolors="tab:red", lw=1.8,
+                   zorder=3, label=f"picked ({front.picked})")
+        if len(F) <= 40:
+            for k, (a, b) in enumerate(F[:, [i, j]]):
+                ax.annotate(str(k), (a, b), fontsize=7, xytext=(3, 3), textcoords="offset points")
+        ax.set_xlabel(f"{names[i]} (max)")
+        ax.set_ylabel(f"{names[j]} (max)")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(f"{title or 'Pareto front'}: {len(F)} designs (NSGA-II, population {front.population}, "
+                 f"{front.generations} generations)", fontsize=10)
+    fig.tight_layout()
+    save_figure(fig, path)
+    return path
+
+
 def write_plots(result, out_dir) -> list[Path]:
-    """convergence.png and scene.png in out_dir."""
+    """convergence.png (a single-objective run) or front.png (a Pareto run), and scene.png, in out_dir."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    return [plot_convergence(result, out_dir / "convergence.png"), plot_scene(result, out_dir / "scene.png")]
+    first = (plot_front(result.pareto, out_dir / "front.png", result.task.name) if result.pareto is not None
+             else plot_convergence(result, out_dir / "convergence.png"))
+    return [first, plot_scene(result, out_dir / "scene.png")]
 
