@@ -6,28 +6,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from geometry_strategies import angle, euler, rotvec, unit
+from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from jaxsoft import geometry as geo
 from jaxsoft.geometry_np import is_rigid
 
-settings.register_profile("ci", max_examples=60, deadline=None)
-settings.load_profile("ci")
-
-unit = arrays(np.float64, 3, elements=st.floats(-1, 1)).filter(lambda v: np.linalg.norm(v) > 1e-3)
-angle = st.floats(0.0, np.pi)
-
-
-def _rotvec(axis, theta):
-    return axis / np.linalg.norm(axis) * theta
-
 
 @given(unit, angle)
 def test_exp_log_round_trip(axis, theta):
     with jax.enable_x64(True):
-        r = _rotvec(axis, theta)
+        r = rotvec(axis, theta)
         R = geo.so3_exp(jnp.asarray(r))
         np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
         R2 = geo.so3_exp(geo.so3_log(R))
@@ -39,24 +30,19 @@ def test_exp_log_round_trip(axis, theta):
 @given(unit, angle)
 def test_quaternion_round_trip(axis, theta):
     with jax.enable_x64(True):
-        R = geo.so3_exp(jnp.asarray(_rotvec(axis, theta)))
+        R = geo.so3_exp(jnp.asarray(rotvec(axis, theta)))
         q = geo.matrix_to_quat(R)
         assert q[0] >= 0
         np.testing.assert_allclose(geo.quat_to_matrix(q), R, atol=1e-12)
 
 
-@given(arrays(np.float64, 3, elements=st.floats(-np.pi, np.pi)))
-def test_euler_xzx_round_trip(e):
+@pytest.mark.parametrize("axes", ["xzx", "xyz"])
+@given(e=euler)
+def test_euler_round_trip(axes, e):
+    to_matrix, from_matrix = getattr(geo, f"euler_{axes}_to_matrix"), getattr(geo, f"matrix_to_euler_{axes}")
     with jax.enable_x64(True):
-        R = geo.euler_xzx_to_matrix(jnp.asarray(e))
-        np.testing.assert_allclose(geo.euler_xzx_to_matrix(geo.matrix_to_euler_xzx(R)), R, atol=1e-9)
-
-
-@given(arrays(np.float64, 3, elements=st.floats(-np.pi, np.pi)))
-def test_euler_xyz_round_trip(e):
-    with jax.enable_x64(True):
-        R = geo.euler_xyz_to_matrix(jnp.asarray(e))
-        np.testing.assert_allclose(geo.euler_xyz_to_matrix(geo.matrix_to_euler_xyz(R)), R, atol=1e-9)
+        R = to_matrix(jnp.asarray(e))
+        np.testing.assert_allclose(to_matrix(from_matrix(R)), R, atol=1e-9)
 
 
 @pytest.mark.parametrize("e", [(0.3, 0.0, 0.2), (0.3, np.pi, 0.2), (1.0, 0.5, -2.0)])
@@ -80,8 +66,8 @@ def test_se3_inverse(r, p):
 @given(unit, angle, unit, angle)
 def test_orientation_error_is_geodesic_angle(a1, t1, a2, t2):
     with jax.enable_x64(True):
-        Ra = geo.so3_exp(jnp.asarray(_rotvec(a1, t1)))
-        Rb = geo.so3_exp(jnp.asarray(_rotvec(a2, t2)))
+        Ra = geo.so3_exp(jnp.asarray(rotvec(a1, t1)))
+        Rb = geo.so3_exp(jnp.asarray(rotvec(a2, t2)))
         err = geo.orientation_error(Ra, Rb)
         ref = np.arccos(np.clip((np.trace(np.asarray(Ra).T @ np.asarray(Rb)) - 1) / 2, -1, 1))
         assert abs(float(err) - ref) < 1e-6
@@ -92,7 +78,7 @@ def test_orientation_error_is_geodesic_angle(a1, t1, a2, t2):
 @given(unit)
 def test_canonical_rotvec_one_bin_per_orientation_at_pi(axis):
     with jax.enable_x64(True):
-        r = jnp.asarray(_rotvec(axis, np.pi))
+        r = jnp.asarray(rotvec(axis, np.pi))
         c1, c2 = geo.canonical_rotvec(r), geo.canonical_rotvec(-r)
         np.testing.assert_allclose(c1, c2, atol=1e-12)
         assert np.all(np.asarray(c1) >= -np.pi) and np.all(np.asarray(c1) < np.pi)

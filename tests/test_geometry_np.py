@@ -7,7 +7,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import example, given, settings
+from geometry_strategies import angle, euler, rotvec, unit
+from hypothesis import example, given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.spatial.transform import Rotation
@@ -15,23 +16,13 @@ from scipy.spatial.transform import Rotation
 from jaxsoft import geometry as geo
 from jaxsoft import geometry_np as gnp
 
-settings.register_profile("ci", max_examples=60, deadline=None)
-settings.load_profile("ci")
-
-unit = arrays(np.float64, 3, elements=st.floats(-1, 1)).filter(lambda v: np.linalg.norm(v) > 1e-3)
-angle = st.floats(0.0, np.pi)
-euler = arrays(np.float64, 3, elements=st.floats(-np.pi, np.pi))
 seed = st.integers(0, 2**32 - 1)
 
 
 # The JAX references, jitted: one dispatch per example instead of dozens of eager ops.
 J = {name: jax.jit(getattr(geo, name)) for name in (
     "so3_exp", "so3_log", "orientation_error", "matrix_to_quat", "euler_xzx_to_matrix", "matrix_to_euler_xzx",
-    "matrix_to_euler_xyz", "make_transform", "se3_inverse")}
-
-
-def _rotvec(axis, theta):
-    return axis / np.linalg.norm(axis) * theta
+    "euler_xyz_to_matrix", "matrix_to_euler_xyz", "make_transform", "se3_inverse")}
 
 
 def _same_rotvec(r1, r2, atol):
@@ -43,7 +34,7 @@ def _same_rotvec(r1, r2, atol):
 
 @given(unit, angle)
 def test_exp_log_match_jax_and_scipy(axis, theta):
-    r = _rotvec(axis, theta)
+    r = rotvec(axis, theta)
     R = gnp.so3_exp(r)
     np.testing.assert_allclose(R, Rotation.from_rotvec(r).as_matrix(), atol=1e-12)
     with jax.enable_x64(True):
@@ -55,14 +46,14 @@ def test_exp_log_match_jax_and_scipy(axis, theta):
 
 @given(unit, angle)
 def test_rotation_angle_is_accurate_at_every_angle(axis, theta):
-    R = Rotation.from_rotvec(_rotvec(axis, theta)).as_matrix()
+    R = Rotation.from_rotvec(rotvec(axis, theta)).as_matrix()
     # the atan2 form keeps full precision near 0 and pi (arccos of the trace does not)
     assert abs(float(gnp.rotation_angle(R)) - theta) < 1e-12
 
 
 @given(unit, angle, unit, angle)
 def test_orientation_error_matches_jax(a1, t1, a2, t2):
-    Ra, Rb = gnp.so3_exp(_rotvec(a1, t1)), gnp.so3_exp(_rotvec(a2, t2))
+    Ra, Rb = gnp.so3_exp(rotvec(a1, t1)), gnp.so3_exp(rotvec(a2, t2))
     ref = Rotation.from_matrix(Ra.T @ Rb).magnitude()
     assert abs(float(gnp.orientation_error(Ra, Rb)) - ref) < 1e-9
     with jax.enable_x64(True):
@@ -97,26 +88,18 @@ def test_quat_mul_composes_rotations(s):
                                gnp.so3_exp(axis * ang[:, None]), atol=1e-12)
 
 
-@given(euler)
-def test_euler_xzx_matches_scipy_and_jax(e):
-    R = gnp.euler_xzx_to_matrix(e)
-    np.testing.assert_allclose(R, Rotation.from_euler("XZX", e).as_matrix(), atol=1e-12)
-    np.testing.assert_allclose(gnp.euler_xzx_to_matrix(gnp.matrix_to_euler_xzx(R)), R, atol=1e-9)
+@pytest.mark.parametrize("axes, middle", [("xzx", (0.0, np.pi)), ("xyz", (-np.pi / 2, np.pi / 2))])
+@given(e=euler)
+@example(e=np.array([-2.2250738585072014e-308, 2.0, 2.0]))  # atan2(-0.0, x < 0): -pi in NumPy, +pi in JAX
+def test_euler_matches_scipy_and_jax(axes, middle, e):
+    to_matrix, from_matrix = getattr(gnp, f"euler_{axes}_to_matrix"), getattr(gnp, f"matrix_to_euler_{axes}")
+    R = to_matrix(e)
+    np.testing.assert_allclose(R, Rotation.from_euler(axes.upper(), e).as_matrix(), atol=1e-12)
+    np.testing.assert_allclose(to_matrix(from_matrix(R)), R, atol=1e-9)
     with jax.enable_x64(True):
-        np.testing.assert_allclose(R, np.asarray(J['euler_xzx_to_matrix'](jnp.asarray(e))), atol=1e-12)
-        _assert_same_angles(gnp.matrix_to_euler_xzx(R), np.asarray(J['matrix_to_euler_xzx'](jnp.asarray(R))))
-    b = gnp.matrix_to_euler_xzx(R)[1]
-    assert 0.0 <= b <= np.pi
-
-
-@given(euler)
-@example(np.array([-2.2250738585072014e-308, 2.0, 2.0]))  # atan2(-0.0, x < 0): -pi in NumPy, +pi in JAX
-def test_euler_xyz_matches_scipy_and_jax(e):
-    R = gnp.euler_xyz_to_matrix(e)
-    np.testing.assert_allclose(R, Rotation.from_euler("XYZ", e).as_matrix(), atol=1e-12)
-    np.testing.assert_allclose(gnp.euler_xyz_to_matrix(gnp.matrix_to_euler_xyz(R)), R, atol=1e-9)
-    with jax.enable_x64(True):
-        _assert_same_angles(gnp.matrix_to_euler_xyz(R), np.asarray(J['matrix_to_euler_xyz'](jnp.asarray(R))))
+        np.testing.assert_allclose(R, np.asarray(J[f"euler_{axes}_to_matrix"](jnp.asarray(e))), atol=1e-12)
+        _assert_same_angles(from_matrix(R), np.asarray(J[f"matrix_to_euler_{axes}"](jnp.asarray(R))))
+    assert middle[0] <= from_matrix(R)[1] <= middle[1]
 
 
 def _assert_same_angles(a, b, atol=1e-9):
