@@ -107,6 +107,16 @@ def _quat_wxyz(R):
     return matrix_to_quat(R)
 
 
+def _agrees_with_mujoco(d, ref) -> bool:
+    """Our distance ``d`` is MuJoCo's ``ref`` where the shapes are apart, else it says contact;
+    True when they are apart."""
+    if ref > 0:
+        assert d == pytest.approx(ref, abs=2e-5)
+        return True
+    assert d < 1e-5
+    return False
+
+
 def test_capsule_distances_match_mujoco():
     rng = np.random.default_rng(3)
     fmt = lambda v: " ".join(f"{x:.9g}" for x in v)  # noqa: E731
@@ -116,12 +126,7 @@ def test_capsule_distances_match_mujoco():
         r1, r2 = rng.uniform(0.02, 0.2, 2)
         ref = _mujoco_distance(f"<geom type='capsule' fromto='{fmt(p1)} {fmt(q1)}' size='{r1:.9g}'/>"
                                f"<geom type='capsule' fromto='{fmt(p2)} {fmt(q2)}' size='{r2:.9g}'/>")
-        d = float(_cc(Capsules(p1, q1, r1), Capsules(p2, q2, r2)))
-        if ref > 0:
-            n_sep += 1
-            assert d == pytest.approx(ref, abs=2e-5)
-        else:
-            assert d < 1e-5
+        n_sep += _agrees_with_mujoco(float(_cc(Capsules(p1, q1, r1), Capsules(p2, q2, r2))), ref)
         c = rng.uniform(-1, 1, 3)
         half = rng.uniform(0.05, 0.4, 3)
         R = random_rotation(rng)
@@ -129,12 +134,7 @@ def test_capsule_distances_match_mujoco():
         T[:3, :3], T[:3, 3] = R, c
         ref = _mujoco_distance(f"<geom type='capsule' fromto='{fmt(p1)} {fmt(q1)}' size='{r1:.9g}'/>"
                                f"<geom type='box' pos='{fmt(c)}' quat='{fmt(_quat_wxyz(R))}' size='{fmt(half)}'/>")
-        d = float(_cb(Capsules(p1, q1, r1), Boxes(T, half)))
-        if ref > 0:
-            n_sep += 1
-            assert d == pytest.approx(ref, abs=2e-5)
-        else:
-            assert d < 1e-5
+        n_sep += _agrees_with_mujoco(float(_cb(Capsules(p1, q1, r1), Boxes(T, half))), ref)
     assert n_sep > 40  # most random pairs are apart: the comparison is not vacuous
 
 

@@ -150,14 +150,12 @@ def test_adding_a_robot_is_adding_its_file(tmp_path, monkeypatch):
     assert abs(default_spec("my_arm").dq - np.deg2rad(20.0)) < 1e-12
     config = load_servo_config(robot, "dls")
     assert config.position_only and config.gains.kp.shape == (3,)
-    (tmp_path / "my_arm.toml").write_text(text.replace("d_rot_deg = 360.0", "d_rot_deg = 360.0\nbins = 3"))
-    registry._read_params.cache_clear()
-    with pytest.raises(ConfigError, match=r"my_arm\.toml: field 'table\.bins': unknown field"):
-        default_spec("my_arm")
-    (tmp_path / "my_arm.toml").write_text(text.replace("d_rot_deg = 360.0", "d_rot_deg = 7.0"))
-    registry._read_params.cache_clear()
-    with pytest.raises(ConfigError, match=r"my_arm\.toml: field 'table\.d_rot_deg': must divide 2 pi"):
-        default_spec("my_arm")
+    for table_line, match in (("d_rot_deg = 360.0\nbins = 3", r"field 'table\.bins': unknown field"),
+                              ("d_rot_deg = 7.0", r"field 'table\.d_rot_deg': must divide 2 pi")):
+        (tmp_path / "my_arm.toml").write_text(text.replace("d_rot_deg = 360.0", table_line))
+        registry._read_params.cache_clear()
+        with pytest.raises(ConfigError, match=r"my_arm\.toml: " + match):
+            default_spec("my_arm")
     registry._read_params.cache_clear()
 
 
