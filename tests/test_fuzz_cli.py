@@ -177,17 +177,23 @@ def test_base_task_is_valid():
                         "--quiet"]) == "validated"
 
 
+def write_input(path: Path, raw, edited) -> None:
+    """The input file of a fuzz example: ``edited()`` (the valid document with random edits)
+    where ``raw`` is None, else ``raw`` itself, bytes or text."""
+    if raw is None:
+        path.write_text(edited(), encoding="utf-8")
+    elif isinstance(raw, bytes):
+        path.write_bytes(raw)
+    else:
+        path.write_text(raw, encoding="utf-8")
+
+
 @settings(FUZZ, max_examples=int(os.environ.get("JAXSOFT_FUZZ_EXAMPLES", 60)))
 @given(data=st.data(), flags=PLACE_FLAGS, raw=st.one_of(st.none(), st.binary(max_size=40), st.text(max_size=40)))
 def test_fuzz_place_config(data, flags, raw):
     with tempfile.TemporaryDirectory() as d:
         cfg = Path(d) / "task.toml"
-        if raw is None:
-            cfg.write_text(to_toml(mutate(TASK, data)), encoding="utf-8")
-        elif isinstance(raw, bytes):
-            cfg.write_bytes(raw)
-        else:
-            cfg.write_text(raw, encoding="utf-8")
+        write_input(cfg, raw, lambda: to_toml(mutate(TASK, data)))
         argv = ["place", cfg, "--out", Path(d) / "out", "--no-ik-check", "--no-plots", "--quiet"]
         run_cli(argv + [x for f in flags for x in f], Path(d))
 
@@ -222,19 +228,11 @@ def test_base_result_is_valid(result_dict):
 
 
 @settings(FUZZ, max_examples=int(os.environ.get("JAXSOFT_FUZZ_EXAMPLES", 30)))
-@given(data=st.data(), raw=st.one_of(st.none(), st.none(), st.binary(max_size=30), VALUES))
+@given(data=st.data(), raw=st.one_of(st.none(), st.none(), st.binary(max_size=30), VALUES.map(json.dumps)))
 def test_fuzz_verify_result(result_dict, data, raw):
     with tempfile.TemporaryDirectory() as d:
-        path = Path(d) / "result.json"
-        if raw is None:
-            text = json.dumps(mutate(result_dict, data, n_max=2))  # NaN as a value: Python writes NaN
-        elif isinstance(raw, bytes):
-            text = None
-            path.write_bytes(raw)
-        else:
-            text = json.dumps(raw)
-        if text is not None:
-            path.write_text(text)
+        # NaN as a value: Python writes NaN
+        write_input(Path(d) / "result.json", raw, lambda: json.dumps(mutate(result_dict, data, n_max=2)))
         run_cli(["verify", d, "--no-plots", "--quiet"], None)
 
 
