@@ -14,6 +14,7 @@ from jaxsoft.placement.objective import (FoldedTable, PlacementObjective, arm_sc
                                          score_designs, score_population, weight_per_arm)
 from jaxsoft.placement.pipeline import arm_table_key, build_objective, load_arm_tables, place
 from jaxsoft.placement.poses import PoseGrid, PoseList, PosePath
+from jaxsoft.placement import smooth_refine  # noqa: F401  (registers the "optax" base search)
 from jaxsoft.placement.result import ArmIKCheck, IKCheck, PlacementResult, read_result, write_result
 from jaxsoft.placement.status import PoseStatus
 from jaxsoft.placement.task import ArmSpec, BaseVariable, GASettings, PlacementTask

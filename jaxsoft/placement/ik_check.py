@@ -76,7 +76,10 @@ class SearchSettings:
     check; n_full: how many of those get the full check; path_checked: how many a path's
     round plans (the best-scoring first; planner calls of 8); n_subsample: poses of a set's quick
     check (None: as many as fill one IK call with the candidates and the incumbent);
-    quick_iters: IK iterations per attempt in it (the full check uses the planner's).
+    quick_iters: IK iterations per attempt in it (the full check uses the planner's);
+    refine: "sampled" (the rounds above) or "optax" (first a continuous refinement of the
+    arm's design and path by gradient, :mod:`jaxsoft.placement.smooth_refine`, then the
+    rounds from there if it does not follow); any name in :data:`SEARCHES`.
     """
 
     rounds: int = 4
@@ -87,6 +90,7 @@ class SearchSettings:
     n_full: int = 2
     n_subsample: int | None = None
     quick_iters: int = 40
+    refine: str = "sampled"
 
     def subsample_size(self) -> int:
         from jaxsoft.tracking import SET_CHUNK
@@ -220,7 +224,10 @@ def check_arm(prob: ArmProblem, x: np.ndarray, *, key, search: SearchSettings = 
                f"searching {'the whole box, then nearby' if prob.is_set else 'nearby bases'}")
         log.info(msg)
         report(progress, "ik_check", prob.arm, prob.task.n_arms, msg)
-        found, rounds = search_base(prob, found, pen0, key=key, search=search, progress=progress, cancel=cancel)
+        if search.refine not in SEARCHES:
+            raise ValueError(f"unknown base search {search.refine!r}: expected one of {', '.join(sorted(SEARCHES))}")
+        found, rounds = SEARCHES[search.refine](prob, found, pen0, key=key, search=search, progress=progress,
+                                                cancel=cancel)
     T0, T1 = design_arm_bases(prob, np.stack([x, found.x]))
     G0, G1 = design_arm_grasps(prob, np.stack([x, found.x]))
     return ArmIKCheck(arm=prob.name, before=before, after=found.check,
@@ -279,6 +286,11 @@ def search_base(prob: ArmProblem, start: SearchOutcome, pen0: int, *, key, searc
         if best.check.follows:
             break
     return best, tuple(rounds)
+
+
+# How a failing arm's base is searched, by SearchSettings.refine: name -> a function with
+# search_base's signature (jaxsoft.placement.smooth_refine adds "optax").
+SEARCHES = {"sampled": search_base}
 
 
 def _rank(c: PathCheck, score: float) -> tuple:

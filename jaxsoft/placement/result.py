@@ -74,7 +74,7 @@ class SearchRound:
                    best_coverage=float(d["best_coverage"]))
 
     def text(self) -> str:
-        if self.stage == "local":  # a path: every candidate's joint path planned
+        if self.stage in ("local", "optax"):  # a path: every candidate's joint path planned
             return (f"{self.stage} round {self.round + 1}: {self.candidates} candidate paths planned, the best reaches "
                     f"{100 * self.quick_best:.0f} % of the {self.poses} poses (mean {100 * self.quick_mean:.0f} %); "
                     f"best so far {100 * self.best_coverage:.0f} %")
