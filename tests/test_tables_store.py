@@ -4,8 +4,6 @@ mismatched files with one clear message, atomic writes, the cache, and the CLI."
 from __future__ import annotations
 
 import math
-import os
-import zipfile
 
 import jax.numpy as jnp
 import numpy as np
@@ -23,13 +21,8 @@ SPEC = TableSpec(lower=(-1.1, -1.1, -1.1), upper=(1.1, 1.1, 1.1), d_xyz=(0.2, 0.
 
 
 @pytest.fixture(scope="module")
-def robot():
-    return jaxsoft.load_robot("king_louie")
-
-
-@pytest.fixture(scope="module")
-def table(robot):
-    return build_table(robot, SPEC, progress=False)
+def table(king_louie):
+    return build_table(king_louie, SPEC, progress=False)
 
 
 def synthetic(spec=None, seed=0):
@@ -51,9 +44,9 @@ def assert_same(a, b):
         np.testing.assert_array_equal(np.asarray(getattr(a, name)), np.asarray(getattr(b, name)))
 
 
-def test_round_trip(tmp_path, table, robot):
+def test_round_trip(tmp_path, table, king_louie):
     path = save_table(table, tmp_path / "kl.jxtable")
-    assert_same(table, load_table(path, robot=robot, spec=SPEC))
+    assert_same(table, load_table(path, robot=king_louie, spec=SPEC))
     assert [p.name for p in tmp_path.iterdir()] == ["kl.jxtable"]  # no temporary file left behind
     assert table.n_reached > 50
 
@@ -108,12 +101,13 @@ def test_not_a_table_and_missing_file(tmp_path):
         load_table(text)
 
 
-def test_mismatched_robot_or_spec_is_refused(tmp_path, table, robot):
+def test_mismatched_robot_or_spec_is_refused(tmp_path, table, king_louie):
     path = save_table(table, tmp_path / "kl.jxtable")
     with pytest.raises(TableFileError, match="fingerprint"):
         load_table(path, robot=jaxsoft.load_robot("kaa"))
     with pytest.raises(TableFileError, match="fingerprint"):  # same arm, other joint limits
-        load_table(path, robot=robot.with_limits(np.asarray(robot.q_min) * 0.5, np.asarray(robot.q_max) * 0.5, "half"))
+        half = king_louie.with_limits(np.asarray(king_louie.q_min) * 0.5, np.asarray(king_louie.q_max) * 0.5, "half")
+        load_table(path, robot=half)
     with pytest.raises(TableFileError, match="another spec"):
         load_table(path, spec=TableSpec(**{**SPEC.to_dict(), "d_xyz": (0.1, 0.1, 0.1)}))
 
@@ -133,27 +127,27 @@ def test_failed_write_leaves_no_partial_file(tmp_path, monkeypatch):
     assert [p.name for p in tmp_path.iterdir()] == ["t.jxtable"]
 
 
-def test_cache_builds_once_then_loads(tmp_path, robot, monkeypatch, caplog):
+def test_cache_builds_once_then_loads(tmp_path, king_louie, monkeypatch, caplog):
     calls, events = [], []
     real = store.load_table
     monkeypatch.setattr(store, "load_table", lambda *a, **k: calls.append(1) or real(*a, **k))
-    t1 = get_table(robot, SPEC, cache_dir=tmp_path)
-    path = cache_path(robot, SPEC, tmp_path)
-    assert path.exists() and robot.fingerprint() in path.name and SPEC.spec_hash() in path.name
+    t1 = get_table(king_louie, SPEC, cache_dir=tmp_path)
+    path = cache_path(king_louie, SPEC, tmp_path)
+    assert path.exists() and king_louie.fingerprint() in path.name and SPEC.spec_hash() in path.name
     assert not calls
-    t2 = get_table(robot, SPEC, cache_dir=tmp_path, progress=events.append)
+    t2 = get_table(king_louie, SPEC, cache_dir=tmp_path, progress=events.append)
     assert calls == [1]
     assert_same(t1, t2)
     # one event as it starts reading, one when done; both name the robot
     assert [(e.stage, e.done, e.total) for e in events] == [("tables", 0, 1), ("tables", 1, 1)]
-    assert all(robot.name in e.message for e in events) and "cache" in events[-1].message
+    assert all(king_louie.name in e.message for e in events) and "cache" in events[-1].message
     # a corrupted cache file is rebuilt, not used, and the library says so through logging
     path.write_bytes(path.read_bytes()[:200])
     with caplog.at_level("WARNING", logger="jaxsoft.tables.store"):
-        t3 = get_table(robot, SPEC, cache_dir=tmp_path)
+        t3 = get_table(king_louie, SPEC, cache_dir=tmp_path)
     assert_same(t1, t3)
     assert "rebuilding" in caplog.text and "truncated" in caplog.text
-    load_table(path, robot=robot, spec=SPEC)
+    load_table(path, robot=king_louie, spec=SPEC)
 
 
 def test_cache_directory_default_and_override(tmp_path, monkeypatch):
