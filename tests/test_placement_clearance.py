@@ -116,20 +116,21 @@ def test_clearance_criteria_match_the_summary_and_restrict_to_poses(kaa):
     s = chk.summary(T, q)
     crit = {c.name: c for c in chk.criteria(1, {0: (T[0], q[0])})}
     assert set(crit) == {"clearance to 'a'", "clearance to the object", "clearance to the scene"}
-    d = {n: c.clearance(kaa, q[1], T[1]) for n, c in crit.items()}
-    assert d["clearance to 'a'"].min() == pytest.approx(s.arm_pairs[0].clearance_m, abs=1e-6)
-    assert d["clearance to the object"].min() == pytest.approx(s.arm_object[1].clearance_m, abs=1e-6)
-    assert d["clearance to the scene"].min() == pytest.approx(s.arm_scene[1].clearance_m, abs=1e-6)
-    # Batched over candidate bases (C, 4, 4) as the IK check calls it.
+    # Batched over candidate bases (C, 4, 4) as the IK check calls it (one compile per kind).
     Tc = np.repeat(T[1][None], 3, 0)
     t = ArmTracking("kaa", *(np.repeat(v[None], 3, 0) for v in
                              (q[1], np.ones(K, bool), np.ones(K, bool), np.zeros(K), np.zeros(K), np.zeros(K),
                               np.ones(K), np.zeros((K, 3)), np.zeros((K, 3)))))
+    d = {n: c.clearance(kaa, t.q, Tc) for n, c in crit.items()}
+    assert d["clearance to 'a'"][1].min() == pytest.approx(s.arm_pairs[0].clearance_m, abs=1e-6)
+    assert d["clearance to the object"][1].min() == pytest.approx(s.arm_object[1].clearance_m, abs=1e-6)
+    assert d["clearance to the scene"][1].min() == pytest.approx(s.arm_scene[1].clearance_m, abs=1e-6)
     for n, c in crit.items():
-        assert c.passes(kaa, t, Tc).shape == (3, K)
-        np.testing.assert_array_equal(c.passes(kaa, t, Tc)[1], d[n] >= 0.01)
-        sub = c.on_poses(np.array([2, 5, 7]))
-        np.testing.assert_allclose(sub.clearance(kaa, q[1][[2, 5, 7]], T[1]), d[n][[2, 5, 7]], atol=1e-6)
+        np.testing.assert_array_equal(c.passes(kaa, t, Tc), d[n] >= 0.01)
+        if n != "clearance to the scene":  # the scene is the same at every pose: on_poses is itself
+            sub = c.on_poses(np.array([2, 5, 7]))
+            np.testing.assert_allclose(sub.clearance(kaa, t.q[:, [2, 5, 7]], Tc), d[n][:, [2, 5, 7]], atol=1e-6)
+    assert crit["clearance to the scene"].on_poses(np.array([2])) is crit["clearance to the scene"]
     assert isinstance(crit["clearance to the object"].target, Boxes)
     # One arm and no obstacles: nothing to check.
     assert ClearanceCheck.of_arms(task.arms[:1], task.object_poses, CollisionSettings()) is None
