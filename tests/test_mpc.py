@@ -125,17 +125,17 @@ def test_solver_respects_joint_and_rate_limits(kaa):
 # --- a kinematic test arm: joints follow the MPC's response model exactly -----------------
 
 @functools.partial(jax.jit, static_argnames=("ticks",))
-def _rollout(nominal, true, config, A, B, q0, T_refs, ticks):
-    """Servo ticks at 20 Hz; between them the joints follow the command through the
-    response model (A, B over one 300 Hz tick, 15 per servo tick); the tip is measured
-    exactly on the true arm. T_refs: (ticks + H, 4, 4), the reference at each tick."""
+def _rollout(nominal, true, config, A, B, q0, T_refs, ticks, sag):
+    """Servo ticks at 20 Hz; between them the joints follow the command plus ``sag`` (n,)
+    through the response model (A, B over one 300 Hz tick, 15 per servo tick); the tip is
+    measured exactly on the true arm. T_refs: (ticks + H, 4, 4), the reference at each tick."""
     H = 12
     x0 = jnp.stack([q0, q0, jnp.zeros_like(q0)], -1)
 
     def tick(c, k):
         state, x = c
         for _ in range(15):
-            x = jnp.einsum("jab,jb->ja", A, x) + B * state.q_cmd[:, None]
+            x = jnp.einsum("jab,jb->ja", A, x) + B * (state.q_cmd + sag)[:, None]
         q = x[:, 1]
         T_now = jax.lax.dynamic_index_in_dim(T_refs, k, keepdims=False)
         window = jax.lax.dynamic_slice_in_dim(T_refs, k + 1, H)
@@ -147,13 +147,16 @@ def _rollout(nominal, true, config, A, B, q0, T_refs, ticks):
     return errs
 
 
-def kinematic_run(nominal, true, config, q0, T_refs, ticks, joints):
+def kinematic_run(nominal, true, config, q0, T_refs, ticks, joints, sag=None):
     """``joints``: the arm's joint response (the MPC's own model: the kinematics are
-    what it gets wrong here)."""
+    what it gets wrong here); ``sag`` (n,): a constant the joints hold off their command
+    (default none)."""
     resp = ResponseModel(*(np.asarray(getattr(joints, k)) for k in ("tau_s", "omega_rad_s", "zeta")))
     A, B = discretize(resp, 1 / 300)
+    sag = np.zeros(nominal.n_joints) if sag is None else sag
     pos, rot = _rollout(nominal, true, config, jnp.asarray(A, jnp.float32), jnp.asarray(B, jnp.float32),
-                        jnp.asarray(q0, jnp.float32), jnp.asarray(T_refs, jnp.float32), ticks)
+                        jnp.asarray(q0, jnp.float32), jnp.asarray(T_refs, jnp.float32), ticks,
+                        jnp.asarray(sag, jnp.float32))
     return np.asarray(pos), np.asarray(rot)
 
 
@@ -172,6 +175,29 @@ def test_mpc_converges_to_a_step_target_on_a_perturbed_kinematic_arm(kaa):
                              config.gains)
     assert pos[0] > 0.3  # a real step (metres), corrected for the model error below
     assert pos[-20:].max() < 1e-3 and np.degrees(rot[-20:].max()) < 0.1
+
+
+def test_mpc_is_offset_free_against_a_constant_joint_sag(king_louie):
+    """A constant model error the joint model cannot see: every joint holds a sag its
+    model expects to decay (a joint controller without integral), on perturbed
+    kinematics. The steady state the prediction believes in is then off the truth, and
+    without the tip-error integral the MPC settles that far from the target; with it the
+    error goes to zero (what an integral enforces at any steady state: the measured error
+    it integrates is zero)."""
+    true = perturb_robot(king_louie, ModelPerturbation(), jax.random.key(6))
+    q_t = np.array([0.3, 0.5, -0.3, 0.7])
+    T_des = np.asarray(jaxsoft.fk(true, q_t))
+    sag = np.deg2rad([-1.5, 2.0, 1.0, -2.0])
+    ticks = 200  # 10 s
+    T_refs = np.broadcast_to(T_des, (ticks + 12, 4, 4))
+    base = endless(mpc_config(king_louie))
+    final = {}
+    for tc in (0.0, 1.0):
+        config = base.replace_gains(integral_time_constant_s=tc)
+        pos, _ = kinematic_run(king_louie, true, config, q_t + 0.1, T_refs, ticks, config.gains, sag=sag)
+        final[tc] = pos[-20:]
+    assert final[0.0].min() > 2e-3, final        # the model error's residual, without the integral
+    assert final[1.0].max() < 2e-4, final        # offset-free with it
 
 
 def test_mpc_tracks_a_moving_target_better_than_dls(king_louie):

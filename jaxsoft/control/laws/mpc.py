@@ -48,21 +48,28 @@ class MPCGains:
     approach_time_constant_s: object = gain("scalar", "s", "the plan closes the tip's error at this rate (0: at once)",
                                             default=0.15)
     offset_time_constant_s: object = gain("scalar", "s", "low-pass of the measured tip offset", positive=True,
-                                          default=0.15)
+                                          default=0.3)
     sensor_latency_s: object = gain("scalar", "s", "age of the tip measurement against the joint measurement",
                                     default=0.01)
     joint_noise_deg: object = gain("scalar", "deg", "observer: sigma of a joint-angle measurement", positive=True,
                                    default=0.2)
     disturbance_deg: object = gain("scalar", "deg", "observer: sigma of the joint model's error per tick",
-                                   positive=True, default=2.0)
+                                   positive=True, default=0.05)
     bias_drift_deg: object = gain("scalar", "deg", "observer: sigma of a joint's bias random walk per tick",
-                                  positive=True, default=0.2)
+                                  positive=True, default=0.02)
     bias_time_constant_s: object = gain("scalar", "s", "a joint's bias (sag) decays at this rate (the joint "
                                         "controller's integral)", positive=True, default=0.8)
+    integral_time_constant_s: object = gain("scalar", "s", "integral of the measured tip error, which shifts the "
+                                            "reference: constant errors vanish at this rate (0: off)", default=1.0)
+    integral_band_m: object = gain("scalar", "m", "the integral accumulates only while the tip is this close to the "
+                                   "reference ...", positive=True, default=0.02)
+    integral_band_m_s: object = gain("scalar", "m/s", "... and its speed this close to the reference's "
+                                     "(a steady error; no wind-up on a step)", positive=True,
+                                     default=0.015)
 
 
 def _step(robot, config, state, x: LawInput):
-    u, state = mpc_tick(robot, config, state, x.T_ref, x.T_meas, x.q, x.q_cmd)
+    u, state = mpc_tick(robot, config, state, x.T_ref, x.T_meas, x.q, x.q_cmd, x.dx)
     return u - x.q_cmd, state
 
 

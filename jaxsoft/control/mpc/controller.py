@@ -8,11 +8,17 @@ Every tick (the servo's 20 Hz):
 2. Tip offset: the measured tip pose against the nominal model at the estimated angles
    when the tip was measured (``sensor_latency_s`` ago), low-passed: the hybrid servo's
    correction, as a model term.
-3. Horizon problem over the next N commands: tracking of the reference's next N poses,
-   approached from the tip's pose now; smoothness; joint and rate limits. Warm-started
+3. Integral of the measured tip error (the target now minus the measured pose), while the
+   tip is near the reference and moves with it (a steady error, not a step's approach, which would wind
+   it up): the reference is shifted by it, so any constant error the
+   model leaves (a joint that holds a sag its model expects to vanish, a tip offset that
+   lags) is driven to zero (offset-free MPC by integral action; off with
+   ``integral_time_constant_s = 0``).
+4. Horizon problem over the next N commands: tracking of the (shifted) reference's next N
+   poses, approached from the tip's pose now; smoothness; joint and rate limits. Warm-started
    from the last plan shifted by one tick and solved by a fixed number of Gauss-Newton
    steps (:mod:`~jaxsoft.control.mpc.solver`), so the time per tick is constant.
-4. The plan's first command is the new command; the rest is the next tick's warm start.
+5. The plan's first command is the new command; the rest is the next tick's warm start.
 
 :func:`mpc_tick` is pure and jittable (vmap it over arms); it knows nothing of the
 simulator. The servo law :data:`jaxsoft.control.laws.mpc.MPC` runs it inside the hybrid
@@ -29,6 +35,8 @@ import jax.numpy as jnp
 from jaxsoft.control.mpc.model import PredictionModel, prediction_model
 from jaxsoft.control.mpc.prediction import (HorizonProblem, approach_goal, predicted_tip, tip_offset)
 from jaxsoft.control.mpc.solver import gauss_newton
+from jaxsoft.geometry import so3_exp
+from jaxsoft.kinematics import jacobian
 
 
 class MPCState(NamedTuple):
@@ -37,13 +45,15 @@ class MPCState(NamedTuple):
     model: the compiled :class:`~jaxsoft.control.mpc.model.PredictionModel` (constant);
     plan: (N, n) the planned commands from the next tick on (the warm start); x: (n, 4)
     the joint state (angle model and bias) at the last tick; offset: (6,) tip offset
-    (position [m], rotation vector [rad]); started: () bool, false until the first tick.
+    (position [m], rotation vector [rad]); integral: (6,) the integrated tip error that
+    shifts the reference (same units); started: () bool, false until the first tick.
     """
 
     model: PredictionModel
     plan: jax.Array
     x: jax.Array
     offset: jax.Array
+    integral: jax.Array
     started: jax.Array
 
 
@@ -61,7 +71,8 @@ def mpc_init(config, q_cmd) -> MPCState:
     q_cmd = jnp.asarray(q_cmd)
     model = prediction_model(config.gains, config.dt)
     return MPCState(model=model, plan=jnp.broadcast_to(q_cmd, (config.gains.horizon,) + q_cmd.shape),
-                    x=rest_state(q_cmd), offset=jnp.zeros(6, q_cmd.dtype), started=jnp.array(False))
+                    x=rest_state(q_cmd), offset=jnp.zeros(6, q_cmd.dtype), integral=jnp.zeros(6, q_cmd.dtype),
+                    started=jnp.array(False))
 
 
 def reference_window(horizon: int, T_ref):
@@ -82,7 +93,33 @@ def _first_state(model: PredictionModel, u, q):
     return jnp.einsum("jab,jb->ja", model.A, rest_state(q0)) + model.B * u[:, None]
 
 
-def mpc_tick(robot, config, state: MPCState, T_ref, T_meas, q_est, u_prev):
+def shift_reference(T_ref, s):
+    """The poses (N, 4, 4) moved by ``s`` (6,): positions plus ``s[:3]``, rotations turned by
+    ``exp(s[3:])`` (in the base frame, as the tip offset)."""
+    R = jnp.einsum("ab,kbc->kac", so3_exp(s[3:]), T_ref[:, :3, :3])
+    return T_ref.at[:, :3, :3].set(R).at[:, :3, 3].add(s[:3])
+
+
+def integrate_error(model: PredictionModel, integral, dx, position_only: bool, steady):
+    """The tip-error integral (6,) after one tick with the measured error ``dx`` (3,) or (6,)
+    (target minus measurement): ``integral + gain * dx`` when ``steady``, held otherwise."""
+    e = dx if not position_only else jnp.concatenate([dx, jnp.zeros(3, dx.dtype)])
+    return integral + jnp.where(steady, model.integral_gain * e, 0.0)
+
+
+def tracks_reference(robot, config, x, T_ref, dx):
+    """Whether the tip is near the reference (within ``integral_band_m``) and moves with it
+    (its speed off the reference's by less than ``integral_band_m_s``): an error then is a
+    steady one (a model error), which the integral should remove; one the tip is still
+    closing (a step's approach) is not, and integrating it would wind up. Tip speed: the
+    nominal Jacobian times the observer's joint speeds; the reference's: its next two poses."""
+    v_tip = jacobian(robot, x[:, 1])[:3] @ x[:, 2]
+    v_ref = (T_ref[min(1, T_ref.shape[0] - 1), :3, 3] - T_ref[0, :3, 3]) / config.dt
+    g = config.gains
+    return (jnp.linalg.norm(dx[:3]) < g.integral_band_m) & (jnp.linalg.norm(v_tip - v_ref) < g.integral_band_m_s)
+
+
+def mpc_tick(robot, config, state: MPCState, T_ref, T_meas, q_est, u_prev, dx=None):
     """One MPC tick. Pure; jit and vmap it. Returns (new command (n,), new state).
 
     Args:
@@ -92,6 +129,8 @@ def mpc_tick(robot, config, state: MPCState, T_ref, T_meas, q_est, u_prev):
         T_meas: (4, 4) measured tip pose in the base frame (finite).
         q_est: (n,) measured joint angles (finite).
         u_prev: (n,) the command in force since the last tick.
+        dx: (m,) the measured error to the target now (target minus measurement; the
+            servo's ``dx``), for the integral; None: no integral this tick.
     """
     g, model = config.gains, state.model
     # 1. Joint state: predict under the command that was in force, correct.
@@ -101,10 +140,13 @@ def mpc_tick(robot, config, state: MPCState, T_ref, T_meas, q_est, u_prev):
     # 2. Tip offset at the angles when the tip was measured, low-passed.
     d = tip_offset(robot, x[:, 1] - x[:, 2] * g.sensor_latency_s, T_meas, config.position_only)
     offset = jnp.where(state.started, state.offset + model.offset_gain * (d - state.offset), d)
-    # 3. The horizon problem, warm-started.
+    # 3. The integral of the measured error.
+    integral = state.integral if dx is None else integrate_error(
+        model, state.integral, dx, config.position_only, tracks_reference(robot, config, x, T_ref, dx))
+    # 4. The horizon problem, warm-started.
     q_min, q_max = jnp.asarray(robot.q_min, q_est.dtype), jnp.asarray(robot.q_max, q_est.dtype)
-    T_goal = approach_goal(reference_window(g.horizon, T_ref),
+    T_goal = approach_goal(shift_reference(reference_window(g.horizon, T_ref), integral),
                            predicted_tip(robot, x[:, 1], offset, config.position_only), model.approach)
     U = gauss_newton(HorizonProblem(robot, config, model, x, u_prev, offset, T_goal, q_min, q_max), state.plan)
-    # 4. The first command now, the rest as the next warm start.
-    return U[0], MPCState(model, jnp.concatenate([U[1:], U[-1:]]), x, offset, jnp.array(True))
+    # 5. The first command now, the rest as the next warm start.
+    return U[0], MPCState(model, jnp.concatenate([U[1:], U[-1:]]), x, offset, integral, jnp.array(True))

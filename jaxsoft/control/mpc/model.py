@@ -32,7 +32,8 @@ class PredictionModel(NamedTuple):
     the joint angles after each of the next N ticks, ``q[k] = F[:, k] . x + sum_i G[:, k, i]
     U[i]`` (G lower triangular); L (n, 4): the observer's steady-state Kalman gain;
     approach (N,): how much of the tip's error now the goal keeps at each tick; offset_gain
-    (): the tip-offset filter's gain per tick.
+    (): the tip-offset filter's gain per tick; integral_gain (): the tip-error
+    integral's gain per tick (``dt / integral_time_constant_s``; 0: off).
     """
 
     A: jax.Array
@@ -42,6 +43,7 @@ class PredictionModel(NamedTuple):
     L: jax.Array
     approach: jax.Array
     offset_gain: jax.Array
+    integral_gain: jax.Array
 
 
 def expm(M, order: int = 10):
@@ -132,4 +134,10 @@ def prediction_model(gains, dt: float) -> PredictionModel:
                       jnp.asarray(gains.joint_noise_deg, f) * deg)
     return PredictionModel(A=A, B=B, F=F, G=G, L=L, approach=decay(dt, jnp.asarray(gains.approach_time_constant_s, f),
                                                                    gains.horizon),
-                           offset_gain=1.0 - jnp.exp(-dt / jnp.asarray(gains.offset_time_constant_s, f)))
+                           offset_gain=1.0 - jnp.exp(-dt / jnp.asarray(gains.offset_time_constant_s, f)),
+                           integral_gain=integral_gain(jnp.asarray(gains.integral_time_constant_s, f), dt))
+
+
+def integral_gain(time_constant, dt):
+    """The tip-error integral's gain per tick, ``dt / time_constant``; 0 for a time constant of 0 (off)."""
+    return jnp.where(time_constant > 0, dt / jnp.where(time_constant > 0, time_constant, 1.0), 0.0)
