@@ -175,6 +175,7 @@ def test_ik_check_searches_the_grasp_and_verify_tracks_it(grasp_case, tmp_path, 
     a = ik.arms[0]
     assert a.before.unreached_poses and ik.follows, ik.summary()
     assert a.moved and a.moved_m == 0.0 and abs(ik.x[0] - G_TRUE[0]) < 0.05
+    assert f"grasp moved {1e3 * abs(ik.x[0]):.1f} mm / 0.0 deg" in ik.summary()
     np.testing.assert_allclose(a.T_o_e_before, np.eye(4), atol=1e-12)
     T_o_e = ref_grasp(np.eye(4), np.r_[ik.x, np.zeros(5)])
     np.testing.assert_allclose(a.T_o_e_after, T_o_e, atol=1e-12)

@@ -451,6 +451,12 @@ def _parse_variables(d: dict, names, keys, source: str, prefix: str) -> tuple[Ba
     return tuple(out)
 
 
+def grasp_offsets_dict(g) -> dict:
+    """Grasp variables g (6,) [m, rad] as result files write them: {dx, dy, dz [m], rx_deg,
+    ry_deg, rz_deg} (the keys of ``[arms.grasp_offset]``)."""
+    return {k: (exact_degrees(float(v)) if k.endswith("_deg") else float(v)) for k, v in zip(GRASP_KEYS, g)}
+
+
 def _variables_dict(variables, keys) -> dict:
     """The config table of design variables (inverse of :func:`_parse_variables`)."""
     out = {}

@@ -28,6 +28,7 @@ beyond), :func:`pick` chooses a design from it by weights.
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -350,5 +351,85 @@ class PlacementObjectives:
         return F.reshape(-1, F.shape[-1])[:P], ok.astype(jnp.int32)
 
 
-__all__ = ["ParetoResult", "ParetoState", "PlacementObjectives", "crowding", "dominates", "front_of", "hypervolume",
+# --------------------------------------------------- a placement's front, as data
+
+@dataclass(frozen=True)
+class ParetoFront:
+    """The front of a multi-objective run: ``objectives`` (names, M), ``F`` (N, M) their
+    values and ``X`` (N, D) the design vectors of the N designs (best first by the first
+    objective), each design's base variables ``base_vars`` (N, A, 6) [m, rad] and grasp
+    variables ``grasp_vars`` (N, A, 6) [m, rad] for arms ``arms``; which design was
+    picked (``picked``; ``picked_by`` "index" or "weights", with ``weights``); NSGA-II's
+    population, generations, front size per generation and designs evaluated."""
+
+    objectives: tuple
+    F: np.ndarray
+    X: np.ndarray
+    base_vars: np.ndarray
+    grasp_vars: np.ndarray
+    arms: tuple
+    picked: int
+    picked_by: str
+    weights: tuple
+    population: int
+    generations: int
+    front_size_history: np.ndarray
+    n_evaluated: int
+
+    def __len__(self) -> int:
+        return int(self.F.shape[0])
+
+    def to_dict(self) -> dict:
+        from jaxsoft.placement.config import exact_degrees, grasp_offsets_dict
+
+        designs = []
+        for i in range(len(self)):
+            designs.append({
+                "index": i, "objectives": {n: float(v) for n, v in zip(self.objectives, self.F[i])},
+                "x": [float(v) for v in self.X[i]],
+                "bases": [{"arm": a, "xyz": [float(v) for v in b[:3]],
+                           "euler_xzx_deg": [exact_degrees(float(v)) for v in b[3:]]}
+                          for a, b in zip(self.arms, self.base_vars[i])],
+                "grasps": [{"arm": a, "offsets": grasp_offsets_dict(g)} for a, g in zip(self.arms, self.grasp_vars[i])]})
+        return {"objectives": list(self.objectives), "designs": designs,
+                "picked": {"index": int(self.picked), "by": self.picked_by, "weights": [float(w) for w in self.weights]},
+                "population": int(self.population), "generations": int(self.generations),
+                "front_size_history": [int(v) for v in self.front_size_history], "n_evaluated": int(self.n_evaluated)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ParetoFront":
+        from jaxsoft.placement.config import GRASP_KEYS
+
+        names = tuple(str(n) for n in d["objectives"])
+        ds = d["designs"]
+        rad = lambda k, v: math.radians(float(v)) if k.endswith("_deg") else float(v)  # noqa: E731
+        F = np.array([[float(e["objectives"][n]) for n in names] for e in ds]).reshape(-1, len(names))
+        return cls(objectives=names, F=F,
+                   X=np.array([e["x"] for e in ds], float).reshape(len(ds), -1),
+                   base_vars=np.array([[b["xyz"] + [math.radians(float(v)) for v in b["euler_xzx_deg"]]
+                                        for b in e["bases"]] for e in ds], float),
+                   grasp_vars=np.array([[[rad(k, g["offsets"][k]) for k in GRASP_KEYS] for g in e["grasps"]]
+                                        for e in ds], float),
+                   arms=tuple(b["arm"] for b in ds[0]["bases"]) if ds else (),
+                   picked=int(d["picked"]["index"]), picked_by=str(d["picked"]["by"]),
+                   weights=tuple(float(w) for w in d["picked"].get("weights", [])),
+                   population=int(d["population"]), generations=int(d["generations"]),
+                   front_size_history=np.array(d.get("front_size_history", []), int), n_evaluated=int(d["n_evaluated"]))
+
+    def summary(self) -> str:
+        """The front as a table (one line per design, the picked one marked)."""
+        w = max(10, *(len(n) + 2 for n in self.objectives))
+        lines = [f"Pareto front: {len(self)} designs ({self.population} x {self.generations} generations, "
+                 f"{self.n_evaluated:,} designs evaluated)",
+                 f"{'':>2}{'index':>6}" + "".join(f"{n:>{w}}" for n in self.objectives)]
+        for i in range(len(self)):
+            mark = " *" if i == self.picked else "  "
+            lines.append(f"{mark}{i:>6}" + "".join(f"{v:>{w}.4g}" for v in self.F[i]))
+        how = (f"by weights {', '.join(f'{x:g}' for x in self.weights)} (objectives scaled to [0, 1] over the front)"
+               if self.picked_by == "weights" else "by index")
+        lines.append(f"picked design {self.picked} {how}")
+        return "\n".join(lines)
+
+
+__all__ = ["ParetoFront", "ParetoResult", "ParetoState", "PlacementObjectives", "crowding", "dominates", "front_of", "hypervolume",
            "nondominated", "nondominated_ranks", "pareto_program", "pick", "run_pareto", "select"]

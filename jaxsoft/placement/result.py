@@ -12,7 +12,7 @@ One convention for every result type here: ``to_dict()`` (plain JSON data),
     settings, seed, timings {tables_s, fold_s, compile_s, optimize_s[, ik_check_s]},
     n_evaluated, w_scale, warnings, ik_check (null, or :meth:`IKCheck.to_dict`), task (the
     task config, :func:`jaxsoft.placement.config.task_to_dict`, plus its source)[, pareto
-    (:meth:`jaxsoft.placement.front.ParetoFront.to_dict`: the front this design was picked from)]
+    (:meth:`jaxsoft.placement.pareto.ParetoFront.to_dict`: the front this design was picked from)]
 
 ``arms[].T_o_e`` is the task's grasp; ``grasps[].T_o_e`` the design's (the same unless
 ``[arms.grasp_offset]`` freed or offset it), which verification tracks.
@@ -35,7 +35,7 @@ import numpy as np
 from jaxsoft.errors import ConfigError, InputDataError
 from jaxsoft.files import write_json_atomic
 from jaxsoft.geometry_np import pose_xyz_euler
-from jaxsoft.placement.config import exact_degrees, task_from_dict, task_to_dict
+from jaxsoft.placement.config import exact_degrees, grasp_offsets_dict, task_from_dict, task_to_dict
 from jaxsoft.placement.status import PoseStatus, is_neighbour, is_penalised
 from jaxsoft.placement.task import PlacementTask
 from jaxsoft.tracking import PathCheck, poses_text
@@ -145,13 +145,24 @@ class ArmIKCheck:
         head = f"IK check: {self.arm!r} from the GA's base {failing_text(self.before, verbose)}; "
         stages = _stage_counts(self.search)
         if a.follows:
-            return head + (f"moved {1e2 * self.moved_m:.1f} cm / {self.moved_deg:.1f} deg after "
+            return head + (f"moved {1e2 * self.moved_m:.1f} cm / {self.moved_deg:.1f} deg{self._grasp_text()} after "
                            f"{self.candidates_checked} candidates{stages} (score {self.score_before:.2f} -> "
                            f"{self.score_after:.2f}): {ok} {errs}")
-        moved = (f"moved {1e2 * self.moved_m:.1f} cm / {self.moved_deg:.1f} deg to the best found"
+        moved = (f"moved {1e2 * self.moved_m:.1f} cm / {self.moved_deg:.1f} deg{self._grasp_text()} to the best found"
                  if self.moved else "kept (nothing better found)")
         return head + (f"NO base found that {'reaches every pose' if is_set else 'follows it'} "
                        f"({self.candidates_checked} checked{stages}); {moved}: {failing_text(a, verbose)}")
+
+
+    def _grasp_text(self) -> str:
+        """", grasp moved 12.0 mm / 3.0 deg" when the check moved the arm's grasp, else ""."""
+        if self.T_o_e_after is None or np.array_equal(self.T_o_e_before, self.T_o_e_after):
+            return ""
+        from jaxsoft.geometry_np import rotation_angle
+
+        G0, G1 = np.asarray(self.T_o_e_before, float), np.asarray(self.T_o_e_after, float)
+        return (f", grasp moved {1e3 * np.linalg.norm(G1[:3, 3] - G0[:3, 3]):.1f} mm / "
+                f"{np.degrees(rotation_angle(G0[:3, :3].T @ G1[:3, :3])):.1f} deg")
 
 
 def _stage_counts(rounds) -> str:
@@ -252,7 +263,7 @@ class PlacementResult:
     warnings: tuple = ()
     ik_check: IKCheck | None = None  # when place() checked the joint paths
     grasp_vars: np.ndarray | None = None
-    pareto: object = None  # a jaxsoft.placement.front.ParetoFront
+    pareto: object = None  # a jaxsoft.placement.pareto.ParetoFront
 
     @property
     def bases(self) -> np.ndarray:
@@ -306,7 +317,7 @@ class PlacementResult:
                        "euler_xzx_deg": [exact_degrees(float(x)) for x in v[3:]], "matrix": _mat(T),
                        "free": [b.name for b in a.base if b.free]}
                       for a, v, T in zip(t.arms, self.base_vars, self.bases)],
-            "grasps": [{"arm": a.name, "offsets": _offsets_dict(g), "T_o_e": _mat(T),
+            "grasps": [{"arm": a.name, "offsets": grasp_offsets_dict(g), "T_o_e": _mat(T),
                         "free": [v.name for v in a.grasp_vars if v.free]}
                        for a, g, T in zip(t.arms, self.grasp_values, self.grasps)],
             "object_poses": [_mat(T) for T in t.object_poses],
@@ -348,7 +359,7 @@ class PlacementResult:
             grasp_vars = _grasp_vars(d.get("grasps"), task, source)
             pareto = None
             if d.get("pareto") is not None:
-                from jaxsoft.placement.front import ParetoFront
+                from jaxsoft.placement.pareto import ParetoFront
 
                 pareto = ParetoFront.from_dict(d["pareto"])
             return cls(
@@ -489,13 +500,6 @@ def _base_vars(bases, j: int, arm: str, source: str) -> np.ndarray:
         raise InputDataError(f"{source}: field 'bases[{j}].matrix': contradicts its xyz and euler_xzx_deg (by up "
                              f"to {err:.3g}); edit both or neither")
     return v
-
-
-def _offsets_dict(g) -> dict:
-    """Grasp variables (6,) as result.json writes them: dx, dy, dz [m], rx_deg, ry_deg, rz_deg."""
-    from jaxsoft.placement.config import GRASP_KEYS
-
-    return {k: (exact_degrees(float(v)) if k.endswith("_deg") else float(v)) for k, v in zip(GRASP_KEYS, g)}
 
 
 def _grasp_vars(grasps, task: PlacementTask, source: str) -> np.ndarray:
