@@ -75,3 +75,204 @@ def enable_on_first_use() -> None:
         import logging
 
         logging.getLogger(__name__).warning("compilation cache not enabled: %s", exc)
+
+
+# --- Programs exported once, loaded without tracing --------------------------------------
+#
+# The persistent cache above saves XLA's compile, but every process still traces and
+# lowers each jitted function before it can look the program up: for the IK solver, the
+# path planner or the servo step that is 0.3-3 s each on a 2-core machine, most of a warm
+# command's fixed cost. :func:`cached_jit` stores the lowered program (``jax.export``,
+# StableHLO, pickled) beside the compile cache, keyed by the function, the jaxsoft sources, the JAX
+# version, the static arguments and the argument shapes; a later process deserialises it
+# and compiles it (a compile-cache hit) without tracing. The same program, so the same
+# numbers. Anything it cannot handle (an output pytree other than tuples, lists, dicts,
+# None and named tuples; an export error) falls back to ``jax.jit`` for that signature.
+
+AOT_SUBDIR = "aot"
+_source_digest: str | None = None
+
+
+def _sources_digest() -> str:
+    """Digest of every jaxsoft source file (a changed line anywhere invalidates the exports)."""
+    global _source_digest
+    if _source_digest is None:
+        import hashlib
+
+        h = hashlib.sha256()
+        root = Path(__file__).resolve().parent
+        for p in sorted(root.rglob("*.py")):
+            h.update(str(p.relative_to(root)).encode())
+            h.update(p.read_bytes())
+        _source_digest = h.hexdigest()
+    return _source_digest
+
+
+def _aot_dir() -> Path | None:
+    import jax
+
+    d = jax.config.jax_compilation_cache_dir
+    return Path(d) / AOT_SUBDIR if d else None
+
+
+def _describe(treedef):
+    """A JSON-able description of an output pytree structure (None where not describable)."""
+    import jax
+
+    dummy = jax.tree_util.tree_unflatten(treedef, [0] * treedef.num_leaves)
+
+    def walk(x):
+        if isinstance(x, int) and not isinstance(x, bool) and x == 0:
+            return "*"
+        if x is None:
+            return ["none"]
+        if isinstance(x, tuple) and hasattr(type(x), "_fields"):
+            t = type(x)
+            return ["nt", t.__module__, t.__qualname__, [walk(v) for v in x]]
+        if isinstance(x, (tuple, list)):
+            return ["tuple" if isinstance(x, tuple) else "list", [walk(v) for v in x]]
+        if isinstance(x, dict) and all(isinstance(k, str) for k in x):
+            return ["dict", [[k, walk(x[k])] for k in sorted(x)]]
+        raise TypeError(f"cannot describe {type(x).__name__} in an exported output")
+
+    spec = walk(dummy)
+    if _rebuild(spec) != treedef:
+        raise TypeError("output structure does not round-trip")
+    return spec
+
+
+def _rebuild(spec):
+    """The treedef of a :func:`_describe` description."""
+    import importlib
+
+    import jax
+
+    def build(s):
+        if s == "*":
+            return 0
+        kind = s[0]
+        if kind == "none":
+            return None
+        if kind == "nt":
+            cls = importlib.import_module(s[1])
+            for part in s[2].split("."):
+                cls = getattr(cls, part)
+            return cls(*[build(v) for v in s[3]])
+        if kind in ("tuple", "list"):
+            items = [build(v) for v in s[1]]
+            return tuple(items) if kind == "tuple" else items
+        if kind == "dict":
+            return {k: build(v) for k, v in s[1]}
+        raise TypeError(f"unknown structure {kind!r}")
+
+    return jax.tree_util.tree_structure(build(spec))
+
+
+class _CachedJit:
+    """``jax.jit(fun, static_argnames=...)`` whose lowered programs persist (see above).
+
+    Calls go through a ``jax.jit`` of :meth:`_call_exported` (JAX's own dispatch: no
+    overhead per call); only when that traces, for a new signature, is the exported
+    program looked up, loaded or made, and embedded. Inside another trace (a vmap, a jit
+    around it) it is plain ``jax.jit``."""
+
+    def __init__(self, fun, static_argnames=()):
+        import functools
+
+        import jax
+
+        self._fun = fun
+        self._static = tuple(static_argnames)
+        self._jit = jax.jit(fun, static_argnames=self._static)
+        self._dispatch = jax.jit(self._call_exported, static_argnames=self._static)
+        self._name = f"{fun.__module__}.{fun.__qualname__}"
+        functools.update_wrapper(self, fun)
+
+    def lower(self, *args, **kwargs):
+        return self._jit.lower(*args, **kwargs)
+
+    def _cache_size(self) -> int:
+        """Programs compiled in this process (as ``jax.jit``'s)."""
+        return self._dispatch._cache_size() + self._jit._cache_size()
+
+    def __call__(self, *args, **kwargs):
+        if _aot_dir() is None or not _trace_state_clean():
+            return self._jit(*args, **kwargs)
+        return self._dispatch(*args, **kwargs)
+
+    def _call_exported(self, *args, **kwargs):
+        """Traced by ``self._dispatch`` once per signature: the exported program of it."""
+        import jax
+
+        static = {k: kwargs.pop(k) for k in self._static if k in kwargs}
+        leaves, treedef = jax.tree_util.tree_flatten((args, kwargs))
+        avals = tuple((tuple(x.aval.shape), x.aval.dtype, bool(getattr(x.aval, "weak_type", False))) for x in leaves)
+        loaded = self._load_or_export(_aot_dir(), treedef, static, avals)
+        if loaded is None:
+            return self._fun(*args, **kwargs, **static)
+        exported, out_tree = loaded
+        return jax.tree_util.tree_unflatten(out_tree, exported.call(*leaves))
+
+    def _load_or_export(self, directory: Path, treedef, static: dict, avals):
+        import dataclasses
+        import hashlib
+        import json
+        import logging
+        import pickle
+
+        import jax
+
+        key_text = repr((self._name, _sources_digest(), jax.__version__, jax.lib.__version__,
+                         bool(jax.config.jax_enable_x64), str(treedef), repr(sorted(static.items())), avals))
+        stem = f"{self._fun.__qualname__}-{hashlib.sha256(key_text.encode()).hexdigest()[:32]}"
+        blob_path, meta_path = directory / f"{stem}.bin", directory / f"{stem}.json"
+        try:
+            if blob_path.exists() and meta_path.exists():
+                meta = json.loads(meta_path.read_text())
+                return pickle.loads(blob_path.read_bytes()), _rebuild(meta["out"])
+            exported, out_tree = self._export(treedef, static, avals)
+            spec = _describe(out_tree)
+            from jaxsoft.files import atomic_open, write_json_atomic
+
+            with atomic_open(blob_path, "wb") as f:
+                # pickled: jax.export's own serialisation needs the flatbuffers package;
+                # the file is this user's own cache, like the compiled programs beside it
+                pickle.dump(dataclasses.replace(exported, _get_vjp=None), f)
+            write_json_atomic({"function": self._name, "out": spec}, meta_path)  # last: marks it complete
+            return exported, out_tree
+        except Exception as exc:  # noqa: BLE001 - never worse than jax.jit
+            logging.getLogger(__name__).info("%s: not exported (%s: %s); using jax.jit", self._name,
+                                             type(exc).__name__, exc)
+            return None
+
+    def _export(self, treedef, static, avals):
+        import jax
+
+        holder = []
+
+        def flat_fun(*flat):
+            args, kwargs = jax.tree_util.tree_unflatten(treedef, flat)
+            out_leaves, out_tree = jax.tree_util.tree_flatten(self._fun(*args, **kwargs, **static))
+            holder.append(out_tree)
+            return out_leaves
+
+        specs = [jax.ShapeDtypeStruct(shape, dtype, weak_type=weak) for shape, dtype, weak in avals]
+        exported = jax.export.export(jax.jit(flat_fun))(*specs)
+        return exported, holder[-1]
+
+
+def _trace_state_clean() -> bool:
+    """True outside any JAX trace (jit, vmap, grad)."""
+    try:
+        from jax._src.core import trace_state_clean
+    except ImportError:  # a JAX without it: assume a trace, i.e. plain jax.jit
+        return False
+    return trace_state_clean()
+
+
+def cached_jit(fun=None, *, static_argnames=()):
+    """``jax.jit`` whose traced and lowered programs persist across processes (module
+    section above); use as ``@cached_jit`` or ``@cached_jit(static_argnames=(...))``."""
+    if fun is None:
+        return lambda f: _CachedJit(f, static_argnames)
+    return _CachedJit(fun, static_argnames)

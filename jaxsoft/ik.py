@@ -40,6 +40,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxsoft.compile_cache import cached_jit
 from jaxsoft.errors import InputDataError
 from jaxsoft.geometry import orientation_error, rotation_error_vector, skew, wrap_angle
 from jaxsoft.linalg import spd_solve
@@ -427,7 +428,7 @@ def batch_bucket(n: int) -> int:
     return -(-int(n) // MAX_BATCH_BUCKET) * MAX_BATCH_BUCKET
 
 
-@partial(jax.jit, static_argnames=("n_slots", "position_only"))
+@cached_jit(static_argnames=("n_slots", "position_only"))  # traced once per machine, not per process
 def _solve_bucket(robot: Robot, T_des, q_start, params, counts, key, *, n_slots: int, position_only: bool) -> IKResult:
     """solve_ik's compiled program for one bucket of sizes: everything but the shapes and
     ``position_only`` is an argument, so new tolerances, weights, counts within the bucket

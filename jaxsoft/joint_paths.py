@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxsoft.compile_cache import cached_jit
 from jaxsoft.errors import InputDataError
 from jaxsoft.ik import default_rot_weight, ik_weights, solve_ik_flat
 from jaxsoft.robot.model import Robot
@@ -75,7 +76,8 @@ def _scan_poses(robot, T_path, q_start, has_start, key, w, tol_pos_m, tol_rot_ra
     return path
 
 
-@partial(jax.jit, static_argnames=("batch", "n_starts", "n_restarts", "max_iters", "round_iters", "position_only"))
+# traced once per machine, not per process (the planner took 1.5-3 s to trace and lower)
+@cached_jit(static_argnames=("batch", "n_starts", "n_restarts", "max_iters", "round_iters", "position_only"))
 def _plan(robot, T, q_start, has_start, key, pos_weight, rot_weight, tol_pos_m, tol_rot_rad, max_jump_rad, spread_rad,
           *, batch, n_starts, n_restarts, max_iters, round_iters, position_only):
     """The whole planner in one program (eager steps around it compiled one small program

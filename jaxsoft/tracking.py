@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING
 import jax
 import numpy as np
 
+from jaxsoft.compile_cache import cached_jit
 from jaxsoft.geometry_np import orientation_error, se3_inverse
 from jaxsoft.robot.model import Robot
 
@@ -365,4 +366,4 @@ def _fk_w_impl(robot: Robot, q):
     return T, manipulability(J)
 
 
-_fk_w = jax.jit(_fk_w_impl)
+_fk_w = cached_jit(_fk_w_impl)

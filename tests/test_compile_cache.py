@@ -45,3 +45,69 @@ def test_library_turns_the_cache_on_at_first_use(tmp_path):
     assert run(JAXSOFT_COMPILE_CACHE="off") == "None"
     assert run(JAXSOFT_COMPILE_CACHE=str(tmp_path / "xla"), JAX_COMPILATION_CACHE_DIR=str(tmp_path / "mine")) == str(
         tmp_path / "mine")
+
+
+def test_cached_jit_exports_once_and_loads_without_tracing(tmp_path):
+    """cached_jit: the first process traces and exports the program, a second one loads it
+    without tracing the function; the results equal jax.jit's bit for bit (a typed key,
+    a static argument, a named tuple, a dict and None in the output); inside vmap, and with
+    the cache off, it is plain jax.jit."""
+    import os
+    import subprocess
+    import sys
+
+    code = """
+import json, typing, jax, jax.numpy as jnp, numpy as np
+from jaxsoft.compile_cache import cached_jit, enable_compilation_cache
+enable_compilation_cache()
+class Out(typing.NamedTuple):
+    y: jax.Array
+    extra: dict
+traced = []
+def f(x, key, *, n):
+    traced.append(1)
+    return Out(jnp.sin(x) * n + jax.random.normal(key, x.shape), {"s": jnp.sum(x), "none": None})
+g = cached_jit(f, static_argnames=("n",))
+x, key = np.linspace(0, 1, 5, dtype=np.float32), jax.random.key(3)
+out = g(x, key, n=2)
+n_traced = len(traced)
+ref = jax.jit(f, static_argnames=("n",))(x, key, n=2)
+same = bool(np.array_equal(out.y, ref.y) and out.extra["s"] == ref.extra["s"] and out.extra["none"] is None)
+batched = jax.vmap(lambda v: g(v, key, n=2).y)(np.stack([x, x]))
+print(json.dumps({"traced": n_traced, "same": same, "type": type(out).__name__,
+                  "vmap": bool(np.array_equal(batched[1], ref.y))}))
+"""
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+
+    def run(cache):
+        out = subprocess.run([sys.executable, "-c", code], env=env | {"JAXSOFT_COMPILE_CACHE": cache},
+                             capture_output=True, text=True, check=True)
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    import json
+
+    first = run(str(tmp_path / "xla"))
+    assert first == {"traced": 1, "same": True, "type": "Out", "vmap": True}
+    assert len(list((tmp_path / "xla" / "aot").glob("f-*.bin"))) == 1
+    assert run(str(tmp_path / "xla")) == {"traced": 0, "same": True, "type": "Out", "vmap": True}
+
+
+def test_cached_jit_without_a_cache_is_jax_jit():
+    import jax.numpy as jnp
+
+    from jaxsoft.compile_cache import cached_jit
+
+    traced = []
+
+    def f(x, *, n):
+        traced.append(1)
+        return jnp.cos(x) * n
+
+    g = cached_jit(f, static_argnames=("n",))
+    before = jax.config.jax_compilation_cache_dir
+    try:
+        jax.config.update("jax_compilation_cache_dir", None)
+        assert float(g(jnp.float32(0.0), n=3)) == 3.0 and float(g(jnp.float32(0.5), n=3)) == float(jnp.cos(0.5) * 3)
+        assert len(traced) == 1 and g._cache_size() == 1
+    finally:
+        jax.config.update("jax_compilation_cache_dir", before)

@@ -25,7 +25,6 @@ persistent compilation cache keeps across runs.
 from __future__ import annotations
 
 import logging
-from functools import partial
 from typing import NamedTuple
 
 import numpy as np
@@ -83,9 +82,11 @@ def _jit_core():
     from jaxsoft.calibration import closed_form as cf
     from jaxsoft.calibration import noise as nz
     from jaxsoft.calibration import refine as rf
+    from jaxsoft.compile_cache import cached_jit
     from jaxsoft.geometry import make_transform, se3_inverse
 
-    @partial(jax.jit, static_argnames=("model", "n_restarts", "iters", "polish_iters", "loss"))
+    # traced once per machine, not per process (jaxsoft.compile_cache.cached_jit)
+    @cached_jit(static_argnames=("model", "n_restarts", "iters", "polish_iters", "loss"))
     def core(T_A_a, T_B_b, i, j, w_motion, w_sample, key, c, *, model, n_restarts, iters, polish_iters, loss):
         A = delta_transforms(T_A_a, i, j)
         B = delta_transforms(T_B_b, i, j)
@@ -120,7 +121,7 @@ def _jit_core():
             return out, X0, nz.noise_components(out.X, out.Y, T_A_a, T_B_b)
         return out, X0, None
 
-    weighted = jax.jit(nz.polish_weighted, static_argnames=("iters", "loss"))
+    weighted = cached_jit(nz.polish_weighted, static_argnames=("iters", "loss"))
     return core, weighted
 
 

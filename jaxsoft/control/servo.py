@@ -32,6 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxsoft.compile_cache import cached_jit
 from jaxsoft.control.laws import LawInput, gain_specs, get_law
 from jaxsoft.control.laws.base import gain_problem, task_weights
 from jaxsoft.errors import ConfigError, InputDataError
@@ -290,8 +291,8 @@ def _guard(robot, config, state, dx, keep) -> _Guard:
                   step_scale=pick(scale, state.step_scale), regress=keep & regress)
 
 
-_servo_step_jit = jax.jit(servo_step)
-_servo_init_jit = jax.jit(servo_init)  # one program, not a dozen eager ops
+_servo_step_jit = cached_jit(servo_step)  # traced once per machine (jaxsoft.compile_cache)
+_servo_init_jit = cached_jit(servo_init)  # one program, not a dozen eager ops
 
 
 def target_pose(target) -> np.ndarray:
