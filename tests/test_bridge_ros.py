@@ -16,7 +16,6 @@ import json
 import os
 import select
 import shutil
-import signal
 import socket
 import subprocess
 import time
@@ -25,6 +24,7 @@ import numpy as np
 import pytest
 
 from jaxsoft.bridge.client import AgentClient
+from processes import interrupt
 from test_bridge import AgentProcess, agent_env
 
 ROS_PYTHON = os.environ.get("JAXSOFT_ROS_PYTHON", "/usr/bin/python3")
@@ -125,12 +125,7 @@ def ros_env(tmp_path_factory):
                 pytest.fail(f"roscore did not start: {core.stderr.read()[-2000:]}")
             time.sleep(0.1)
     yield env
-    core.send_signal(signal.SIGINT)
-    try:
-        core.wait(15)
-    except subprocess.TimeoutExpired:
-        core.kill()
-        core.wait()
+    interrupt(core, 15)
 
 
 def _expect(proc, word: str, timeout_s: float = 60) -> None:
