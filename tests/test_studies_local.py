@@ -7,8 +7,6 @@ from __future__ import annotations
 import csv
 import dataclasses
 import math
-import os
-import signal
 import sqlite3
 import statistics
 import subprocess
@@ -19,7 +17,8 @@ import time
 import jax
 import numpy as np
 import pytest
-from test_studies_support import shared_tmp, write_study, write_task
+from test_studies_support import cache  # noqa: F401 (a fixture)
+from test_studies_support import killed_rows, task_folder, write_study, write_task
 
 import jaxsoft
 import jaxsoft.placement
@@ -55,14 +54,8 @@ N_RUNS = 6 + 3 + 2
 
 
 @pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    return shared_tmp(tmp_path_factory, "studies-tables")
-
-
-@pytest.fixture(scope="module")
 def folder(tmp_path_factory):
-    d = tmp_path_factory.mktemp("study")
-    write_task(d, "tiny")
+    d = task_folder(tmp_path_factory, "study")
     (d / "broken.toml").write_text(write_task(d, "tmp").read_text().replace("population = 8", "population = 2"))
     far = write_task(d, "far").read_text().replace("[0.0, 0.0, -0.1]", "[20.0, 0.0, -0.1]")
     (d / "far.toml").write_text(far.replace("[0.2, 0.0, 0.2]", "[20.2, 0.0, 0.2]"))
@@ -276,11 +269,7 @@ def test_sigkill_mid_study_then_resume(folder, done, cache, tmp_path):
             with StudyStore(db) as store:
                 n = len(store.finished_keys("killed"))
     assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait(30)
-    with StudyStore(db) as store:
-        assert store.integrity_check() == "ok"
-        before = store.records()
+    before = killed_rows(proc, db)
     assert 3 <= len(before) < 60 and all(r.ok and math.isfinite(r.score) and r.bases for r in before)
     assert len({r.run_key for r in before}) == len(before)
     out = run_study(path, db=db, cache_dir=cache)

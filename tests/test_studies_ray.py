@@ -10,7 +10,8 @@ import time
 from pathlib import Path
 
 import pytest
-from test_studies_support import shared_tmp, write_study, write_task
+from test_studies_support import cache  # noqa: F401 (a fixture)
+from test_studies_support import task_folder, write_study
 
 from jaxsoft.studies import StudyStore, run_study
 
@@ -35,14 +36,7 @@ def local_ray():
 
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory):
-    d = tmp_path_factory.mktemp("ray")
-    write_task(d, "tiny")
-    return d
-
-
-@pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    return shared_tmp(tmp_path_factory, "studies-tables")
+    return task_folder(tmp_path_factory, "ray")
 
 
 def rows(db):

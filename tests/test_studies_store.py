@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import multiprocessing
 import os
-import signal
 import sqlite3
 import subprocess
 import sys
 import time
 
 import pytest
+from test_studies_support import killed_rows
 
 from jaxsoft.errors import StudyDatabaseError
 from jaxsoft.studies import RunRecord, StudyStore
@@ -117,11 +117,7 @@ def test_sigkill_mid_write_leaves_only_whole_rows(tmp_path):
                         break
             time.sleep(0.05)
         time.sleep(delay)
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(30)
-        with StudyStore(path) as store:
-            assert store.integrity_check() == "ok"
-            rows = store.records()
-            assert rows and len({r.run_key for r in rows}) == len(rows)
-            assert all(r.score == float(r.seed) and r.result["pad"] == "x" * 20000 for r in rows)
-            assert sorted(r.seed for r in rows) == list(range(len(rows)))  # nothing lost in between
+        rows = killed_rows(proc, path)
+        assert rows and len({r.run_key for r in rows}) == len(rows)
+        assert all(r.score == float(r.seed) and r.result["pad"] == "x" * 20000 for r in rows)
+        assert sorted(r.seed for r in rows) == list(range(len(rows)))  # nothing lost in between

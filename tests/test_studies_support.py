@@ -1,11 +1,18 @@
 """Helpers shared by the study tests (no tests here): tiny task configs whose coarse tables
-build in seconds, so the study tests never wait for the full Table 4.1 tables."""
+build in seconds, so the study tests never wait for the full Table 4.1 tables; the table
+cache they share (the fixture ``cache``); a study database read after its writer was
+SIGKILLed."""
 
 from __future__ import annotations
 
 import os
+import signal
 import textwrap
 from pathlib import Path
+
+import pytest
+
+from jaxsoft.studies import StudyStore
 
 # One Kaa arm, a 4-pose path; a coarse table (30 deg joint grid: 118 k configurations,
 # 90 deg orientation bins) so a fresh CI machine builds it in a few seconds.
@@ -42,6 +49,13 @@ def write_task(folder, name="tiny", *, mass=0.5, population=8, generations=6) ->
     return path
 
 
+def task_folder(tmp_path_factory, prefix: str) -> Path:
+    """A new folder for a test module, holding the task tiny.toml (write_task's defaults)."""
+    folder = tmp_path_factory.mktemp(prefix)
+    write_task(folder, "tiny")
+    return folder
+
+
 def write_study(folder, text: str, name="study") -> Path:
     path = Path(folder) / f"{name}.toml"
     path.write_text(textwrap.dedent(text))
@@ -55,3 +69,19 @@ def shared_tmp(tmp_path_factory, name: str) -> Path:
     path = root / name
     path.mkdir(parents=True, exist_ok=True)
     return path
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    """The study tests' table cache, one folder for the session (a fixture: import it)."""
+    return shared_tmp(tmp_path_factory, "studies-tables")
+
+
+def killed_rows(proc, db) -> list:
+    """SIGKILL ``proc``, a process writing the study database ``db``; the rows it left,
+    after SQLite's integrity check of the file passed."""
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(30)
+    with StudyStore(db) as store:
+        assert store.integrity_check() == "ok"
+        return store.records()
