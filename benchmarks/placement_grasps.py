@@ -1,6 +1,6 @@
 """Grasps co-optimised with the bases, and a Pareto front (issue 19), on thesis experiment 1.
 
-Part 1, ``grasps``: experiment 1 (``configs/exp1_kaa_baxter.toml``, Kaa + Baxter) with the
+Part 1, ``grasps``: experiment 1 (or ``--config``, e.g. the board trajectories of Ch. 5) (``configs/exp1_kaa_baxter.toml``, Kaa + Baxter) with the
 thesis's fixed grasps against the same task with each arm's grasp freed
 (``[arms.grasp_offset]``: dy in [-0.1, 0.1] m along the board, ry in [-30, 30] deg about
 it), over seeds: the GA's best score, the score after the IK check, whether the IK check
@@ -40,10 +40,11 @@ def cpu_s() -> float:
     return sum(x.ru_utime + x.ru_stime for x in r)
 
 
-def exp1(free_grasps: bool, seed: int):
+def exp1(free_grasps: bool, seed: int, config: str = "exp1_kaa_baxter"):
+    """The task ``config`` (default experiment 1) with its seed, its grasps fixed or freed."""
     from jaxsoft.placement.config import load_task, task_from_dict, task_to_dict
 
-    task = load_task(ROOT / "configs" / "exp1_kaa_baxter.toml")
+    task = load_task(ROOT / "configs" / f"{config}.toml")
     d = task_to_dict(task)
     d["seed"] = seed
     if free_grasps:
@@ -70,13 +71,16 @@ def verified(result, seed: int) -> dict:
             "verify_s": time.perf_counter() - t0}
 
 
-def run_grasps(seeds: int, progress, save=lambda part: None) -> dict:
+def run_grasps(seeds: int, progress, save=lambda part: None, config: str = "exp1_kaa_baxter", start: int = 0,
+               earlier: tuple = ()) -> dict:
+    """Seeds start .. start + seeds - 1 of ``config``, fixed and free grasps; ``earlier``:
+    rows of other seeds (a previous run) kept and summarised with them."""
     from jaxsoft.placement.pipeline import place
 
-    runs = []
-    for seed in range(seeds):
+    runs = [r for r in earlier if not start <= r["seed"] < start + seeds]
+    for seed in range(start, start + seeds):
         for free in (False, True):
-            task = exp1(free, seed)
+            task = exp1(free, seed, config)
             t0, c0, l0 = time.perf_counter(), cpu_s(), loadavg()[0]
             res = place(task)
             t1, c1 = time.perf_counter(), cpu_s()
@@ -91,7 +95,12 @@ def run_grasps(seeds: int, progress, save=lambda part: None) -> dict:
             progress(f"seed {seed} grasps {row['grasps']}: GA {row['ga_score']:.3f}, after IK check {row['score']:.3f}, "
                      f"verify max {row['max_pos_err_mm']:.3f} mm / {row['max_rot_err_deg']:.3f} deg "
                      f"({row['place_s']:.0f} s + {row['verify_s']:.0f} s, load {l0})")
-            save({"free_grasp_variables": FREE_GRASP, "runs": runs, "complete": False})
+            save({"config": config, "free_grasp_variables": FREE_GRASP, "runs": runs, "complete": False})
+    runs.sort(key=lambda r: (r["seed"], r["grasps"] != "fixed (thesis)"))
+    return {"config": config, "free_grasp_variables": FREE_GRASP, "runs": runs, "summary": summarise(runs)}
+
+
+def summarise(runs) -> dict:
     summary = {}
     for kind in ("fixed (thesis)", "free"):
         rows = [r for r in runs if r["grasps"] == kind]
@@ -104,7 +113,7 @@ def run_grasps(seeds: int, progress, save=lambda part: None) -> dict:
                          "max_rot_err_deg_max": float(col("max_rot_err_deg").max()),
                          "all_follow": int(sum(r["all_follow"] for r in rows)),
                          "ik_check_moved": int(sum(r["ik_check_moved"] for r in rows))}
-    return {"free_grasp_variables": FREE_GRASP, "runs": runs, "summary": summary}
+    return summary
 
 
 def run_front(progress, objectives, population: int, generations: int) -> dict:
@@ -160,6 +169,8 @@ def compare_fronts(front: dict) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--start", type=int, default=0, help="first seed (rows of other seeds already stored are kept)")
+    ap.add_argument("--config", default="exp1_kaa_baxter", help="the task of part grasps (a configs/ name)")
     ap.add_argument("--part", choices=("grasps", "front", "compare", "all"), default="all")
     ap.add_argument("--objectives", default="score,path_manipulability,path_payload")
     ap.add_argument("--population", type=int, default=400)
@@ -171,19 +182,21 @@ def main(argv=None) -> int:
 
     data = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
     t0, c0 = time.perf_counter(), cpu_s()
+    key = "grasps" if args.config == "exp1_kaa_baxter" else f"grasps_{args.config}"
+
     def save(part):
-        data["grasps"] = part
+        data[key] = part
         RESULTS.parent.mkdir(parents=True, exist_ok=True)
         RESULTS.write_text(json.dumps(data, indent=1) + "\n")
 
     if args.part in ("grasps", "all"):
-        data["grasps"] = run_grasps(args.seeds, progress, save)
+        save(run_grasps(args.seeds, progress, save, args.config, args.start, tuple(data.get(key, {}).get("runs", ()))))
     if args.part in ("front", "all"):
         data["front"] = run_front(progress, args.objectives.split(","), args.population, args.generations)
     if args.part in ("front", "compare", "all"):
         data["front_comparison"] = compare_fronts(data["front"])
         progress(f"fronts compared: {data['front_comparison']}")
-    data.setdefault("parts", {})[args.part] = {"wall_s": time.perf_counter() - t0, "cpu_s": cpu_s() - c0,
+    data.setdefault("parts", {})[args.part if args.part != "grasps" else key] = {"wall_s": time.perf_counter() - t0, "cpu_s": cpu_s() - c0,
                                                "machine": machine_info(), "loadavg_end": loadavg()}
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(data, indent=1) + "\n")
