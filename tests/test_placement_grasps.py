@@ -199,6 +199,20 @@ def test_ik_check_searches_the_grasp_and_verify_tracks_it(grasp_case, tmp_path, 
 
 # ------------------------------------------------------------- jaxsoft place --pareto
 
+def test_pareto_objectives_are_the_tasks_terms_then_defaults():
+    from jaxsoft.placement.front import objective_terms, pareto_settings
+    from jaxsoft.placement.terms import PathManipulability
+
+    d = _exp1_dict()
+    d["terms"] = [{"kind": "path_payload", "weight_per_n": 0.5}]
+    d["pareto"] = {"objectives": ["path_manipulability", "score", "path_payload"]}
+    task = task_from_dict(d)
+    positions, extra = objective_terms(task, pareto_settings(task, generations=3))
+    # The run's design terms: the task's (path_payload, position 0), then the added default.
+    assert positions == (1, 0) and extra == (PathManipulability(),)
+    assert pareto_settings(task, generations=3).generations == 3 and pareto_settings(task).population == 400
+
+
 def dominated(F) -> np.ndarray:
     """(N,) bool: some other row is >= in every objective and > in one (plain NumPy, maximised)."""
     F = np.asarray(F, float)

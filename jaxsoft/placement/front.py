@@ -29,21 +29,23 @@ from jaxsoft.progress import CancelFlag, ProgressFn, check_cancelled, report
 
 
 def objective_terms(task: PlacementTask, settings: ParetoSettings):
-    """(the design terms that are objectives of their own, in ``settings.objectives``
-    order, those of them not in the task's ``[[terms]]``): each the task's first term of
-    that kind, else the kind with its default fields."""
-    from jaxsoft.placement.terms import term_class
+    """(the positions of the objectives' design terms in the Pareto run's objective, in
+    ``settings.objectives`` order; the terms that objective adds to the task's): each
+    objective is the task's first ``[[terms]]`` entry of its kind, else the kind with its
+    default fields. The Pareto run's design terms are the task's design terms, then the added."""
+    from jaxsoft.placement.terms import DesignTerm, term_class
 
-    chosen, extra = [], []
+    own = [t for t in task.terms if isinstance(t, DesignTerm)]
+    positions, extra = [], []
     for name in settings.objectives:
         if name == PARETO_SCORE:
             continue
-        term = next((t for t in task.terms if getattr(t, "kind", None) == name), None)
-        if term is None:
-            term = term_class(name)()
-            extra.append(term)
-        chosen.append(term)
-    return tuple(chosen), tuple(extra)
+        j = next((j for j, t in enumerate(own) if getattr(t, "kind", None) == name), None)
+        if j is None:
+            j = len(own) + len(extra)
+            extra.append(term_class(name)())
+        positions.append(j)
+    return tuple(positions), tuple(extra)
 
 
 def pareto_settings(task: PlacementTask, population: int | None = None, generations: int | None = None):
@@ -66,12 +68,11 @@ def place_pareto(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | 
     from jaxsoft.placement.pipeline import prepare_objective
 
     ps = pareto_settings(task, population, generations)
-    chosen, extra = objective_terms(task, ps)
+    separate, extra = objective_terms(task, ps)
     _check_pick(ps, index, weights)
     prep = prepare_objective(task, cache_dir=cache_dir, progress=progress, tables=tables, folds=folds,
                              extra_terms=extra)
     ext = prep.extended if extra else prep.obj  # the objective with every objective's term
-    separate = tuple(ext.design_terms.index(t) for t in chosen)
     score_fn = PlacementObjectives(separate=separate, with_score=PARETO_SCORE in ps.objectives)
     # PlacementObjectives' columns: the score first, then the separate terms.
     cols = ([PARETO_SCORE] if PARETO_SCORE in ps.objectives else []) + [n for n in ps.objectives if n != PARETO_SCORE]

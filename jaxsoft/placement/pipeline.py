@@ -333,8 +333,8 @@ def prepare_objective(task: PlacementTask, *, cache_dir=None, progress: Progress
     obj = attach_channels(obj, task, tables, cache_dir=cache_dir, progress=progress)  # what design terms read
     extended = None
     if extra_terms:
-        extended = build_objective(task, tables, chunk=chunk, folds=folds, design_terms=obj.design_terms
-                                   + tuple(extra_terms))[0]
+        own = tuple(x for x in task.terms if isinstance(x, DesignTerm))  # build_objective fits each to the task
+        extended = build_objective(task, tables, chunk=chunk, folds=folds, design_terms=own + tuple(extra_terms))[0]
         extended = attach_channels(extended, task, tables, cache_dir=cache_dir, progress=progress)
     del tables  # the folded scores are all the GA needs: free the raw tables (ours, if loaded here)
     for k in missing:
