@@ -185,7 +185,8 @@ def main(argv=None) -> int:
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--only", choices=("ga_time", "clearances", "collision_task"), help="one part (not written)")
+    ap.add_argument("--only", choices=("ga_time", "clearances", "collision_task"),
+                    help="rerun one part, merged into the results file")
     args = ap.parse_args(argv)
     enable_compilation_cache()
     try:
@@ -209,13 +210,16 @@ def main(argv=None) -> int:
         print(f"[placement_beyond] {part} done at {time.perf_counter() - t0:.0f} s", flush=True)
         if not args.only:  # what is done so far, in case a later part fails
             write_json_atomic(out | {"partial": True}, RESULTS, default=float)
+    out.pop("partial", None)
     out["total"] = {"wall_s": time.perf_counter() - t0, "cpu_s": cpu_s() - c0}
     out["machine_end"] = machine_info()
-    if args.only:
+    if args.only:  # merged into the results file: that part rerun, the others kept
         import json
 
-        print(json.dumps(out, indent=1, default=float))
-        return 0
+        old = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
+        rerun = {k: out[k] for k in ("ga_time", "collision_task", "clearances", "refinement") if k in out}
+        out = old | rerun | {f"machine_{args.only}": out["machine_start"], f"total_{args.only}": out["total"],
+                             "rerun": sorted(set(old.get("rerun", [])) | {args.only})}
     write_json_atomic(out, RESULTS, default=float)  # NumPy / JAX scalars as floats
     print(f"wrote {RESULTS}")
     return 0

@@ -243,7 +243,7 @@ def test_clearance_term_keeps_overlapping_bases_apart(kaa):
     assert np.linalg.norm(best["term"][0][:2] - best["term"][0][2:]) >= 0.8 - 1e-3
     assert tables[1] < tables[0] and best["term"][1] == pytest.approx(tables[1] + float(term[1]), abs=1e-3)
     # The config form: weight and margin only (the geometry comes from the task).
-    assert Clearance(weight=1000.0).for_task(task).to_config() == {"kind": "clearance", "weight": 1000.0,
+    assert Clearance(weight=1000.0).for_task(task).to_config() == {"kind": "clearance", "weight": 1000.0, "max_poses": 6,
                                                                     "margin_m": 0.0}
     with pytest.raises(ConfigError) as e:
         task_from_dict({"name": "bump", "object_mass_kg": 0.0, "poses": {"kind": "list", "poses": poses},

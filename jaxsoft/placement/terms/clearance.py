@@ -4,8 +4,8 @@ out before the IK check's exact capsule check (:mod:`jaxsoft.placement.clearance
 Inside the GA there are no joint paths, only bases and tip targets, so each arm is
 represented by what it occupies whatever its joints do, plus a coarse reach:
 
-- its *bodies* (:func:`body_capsules`): its capsules fixed to the base (a pedestal, a
-  torso) and a vertical capsule holding those moving with the first joint only, swept
+- its *bodies* (:func:`body_capsules`): a capsule enclosing each geometry fixed to the
+  base (a pedestal, a torso) and a vertical capsule holding those moving with the first joint only, swept
   about that joint's axis (a soft arm's first link);
 - its *coarse arm* at each pose: a capsule from the top of its first-joint body (the
   shoulder) to the tip target of that pose, of the arm's median link radius.
@@ -14,7 +14,8 @@ The term is ``-weight`` times the sum of the shortfalls [m] below ``margin_m`` o
 clearances: body to body of different arms; body to every box obstacle; at every pose,
 each coarse arm to every box obstacle and to the other arms' bodies, and each tip target
 (a ball of the tip link's radius) to every floor.
-A design with no shortfall scores 0, so the term changes nothing where arms are clear.
+The coarse arms and tips are checked at ``max_poses`` evenly spaced poses of the path (default
+6; the ends included): the term's cost grows with them. A design with no shortfall scores 0, so the term changes nothing where arms are clear.
 Coupled (arm pairs), so the IK check ranks a moved arm with the whole term.
 
 The arms' geometry and the task's obstacles are filled in by :meth:`Clearance.for_task`
@@ -25,6 +26,7 @@ margin are given::
     kind = "clearance"
     weight = 1000.0     # score per metre of shortfall (Algorithm 5 scores <= 1 per pose and arm)
     margin_m = 0.02
+    max_poses = 6       # poses at which the coarse arms are checked
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ from dataclasses import dataclass
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsoft.collision.arm_model import BASE_FRAME
+from jaxsoft.collision.arm_model import BASE_FRAME, _cover
 from jaxsoft.collision.distance import capsule_box, capsule_capsule
 from jaxsoft.collision.shapes import Boxes, Capsules
 from jaxsoft.placement.terms.base import DesignTerm
@@ -45,12 +47,29 @@ _BOUND = ("bodies", "arm_radius", "tip_radius", "boxes", "floors")  # filled in 
 
 def body_capsules(capsules, robot) -> tuple[tuple[float, ...], ...]:
     """Capsules (ax, ay, az, bx, by, bz, r) in the base frame [m] holding what of the arm
-    stays put whatever its joints do: the capsules fixed to the base (a pedestal, a torso)
-    as they are, and one vertical capsule holding those moving with the first joint only,
+    stays put whatever its joints do: one per geometry fixed to the base (a pedestal, a
+    torso: a mesh's grid of capsules enclosed in one along its principal axis), and one
+    vertical capsule holding those moving with the first joint only,
     swept about its axis (a tilted axis: a ball about the joint's origin), last."""
     frame = np.asarray(capsules.frame)
     a, b, rad = (np.asarray(v, float) for v in (capsules.a, capsules.b, capsules.radius))
-    out = [tuple(float(v) for v in (*a[i], *b[i], rad[i])) for i in np.nonzero(frame == BASE_FRAME)[0]]
+    out = []
+    groups: dict[str, list[int]] = {}  # one geometry of the model (a mesh's grid of capsules) per group
+    for i in np.nonzero(frame == BASE_FRAME)[0]:
+        groups.setdefault(capsules.names[i].split("[")[0], []).append(i)
+    for g in groups.values():
+        if len(g) == 1:
+            out.append(tuple(float(v) for v in (*a[g[0]], *b[g[0]], rad[g[0]])))
+            continue
+        # The capsule along the group's principal axis enclosing its capsules' ends and their
+        # balls (sampled at six points each).
+        ends, rr = np.concatenate([a[g], b[g]]), np.concatenate([rad[g], rad[g]])
+        pts = (ends[:, None] + rr[:, None, None] * np.concatenate([np.eye(3), -np.eye(3), np.zeros((1, 3))])[None])
+        pts = pts.reshape(-1, 3)
+        c = pts.mean(0)
+        u = np.linalg.svd(pts - c, full_matrices=False)[2][0]
+        p0, p1, r = _cover(pts, c, u)
+        out.append((*(float(v) for v in p0), *(float(v) for v in p1), float(r)))
     first = frame == 0
     if first.any():
         T0 = np.asarray(robot.T_prev_joint[0], float)
@@ -86,6 +105,7 @@ class Clearance(DesignTerm):
 
     weight: float = 1000.0
     margin_m: float = 0.0
+    max_poses: int = 6  # the coarse arms are checked at this many poses of the path at most (evenly spaced)
     # Filled in by for_task (hashable tuples): per arm its body capsules ((ax, ay, az, bx, by,
     # bz, r) in the base frame, ...) and radii; boxes ((16 floats of T_w_b, 3 half sizes), ...); floors (z, ...).
     bodies: tuple = ()
@@ -99,6 +119,8 @@ class Clearance(DesignTerm):
     def __post_init__(self):
         if not self.weight >= 0 or not self.margin_m >= 0:
             raise ValueError(f"weight and margin_m must be >= 0, got {self.weight}, {self.margin_m}")
+        if isinstance(self.max_poses, bool) or not isinstance(self.max_poses, int) or self.max_poses < 2:
+            raise ValueError(f"max_poses must be an integer >= 2, got {self.max_poses!r}")
 
     @classmethod
     def from_config(cls, d: dict, source: str = "<dict>", prefix: str = "terms[0]."):
@@ -107,11 +129,11 @@ class Clearance(DesignTerm):
         for k in _BOUND:
             if k in d:
                 raise ConfigError(source, prefix + k, "unknown field of term 'clearance': expected one of margin_m, "
-                                                      "weight (the arms' geometry comes from the task)")
+                                                      "max_poses, weight (the arms' geometry comes from the task)")
         return super().from_config(d, source, prefix)
 
     def to_config(self) -> dict:
-        return {"kind": self.kind, "weight": self.weight, "margin_m": self.margin_m}
+        return {"kind": self.kind, "weight": self.weight, "margin_m": self.margin_m, "max_poses": self.max_poses}
 
     def for_task(self, task) -> "Clearance":
         """The term with the task's arms' geometry and obstacles filled in."""
@@ -150,6 +172,9 @@ class Clearance(DesignTerm):
         top = bod[:, 3:6] + np.array([0.0, 0.0, 1.0]) * bod[:, 6:7]
         shoulder = at(top)[:, last]
         tips = design.p_w_e if design.p_w_e.ndim == 4 else jnp.broadcast_to(design.p_w_e, (P,) + design.p_w_e.shape)
+        K = tips.shape[-2]
+        if K > self.max_poses:  # the coarse arms at a few poses: the term's cost grows with them
+            tips = tips[..., np.unique(np.linspace(0, K - 1, max(self.max_poses, 2)).round().astype(int)), :]
         coarse = Capsules(jnp.broadcast_to(shoulder[:, :, None], tips.shape), tips,
                           jnp.asarray(self.arm_radius, dtype)[:, None])  # (P, A, K)
         m = self.margin_m
