@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+from task_toml import KAA_ARM
 
 from jaxsoft.errors import ConfigError
 from jaxsoft.geometry_np import is_rigid, pose_xyz_euler
@@ -26,17 +27,7 @@ object_mass_kg = 1.0
 kind = "path"
 n = 5
 start = { xyz = [0.0, 0.0, 0.0] }
-end = { xyz = [0.4, 0.0, 0.5], euler_xzx_deg = [0.0, -90.0, 0.0] }
-[[arms]]
-name = "kaa"
-robot = "kaa"
-grasp = { xyz = [0.0, -0.25, 0.0], euler_xzx_deg = [0.0, 90.0, 0.0] }
-[arms.base]
-x = [-2.0, 0.0]
-y = [-2.0, 0.0]
-z = 0.0
-b_deg = [-180.0, 180.0]
-"""
+end = { xyz = [0.4, 0.0, 0.5], euler_xzx_deg = [0.0, -90.0, 0.0] }""" + KAA_ARM
 
 
 def write(tmp_path, text, name="task.toml"):

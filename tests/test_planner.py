@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 import pytest
+from task_toml import KAA_ARM
 
 import jaxsoft
 from jaxsoft.errors import ConfigError
@@ -30,17 +31,7 @@ end = { xyz = [0.3, 0.0, 0.2], euler_xzx_deg = [0.0, 0.0, 0.0] }
 [optimizer]
 population = 16
 generations = 4
-
-[[arms]]
-name = "kaa"
-robot = "kaa"
-grasp = { xyz = [0.0, -0.25, 0.0], euler_xzx_deg = [0.0, 90.0, 0.0] }
-[arms.base]
-x = [-2.0, 0.0]
-y = [-2.0, 0.0]
-z = 0.0
-b_deg = [-180.0, 180.0]
-
+""" + KAA_ARM + """
 [[arms]]
 name = "louie"
 robot = "king_louie"

@@ -15,7 +15,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -23,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from processes import interrupt
+from task_toml import kaa_arm
 
 CHROMIUM = "/usr/bin/chromium"
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -60,18 +61,7 @@ end = { xyz = [0.3, 0.0, 0.2], euler_xzx_deg = [0.0, 0.0, 0.0] }
 [optimizer]
 population = 64
 generations = 24
-
-[[arms]]
-name = "kaa"
-robot = "kaa"
-limits = "sim"
-grasp = { xyz = [0.0, -0.25, 0.0], euler_xzx_deg = [0.0, 90.0, 0.0] }
-[arms.base]
-x = [-2.0, 0.0]
-y = [-2.0, 0.0]
-z = 0.0
-b_deg = [-180.0, 180.0]
-[arms.table]
+""" + kaa_arm(limits="sim") + """[arms.table]
 d_rot_deg = 60.0
 dq_deg = 30.0
 
@@ -156,12 +146,7 @@ def planner(workdir, env):
         p.url = st["url"]
         yield p
     finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        interrupt(proc, 10)
 
 
 @pytest.fixture(scope="module")
