@@ -2,7 +2,8 @@
 
 - ``ga_time``: experiment 1's GA (its config: population 3000, 200 generations) with and
   without the ``clearance`` design term, in this one process, alternating, compile and
-  optimise timed apart (wall and CPU seconds);
+  optimise timed apart (wall and CPU seconds), and the IK check (collisions on) of both
+  GA designs;
 - ``clearances``: experiments 1 and 5 placed (GA, then the IK check with the collision
   check off and on): the smallest clearance per arm pair and per arm against the object
   and the scene, the IK check's time and what it did;
@@ -74,10 +75,19 @@ def ga_time(quick: bool) -> dict:
             runs.append({"term": label, "repetition": rep, "compile_s": r.timings["compile_s"],
                          "optimize_s": r.timings["optimize_s"], "score": r.score,
                          "x": [float(v) for v in r.best_x]} | t)
+    # The IK check (collisions on) of each GA design: does the term's design need moving?
+    from jaxsoft.placement.pipeline import prepare_objective
+
+    prep = prepare_objective(base)
+    checked = {}
+    for label in ("without", "with"):
+        x = np.array(next(r["x"] for r in runs if r["term"] == label))
+        chk, t = _ik(base, prep, x)
+        checked[label] = _ik_entry(chk, t) | {"clearance": chk.clearance.to_dict()}
     med = {k: float(np.median([r["optimize_s"] for r in runs if r["term"] == k])) for k in ("without", "with")}
     comp = {k: float(np.median([r["compile_s"] for r in runs if r["term"] == k])) for k in ("without", "with")}
     return {"task": base.name, "population": base.settings.population, "generations": base.settings.generations,
-            "runs": runs, "optimize_s_median": med, "compile_s_median": comp,
+            "runs": runs, "ik_check_of_the_ga_design": checked, "optimize_s_median": med, "compile_s_median": comp,
             "optimize_ratio_with_over_without": med["with"] / med["without"],
             "compile_ratio_with_over_without": comp["with"] / comp["without"]}
 
