@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxsoft.errors import InputDataError
+from jaxsoft.compile_cache import cached_jit
 from jaxsoft.geometry import make_transform, so3_exp
 from jaxsoft.robot.model import Robot
 
@@ -52,8 +53,10 @@ def _batched(fn):
         out = jax.vmap(lambda qi: fn(robot, qi))(flat)
         return jax.tree_util.tree_map(lambda x: x.reshape(batch + x.shape[1:]), out)
 
-    # Jitted: called eagerly, a vmap of the unrolled chain dispatches hundreds of ops.
-    jitted = jax.jit(lifted)
+    # Jitted: called eagerly, a vmap of the unrolled chain dispatches hundreds of ops; and
+    # traced once per machine, not per process (its name tells the functions apart).
+    lifted.__qualname__ = f"{fn.__qualname__}.batched"
+    jitted = cached_jit(lifted)
 
     def wrapper(robot: Robot, q):
         return jitted(robot, check_q(robot, q, fn.__name__))
