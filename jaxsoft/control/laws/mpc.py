@@ -2,14 +2,17 @@
 
 Each servo tick it predicts the tip over the next ``horizon`` ticks from the nominal
 kinematics, a low-order model of each joint's response to its command (fitted from step
-responses or a lab's log: :mod:`jaxsoft.control.response_model`) and the measured tip
-offset, and plans the commands that track the reference's next poses, smoothly and
+responses or a lab's log: :mod:`jaxsoft.control.response_model`), the measured tip
+offset and an integral of the measured tip error (offset-free: a constant model error
+leaves no steady error), and plans the commands that track the reference's next poses, smoothly and
 inside the joint and rate limits, with a fixed number of Gauss-Newton iterations
 (:mod:`jaxsoft.control.mpc`). The step it returns is the plan's first command minus the
 command in force. The hybrid servo around it keeps its duties (the safety limit on a
 tick's step, which is also the plan's rate limit, joint limits, tolerances, bad
 feedback); the robot file's ``[servo.mpc]`` table sets ``joint_wait_s = 0``, since the
-MPC models the joints' response instead of waiting for it.
+MPC models the joints' response instead of waiting for it, and ``settle_samples = 20``
+(1 s in tolerance: its plan drives the joints past the target while their controller
+removes the sag, so a few ticks in tolerance can end it mid-way).
 """
 
 from __future__ import annotations
