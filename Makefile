@@ -24,7 +24,7 @@ run: install
 	$(VENV)/bin/jaxsoft place configs/exp1_kaa_baxter.toml --out runs/exp1
 
 test: install
-	JAX_PLATFORMS=cpu $(PY) -m pytest -q -n 2 --dist loadfile
+	JAX_PLATFORMS=cpu $(PY) -m pytest -q -n 2 --dist loadfile --durations=15
 
 bench: install
 	JAX_PLATFORMS=cpu $(PY) benchmarks/run_all.py
