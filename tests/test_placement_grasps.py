@@ -82,6 +82,8 @@ def test_grasp_offset_and_pareto_round_trip(tmp_path):
     ({"ry_deg": [30.0, -30.0]}, "arms[0].grasp_offset.ry_deg", "min > max"),
     ({"roll_deg": 10.0}, "arms[0].grasp_offset.roll_deg", "dx, dy, dz, rx_deg, ry_deg, rz_deg"),
     ({"dz": "up"}, "arms[0].grasp_offset.dz", "finite number"),
+    ({"dy": [-1e300, 1e300]}, "arms[0].grasp_offset.dy", r"within \+-1000 m"),  # overflows float32
+    ({"rx_deg": 1e6}, "arms[0].grasp_offset.rx_deg", r"within \+-720 deg"),
     (5, "arms[0].grasp_offset", "expected a table"),
 ])
 def test_bad_grasp_offsets_name_the_field(offset, field, message):

@@ -88,6 +88,7 @@ def test_path_single_pose():
     (("n = 5", 'n = "five"'), "poses.n"),
     (("x = [-2.0, 0.0]", "x = [1.0, 0.0]"), "arms[0].base.x"),                     # min > max
     (("x = [-2.0, 0.0]", "x = [-2.0]"), "arms[0].base.x"),
+    (("x = [-2.0, 0.0]", "x = [-2.0, 1e300]"), "arms[0].base.x"),                  # absurd: a typo
     (('robot = "kaa"', 'robot = "kraken"'), "arms[0].robot"),
     (("object_mass_kg = 1.0", "object_mass_kg = -1.0"), "object_mass_kg"),
     (('kind = "path"', 'kind = "spiral"'), "poses.kind"),

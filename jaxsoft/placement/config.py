@@ -432,6 +432,11 @@ def _parse_arm(d, source, i) -> ArmSpec:
     return arm
 
 
+# Largest magnitude of a design variable in a config: a base or grasp offset beyond a
+# kilometre, or an angle beyond two turns, is a typo (and 1e300 overflows the GA's float32).
+MAX_VARIABLE_M, MAX_VARIABLE_DEG = 1000.0, 720.0
+
+
 def _parse_variables(d: dict, names, keys, source: str, prefix: str) -> tuple[BaseVariable, ...]:
     """Design variables from a table of ``keys`` (missing: fixed at 0): a number is fixed,
     [min, max] free (min == max: fixed there); a key ending in _deg is in degrees (SI here)."""
@@ -439,14 +444,20 @@ def _parse_variables(d: dict, names, keys, source: str, prefix: str) -> tuple[Ba
     for var, key in zip(names, keys):
         f = prefix + key
         v = d.get(key, 0.0)
-        to_si = math.radians if key.endswith("_deg") else float
+        deg = key.endswith("_deg")
+        to_si = math.radians if deg else float
+        values = _vector(v, 2, source, f) if isinstance(v, list) else [_as_float(v, source, f)]
+        limit = MAX_VARIABLE_DEG if deg else MAX_VARIABLE_M
+        if max(abs(x) for x in values) > limit:
+            raise ConfigError(source, f, f"expected values within +-{limit:g} {'deg' if deg else 'm'}, "
+                                         f"got {', '.join(f'{x:g}' for x in values)}")
         if isinstance(v, list):
-            lo, hi = _vector(v, 2, source, f)
+            lo, hi = values
             if lo > hi:
                 raise ConfigError(source, f, f"bounds [min, max] with min > max: [{lo:g}, {hi:g}]")
             out.append(BaseVariable(var, to_si(lo), to_si(hi), lo < hi))
         else:
-            x = to_si(_as_float(v, source, f))
+            x = to_si(values[0])
             out.append(BaseVariable(var, x, x, False))
     return tuple(out)
 
