@@ -18,6 +18,7 @@ import shutil
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -161,6 +162,7 @@ def page(planner):
         planner.wait(lambda s: s.get("clients", 0) >= 1, 90, "the browser to connect")
         pg.get_by_text("planner_small", exact=False).first.wait_for(timeout=90000)
         pg.connect_s = time.perf_counter() - t0
+        pg.scene_style = pg.add_style_tag(content=HIDE_SCENE)
         yield pg
         browser.close()
 
@@ -176,12 +178,35 @@ def fill(page, label, value, index=0):
     box.press("Enter")
 
 
-def shot(page, name):
+# Headless Chromium draws WebGL in software: its GPU process keeps 1.8 of the 2 cores busy
+# (about 3 frames per second), and the page can stall in a GL call for seconds. With the other
+# test worker and the planner's compiles on the machine, one slider move took 4-27 s in the
+# browser before the planner saw it (the planner itself answered in 0.03-0.1 s; in the last
+# CI run the GUI seemed blocked for the whole optimisation). So the 3D view's container stays
+# out of the layout while the tests drive the panel (WebGL then draws nothing: 0.15 cores),
+# and is shown for the screenshots.
+HIDE_SCENE = "div:has(> canvas) { display: none !important; }"
+
+
+@contextmanager
+def scene_shown(page):
+    """The page with its 3D view drawn (hidden otherwise: see HIDE_SCENE)."""
+    page.scene_style.evaluate("e => e.remove()")
+    try:
+        yield
+    finally:
+        page.scene_style = page.add_style_tag(content=HIDE_SCENE)
+
+
+def shot(page, name, settle_s=0.0):
+    """A screenshot of the page with its 3D view, after ``settle_s`` of drawing."""
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     # viser's "Software WebGL rendering detected" notice is expected headless: keep it out.
     page.add_style_tag(content=".mantine-Notification-root { display: none !important; }")
     path = ARTIFACTS / name
-    page.screenshot(path=str(path))
+    with scene_shown(page):
+        time.sleep(settle_s)
+        page.screenshot(path=str(path))
     return path
 
 
@@ -194,8 +219,7 @@ def test_page_loads_connects_and_renders(planner, page):
     assert row(page, "kaa: x [m]").locator("input").count() == 2
     assert page.locator("canvas").count() >= 1
     shot(page, "planner_first_frame.png")  # the first frame stalls ~5 s in software WebGL
-    time.sleep(1.0)
-    path = shot(page, "planner_loaded.png")
+    path = shot(page, "planner_loaded.png", settle_s=1.0)
     assert path.stat().st_size > 10_000
     print(f"planner start-up {planner.startup_s:.1f} s, page connected in {page.connect_s:.1f} s")
 
@@ -279,9 +303,9 @@ def test_optimize_runs_live_and_matches_the_command_line(planner, page, workdir,
     # The GUI kept answering while the optimisation ran: a GUI blocked by it would answer
     # once, after the whole run (tables, compile, GA), and the loop would end there.
     wall = st["optimize"]["wall_s"]
-    # A GUI blocked by the run would answer first after it. (Its worst round trip now reaches
-    # 84-120 % of the run, compiles holding the GIL: noted on issue 13; the bound was on the max.)
-    assert len(latencies) >= 2 and min(latencies) < 0.75 * wall, (latencies, wall)
+    # Every answer came within a quarter of the run (0.2-0.9 s each here, with the 3D view
+    # hidden and a busy second core; seconds-long compiles holding the GIL would show).
+    assert len(latencies) >= 3 and max(latencies) < 0.25 * wall, (latencies, wall)
     print(f"optimize wall {wall:.1f} s in the planner; GUI round trip: idle {np.median(idle):.2f} s, while "
           f"optimizing median {np.median(latencies):.2f} s, max {max(latencies):.2f} s over {len(latencies)}")
 
@@ -309,8 +333,7 @@ def test_time_slider_moves_the_arms(planner, page, workdir):
     np.testing.assert_allclose([a.base_vars for a in placed.arms], st["design"], atol=1e-9)
     page.set_viewport_size(ARTIFACT_VIEW)
     page.get_by_text("Score", exact=False).first.scroll_into_view_if_needed()  # the panel's top half
-    time.sleep(3.0)
-    path = shot(page, "planner.png")
+    path = shot(page, "planner.png", settle_s=3.0)
     if os.environ.get("JAXSOFT_PLANNER_SCREENSHOT"):  # e.g. docs/planner.png for the README
         target = Path(os.environ["JAXSOFT_PLANNER_SCREENSHOT"])
         target.parent.mkdir(parents=True, exist_ok=True)
