@@ -18,13 +18,13 @@ from jaxsoft.kinematics import fk
 from jaxsoft.placement.clearance import ClearanceCheck
 from jaxsoft.placement.config import task_from_dict
 from jaxsoft.placement.ik_check import SearchSettings, check_ik
-from jaxsoft.placement.objective import FoldedTable, make_objective
+from jaxsoft.placement.objective import make_objective
 from jaxsoft.errors import ConfigError
 from jaxsoft.placement.result import IKCheck
-from jaxsoft.tables import TableSpec
 from jaxsoft.tracking import ArmTracking
 
-SPEC = TableSpec(lower=(-3.0, -3.0, -3.0), upper=(3.0, 3.0, 3.0), d_xyz=(0.5, 0.5, 0.5), d_rot=2 * math.pi)
+from placement_stubs import XY_SPEC as GA_SPEC, bin_centres_xy, free_xy, per_bin, uniform_objective
+
 K = 12  # as tests/test_placement_ik_check.py: one compiled planner (8 paths of 12 poses)
 D = 0.16  # the arms' distance [m]: below their first links' radii (0.1 + 0.1)
 
@@ -43,12 +43,7 @@ def _pair_task(kaa):
              "base": {"x": [-1.5, 1.5], "y": [-1.5, 1.5], "z": 0.0}}]
     task = task_from_dict({"name": "pair", "object_mass_kg": 0.0, "optimizer": {"perturb_m": 0.2},
                            "poses": {"kind": "list", "poses": [{"matrix": T.tolist()} for T in T_w_o]}, "arms": arms})
-    n = int(np.prod(SPEC.shape))
-    folded = FoldedTable(score=np.ones(n, np.float32), status=np.zeros(n, np.int8), spec=SPEC, w_scale=1.0,
-                         weight_per_arm_n=0.0)
-    obj = make_objective([folded], [0, 0], task.object_poses, np.stack([a.T_o_e for a in task.arms]),
-                         [[v.value for v in a.base] for a in task.arms], [a.free_mask for a in task.arms])
-    return task, obj
+    return task, uniform_objective(task)
 
 
 def sampled_capsule_distance(a1, b1, r1, a2, b2, r2, n=161):
@@ -173,25 +168,18 @@ def test_verify_reports_contact_and_clearances(tmp_path, kaa):
 
 # ------------------------------------------------------------ the GA's clearance term
 
-GA_SPEC = TableSpec(lower=(-1.0, -1.0, -0.5), upper=(1.0, 1.0, 0.5), d_xyz=(0.05, 0.05, 0.5), d_rot=2 * math.pi)
-
 
 def _bump_objective(task, *terms):
     """Both arms' tables one bump, best with the tip at (0.3, -0.2) of the base, the same
     grasp: alone, both bases want the same spot (tests/test_placement_terms.py's task)."""
     from jaxsoft.placement.objective import fold_bin_scores
 
-    nx, ny = GA_SPEC.shape[:2]
-    cx = GA_SPEC.lower[0] + (np.arange(nx) + 0.5) * GA_SPEC.d_xyz[0]
-    cy = GA_SPEC.lower[1] + (np.arange(ny) + 0.5) * GA_SPEC.d_xyz[1]
-    w = np.exp(-((cx[:, None] - 0.3) ** 2 + (cy[None, :] + 0.2) ** 2) / 0.3)
-    w = np.broadcast_to(w[:, :, None, None, None, None], GA_SPEC.shape).astype(np.float32).reshape(-1)
+    cx, cy = bin_centres_xy(GA_SPEC)
+    w = per_bin(np.exp(-((cx[:, None] - 0.3) ** 2 + (cy[None, :] + 0.2) ** 2) / 0.3), GA_SPEC)
     folded = fold_bin_scores(np.ones(GA_SPEC.size, bool), w, np.full(GA_SPEC.size, 100.0, np.float32), GA_SPEC,
                              weight_per_arm_n=1.0)
-    free = np.zeros((2, 6), bool)
-    free[:, :2] = True
     return make_objective([folded], [0, 0], task.object_poses, np.stack([a.T_o_e for a in task.arms]),
-                          np.zeros((2, 6)), free, design_terms=tuple(t.for_task(task) for t in terms))
+                          np.zeros((2, 6)), free_xy(2), design_terms=tuple(t.for_task(task) for t in terms))
 
 
 def _first_links_clearance(kaa, bases, n_angles=24, n=41) -> float:

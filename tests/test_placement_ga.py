@@ -3,8 +3,6 @@ per seed, and the same when its population is sharded over two CPU devices."""
 
 from __future__ import annotations
 
-import math
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -12,30 +10,20 @@ import pytest
 
 from jaxsoft.placement.ga import ga_function, population_mesh, run_ga
 from jaxsoft.placement.objective import fold_bin_scores, make_objective, score_population
-from jaxsoft.tables import TableSpec
 
-SPEC = TableSpec(lower=(-1.0, -1.0, -0.5), upper=(1.0, 1.0, 0.5), d_xyz=(0.05, 0.05, 0.5),
-                 d_rot=2 * math.pi)
+from placement_stubs import XY_SPEC as SPEC, bin_centres_xy, free_xy, per_bin, three_pose_path
 
 
 @pytest.fixture(scope="module")
 def two_var_task():
     """One arm whose base may move in x and y; every orientation reached, manipulability a
     smooth bump in tip position (max near (0.3, -0.2)), the object visits 3 poses."""
-    nx, ny, nz, nr, _, _ = SPEC.shape
-    cx = SPEC.lower[0] + (np.arange(nx) + 0.5) * SPEC.d_xyz[0]
-    cy = SPEC.lower[1] + (np.arange(ny) + 0.5) * SPEC.d_xyz[1]
-    w = np.exp(-((cx[:, None] - 0.3) ** 2 + (cy[None, :] + 0.2) ** 2) / 0.3) + 0.3 * np.exp(
-        -((cx[:, None] + 0.6) ** 2 + (cy[None, :] - 0.6) ** 2) / 0.05)  # a second, lower peak
-    w = np.broadcast_to(w[:, :, None, None, None, None], SPEC.shape).astype(np.float32)
-    reached = np.ones(SPEC.shape, bool)
-    folded = fold_bin_scores(reached.reshape(-1), w.reshape(-1), np.full(w.size, 100.0, np.float32), SPEC,
+    cx, cy = bin_centres_xy(SPEC)
+    w = per_bin(np.exp(-((cx[:, None] - 0.3) ** 2 + (cy[None, :] + 0.2) ** 2) / 0.3) + 0.3 * np.exp(
+        -((cx[:, None] + 0.6) ** 2 + (cy[None, :] - 0.6) ** 2) / 0.05), SPEC)  # a second, lower peak
+    folded = fold_bin_scores(np.ones(SPEC.size, bool), w, np.full(w.size, 100.0, np.float32), SPEC,
                              weight_per_arm_n=1.0)
-    T_w_o = np.tile(np.eye(4), (3, 1, 1))
-    T_w_o[:, :3, 3] = [[0.0, 0.0, 0.0], [0.1, 0.05, 0.0], [0.2, 0.1, 0.0]]
-    free = np.zeros((1, 6), bool)
-    free[0, :2] = True
-    obj = make_objective([folded], [0], T_w_o, np.eye(4)[None], np.zeros((1, 6)), free)
+    obj = make_objective([folded], [0], three_pose_path(), np.eye(4)[None], np.zeros((1, 6)), free_xy(1))
     return obj, np.array([-1.0, -1.0]), np.array([1.0, 1.0])
 
 

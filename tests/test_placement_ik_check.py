@@ -15,18 +15,14 @@ from jaxsoft.geometry_np import orientation_error
 from jaxsoft.kinematics import fk
 from jaxsoft.placement.config import task_from_dict
 from jaxsoft.placement.ik_check import SearchSettings, check_ik
-from jaxsoft.placement.objective import FoldedTable, make_objective
 from jaxsoft.placement.result import IKCheck
 from jaxsoft.robot.registry import robot_urdf
 from jaxsoft.robot.urdf import pin_model_from_urdf
-from jaxsoft.tables import TableSpec
 from jaxsoft.tracking import load_arm_robot
 
 from pin_reference import PinChain
+from placement_stubs import uniform_objective  # every bin scores alike: only the IK check tells designs apart
 
-# One big bin per 0.5 m and one orientation bin: every candidate scores alike, so only
-# the IK check tells them apart.
-SPEC = TableSpec(lower=(-3.0, -3.0, -3.0), upper=(3.0, 3.0, 3.0), d_xyz=(0.5, 0.5, 0.5), d_rot=2 * math.pi)
 K = 12  # as tests/test_verify.py: one compiled planner (8 paths of 12 poses) for both
 
 
@@ -43,12 +39,7 @@ def test_ik_check_moves_only_an_arm_that_cannot_follow(kaa):
     q = np.linspace([0.1, 0.5, -0.2, -0.6, 0.2, 0.3], [0.4, 0.7, 0.1, -0.3, -0.1, 0.5], K).astype(np.float32)
     T_w_o = np.asarray(fk(kaa, q), np.float64)
     task = _task(kaa, T_w_o)
-    n = int(np.prod(SPEC.shape))
-    folded = FoldedTable(score=np.ones(n, np.float32), status=np.zeros(n, np.int8), spec=SPEC, w_scale=1.0,
-                         weight_per_arm_n=0.0)
-    a = task.arms[0]
-    obj = make_objective([folded], [0], task.object_poses, a.T_o_e[None], [[v.value for v in a.base]],
-                         [a.free_mask])
+    obj = uniform_objective(task)
     lower, upper = np.array([-1.5, -1.5]), np.array([1.5, 1.5])
     perturb = np.array([0.2, 0.2])
     key = jax.random.key(0)

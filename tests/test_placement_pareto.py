@@ -4,8 +4,6 @@ against an exhaustive search over a fine grid of designs."""
 
 from __future__ import annotations
 
-import math
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -16,7 +14,8 @@ from jaxsoft.placement.objective import fold_bin_scores, make_objective
 from jaxsoft.placement.pareto import (PlacementObjectives, crowding, hypervolume, nondominated, nondominated_ranks,
                                       pick, run_pareto)
 from jaxsoft.placement.terms import PathPayload
-from jaxsoft.tables import TableSpec
+
+from placement_stubs import XY_SPEC as SPEC, TableArrays, bin_centres_xy, free_xy, per_bin, three_pose_path
 
 
 def ref_ranks(F):
@@ -81,37 +80,20 @@ def test_pick_by_index_and_weights():
 
 # --------------------------------------------------------------- a small placement task
 
-SPEC = TableSpec(lower=(-1.0, -1.0, -0.5), upper=(1.0, 1.0, 0.5), d_xyz=(0.05, 0.05, 0.5), d_rot=2 * math.pi)
-
-
-class _Table:
-    """Just the arrays a channel reads."""
-
-    def __init__(self, reached, w_max, payload_at_w, spec):
-        self.reached, self.w_max, self.payload_at_w, self.spec = reached, w_max, payload_at_w, spec
-
-
 @pytest.fixture(scope="module")
 def conflicting_task():
     """One arm (free x, y), three object poses; the table's manipulability peaks with the
     tip at (0.3, -0.2) in the base frame, its payload at (-0.4, 0.3): score and worst
     payload margin pull the base to different places."""
-    nx, ny = SPEC.shape[:2]
-    cx = SPEC.lower[0] + (np.arange(nx) + 0.5) * SPEC.d_xyz[0]
-    cy = SPEC.lower[1] + (np.arange(ny) + 0.5) * SPEC.d_xyz[1]
-    X, Y = np.meshgrid(cx, cy, indexing="ij")
+    X, Y = np.meshgrid(*bin_centres_xy(SPEC), indexing="ij")
     w = np.exp(-((X - 0.3) ** 2 + (Y + 0.2) ** 2) / 0.2)
     f = 20.0 + 80.0 * np.exp(-((X + 0.4) ** 2 + (Y - 0.3) ** 2) / 0.2)
-    grid = lambda a: np.broadcast_to(a[:, :, None, None, None, None], SPEC.shape).astype(np.float32).reshape(-1)  # noqa: E731
     reached = np.ones(SPEC.size, bool)
-    table = _Table(reached, grid(w), grid(f), SPEC)
+    table = TableArrays(reached, per_bin(w, SPEC), per_bin(f, SPEC), SPEC)
     weight = 9.81
     folded = fold_bin_scores(reached, table.w_max, table.payload_at_w, SPEC, weight_per_arm_n=weight)
-    T_w_o = np.tile(np.eye(4), (3, 1, 1))
-    T_w_o[:, :3, 3] = [[0.0, 0.0, 0.0], [0.1, 0.05, 0.0], [0.2, 0.1, 0.0]]
-    free = np.zeros((1, 6), bool)
-    free[0, :2] = True
-    obj = make_objective([folded], [0], T_w_o, np.eye(4)[None], np.zeros((1, 6)), free, design_terms=(PathPayload(),))
+    obj = make_objective([folded], [0], three_pose_path(), np.eye(4)[None], np.zeros((1, 6)), free_xy(1),
+                         design_terms=(PathPayload(),))
     flat, vals = table_channel("payload_margin_n", table, weight)
     obj = obj.replace(channels={"payload_margin_n": ((jnp.asarray(flat), jnp.asarray(vals)),)},
                       channel_fill=(("payload_margin_n", fill_value("payload_margin_n", weight)),))

@@ -20,13 +20,10 @@ from jaxsoft.placement.terms import PathManipulability, PathPayload, VelocityTra
 from jaxsoft.placement.terms.velocity import transmission
 from jaxsoft.tables import TableSpec, pose_bins
 
+from placement_stubs import TableArrays
+
 SPEC = TableSpec(lower=(-1.0, -1.0, -0.5), upper=(1.0, 1.0, 0.5), d_xyz=(0.1, 0.1, 0.25), d_rot=math.radians(90))
 WEIGHT = 4.905  # 1 kg on two arms
-
-
-class _Table:
-    def __init__(self, reached, w_max, payload_at_w, spec):
-        self.reached, self.w_max, self.payload_at_w, self.spec = reached, w_max, payload_at_w, spec
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +34,7 @@ def tables():
         reached = rng.random(SPEC.size) < 0.8
         w = np.where(reached, rng.random(SPEC.size), 0).astype(np.float32)
         f = np.where(reached, rng.uniform(0, 30, SPEC.size), 0).astype(np.float32)
-        out.append(_Table(reached, w, f, SPEC))
+        out.append(TableArrays(reached, w, f, SPEC))
     return out
 
 

@@ -6,8 +6,6 @@ poses are reported as counts and ranges, the full list only when asked for."""
 
 from __future__ import annotations
 
-import math
-
 import jax
 import numpy as np
 import pytest
@@ -16,24 +14,20 @@ from jaxsoft.geometry_np import orientation_error
 from jaxsoft.kinematics import fk
 from jaxsoft.placement.config import task_from_dict
 from jaxsoft.placement.ik_check import SearchSettings, check_ik, grid_corners
-from jaxsoft.placement.objective import FoldedTable, make_objective
 from jaxsoft.placement.result import ArmIKCheck, failing_text
 from jaxsoft.robot.registry import robot_urdf
 from jaxsoft.robot.urdf import pin_model_from_urdf
-from jaxsoft.tables import TableSpec
 from jaxsoft.tracking import PathCheck, poses_text
 from jaxsoft.verify import PlacedArm, Placement, VerifyReport, verify_placement
 
 from pin_reference import PinChain
+from placement_stubs import uniform_objective  # every bin scores alike: only the IK check tells designs apart
 
 # A Kaa configuration whose tip pose is the centre of a 0.16 m grid that Kaa (base at the
 # origin) reaches at all 27 poses, orientation fixed; from a base 0.15 m lower it misses
 # exactly one corner.
 Q0 = [-0.62, -0.84, 0.71, 0.72, 0.75, -0.06]
 SIZE = 0.16
-# One big bin per 0.5 m and one orientation bin: every candidate scores alike, so only
-# the IK check tells them apart.
-SPEC = TableSpec(lower=(-3.0, -3.0, -3.0), upper=(3.0, 3.0, 3.0), d_xyz=(0.5, 0.5, 0.5), d_rot=2 * math.pi)
 
 
 # The raster path and the diagonals verify plans have 27 poses each, 4 starts per path:
@@ -54,12 +48,7 @@ def _task(kaa, poses_as=None):
 
 
 def _objective(task):
-    n = int(np.prod(SPEC.shape))
-    folded = FoldedTable(score=np.ones(n, np.float32), status=np.zeros(n, np.int8), spec=SPEC, w_scale=1.0,
-                         weight_per_arm_n=0.0)
-    a = task.arms[0]
-    return make_objective([folded], [0], task.object_poses, a.T_o_e[None], [[v.value for v in a.base]],
-                          [a.free_mask])
+    return uniform_objective(task)
 
 
 BOX = (np.full(3, -0.5), np.full(3, 0.5), np.full(3, 0.1))  # lower, upper, perturb (D = 3: x, y, z)

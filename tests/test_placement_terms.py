@@ -10,7 +10,6 @@ objective) the scores are exactly Algorithm 5's.
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import jax
 import jax.numpy as jnp
@@ -23,9 +22,8 @@ from jaxsoft.placement.ga import run_ga
 from jaxsoft.placement.objective import (arm_scores, design_term_values, fold_bin_scores, make_objective,
                                          pose_values, score_designs, score_population)
 from jaxsoft.placement.terms import BinTerm, BinValues, DesignTerm, register_term, term_kinds
-from jaxsoft.tables import TableSpec
 
-SPEC = TableSpec(lower=(-1.0, -1.0, -0.5), upper=(1.0, 1.0, 0.5), d_xyz=(0.05, 0.05, 0.5), d_rot=2 * math.pi)
+from placement_stubs import XY_SPEC as SPEC, bin_centres_xy, free_xy, per_bin, three_pose_path
 
 
 # ---------------------------------------------------------------- the example terms
@@ -87,18 +85,13 @@ class Bonus(BinTerm):
 def two_arms():
     """Two arms with the same table (manipulability a bump, best with the tip at (0.3,
     -0.2) in the base frame) and the same grasp: without terms both bases want the same spot."""
-    nx, ny, nz, nr, _, _ = SPEC.shape
-    cx = SPEC.lower[0] + (np.arange(nx) + 0.5) * SPEC.d_xyz[0]
-    cy = SPEC.lower[1] + (np.arange(ny) + 0.5) * SPEC.d_xyz[1]
-    w = np.exp(-((cx[:, None] - 0.3) ** 2 + (cy[None, :] + 0.2) ** 2) / 0.3)
-    w = np.broadcast_to(w[:, :, None, None, None, None], SPEC.shape).astype(np.float32).reshape(-1)
+    cx, cy = bin_centres_xy(SPEC)
+    w = per_bin(np.exp(-((cx[:, None] - 0.3) ** 2 + (cy[None, :] + 0.2) ** 2) / 0.3), SPEC)
     reached = np.ones(SPEC.size, bool)
     payload = np.full(SPEC.size, 100.0, np.float32)
     folded = fold_bin_scores(reached, w, payload, SPEC, weight_per_arm_n=1.0)
-    T_w_o = np.tile(np.eye(4), (3, 1, 1))
-    T_w_o[:, :3, 3] = [[0.0, 0.0, 0.0], [0.1, 0.05, 0.0], [0.2, 0.1, 0.0]]
-    free = np.zeros((2, 6), bool)
-    free[:, :2] = True
+    T_w_o = three_pose_path()
+    free = free_xy(2)
 
     def objective(*terms, folded=folded):
         return make_objective([folded], [0, 0], T_w_o, np.stack([np.eye(4)] * 2), np.zeros((2, 6)), free,
