@@ -69,6 +69,13 @@ def number(value, field: str, source: str = "", *, lo=None, hi=None, lo_open: bo
     return float(value)
 
 
+def number_fields(obj, source: str, names, **limits) -> None:
+    """:func:`number` on each named field of ``obj`` (a settings dataclass in its
+    ``__post_init__``), the field's name naming it; ``limits``: ``lo``, ``hi``, ..."""
+    for name in names:
+        number(getattr(obj, name), name, source, **limits)
+
+
 def integer_problem(value, lo=None, hi=None) -> str | None:
     """Why ``value`` is not an integer in [lo, hi] (None when it is one)."""
     rng = range_text(lo, hi)
@@ -98,6 +105,25 @@ def seed(value, field: str = "seed", source: str = "") -> int:
 
 
 # ------------------------------------------------------------------ command-line flags
+
+
+def table_fields(d, allowed, source: str, prefix: str = "") -> None:
+    """A config table whose every key is ``allowed``: else :class:`ConfigError` naming the
+    table (``prefix`` without its dot, ``<top>`` for the file) or the unknown field and the
+    valid ones."""
+    if not isinstance(d, dict):
+        raise ConfigError(source, prefix.rstrip(".") or "<top>", f"expected a table, got {type(d).__name__}")
+    for k in d:
+        if k not in allowed:
+            raise ConfigError(source, f"{prefix}{k}", f"unknown field: expected one of {', '.join(sorted(allowed))}")
+
+
+def unique_names(names, source: str, field, what: str) -> None:
+    """:class:`ConfigError` at the first name that repeats an earlier one (``field(i)``
+    names the i-th one's field, ``what`` says what is named)."""
+    for i, n in enumerate(names):
+        if n in names[:i]:
+            raise ConfigError(source, field(i), f"duplicate {what} name {n!r}")
 
 
 def _named(fn, name):

@@ -25,13 +25,13 @@ calls :func:`collision_from_dict`)::
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from jaxsoft.collision.shapes import Boxes, HalfSpaces
 from jaxsoft.errors import ConfigError
+from jaxsoft.validate import number, table_fields, unique_names
 
 OBSTACLE_KINDS = ("box", "table", "floor")
 
@@ -88,16 +88,10 @@ class CollisionSettings:
         return tuple(o.name for o in self.obstacles)
 
 
-def _num(v, source, f) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise ConfigError(source, f, f"expected a finite number, got {v!r}")
-    return float(v)
-
-
 def _vec(v, n, source, f) -> tuple:
     if not isinstance(v, list) or len(v) != n:
         raise ConfigError(source, f, f"expected a list of {n} numbers, got {v!r}")
-    return tuple(_num(x, source, f"{f}[{i}]") for i, x in enumerate(v))
+    return tuple(number(x, f"{f}[{i}]", source) for i, x in enumerate(v))
 
 
 def _sizes(v, n, source, f) -> tuple:
@@ -107,27 +101,19 @@ def _sizes(v, n, source, f) -> tuple:
     return s
 
 
-def _unknown(d, allowed, source, prefix):
-    if not isinstance(d, dict):
-        raise ConfigError(source, prefix.rstrip("."), f"expected a table, got {d!r}")
-    for k in d:
-        if k not in allowed:
-            raise ConfigError(source, prefix + k, f"unknown field: expected one of {', '.join(sorted(allowed))}")
-
-
 def collision_from_dict(d: dict, source: str, parse_pose) -> CollisionSettings:
     """Parse a ``[collision]`` table (module docstring). ``parse_pose(d, source, field)``
     turns a ``{xyz, euler_xzx_deg}`` / ``{matrix}`` table into a (4, 4) pose (the task
     parser's, so poses read the same everywhere)."""
     p = "collision."
-    _unknown(d, {"margin_m", "object", "obstacles"}, source, p)
-    margin = _num(d.get("margin_m", 0.0), source, p + "margin_m")
+    table_fields(d, {"margin_m", "object", "obstacles"}, source, p)
+    margin = number(d.get("margin_m", 0.0), p + "margin_m", source)
     if margin < 0:
         raise ConfigError(source, p + "margin_m", f"must be >= 0, got {margin}")
     T_o_b = size = None
     if "object" in d:
         o = d["object"]
-        _unknown(o, {"size_m", "xyz", "euler_xzx_deg", "matrix"}, source, p + "object.")
+        table_fields(o, {"size_m", "xyz", "euler_xzx_deg", "matrix"}, source, p + "object.")
         if "size_m" not in o:
             raise ConfigError(source, p + "object.size_m", "missing: the object's box sizes [x, y, z] in metres")
         size = _sizes(o["size_m"], 3, source, p + "object.size_m")
@@ -139,10 +125,7 @@ def collision_from_dict(d: dict, source: str, parse_pose) -> CollisionSettings:
     obstacles = []
     for i, o in enumerate(lst):
         obstacles.append(_obstacle(o, source, f"{p}obstacles[{i}].", parse_pose, i))
-    names = [o.name for o in obstacles]
-    for i, n in enumerate(names):
-        if n in names[:i]:
-            raise ConfigError(source, f"{p}obstacles[{i}].name", f"duplicate obstacle name {n!r}")
+    unique_names([o.name for o in obstacles], source, lambda i: f"{p}obstacles[{i}].name", "obstacle")
     return CollisionSettings(tuple(obstacles), T_o_b, size, margin)
 
 
@@ -154,23 +137,23 @@ def _obstacle(o: dict, source: str, p: str, parse_pose, i: int) -> Obstacle:
     if not isinstance(name, str) or not name:
         raise ConfigError(source, p + "name", f"expected a non-empty string, got {name!r}")
     if kind == "floor":
-        _unknown(o, {"kind", "name", "z_m"}, source, p)
-        return Obstacle("floor", name, z_m=_num(o.get("z_m", 0.0), source, p + "z_m"))
+        table_fields(o, {"kind", "name", "z_m"}, source, p)
+        return Obstacle("floor", name, z_m=number(o.get("z_m", 0.0), p + "z_m", source))
     if kind == "box":
-        _unknown(o, {"kind", "name", "center", "size_m"}, source, p)
+        table_fields(o, {"kind", "name", "center", "size_m"}, source, p)
         for k in ("center", "size_m"):
             if k not in o:
                 raise ConfigError(source, p + k, "missing (a box needs center and size_m)")
         T = np.asarray(parse_pose(o["center"], source, p + "center"), float)
         return Obstacle("box", name, tuple(map(tuple, T.tolist())), _sizes(o["size_m"], 3, source, p + "size_m"))
-    _unknown(o, {"kind", "name", "center_xy_m", "size_m", "top_z_m", "thickness_m"}, source, p)
+    table_fields(o, {"kind", "name", "center_xy_m", "size_m", "top_z_m", "thickness_m"}, source, p)
     for k in ("center_xy_m", "size_m", "top_z_m"):
         if k not in o:
             raise ConfigError(source, p + k, "missing (a table needs center_xy_m, size_m [x, y] and top_z_m)")
     cx, cy = _vec(o["center_xy_m"], 2, source, p + "center_xy_m")
     sx, sy = _sizes(o["size_m"], 2, source, p + "size_m")
-    top = _num(o["top_z_m"], source, p + "top_z_m")
-    th = _num(o.get("thickness_m", 0.05), source, p + "thickness_m")
+    top = number(o["top_z_m"], p + "top_z_m", source)
+    th = number(o.get("thickness_m", 0.05), p + "thickness_m", source)
     if th <= 0:
         raise ConfigError(source, p + "thickness_m", f"must be > 0, got {th}")
     T = np.eye(4)

@@ -114,6 +114,7 @@ from jaxsoft.geometry_np import is_rigid, matrix_to_euler_xzx, pose_xyz_euler
 from jaxsoft.placement.poses import PoseGrid, PoseList, PosePath
 from jaxsoft.placement.task import (BASE_VARS, GRASP_VARS, PARETO_SCORE, POSE_ORDERS, ArmSpec, BaseVariable,
                                    CheckSettings, GASettings, NamedPath, ParetoSettings, PlacementTask, check_settings)
+from jaxsoft.validate import number, table_fields, unique_names
 
 BASE_KEYS = ("x", "y", "z", "a_deg", "b_deg", "c_deg")  # config keys of BASE_VARS (angles in degrees)
 GRASP_KEYS = ("dx", "dy", "dz", "rx_deg", "ry_deg", "rz_deg")  # config keys of GRASP_VARS ([arms.grasp_offset])
@@ -147,7 +148,7 @@ def read_toml(path: str | Path) -> dict:
 
 def task_from_dict(data: dict, source: str = "<dict>", default_name: str = "task") -> PlacementTask:
     """Build a validated :class:`PlacementTask` from parsed TOML data."""
-    _no_unknown(data, _TOP, source, "")
+    table_fields(data, _TOP, source, "")
     name = _get(data, "name", str, source, "name", default_name)
     description = _get(data, "description", str, source, "description", "")
     mass = _number(data, "object_mass_kg", source, "object_mass_kg")
@@ -166,10 +167,7 @@ def task_from_dict(data: dict, source: str = "<dict>", default_name: str = "task
     if not arms_data:
         raise ConfigError(source, "arms", "missing: give at least one [[arms]] table")
     arms = tuple(_parse_arm(a, source, i) for i, a in enumerate(arms_data))
-    names = [a.name for a in arms]
-    for i, n in enumerate(names):
-        if n in names[:i]:
-            raise ConfigError(source, f"arms[{i}].name", f"duplicate arm name {n!r}")
+    unique_names([a.name for a in arms], source, lambda i: f"arms[{i}].name", "arm")
     if not any(a.free_mask.any() or a.grasp_free_mask.any() for a in arms):
         raise ConfigError(source, "arms[*].base", "no free base or grasp variable: give at least one as [min, max]")
     if mass > 0:
@@ -189,14 +187,6 @@ def task_from_dict(data: dict, source: str = "<dict>", default_name: str = "task
                          terms=terms, poses_as=poses_as, check=check, collision=collision, pareto=pareto)
 
 
-def _no_unknown(d, allowed, source, prefix):
-    if not isinstance(d, dict):
-        raise ConfigError(source, prefix.rstrip(".") or "<top>", f"expected a table, got {type(d).__name__}")
-    for k in d:
-        if k not in allowed:
-            raise ConfigError(source, f"{prefix}{k}", f"unknown field: expected one of {', '.join(sorted(allowed))}")
-
-
 def _get(d, key, typ, source, fieldname, default=None):
     if key not in d:
         if default is None:
@@ -212,28 +202,22 @@ def _get(d, key, typ, source, fieldname, default=None):
     return v
 
 
-def _as_float(v, source, fieldname) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise ConfigError(source, fieldname, f"expected a finite number, got {v!r}")
-    return float(v)
-
-
 def _number(d, key, source, fieldname, default=None) -> float:
     if key not in d:
         if default is None:
             raise ConfigError(source, fieldname, "missing")
         return float(default)
-    return _as_float(d[key], source, fieldname)
+    return number(d[key], fieldname, source)
 
 
 def _vector(v, n, source, fieldname) -> np.ndarray:
     if not isinstance(v, list) or len(v) != n:
         raise ConfigError(source, fieldname, f"expected a list of {n} numbers, got {v!r}")
-    return np.array([_as_float(x, source, f"{fieldname}[{i}]") for i, x in enumerate(v)])
+    return np.array([number(x, f"{fieldname}[{i}]", source) for i, x in enumerate(v)])
 
 
 def _parse_optimizer(d, source, seed) -> GASettings:
-    _no_unknown(d, _OPT, source, "optimizer.")
+    table_fields(d, _OPT, source, "optimizer.")
     dflt = GASettings()
     kw = {}
     for k in ("population", "generations"):
@@ -251,7 +235,7 @@ def _parse_pose(d, source, fieldname) -> np.ndarray:
     if not isinstance(d, dict):
         raise ConfigError(source, fieldname, f"expected a table {{xyz, euler_xzx_deg}} or {{matrix}}, got {d!r}")
     if "matrix" in d:
-        _no_unknown(d, {"matrix"}, source, fieldname + ".")
+        table_fields(d, {"matrix"}, source, fieldname + ".")
         m = d["matrix"]
         if not isinstance(m, list) or len(m) != 4:
             raise ConfigError(source, fieldname + ".matrix", "expected 4 rows of 4 numbers")
@@ -260,17 +244,17 @@ def _parse_pose(d, source, fieldname) -> np.ndarray:
             raise ConfigError(source, fieldname + ".matrix",
                               "not a rigid transform (needs an orthonormal rotation with det +1 and last row 0 0 0 1)")
         return T
-    _no_unknown(d, {"xyz", "euler_xzx_deg"}, source, fieldname + ".")
+    table_fields(d, {"xyz", "euler_xzx_deg"}, source, fieldname + ".")
     xyz = _vector(d.get("xyz", [0.0, 0.0, 0.0]), 3, source, fieldname + ".xyz")
     eul = np.deg2rad(_vector(d.get("euler_xzx_deg", [0.0, 0.0, 0.0]), 3, source, fieldname + ".euler_xzx_deg"))
     return pose_xyz_euler(xyz, eul)
 
 
 def _parse_poses(d, source):
-    _no_unknown(d, {"kind", "start", "end", "n", "poses", "center", "size_m", "as"}, source, "poses.")
+    table_fields(d, {"kind", "start", "end", "n", "poses", "center", "size_m", "as"}, source, "poses.")
     kind = _get(d, "kind", str, source, "poses.kind", "")
     if kind == "path":
-        _no_unknown(d, {"kind", "start", "end", "n", "as"}, source, "poses.")
+        table_fields(d, {"kind", "start", "end", "n", "as"}, source, "poses.")
         for k in ("start", "end", "n"):
             if k not in d:
                 raise ConfigError(source, f"poses.{k}", "missing (a path needs start, end and n)")
@@ -280,13 +264,13 @@ def _parse_poses(d, source):
         _check_pose_count(n, source)
         return PosePath(_parse_pose(d["start"], source, "poses.start"), _parse_pose(d["end"], source, "poses.end"), n)
     if kind == "list":
-        _no_unknown(d, {"kind", "poses", "as"}, source, "poses.")
+        table_fields(d, {"kind", "poses", "as"}, source, "poses.")
         lst = d.get("poses")
         if not isinstance(lst, list) or not lst:
             raise ConfigError(source, "poses.poses", "expected a non-empty list of poses")
         return PoseList(np.stack([_parse_pose(p, source, f"poses.poses[{i}]") for i, p in enumerate(lst)]))
     if kind == "grid":
-        _no_unknown(d, {"kind", "center", "size_m", "n", "as"}, source, "poses.")
+        table_fields(d, {"kind", "center", "size_m", "n", "as"}, source, "poses.")
         for k in ("center", "size_m", "n"):
             if k not in d:
                 raise ConfigError(source, f"poses.{k}", "missing (a grid needs center, size_m and n)")
@@ -316,7 +300,7 @@ _CHECK = {"min_manipulability", "min_payload_n", "diagonal_poses", "paths"}
 
 def _parse_check(d, source) -> CheckSettings:
     """``[check]``: per-pose floors of the IK check and the paths verification plans."""
-    _no_unknown(d, _CHECK, source, "check.")
+    table_fields(d, _CHECK, source, "check.")
     dflt = CheckSettings()
     kw = {}
     for k in ("min_manipulability", "min_payload_n"):
@@ -332,7 +316,7 @@ def _parse_check(d, source) -> CheckSettings:
     out = []
     for i, x in enumerate(paths):
         f = f"check.paths[{i}]"
-        _no_unknown(x, {"name", "start", "end", "n"}, source, f + ".")
+        table_fields(x, {"name", "start", "end", "n"}, source, f + ".")
         for k in ("start", "end", "n"):
             if k not in x:
                 raise ConfigError(source, f"{f}.{k}", "missing (a path needs start, end and n)")
@@ -356,7 +340,7 @@ def _check_pose_count(k: int, source: str) -> None:
 
 def _parse_arm(d, source, i) -> ArmSpec:
     p = f"arms[{i}]."
-    _no_unknown(d, _ARM, source, p)
+    table_fields(d, _ARM, source, p)
     robot = _resolve_robot(_get(d, "robot", str, source, p + "robot"), source)
     check_robot_name(robot, source, p + "robot")
     name = _get(d, "name", str, source, p + "name", Path(robot).stem if robot.endswith(".urdf") else robot)
@@ -382,19 +366,19 @@ def _parse_arm(d, source, i) -> ArmSpec:
         raise ConfigError(source, p + "base", "missing: give x, y, z, a_deg, b_deg, c_deg (number = fixed, "
                                               "[min, max] = free)")
     b = d["base"]
-    _no_unknown(b, _BASE, source, p + "base.")
+    table_fields(b, _BASE, source, p + "base.")
     base = _parse_variables(b, BASE_VARS, BASE_KEYS, source, p + "base.")
     grasp_offset = ()
     if "grasp_offset" in d:
         g = d["grasp_offset"]
-        _no_unknown(g, set(GRASP_KEYS), source, p + "grasp_offset.")
+        table_fields(g, set(GRASP_KEYS), source, p + "grasp_offset.")
         grasp_offset = _parse_variables(g, GRASP_VARS, GRASP_KEYS, source, p + "grasp_offset.")
         if not any(v.free or v.value for v in grasp_offset):  # all fixed at 0: the grasp as given
             grasp_offset = ()
     allow_tilt = _get(b, "allow_tilt", bool, source, p + "base.allow_tilt", False)
     table = []
     t = d.get("table", {})
-    _no_unknown(t, set(_TABLE), source, p + "table.")
+    table_fields(t, set(_TABLE), source, p + "table.")
     for key, spec_field in _TABLE.items():
         if key not in t:
             continue
@@ -403,7 +387,7 @@ def _parse_arm(d, source, i) -> ArmSpec:
         if key in ("lower_m", "upper_m"):
             v = tuple(_vector(v, 3, source, f).tolist())
         elif key == "d_xyz_m":  # one size for x, y, z, or three
-            v = tuple(_vector(v, 3, source, f).tolist()) if isinstance(v, list) else (_as_float(v, source, f),) * 3
+            v = tuple(_vector(v, 3, source, f).tolist()) if isinstance(v, list) else (number(v, f, source),) * 3
             if min(v) <= 0:
                 raise ConfigError(source, f, f"bin sizes must be > 0 m, got {list(v)}")
         elif key in ("n_samples", "seed"):
@@ -411,7 +395,7 @@ def _parse_arm(d, source, i) -> ArmSpec:
         elif key == "sampling":
             v = _get(t, key, str, source, f)
         else:
-            v = _as_float(v, source, f)
+            v = number(v, f, source)
             if v <= 0:
                 raise ConfigError(source, f, f"must be > 0, got {v}")
             if key.endswith("_deg"):
@@ -446,7 +430,7 @@ def _parse_variables(d: dict, names, keys, source: str, prefix: str) -> tuple[Ba
         v = d.get(key, 0.0)
         deg = key.endswith("_deg")
         to_si = math.radians if deg else float
-        values = _vector(v, 2, source, f) if isinstance(v, list) else [_as_float(v, source, f)]
+        values = _vector(v, 2, source, f) if isinstance(v, list) else [number(v, f, source)]
         limit = MAX_VARIABLE_DEG if deg else MAX_VARIABLE_M
         if max(abs(x) for x in values) > limit:
             raise ConfigError(source, f, f"expected values within +-{limit:g} {'deg' if deg else 'm'}, "
@@ -491,7 +475,7 @@ def _parse_pareto(d, source) -> ParetoSettings:
     """``[pareto]``: the objectives by name, NSGA-II's sizes, the default pick's weights."""
     from jaxsoft import validate
 
-    _no_unknown(d, _PARETO, source, "pareto.")
+    table_fields(d, _PARETO, source, "pareto.")
     dflt = ParetoSettings()
     objectives = d.get("objectives", list(dflt.objectives))
     choices = pareto_objective_kinds()

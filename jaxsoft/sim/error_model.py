@@ -23,6 +23,7 @@ import numpy as np
 from jaxsoft.errors import ConfigError
 from jaxsoft.geometry import make_transform, so3_exp
 from jaxsoft.robot.model import Robot
+from jaxsoft.validate import number_fields
 
 
 @dataclass(frozen=True)
@@ -34,10 +35,8 @@ class ModelPerturbation:
     axis_tilt_sigma_deg: float = 2.0
 
     def __post_init__(self):
-        for name in ("link_length_sigma_m", "joint_offset_sigma_deg", "axis_tilt_sigma_deg"):
-            v = getattr(self, name)
-            if not np.isfinite(v) or v < 0:
-                raise ConfigError("model error", name, f"expected a finite number >= 0, got {v!r}")
+        number_fields(self, "model error", ("link_length_sigma_m", "joint_offset_sigma_deg", "axis_tilt_sigma_deg"),
+                      lo=0)
 
     @property
     def is_zero(self) -> bool:

@@ -26,6 +26,7 @@ import numpy as np
 from jaxsoft.errors import ConfigError
 from jaxsoft.geometry import make_transform, so3_exp
 from jaxsoft.kinematics import GRAVITY
+from jaxsoft.validate import number_fields
 
 CONTROL_RATE_HZ = 300.0  # joint-angle controller (thesis Fig. 3.6)
 
@@ -65,10 +66,8 @@ class SoftArmPlant:
             raise ConfigError("plant", "sensor_rate_hz", f"must divide {CONTROL_RATE_HZ:g} Hz, got {self.sensor_rate_hz!r}")
         if int(self.physics_substeps) < 1:
             raise ConfigError("plant", "physics_substeps", f"expected an integer >= 1, got {self.physics_substeps!r}")
-        for name in ("pos_noise_m", "rot_noise_deg", "joint_noise_deg", "pressure_time_constant_s"):
-            v = getattr(self, name)
-            if not np.isfinite(v) or v < 0:
-                raise ConfigError("plant", name, f"expected a finite number >= 0, got {v!r}")
+        number_fields(self, "plant", ("pos_noise_m", "rot_noise_deg", "joint_noise_deg", "pressure_time_constant_s"),
+                      lo=0)
 
     @property
     def control_dt(self) -> float:

@@ -40,16 +40,10 @@ from jaxsoft.geometry import make_transform, matrix_to_quat, so3_exp, so3_log
 from jaxsoft.robot.model import Robot
 from jaxsoft.sim.error_model import ModelPerturbation, perturb_robot
 from jaxsoft.sim.plant import CONTROL_RATE_HZ, SoftArmPlant
+from jaxsoft.validate import number_fields
 
 
 # ------------------------------------------------------------------------------ parts
-
-def _non_negative(obj, what: str, names) -> None:
-    for name in names:
-        v = getattr(obj, name)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0:
-            raise ConfigError(what, name, f"expected a finite number >= 0, got {v!r}")
-
 
 @dataclass(frozen=True)
 class RigidArmPlant:
@@ -104,7 +98,7 @@ class Coupling:
     d_rot: float = 1.5
 
     def __post_init__(self):
-        _non_negative(self, "coupling", ("k_pos", "d_pos", "k_rot", "d_rot"))
+        number_fields(self, "coupling", ("k_pos", "d_pos", "k_rot", "d_rot"), lo=0)
 
 
 @dataclass(frozen=True)
@@ -124,7 +118,7 @@ class TrackerModel:
     rate_hz: float = 100.0
 
     def __post_init__(self):
-        _non_negative(self, "tracker", ("pos_noise_m", "rot_noise_deg", "bias_pos_m", "bias_rot_deg"))
+        number_fields(self, "tracker", ("pos_noise_m", "rot_noise_deg", "bias_pos_m", "bias_rot_deg"), lo=0)
         ratio = CONTROL_RATE_HZ / self.rate_hz if self.rate_hz > 0 else 0.0
         if self.rate_hz <= 0 or abs(ratio - round(ratio)) > 1e-9:
             raise ConfigError("tracker", "rate_hz", f"must divide {CONTROL_RATE_HZ:g} Hz, got {self.rate_hz!r}")
@@ -168,7 +162,7 @@ class SceneErrors:
     base_rot_deg: float = 0.5
 
     def __post_init__(self):
-        _non_negative(self, "scene errors", ("base_pos_m", "base_rot_deg"))
+        number_fields(self, "scene errors", ("base_pos_m", "base_rot_deg"), lo=0)
 
 
 @dataclass(frozen=True)

@@ -45,6 +45,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from jaxsoft.errors import ConfigError
+from jaxsoft.validate import table_fields, unique_names
 
 _TOP = {"name", "description", "seeds", "overrides", "sweeps"}
 _SWEEP = {"name", "tasks", "seeds", "overrides", "grid", "settings"}
@@ -230,7 +231,7 @@ def load_study(path) -> Study:
 
 def study_from_dict(data: dict, *, source: str = "<dict>", base_dir=".", default_name: str = "study") -> Study:
     """Build a validated :class:`Study`; task paths are relative to ``base_dir``."""
-    _no_unknown(data, _TOP, source, "")
+    table_fields(data, _TOP, source, "")
     name = _string(data, "name", source, "name", default_name)
     if not name.strip():
         raise ConfigError(source, "name", "must not be empty")
@@ -241,16 +242,13 @@ def study_from_dict(data: dict, *, source: str = "<dict>", base_dir=".", default
     if not isinstance(sweeps_data, list) or not sweeps_data:
         raise ConfigError(source, "sweeps", "missing: give at least one [[sweeps]] table with its tasks")
     sweeps = tuple(_sweep(s, i, source, Path(base_dir), seeds, overrides) for i, s in enumerate(sweeps_data))
-    names = [s.name for s in sweeps]
-    for i, n in enumerate(names):
-        if n in names[:i]:
-            raise ConfigError(source, f"sweeps[{i}].name", f"duplicate sweep name {n!r}")
+    unique_names([s.name for s in sweeps], source, lambda i: f"sweeps[{i}].name", "sweep")
     return Study(name=name, sweeps=sweeps, description=description, source=source)
 
 
 def _sweep(d, i, source, base_dir: Path, seeds, overrides) -> Sweep:
     p = f"sweeps[{i}]."
-    _no_unknown(d, _SWEEP, source, p)
+    table_fields(d, _SWEEP, source, p)
     name = _string(d, "name", source, p + "name", f"sweep{i}")
     tasks = d.get("tasks")
     if not isinstance(tasks, list) or not tasks:
@@ -293,7 +291,7 @@ def _sweep(d, i, source, base_dir: Path, seeds, overrides) -> Sweep:
 
 
 def _grid(d, source, prefix) -> dict:
-    _no_unknown(d, set(OVERRIDE_KEYS), source, prefix + ".")
+    table_fields(d, set(OVERRIDE_KEYS), source, prefix + ".")
     out = {}
     for k, values in d.items():
         if not isinstance(values, list) or not values:
@@ -308,7 +306,7 @@ def _grid(d, source, prefix) -> dict:
 
 def _overrides(d, source, prefix, bare: bool = False) -> Overrides:
     """Parse one override table; ``bare``: ``prefix`` already names the single field."""
-    _no_unknown(d, set(OVERRIDE_KEYS), source, prefix + ".")
+    table_fields(d, set(OVERRIDE_KEYS), source, prefix + ".")
 
     def where(k):
         return prefix if bare else f"{prefix}.{k}"
@@ -345,7 +343,7 @@ def _overrides(d, source, prefix, bare: bool = False) -> Overrides:
             raise ConfigError(source, f, "expected a table { ARM_NAME = { robot = ..., limits = ... } }")
         for name in sorted(a):
             swap = a[name]
-            _no_unknown(swap, _ARM, source, f"{f}.{name}.")
+            table_fields(swap, _ARM, source, f"{f}.{name}.")
             if not swap:
                 raise ConfigError(source, f"{f}.{name}", "give robot and/or limits")
             for k in ("robot", "limits"):
@@ -371,14 +369,6 @@ def _seeds(v, source, fieldname) -> tuple[int, ...]:
             raise ConfigError(source, fieldname, f"a seed is listed twice in {v}")
         return tuple(v)
     raise ConfigError(source, fieldname, f"expected a number of seeds or a non-empty list of integers, got {v!r}")
-
-
-def _no_unknown(d, allowed, source, prefix):
-    if not isinstance(d, dict):
-        raise ConfigError(source, prefix.rstrip(".") or "<top>", f"expected a table, got {d!r}")
-    for k in d:
-        if k not in allowed:
-            raise ConfigError(source, f"{prefix}{k}", f"unknown field: expected one of {', '.join(sorted(allowed))}")
 
 
 def _string(d, key, source, fieldname, default) -> str:
