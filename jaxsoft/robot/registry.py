@@ -147,10 +147,15 @@ def robot_path(name: str) -> Path:
                          f"{URDF_PACKAGE} ({', '.join(urdfs) or 'not installed'}) or a path to a URDF file")
 
 
+def _shipped_file(name: str) -> tuple[Path, str | None, dict]:
+    """A shipped robot's file, its variant (a URDF robot's arm) and what the file holds."""
+    path, variant = shipped_robots()[name]
+    return path, variant, _read_params(path)
+
+
 def limit_sets(name: str) -> dict[str, np.ndarray]:
     """Available joint-limit sets of a shipped soft arm, in degrees."""
-    path, variant = shipped_robots()[name]
-    params = _read_params(path)
+    path, _, params = _shipped_file(name)
     if params.get("kind") == "soft_arm":
         return soft_arm_limits(params, str(path))
     return {}
@@ -158,8 +163,7 @@ def limit_sets(name: str) -> dict[str, np.ndarray]:
 
 @functools.cache
 def _load_shipped(name: str, limits: str | None, base_link: str | None, tip_link: str | None) -> Robot:
-    path, variant = shipped_robots()[name]
-    params = _read_params(path)
+    path, variant, params = _shipped_file(name)
     kind = params.get("kind")
     if kind == "soft_arm":
         robot = load_urdf(path, base_link or "base", tip_link or "tip", name=name,
@@ -183,8 +187,7 @@ def _load_shipped(name: str, limits: str | None, base_link: str | None, tip_link
 
 def robot_urdf(name: str) -> str:
     """URDF text of a shipped robot (generated for the soft arms)."""
-    path, variant = shipped_robots()[name]
-    params = _read_params(path)
+    path, _, params = _shipped_file(name)
     if params.get("kind") == "soft_arm":
         return soft_arm_urdf(params, str(path))
     return package_data_path(params["urdf_package"], params["urdf_path"]).read_text()
