@@ -14,7 +14,7 @@ import scipy.linalg
 
 import jaxsoft
 from jaxsoft.control.gains import config_from_table, load_servo_config
-from jaxsoft.control.mpc import mpc_init
+from jaxsoft.control.mpc import mpc_init, with_joint_path
 from jaxsoft.control.mpc.model import prediction_model
 from jaxsoft.control.mpc.prediction import HorizonProblem, linearize, residuals
 from jaxsoft.control.mpc.solver import gauss_newton
@@ -125,10 +125,11 @@ def test_solver_respects_joint_and_rate_limits(kaa):
 # --- a kinematic test arm: joints follow the MPC's response model exactly -----------------
 
 @functools.partial(jax.jit, static_argnames=("ticks",))
-def _rollout(nominal, true, config, A, B, q0, T_refs, ticks, sag):
+def _rollout(nominal, true, config, A, B, q0, T_refs, ticks, sag, q_path=None):
     """Servo ticks at 20 Hz; between them the joints follow the command plus ``sag`` (n,)
     through the response model (A, B over one 300 Hz tick, 15 per servo tick); the tip is
-    measured exactly on the true arm. T_refs: (ticks + H, 4, 4), the reference at each tick."""
+    measured exactly on the true arm. T_refs: (ticks + H, 4, 4), the reference at each tick;
+    q_path: (ticks + H + 1, n) a joint path the MPC gets as feed-forward (None: none)."""
     H = 12
     x0 = jnp.stack([q0, q0, jnp.zeros_like(q0)], -1)
 
@@ -139,6 +140,8 @@ def _rollout(nominal, true, config, A, B, q0, T_refs, ticks, sag):
         q = x[:, 1]
         T_now = jax.lax.dynamic_index_in_dim(T_refs, k, keepdims=False)
         window = jax.lax.dynamic_slice_in_dim(T_refs, k + 1, H)
+        if q_path is not None:
+            state = state._replace(law=with_joint_path(state.law, jax.lax.dynamic_slice_in_dim(q_path, k, H + 1)))
         state = servo_step(nominal, config, state, T_now, jaxsoft.fk(true, q), q, window)
         T = jaxsoft.fk(true, q)
         return (state, x), (jnp.linalg.norm(T[:3, 3] - T_now[:3, 3]), orientation_error(T_now[:3, :3], T[:3, :3]))
@@ -147,16 +150,16 @@ def _rollout(nominal, true, config, A, B, q0, T_refs, ticks, sag):
     return errs
 
 
-def kinematic_run(nominal, true, config, q0, T_refs, ticks, joints, sag=None):
+def kinematic_run(nominal, true, config, q0, T_refs, ticks, joints, sag=None, q_path=None):
     """``joints``: the arm's joint response (the MPC's own model: the kinematics are
     what it gets wrong here); ``sag`` (n,): a constant the joints hold off their command
-    (default none)."""
+    (default none); ``q_path``: the MPC's joint feed-forward at each tick (default none)."""
     resp = ResponseModel(*(np.asarray(getattr(joints, k)) for k in ("tau_s", "omega_rad_s", "zeta")))
     A, B = discretize(resp, 1 / 300)
     sag = np.zeros(nominal.n_joints) if sag is None else sag
     pos, rot = _rollout(nominal, true, config, jnp.asarray(A, jnp.float32), jnp.asarray(B, jnp.float32),
                         jnp.asarray(q0, jnp.float32), jnp.asarray(T_refs, jnp.float32), ticks,
-                        jnp.asarray(sag, jnp.float32))
+                        jnp.asarray(sag, jnp.float32), None if q_path is None else jnp.asarray(q_path, jnp.float32))
     return np.asarray(pos), np.asarray(rot)
 
 
@@ -217,6 +220,40 @@ def test_mpc_tracks_a_moving_target_better_than_dls(king_louie):
     moving = slice(10, 60)
     assert np.mean(errs["mpc"][moving]) < 0.5 * np.mean(errs["dls"][moving]), {k: v[moving].mean() for k, v in errs.items()}
     assert errs["mpc"][-20:].max() < 2e-3
+
+
+def test_joint_feed_forward_lets_a_smooth_mpc_follow_a_slow_trajectory(king_louie):
+    """A joint path given to the MPC each tick (the feed-forward the hybrid servo adds its
+    correction to: the path that follows the reference on the nominal model) measures its
+    smoothness against the path's motion. With strong command smoothing (du_scale_deg
+    0.05, as against noise) and no path, the plan resists the motion a slow trajectory
+    needs and lags; with the path it follows (same perturbed arm, gains and reference; the
+    path is the only difference). A held path is no path."""
+    from jaxsoft.joint_paths import plan_joint_path
+
+    true = perturb_robot(king_louie, ModelPerturbation(), jax.random.key(5))
+    q_start = np.array([0.3, 0.4, -0.2, 0.8])
+    T0 = np.asarray(jaxsoft.fk(true, q_start))
+    ticks, hold, duration = 200, 2.0, 8.0  # hold, then a 0.15 m line over 8 s (19 mm/s)
+    delta = np.array([-0.1, 0.1, 0.05])
+    t = (np.arange(ticks + 13) + 1) / 20.0
+    s = np.clip((t - hold) / duration, 0.0, 1.0)
+    T_refs = np.broadcast_to(T0, (len(t), 4, 4)).copy()
+    T_refs[:, :3, 3] += s[:, None] * delta
+    knots = np.linspace(0.0, 1.0, 19)  # the planner's 19 poses (Sec. 4.3), on the nominal model
+    poses = np.broadcast_to(T0, (19, 4, 4)).copy()
+    poses[:, :3, 3] += knots[:, None] * delta
+    plan = plan_joint_path(king_louie, poses, q_start=q_start, key=jax.random.key(0))
+    assert bool(np.all(plan.reached))
+    q_path = np.stack([np.interp(s, knots, np.asarray(plan.q)[:, j]) for j in range(4)], -1)
+    config = endless(mpc_config(king_louie, du_scale_deg=0.05))
+    errs = {}
+    for name, path in (("held", np.broadcast_to(q_path[0], q_path.shape)), ("path", q_path)):
+        errs[name], _ = kinematic_run(king_louie, true, config, q_start, T_refs, ticks, config.gains, q_path=path)
+    moving = slice(int(hold * 20) + 10, ticks)
+    mean = {k: float(v[moving].mean()) for k, v in errs.items()}
+    assert mean["path"] < 0.5 * mean["held"], mean
+    assert errs["path"][moving].max() < 1.5e-3, mean
 
 
 def test_mpc_gains_in_the_robot_files_and_their_errors(kaa, king_louie):

@@ -13,6 +13,13 @@ feedback); the robot file's ``[servo.mpc]`` table sets ``joint_wait_s = 0``, sin
 MPC models the joints' response instead of waiting for it, and ``settle_samples = 20``
 (1 s in tolerance: its plan drives the joints past the target while their controller
 removes the sag, so a few ticks in tolerance can end it mid-way).
+
+Joint feed-forward: along a planned trajectory the caller may give the law, each tick,
+the planner's joint path for the next ticks (the ``q_ff`` the hybrid servo adds its
+correction to) with :func:`jaxsoft.control.mpc.with_joint_path` on the law's state
+(``servo_state.law``) before the servo step; the plan then follows the path's motion
+as its prior (``path_weight``) and the tip feedback corrects the rest. The command stays
+the MPC's own (absolute): the caller sends it as is, without adding the path.
 """
 
 from __future__ import annotations
@@ -45,6 +52,9 @@ class MPCGains:
                                 default=1.5)
     drive_scale_deg: object = gain("scalar", "deg", "a command this far off the plan's last (steady) one costs 1",
                                    positive=True, default=2.0)
+    path_weight: object = gain("scalar", "1", "fraction of a given joint path's motion (the feed-forward) the plan "
+                               "follows at no cost: the two costs above count against it (0: ignore a path)",
+                               default=1.0)
     limit_scale_deg: object = gain("scalar", "deg", "past a joint or rate limit by this much costs 1 (stiff)",
                                    positive=True, default=0.1)
     damping: object = gain("scalar", "1", "Levenberg damping, relative to the Gauss-Newton diagonal", default=1e-3)

@@ -6,7 +6,7 @@
 command). The servo law that runs it is :mod:`jaxsoft.control.laws.mpc`.
 """
 
-from jaxsoft.control.mpc.controller import MPCState, mpc_init, mpc_tick
+from jaxsoft.control.mpc.controller import MPCState, mpc_init, mpc_tick, with_joint_path
 from jaxsoft.control.mpc.model import PredictionModel, prediction_model
 
-__all__ = ["MPCState", "PredictionModel", "mpc_init", "mpc_tick", "prediction_model"]
+__all__ = ["MPCState", "PredictionModel", "mpc_init", "mpc_tick", "prediction_model", "with_joint_path"]

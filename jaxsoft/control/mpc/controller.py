@@ -18,7 +18,13 @@ Every tick (the servo's 20 Hz):
    poses, approached from the tip's pose now; smoothness; joint and rate limits. Warm-started
    from the last plan shifted by one tick and solved by a fixed number of Gauss-Newton
    steps (:mod:`~jaxsoft.control.mpc.solver`), so the time per tick is constant.
+   With a joint path for the tick (:func:`with_joint_path`: the planner's feed-forward
+   along the reference, the one the hybrid servo adds its correction to), the plan's
+   smoothness is measured against the path's motion (``path_weight``), so the plan moves
+   with the path at no cost and the tip feedback corrects what the nominal path gets
+   wrong; the warm start's new last tick continues along the path.
 5. The plan's first command is the new command; the rest is the next tick's warm start.
+   A joint path is used for the tick it was given for (the state returns with it held).
 
 :func:`mpc_tick` is pure and jittable (vmap it over arms); it knows nothing of the
 simulator. The servo law :data:`jaxsoft.control.laws.mpc.MPC` runs it inside the hybrid
@@ -46,7 +52,9 @@ class MPCState(NamedTuple):
     plan: (N, n) the planned commands from the next tick on (the warm start); x: (n, 4)
     the joint state (angle model and bias) at the last tick; offset: (6,) tip offset
     (position [m], rotation vector [rad]); integral: (6,) the integrated tip error that
-    shifts the reference (same units); started: () bool, false until the first tick.
+    shifts the reference (same units); started: () bool, false until the first tick;
+    path: (N + 1, n) the joint path [rad] at the command in force and at the plan's N
+    ticks, for this tick (:func:`with_joint_path`; held, i.e. constant: no feed-forward).
     """
 
     model: PredictionModel
@@ -55,6 +63,7 @@ class MPCState(NamedTuple):
     offset: jax.Array
     integral: jax.Array
     started: jax.Array
+    path: jax.Array
 
 
 def rest_state(q):
@@ -70,9 +79,26 @@ def mpc_init(config, q_cmd) -> MPCState:
     ``config``: a ServoConfig whose gains are the MPC's."""
     q_cmd = jnp.asarray(q_cmd)
     model = prediction_model(config.gains, config.dt)
-    return MPCState(model=model, plan=jnp.broadcast_to(q_cmd, (config.gains.horizon,) + q_cmd.shape),
+    N = config.gains.horizon
+    return MPCState(model=model, plan=jnp.broadcast_to(q_cmd, (N,) + q_cmd.shape),
                     x=rest_state(q_cmd), offset=jnp.zeros(6, q_cmd.dtype), integral=jnp.zeros(6, q_cmd.dtype),
-                    started=jnp.array(False))
+                    started=jnp.array(False), path=jnp.broadcast_to(q_cmd, (N + 1,) + q_cmd.shape))
+
+
+def with_joint_path(state: MPCState, q_path) -> MPCState:
+    """The state with the joint path for the next tick: ``q_path`` (L, n) [rad], the
+    feed-forward (the planner's joint path along the reference, on the nominal model) at
+    the command in force (row 0) and at each following tick, cut to the horizon's N + 1
+    rows or padded with its last. Call it before each tick that has one (the tick uses it
+    and returns the state with it held); the hybrid servo's ``q_ff(t)`` at the same ticks."""
+    N1 = state.path.shape[0]
+    q_path = jnp.asarray(q_path, state.path.dtype)
+    L = q_path.shape[0]
+    if L >= N1:
+        q_path = q_path[:N1]
+    else:
+        q_path = jnp.concatenate([q_path, jnp.broadcast_to(q_path[-1], (N1 - L,) + q_path.shape[1:])])
+    return state._replace(path=q_path)
 
 
 def reference_window(horizon: int, T_ref):
@@ -147,6 +173,10 @@ def mpc_tick(robot, config, state: MPCState, T_ref, T_meas, q_est, u_prev, dx=No
     q_min, q_max = jnp.asarray(robot.q_min, q_est.dtype), jnp.asarray(robot.q_max, q_est.dtype)
     T_goal = approach_goal(shift_reference(reference_window(g.horizon, T_ref), integral),
                            predicted_tip(robot, x[:, 1], offset, config.position_only), model.approach)
-    U = gauss_newton(HorizonProblem(robot, config, model, x, u_prev, offset, T_goal, q_min, q_max), state.plan)
-    # 5. The first command now, the rest as the next warm start.
-    return U[0], MPCState(model, jnp.concatenate([U[1:], U[-1:]]), x, offset, integral, jnp.array(True))
+    path = state.path
+    U = gauss_newton(HorizonProblem(robot, config, model, x, u_prev, offset, T_goal, q_min, q_max, path), state.plan)
+    # 5. The first command now, the rest as the next warm start (its new last tick moved
+    # on as the path's last tick moves); the path held until the next one is given.
+    tail = U[-1] + g.path_weight * (path[-1] - path[-2])
+    return U[0], MPCState(model, jnp.concatenate([U[1:], tail[None]]), x, offset, integral, jnp.array(True),
+                          jnp.broadcast_to(path[-1], path.shape))

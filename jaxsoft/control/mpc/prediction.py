@@ -14,7 +14,12 @@ makes the hybrid servo work, Sec. 3.2.2, held constant over the horizon):
 
 The cost of a plan: a robust (pseudo-Huber) loss of the tip's distance to the goal at
 each tick, plus half the squared norm of the other residuals (command changes, commands
-off the plan's steady one, stiff penalties past the rate and joint limits). The Jacobian
+off the plan's steady one, stiff penalties past the rate and joint limits). With a joint
+path (the planner's feed-forward along the reference, ``HorizonProblem.path``), the
+command changes and the commands off the steady one are measured against the path's own
+(times ``path_weight``): the plan moves with the path at no cost, and the tip feedback
+only pays for what it corrects on top of it (the prior the hybrid servo's feed-forward
+is). A held path (or none) leaves them as they were. The Jacobian
 of the residuals is exact (the geometric Jacobian at each predicted tick and the SO(3)
 log's derivative, chained through the linear joint map); the tests check it against
 finite differences.
@@ -41,7 +46,10 @@ class HorizonProblem(NamedTuple):
     :class:`~jaxsoft.control.laws.mpc.MPCGains`; ``dq_max_rad`` is the rate limit); model:
     the :class:`~jaxsoft.control.mpc.model.PredictionModel`; x (n, 4): the joint state now;
     u_prev (n,): the command in force; offset (6,): the tip offset; T_goal (N, 4, 4): the
-    pose wanted after each of the next N ticks; q_min, q_max (n,): the joint limits.
+    pose wanted after each of the next N ticks; q_min, q_max (n,): the joint limits;
+    path (N + 1, n) or None: the joint path (feed-forward) at the command in force and at
+    each of the next N ticks, whose motion the plan follows as its prior (None, or a
+    constant path: no prior).
     """
 
     robot: Any
@@ -53,6 +61,7 @@ class HorizonProblem(NamedTuple):
     T_goal: jax.Array
     q_min: jax.Array
     q_max: jax.Array
+    path: Any = None
 
 
 def predict_joints(model, x, U):
@@ -135,11 +144,18 @@ def _track_scale(config):
 
 def _other_residuals(problem: HorizonProblem, U, q):
     """Command changes over du_scale and commands off the plan's last (steady) one over
-    drive_scale (N, 2n); beyond-limit amounts over limit_scale of the changes (past the
+    drive_scale (N, 2n), both against the joint path's (``problem.path``) when there is
+    one; beyond-limit amounts over limit_scale of the changes (past the
     rate limit), the commands and the predicted joints (N, 3n)."""
     g, rate = problem.config.gains, problem.config.dq_max_rad
     du = jnp.diff(jnp.concatenate([problem.u_prev[None], U]), axis=0)
-    smooth = jnp.concatenate([du / (g.du_scale_deg * _DEG), (U - U[-1]) / (g.drive_scale_deg * _DEG)], -1)
+    shape = U - U[-1]
+    if problem.path is not None:  # measured against the joint path's motion (a constant path: unchanged)
+        P = g.path_weight * problem.path
+        du_path, shape = du - jnp.diff(P, axis=0), shape - (P[1:] - P[-1])
+    else:
+        du_path = du
+    smooth = jnp.concatenate([du_path / (g.du_scale_deg * _DEG), shape / (g.drive_scale_deg * _DEG)], -1)
     past = lambda v, lo, hi: jnp.maximum(v - hi, 0.0) + jnp.minimum(v - lo, 0.0)  # noqa: E731
     over = jnp.concatenate([past(du, -rate, rate), past(U, problem.q_min, problem.q_max),
                             past(q, problem.q_min, problem.q_max)], -1) / (g.limit_scale_deg * _DEG)
