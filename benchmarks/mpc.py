@@ -116,12 +116,17 @@ def toml_lines(fit: dict) -> str:
 
 # --- the stepped rollout: physics per servo period, one controller per law -----------------
 
-def _control(nominal, config, state, offset, q_ff, T_ref, k, T_meas, q_est):
+def _control(nominal, config, state, offset, q_ff, T_ref, q_path, k, T_meas, q_est):
     """One servo tick of one world: the command is the feed-forward joint path plus the
     correction the servo integrates (the thesis's Ch. 5 scheme; a fixed path is the plain
-    hybrid servo). ``T_ref`` (K + H, 4, 4): the reference at every tick."""
+    hybrid servo). ``T_ref`` (K + H, 4, 4): the reference at every tick; ``q_path``
+    (K + H + 1, n): the planner's joint path at every tick, which the MPC gets as its
+    feed-forward window (``jaxsoft.control.mpc.with_joint_path``: the path at the command
+    in force, tick k, and the next H ticks) while its world's ``q_ff`` is held (it sends
+    its own command, not a correction on top of the path)."""
     import jax
 
+    from jaxsoft.control.mpc import with_joint_path
     from jaxsoft.control.servo import servo_step
     from jaxsoft.kinematics import clamp_to_limits
 
@@ -129,6 +134,8 @@ def _control(nominal, config, state, offset, q_ff, T_ref, k, T_meas, q_est):
     T_now = jax.lax.dynamic_index_in_dim(T_ref, k, keepdims=False)
     window = jax.lax.dynamic_slice_in_dim(T_ref, k + 1, H)
     state = state._replace(q_cmd=clamp_to_limits(nominal, q_ff + offset))
+    if config.law == "mpc":
+        state = state._replace(law=with_joint_path(state.law, jax.lax.dynamic_slice_in_dim(q_path, k, H + 1)))
     new = servo_step(nominal, config, state, T_now, T_meas, q_est, window)
     return new, new.q_cmd - q_ff
 
@@ -140,11 +147,11 @@ def _control_batch():
     values share its compile."""
     import jax
 
-    return jax.jit(jax.vmap(_control, (None, None, 0, 0, 0, 0, None, 0, 0)))
+    return jax.jit(jax.vmap(_control, (None, None, 0, 0, 0, 0, 0, None, 0, 0)))
 
 
 def run_worlds(nominal, plant, laws, true_arms, q_start, q_ff, offset0, T_ref, ticks: int, key, configs: dict,
-               progress: str = "", reachable: bool = True) -> dict:
+               progress: str = "", reachable: bool = True, q_path=None) -> dict:
     """Simulate every world for ``ticks`` servo ticks under its law ("ik_only": the
     feed-forward path alone). laws: (B,) names; true_arms: Robot with leaves (B, ...);
     q_start (B, n): the joints at rest there at the start; q_ff (B, K, n): feed-forward
@@ -152,8 +159,9 @@ def run_worlds(nominal, plant, laws, true_arms, q_start, q_ff, offset0, T_ref, t
     offset0 (B, n): the servo's correction at the start (the first command is
     ``q_ff[:, 0] + offset0``); T_ref (B, K + H, 4, 4): the reference at the end of each
     tick; ``reachable``: whether the IK reached the targets (False: the servo's guard on
-    targets out of reach is on, as HybridServo turns it on when its IK misses). Returns
-    numpy logs (B, K, ...) and timings."""
+    targets out of reach is on, as HybridServo turns it on when its IK misses); q_path
+    (B, K, n): the joint path the MPC worlds get as feed-forward (default ``q_ff``; a
+    held path is none). Returns numpy logs (B, K, ...) and timings."""
     import jax
     import jax.numpy as jnp
 
@@ -166,6 +174,9 @@ def run_worlds(nominal, plant, laws, true_arms, q_start, q_ff, offset0, T_ref, t
     stepper = make_world_stepper(nominal, plant)
     q_ff = jnp.asarray(q_ff, jnp.float32)
     T_ref = jnp.asarray(T_ref, jnp.float32)
+    H = horizon(configs)
+    q_path = q_ff if q_path is None else jnp.asarray(q_path, jnp.float32)
+    q_path = jnp.concatenate([q_path, jnp.repeat(q_path[:, -1:], H + 1, 1)], 1)  # held past the end
     groups = {}
     for law in dict.fromkeys(laws.tolist()):
         idx = np.nonzero(laws == law)[0]
@@ -192,7 +203,7 @@ def run_worlds(nominal, plant, laws, true_arms, q_start, q_ff, offset0, T_ref, t
                 cmds.append((idx, ff[idx] + jnp.asarray(offset0[idx], jnp.float32)))
                 continue
             a = time.perf_counter()
-            state, offset = step(state, offset, ff[idx], T_ref[idx], k, worlds.plant.T_sensor[idx],
+            state, offset = step(state, offset, ff[idx], T_ref[idx], q_path[idx], k, worlds.plant.T_sensor[idx],
                                  worlds.plant.q_est[idx])
             t_ctrl[law] += time.perf_counter() - a
             groups[law] = (idx, step, state, offset)
@@ -370,14 +381,15 @@ def run_trajectory(robot, plant, true, n_arms, delta, duration, key, laws=("ik_o
     L = len(laws)
     rep = lambda x: np.concatenate([x] * L)  # noqa: E731
     names = np.repeat(np.asarray(laws), n_arms)
-    # The MPC tracks the reference itself: no feed-forward (its joint path is held).
+    # The MPC sends its own command: its world's feed-forward is held, and it gets the
+    # planner's joint path as the feed-forward of its plan instead (path_weight 0: none).
     ff = rep(q_ff)
     mpc = np.char.startswith(names.astype(str), "mpc")
     ff[mpc] = rep(q_home)[mpc][:, None]
     # The arm holds its start pose, servoed there: the correction is what takes the
     # path's start to the held configuration.
     out = run_worlds(robot, plant, names, jax.tree_util.tree_map(rep, arms), rep(q_home), ff, rep(q_home) - ff[:, 0],
-                     rep(T_ref), ticks, k_sim, configs, progress=f"{robot.name} {label}")
+                     rep(T_ref), ticks, k_sim, configs, progress=f"{robot.name} {label}", q_path=rep(q_ff))
     t = (np.arange(ticks) + 1) / 20.0
     moving = (t > HOLD_S) & (t <= HOLD_S + duration)
     res = {"duration_s": duration, "delta_m": list(delta), "arms": n_arms, "timings": out["timings"], "modes": {}}
@@ -648,6 +660,8 @@ def run_robot(name, args, key) -> tuple[dict, dict]:
         for i, (tname, delta) in enumerate(TRAJECTORIES.items()):
             for duration in (10.0, 30.0):
                 key_t = f"{tname}_{duration:g}s"
+                if key_t not in args.trajectories:
+                    continue
                 res = run_trajectory(robot, plant, sub, n_tr, delta, duration, jax.random.fold_in(k_traj, 2 * i + int(duration)),
                                      laws=args.laws, label=key_t)
                 trajs[key_t] = res
@@ -693,6 +707,8 @@ def main(argv=None) -> int:
     ap.add_argument("--robots", default="king_louie,kaa")
     ap.add_argument("--parts", default="fit,cost,steps,traj,robust,unreach")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--trajectories", default="traj1_10s,traj1_30s,traj2_10s,traj2_30s",
+                    help="the traj part's cases run (default all four; each keeps its own seed)")
     ap.add_argument("--no-plots", dest="plots", action="store_false")
     ap.add_argument("--fit-only", action="store_true",
                     help="fit the joint-response models and print them as [servo.mpc] lines")
@@ -711,6 +727,11 @@ def main(argv=None) -> int:
 
     VARIANTS.update(json.loads(args.variants))
     args.laws = tuple(args.laws.split(",")) + tuple(VARIANTS)
+    known = [f"{t}_{d}s" for t in TRAJECTORIES for d in (10, 30)]
+    args.trajectories = tuple(args.trajectories.split(","))
+    if set(args.trajectories) - set(known):
+        ap.error(f"--trajectories: unknown {sorted(set(args.trajectories) - set(known))}; expected some of "
+                 f"{','.join(known)}")
     RESULTS.mkdir(parents=True, exist_ok=True)
     import jax
 
