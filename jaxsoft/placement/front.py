@@ -20,9 +20,9 @@ import dataclasses
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
+from jaxsoft.placement.ga import compile_program, program_args
 from jaxsoft.placement.pareto import ParetoFront, PlacementObjectives, pareto_program, pick, run_pareto
 from jaxsoft.placement.task import PARETO_SCORE, ParetoSettings, PlacementTask
 from jaxsoft.progress import CancelFlag, ProgressFn, check_cancelled, report
@@ -79,14 +79,11 @@ def place_pareto(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | 
     check_cancelled(cancel, "place --pareto")
     t2 = time.perf_counter()
     prog = pareto_program(score_fn, ps.population, ps.generations, chunk_generations)
-    args = tuple(jnp.asarray(a, jnp.float32) for a in (prep.lower, prep.upper, prep.perturb,
-                                                       task.settings.mutation_prob))
-    report(progress, "compile", 0, 1, f"compiling NSGA-II (population {ps.population}, {ps.generations} "
-                                      f"generations, objectives {', '.join(cols)})")
-    state = prog.start(ext, jax.random.key(0), args[0])
-    prog = prog._replace(advance=prog.advance.lower(ext, state, *args).compile())
+    args = program_args(prep.lower, prep.upper, prep.perturb, task.settings.mutation_prob)
+    prog = compile_program(prog, ext, *args, progress=progress,
+                           message=f"compiling NSGA-II (population {ps.population}, {ps.generations} generations, "
+                                   f"objectives {', '.join(cols)})")
     t3 = time.perf_counter()
-    report(progress, "compile", 1, 1)
     res = run_pareto(score_fn, ext, *args[:3], key=jax.random.key(task.settings.seed), population=ps.population,
                      generations=ps.generations, mutation_prob=args[3], progress=progress, cancel=cancel, program=prog)
     t4 = time.perf_counter()

@@ -82,6 +82,53 @@ def vary(k_cross, k_mut, k_mval, p1, p2, lower, upper, mutation_prob):
     return jnp.where(mutate, jax.random.uniform(k_mval, (P, D), lower.dtype, lower, upper), child)
 
 
+def perturbed(key, x, g, generations: int, lower, upper, perturb):
+    """``x`` (D,) moved uniformly within +-``perturb``, the bounds shrinking linearly to
+    half from generation 0 to the last, clipped to [lower, upper]: the one child per
+    generation drawn near the best (GA) or a design on the front (NSGA-II)."""
+    shrink = 1.0 - 0.5 * g / max(generations - 1, 1)
+    return jnp.clip(x + jax.random.uniform(key, lower.shape, lower.dtype, -1.0, 1.0) * perturb * shrink, lower, upper)
+
+
+def chunk_size(generations: int, chunk: int | None) -> int:
+    """Generations per call of a program's ``advance``: ``chunk`` within [1, generations],
+    default all of them (one call)."""
+    return generations if chunk is None else max(1, min(int(chunk), generations))
+
+
+def blank_population(score_fn, params, population: int, lower):
+    """The zeros a program's state holds before the first generation is drawn: a
+    population (P, D) of float32 and each output of ``score_fn`` for it."""
+    pop = jax.ShapeDtypeStruct((population, int(np.shape(lower)[0])), jnp.float32)
+    scored = jax.eval_shape(score_fn, params, pop)
+    return jnp.zeros(pop.shape, pop.dtype), tuple(jnp.zeros(s.shape, s.dtype) for s in scored)
+
+
+def draw_first(score_fn, params, state, lower, upper):
+    """The key that follows ``state.key``, the random first generation (uniform over
+    [lower, upper], shaped as ``state.population``) and what ``score_fn`` returns for it."""
+    k_init, key = jax.random.split(state.key)
+    pop = jax.random.uniform(k_init, state.population.shape, lower.dtype, lower, upper)
+    return key, pop, score_fn(params, pop)
+
+
+def started(state, first_generation):
+    """``first_generation(state)`` while no generation has run (``state.generation`` 0),
+    else the state as it is: traced, so one program serves the first and later chunks."""
+    return jax.lax.cond(state.generation == 0, first_generation, lambda s: s, state)
+
+
+def scan_generations(generation, skip, carry, start, generations: int, chunk: int, dtype):
+    """``jax.lax.scan`` of ``generation(carry, g)`` over the ``chunk`` generations from
+    ``start``; past ``generations`` (a padded last chunk) ``skip(carry, g)`` instead."""
+    def step(carry, g):
+        if generations % chunk == 0:
+            return generation(carry, g)
+        return jax.lax.cond(g < generations, generation, skip, carry, g)
+
+    return jax.lax.scan(step, carry, (start + jnp.arange(chunk, dtype=jnp.int32)).astype(dtype))
+
+
 class GAState(NamedTuple):
     """Everything the GA carries from one generation to the next (a pytree): the
     ``jax.random`` key, population (P, D), its scores (P,), the OR-accumulated flags and
@@ -94,13 +141,10 @@ class GAState(NamedTuple):
     generation: jax.Array
 
 
-class GAProgram(NamedTuple):
-    """The jitted GA for one scoring function and sizes: ``advance(params, state, lower,
-    upper, perturb, mutation_prob) -> (state, max (C,), mean (C,))`` runs the next
-    C = ``chunk`` generations (past ``generations`` a padded chunk leaves the state as
-    it is); from the state of :meth:`start` (generation 0) it first draws and scores the
-    random first generation. One program serves every chunk, so the chunked GA compiles
-    what the one-shot GA compiles."""
+class GenerationsProgram(NamedTuple):
+    """A jitted genetic algorithm for one scoring function and sizes, run ``chunk``
+    generations per call of ``advance(params, state, lower, upper, perturb,
+    mutation_prob)`` from the state its ``start(params, key, lower)`` returns."""
 
     advance: object
     score_fn: object
@@ -108,13 +152,21 @@ class GAProgram(NamedTuple):
     generations: int
     chunk: int
 
+
+class GAProgram(GenerationsProgram):
+    """The jitted GA for one scoring function and sizes: ``advance(params, state, lower,
+    upper, perturb, mutation_prob) -> (state, max (C,), mean (C,))`` runs the next
+    C = ``chunk`` generations (past ``generations`` a padded chunk leaves the state as
+    it is); from the state of :meth:`start` (generation 0) it first draws and scores the
+    random first generation. One program serves every chunk, so the chunked GA compiles
+    what the one-shot GA compiles."""
+
+    __slots__ = ()
+
     def start(self, params, key, lower) -> GAState:
         """The state before the first generation is drawn: only its key is set."""
-        P, D = self.population, int(np.shape(lower)[0])
-        pop = jax.ShapeDtypeStruct((P, D), jnp.float32)
-        scores, flags = jax.eval_shape(self.score_fn, params, pop)
-        return GAState(key, jnp.zeros(pop.shape, pop.dtype), jnp.zeros(scores.shape, scores.dtype),
-                       jnp.zeros(flags.shape, flags.dtype), jnp.zeros((), jnp.int32))
+        pop, (scores, flags) = blank_population(self.score_fn, params, self.population, lower)
+        return GAState(key, pop, scores, flags, jnp.zeros((), jnp.int32))
 
 
 @functools.lru_cache(maxsize=32)
@@ -123,20 +175,15 @@ def ga_program(score_fn, population: int, generations: int, chunk: int | None = 
     (cached, so repeated runs with new values never recompile). ``chunk`` generations run
     per call of ``advance`` (default all of them: one call)."""
     P, G = int(population), int(generations)
-    C = G if chunk is None else max(1, min(int(chunk), G))
-    padded = G % C != 0  # the last chunk runs past G: those generations are skipped
+    C = chunk_size(G, chunk)
     score = _sharded(score_fn, mesh)
 
     def first_generation(params, state, lower, upper):
-        k_init, key = jax.random.split(state.key)
-        pop = jax.random.uniform(k_init, state.population.shape, lower.dtype, lower, upper)
-        scores, flags = score(params, pop)
+        key, pop, (scores, flags) = draw_first(score, params, state, lower, upper)
         return GAState(key, pop, scores, flags, state.generation)
 
     def advance(params, state, lower, upper, perturb, mutation_prob):
-        D = lower.shape[0]
-        state = jax.lax.cond(state.generation == 0, lambda s: first_generation(params, s, lower, upper),
-                             lambda s: s, state)
+        state = started(state, lambda s: first_generation(params, s, lower, upper))
 
         def generation(carry, g):
             key, pop, scores, flags = carry
@@ -144,10 +191,7 @@ def ga_program(score_fn, population: int, generations: int, chunk: int | None = 
             p1 = pop[jax.random.permutation(k_pa, P)]
             p2 = pop[jax.random.permutation(k_pb, P)]
             child = vary(k_cross, k_mut, k_mval, p1, p2, lower, upper, mutation_prob)
-            best = pop[jnp.argmax(scores)]
-            shrink = 1.0 - 0.5 * g / max(G - 1, 1)  # perturbation bounds shrink linearly to half
-            pert = jnp.clip(best + jax.random.uniform(k_pert, (D,), lower.dtype, -1.0, 1.0) * perturb * shrink,
-                            lower, upper)
+            pert = perturbed(k_pert, pop[jnp.argmax(scores)], g, G, lower, upper, perturb)
             cand = child.at[P - 1].set(pert)
             c_scores, c_flags = score(params, cand)
             flags = jnp.maximum(flags, c_flags)
@@ -161,23 +205,28 @@ def ga_program(score_fn, population: int, generations: int, chunk: int | None = 
         def skip(carry, g):
             return carry, (carry[2].max(), carry[2].mean())
 
-        def step(carry, g):
-            if not padded:
-                return generation(carry, g)
-            return jax.lax.cond(g < G, generation, skip, carry, g)
-
-        g = (state.generation + jnp.arange(C, dtype=jnp.int32)).astype(lower.dtype)
-        carry, (mx, mean) = jax.lax.scan(step, state[:4], g)
+        carry, (mx, mean) = scan_generations(generation, skip, state[:4], state.generation, G, C, lower.dtype)
         return GAState(*carry, jnp.minimum(state.generation + C, G)), mx, mean
 
     return GAProgram(jax.jit(advance), score_fn, P, G, C)
 
 
-def compile_program(prog: GAProgram, params, lower, upper, perturb, mutation_prob) -> GAProgram:
+def program_args(lower, upper, perturb, mutation_prob) -> tuple:
+    """The box [lower, upper] (D,), the perturbation bounds (D,) and the mutation
+    probability as the float32 arrays that a program's ``advance`` takes."""
+    return tuple(jnp.asarray(a, jnp.float32) for a in (lower, upper, perturb, mutation_prob))
+
+
+def compile_program(prog: GenerationsProgram, params, lower, upper, perturb, mutation_prob, *,
+                    progress: ProgressFn | None = None, message: str = "") -> GenerationsProgram:
     """``prog`` with ``advance`` compiled ahead of time for these arguments' shapes (so
-    that a caller can time the compile apart from the run)."""
+    that a caller can time the compile apart from the run); ``progress`` gets a "compile"
+    event (``message``) before and one after."""
+    report(progress, "compile", 0, 1, message)
     state = prog.start(params, jax.random.key(0), lower)
-    return prog._replace(advance=prog.advance.lower(params, state, lower, upper, perturb, mutation_prob).compile())
+    prog = prog._replace(advance=prog.advance.lower(params, state, lower, upper, perturb, mutation_prob).compile())
+    report(progress, "compile", 1, 1)
+    return prog
 
 
 def ga_function(score_fn, population: int, generations: int, mesh=None):
@@ -235,9 +284,7 @@ def run_ga(score_fn, params, lower, upper, perturb, *, key, population: int, gen
     ``program`` may give the (already compiled) :func:`ga_program` to use.
     """
     prog = program or ga_program(score_fn, int(population), int(generations), chunk_generations, mesh)
-    lower = jnp.asarray(lower, jnp.float32)
-    upper, perturb = jnp.asarray(upper, lower.dtype), jnp.asarray(perturb, lower.dtype)
-    mutation_prob = jnp.asarray(mutation_prob, lower.dtype)
+    lower, upper, perturb, mutation_prob = program_args(lower, upper, perturb, mutation_prob)
     state = prog.start(params, key, lower)
     mx, mean = [], []
     for done in range(prog.chunk, prog.generations + prog.chunk, prog.chunk):

@@ -409,10 +409,12 @@ def population_chunks(x, chunk: int):
     return xs.reshape(n, b, D), (jnp.arange(n * b) < P).reshape(n, b)
 
 
-def score_population(obj: PlacementObjective, x):
-    """Scores (P,) of a population x (P, D), in chunks of ``obj.chunk`` designs (bounded
-    memory), and ``ok`` (K, A) int32: 1 where some design reached pose k with arm i
-    (not penalised). This is the GA's scoring function; vmapped via batching, jittable."""
+def scan_population(obj: PlacementObjective, x, values):
+    """``values(xc, vals, pose) -> (b, ...)`` of each chunk xc (b, D) of ``obj.chunk``
+    designs of the population x (P, D) (bounded memory), given the chunk's per-pose values
+    vals (b, K, A) and ``pose`` (its tables' flat bins and inside flags, for the design
+    terms): the values (P, ...) and ``ok`` (K, A) int32, 1 where some design reached pose
+    k with arm i (not penalised). Jittable."""
     P = x.shape[0]
     xs, valid = population_chunks(x, obj.chunk)
 
@@ -420,11 +422,18 @@ def score_population(obj: PlacementObjective, x):
         xc, vc = args
         vals, flat, inside = _pose_eval(obj, xc)  # (b, K, A) each
         good = (vals >= 0) & vc[:, None, None]
-        return ok | jnp.any(good, axis=0), _add_design_terms(obj, xc, vals.sum(axis=(-2, -1)), (flat, inside))
+        return ok | jnp.any(good, axis=0), values(xc, vals, (flat, inside))
 
     ok0 = jnp.zeros((obj.n_poses, obj.n_arms), bool)
-    ok, scores = jax.lax.scan(step, ok0, (xs, valid))
-    return scores.reshape(-1)[:P], ok.astype(jnp.int32)
+    ok, out = jax.lax.scan(step, ok0, (xs, valid))
+    return out.reshape((-1,) + out.shape[2:])[:P], ok.astype(jnp.int32)
+
+
+def score_population(obj: PlacementObjective, x):
+    """Scores (P,) of a population x (P, D), in chunks of ``obj.chunk`` designs (bounded
+    memory), and ``ok`` (K, A) int32: 1 where some design reached pose k with arm i
+    (not penalised). This is the GA's scoring function; vmapped via batching, jittable."""
+    return scan_population(obj, x, lambda xc, vals, pose: _add_design_terms(obj, xc, vals.sum(axis=(-2, -1)), pose))
 
 
 def weight_per_arm(object_mass_kg: float, n_arms: int) -> float:

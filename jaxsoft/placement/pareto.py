@@ -36,7 +36,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsoft.placement.ga import vary
+from jaxsoft.placement.ga import (GenerationsProgram, blank_population, chunk_size, draw_first, perturbed,
+                                  program_args, scan_generations, started, vary)
 from jaxsoft.progress import CancelFlag, ProgressFn, check_cancelled, report
 
 
@@ -136,19 +137,15 @@ class ParetoResult(NamedTuple):
     n_evaluated: int
 
 
-class ParetoProgram(NamedTuple):
-    advance: object
-    score_fn: object
-    population: int
-    generations: int
-    chunk: int
+class ParetoProgram(GenerationsProgram):
+    """The jitted NSGA-II (:func:`pareto_program`): ``advance(...) -> (state, front sizes (C,))``."""
+
+    __slots__ = ()
 
     def start(self, params, key, lower) -> ParetoState:
-        P, D = self.population, int(np.shape(lower)[0])
-        pop = jax.ShapeDtypeStruct((P, D), jnp.float32)
-        F, flags = jax.eval_shape(self.score_fn, params, pop)
-        return ParetoState(key, jnp.zeros(pop.shape, pop.dtype), jnp.zeros(F.shape, F.dtype), jnp.zeros(P, jnp.int32),
-                           jnp.zeros(P, F.dtype), jnp.zeros(flags.shape, flags.dtype), jnp.zeros((), jnp.int32))
+        P = self.population
+        pop, (F, flags) = blank_population(self.score_fn, params, P, lower)
+        return ParetoState(key, pop, F, jnp.zeros(P, jnp.int32), jnp.zeros(P, F.dtype), flags, jnp.zeros((), jnp.int32))
 
 
 def _tournament(key, rank, crowd, P):
@@ -163,20 +160,15 @@ def pareto_program(score_fn, population: int, generations: int, chunk: int | Non
     """The jitted NSGA-II for one scoring function ``score_fn(params, x (P, D)) ->
     (objectives (P, M), flags)`` and sizes (cached: new values never recompile)."""
     P, G = int(population), int(generations)
-    C = G if chunk is None else max(1, min(int(chunk), G))
-    padded = G % C != 0
+    C = chunk_size(G, chunk)
 
     def first_generation(params, state, lower, upper):
-        k_init, key = jax.random.split(state.key)
-        pop = jax.random.uniform(k_init, state.population.shape, lower.dtype, lower, upper)
-        F, flags = score_fn(params, pop)
+        key, pop, (F, flags) = draw_first(score_fn, params, state, lower, upper)
         idx, rank, crowd = select(F, P)  # sorted: the front first
         return ParetoState(key, pop[idx], F[idx], rank, crowd, flags, state.generation)
 
     def advance(params, state, lower, upper, perturb, mutation_prob):
-        D = lower.shape[0]
-        state = jax.lax.cond(state.generation == 0, lambda s: first_generation(params, s, lower, upper),
-                             lambda s: s, state)
+        state = started(state, lambda s: first_generation(params, s, lower, upper))
 
         def generation(carry, g):
             key, pop, F, rank, crowd, flags = carry
@@ -186,10 +178,7 @@ def pareto_program(score_fn, population: int, generations: int, chunk: int | Non
             child = vary(k_cross, k_mut, k_mval, p1, p2, lower, upper, mutation_prob)
             # One child: a perturbed copy of a random design on the front (rank 0 comes first in pop).
             n0 = jnp.maximum((rank == 0).sum(), 1)
-            src = pop[jax.random.randint(k_front, (), 0, n0)]
-            shrink = 1.0 - 0.5 * g / max(G - 1, 1)
-            pert = jnp.clip(src + jax.random.uniform(k_pert, (D,), lower.dtype, -1.0, 1.0) * perturb * shrink,
-                            lower, upper)
+            pert = perturbed(k_pert, pop[jax.random.randint(k_front, (), 0, n0)], g, G, lower, upper, perturb)
             child = child.at[P - 1].set(pert)
             Fc, c_flags = score_fn(params, child)
             flags = jnp.maximum(flags, c_flags)
@@ -202,13 +191,7 @@ def pareto_program(score_fn, population: int, generations: int, chunk: int | Non
         def skip(carry, g):
             return carry, (carry[3] == 0).sum()
 
-        def step(carry, g):
-            if not padded:
-                return generation(carry, g)
-            return jax.lax.cond(g < G, generation, skip, carry, g)
-
-        g = (state.generation + jnp.arange(C, dtype=jnp.int32)).astype(lower.dtype)
-        carry, front_sizes = jax.lax.scan(step, state[:6], g)
+        carry, front_sizes = scan_generations(generation, skip, state[:6], state.generation, G, C, lower.dtype)
         return ParetoState(*carry, jnp.minimum(state.generation + C, G)), front_sizes
 
     return ParetoProgram(jax.jit(advance), score_fn, P, G, C)
@@ -222,9 +205,7 @@ def run_pareto(score_fn, params, lower, upper, perturb, *, key, population: int,
     docstring). ``progress`` gets an "optimize" event per chunk (message: the front's
     size); ``cancel`` is checked between chunks (:class:`jaxsoft.errors.Cancelled`)."""
     prog = program or pareto_program(score_fn, int(population), int(generations), chunk_generations)
-    lower = jnp.asarray(lower, jnp.float32)
-    upper, perturb = jnp.asarray(upper, lower.dtype), jnp.asarray(perturb, lower.dtype)
-    mutation_prob = jnp.asarray(mutation_prob, lower.dtype)
+    lower, upper, perturb, mutation_prob = program_args(lower, upper, perturb, mutation_prob)
     state = prog.start(params, key, lower)
     sizes = []
     for done in range(prog.chunk, prog.generations + prog.chunk, prog.chunk):
@@ -326,29 +307,21 @@ class PlacementObjectives:
     with_score: bool = True
 
     def __call__(self, obj, x):
-        from jaxsoft.placement.objective import _pose_eval, design_term_columns, population_chunks
+        from jaxsoft.placement.objective import design_term_columns, scan_population
 
-        P = x.shape[0]
-        xs, valid = population_chunks(x, obj.chunk)
-
-        def step(ok, args):
-            xc, vc = args
-            vals, flat, inside = _pose_eval(obj, xc)
+        def objectives(xc, vals, pose):
             score = vals.sum(axis=(-2, -1))
             sep = {}
-            for i, (term, v) in enumerate(zip(obj.design_terms, design_term_columns(obj, xc, (flat, inside)))):
+            for i, (term, v) in enumerate(zip(obj.design_terms, design_term_columns(obj, xc, pose))):
                 v = v.sum(-1) if term.separable else v
                 if i in self.separate:
                     sep[i] = v
                 else:
                     score = score + v
             cols = ([score] if self.with_score else []) + [sep[i] for i in self.separate]
-            good = (vals >= 0) & vc[:, None, None]
-            return ok | jnp.any(good, axis=0), jnp.stack(cols, -1)
+            return jnp.stack(cols, -1)
 
-        ok0 = jnp.zeros((obj.n_poses, obj.n_arms), bool)
-        ok, F = jax.lax.scan(step, ok0, (xs, valid))
-        return F.reshape(-1, F.shape[-1])[:P], ok.astype(jnp.int32)
+        return scan_population(obj, x, objectives)
 
 
 # --------------------------------------------------- a placement's front, as data

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsoft.placement.ga import compile_program, ga_program, population_for, run_ga
+from jaxsoft.placement.ga import compile_program, ga_program, population_for, program_args, run_ga
 from jaxsoft.placement.objective import (FoldedTable, channels_needed, design_term_values, fold_bin_scores,
                                          make_objective, pose_bins_of_designs, pose_values, score_population,
                                          weight_per_arm)
@@ -274,13 +274,11 @@ def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = 
     t2 = time.perf_counter()
     population = population_for(mesh, s.population)
     prog = ga_program(score_population, population, s.generations, chunk_generations, mesh)
-    args = (jnp.asarray(lower, jnp.float32), jnp.asarray(upper, jnp.float32), jnp.asarray(perturb, jnp.float32),
-            jnp.asarray(s.mutation_prob, jnp.float32))
-    report(progress, "compile", 0, 1, f"compiling the GA (population {population}, {s.generations} generations, "
-                                      f"{task.n_poses} poses x {task.n_arms} arms; {estimate.text()})")
-    prog = compile_program(prog, obj, *args)
+    args = program_args(lower, upper, perturb, s.mutation_prob)
+    prog = compile_program(prog, obj, *args, progress=progress,
+                           message=f"compiling the GA (population {population}, {s.generations} generations, "
+                                   f"{task.n_poses} poses x {task.n_arms} arms; {estimate.text()})")
     t3 = time.perf_counter()
-    report(progress, "compile", 1, 1)
     report(progress, "optimize", 0, s.generations, "optimising ...")
     res = run_ga(score_population, obj, *args[:3], key=jax.random.key(s.seed), population=population,
                  generations=s.generations, mutation_prob=args[3], program=prog, progress=progress, cancel=cancel)
