@@ -31,8 +31,7 @@ def plot_convergence(result, path) -> Path:
     ax.grid(True, alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    save_figure(fig, path)
-    return path
+    return save_figure(fig, path)
 
 
 def _triad(ax, T, length, lw=1.5, alpha=1.0):
@@ -70,8 +69,7 @@ def plot_scene(result, path) -> Path:
     ax.set_title(f"{task.name}: bases, path, grasps\n(green direct, yellow/orange neighbours, red penalty, "
                  "black outside)", fontsize=9)
     fig.tight_layout()
-    save_figure(fig, path)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_front(front, path, title: str = "") -> Path:
@@ -97,8 +95,7 @@ def plot_front(front, path, title: str = "") -> Path:
     fig.suptitle(f"{title or 'Pareto front'}: {len(F)} designs (NSGA-II, population {front.population}, "
                  f"{front.generations} generations)", fontsize=10)
     fig.tight_layout()
-    save_figure(fig, path)
-    return path
+    return save_figure(fig, path)
 
 
 def write_plots(result, out_dir) -> list[Path]:

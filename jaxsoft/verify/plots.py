@@ -49,9 +49,7 @@ def plot_arm_path(name: str, track: ArmTracking, path, as_set: bool = False) -> 
     else:
         ax2.set_title("error along the path" + (f" (red: joint jump at {jumps})" if jumps else ""))
     fig.tight_layout()
-    path = Path(path)
-    save_figure(fig, path)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_perturbation(report: VerifyReport, path) -> Path:
@@ -76,9 +74,7 @@ def plot_perturbation(report: VerifyReport, path) -> Path:
         ax.legend(fontsize=8)
     fig.suptitle(f"tracking from the optimum vs {study.n} perturbed placements")
     fig.tight_layout()
-    path = Path(path)
-    save_figure(fig, path)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_set_paths(report: VerifyReport, path) -> Path:
@@ -103,9 +99,7 @@ def plot_set_paths(report: VerifyReport, path) -> Path:
     for ax in axes.ravel()[n:]:
         ax.axis("off")
     fig.tight_layout()
-    path = Path(path)
-    save_figure(fig, path)
-    return path
+    return save_figure(fig, path)
 
 
 def write_plots(out_dir, report: VerifyReport) -> list[Path]:

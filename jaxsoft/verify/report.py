@@ -61,8 +61,31 @@ class ArmReport:
         return cls(arm=d["arm"], tracking=t, kind=str(d.get("kind", "path")), failed=failed)
 
 
+class _AllArms:
+    """The worst of the per-arm checks of a report whose ``arms`` are :class:`ArmReport` objects."""
+
+    arms: tuple
+
+    @property
+    def max_pos_err_m(self) -> float:
+        return max(a.check.max_pos_err_m for a in self.arms)
+
+    @property
+    def max_rot_err_deg(self) -> float:
+        return max(a.check.max_rot_err_deg for a in self.arms)
+
+    @property
+    def all_reached(self) -> bool:
+        return all(a.check.all_reached for a in self.arms)
+
+    @property
+    def follows(self) -> bool:
+        """Every arm reaches every pose without a joint jump."""
+        return all(a.check.follows for a in self.arms)
+
+
 @dataclass(frozen=True)
-class PathReport:
+class PathReport(_AllArms):
     """A path planned through a set (a grid's diagonal, or a task's [[check.paths]]): its
     name and one :class:`ArmReport` per arm (a joint path along it)."""
 
@@ -72,14 +95,6 @@ class PathReport:
     @property
     def n_poses(self) -> int:
         return int(self.arms[0].tracking.reached.shape[0])
-
-    @property
-    def max_rot_err_deg(self) -> float:
-        return max(a.check.max_rot_err_deg for a in self.arms)
-
-    @property
-    def max_pos_err_m(self) -> float:
-        return max(a.check.max_pos_err_m for a in self.arms)
 
     def to_dict(self) -> dict:
         return {"name": self.name, "n_poses": self.n_poses, "max_pos_err_m": self.max_pos_err_m,
@@ -91,7 +106,7 @@ class PathReport:
 
 
 @dataclass(frozen=True)
-class VerifyReport:
+class VerifyReport(_AllArms):
     """Verification of a placement (:func:`jaxsoft.verify.verify_placement`).
 
     source: the placement's file or name; n_poses: K; settings: the seed and the joint-path
@@ -112,23 +127,6 @@ class VerifyReport:
     kind: str = "path"
     paths: tuple = ()
     clearance: object = None
-
-    @property
-    def max_pos_err_m(self) -> float:
-        return max(a.check.max_pos_err_m for a in self.arms)
-
-    @property
-    def max_rot_err_deg(self) -> float:
-        return max(a.check.max_rot_err_deg for a in self.arms)
-
-    @property
-    def all_reached(self) -> bool:
-        return all(a.check.all_reached for a in self.arms)
-
-    @property
-    def follows(self) -> bool:
-        """Every arm reaches every pose without a joint jump."""
-        return all(a.check.follows for a in self.arms)
 
     def to_dict(self) -> dict:
         out = {"source": self.source, "kind": self.kind, "n_poses": self.n_poses, "settings": dict(self.settings),
