@@ -68,18 +68,25 @@ def _band(ax, xs, groups, label, color):
         ax.plot([x] * len(g), [r.score for r in g], ".", color=color, alpha=0.5, ms=3)
 
 
+def _score_bands(series, x_pos, label):
+    """A figure with one :func:`_band` per series (the first MAX_CURVES): ``series`` maps
+    a setting's key to its runs by x, ``x_pos(x)`` places x on the axis, ``label(key,
+    groups)`` names the band."""
+    fig, ax = pyplot().subplots(figsize=(7, 4.5))
+    for i, (k, by_x) in enumerate(list(series.items())[:MAX_CURVES]):
+        xs = sorted(by_x)
+        groups = [by_x[x] for x in xs]
+        _band(ax, [x_pos(x) for x in xs], groups, label(k, groups), f"C{i}")
+    return fig, ax
+
+
 def _population(rows):
     series = _series(rows, lambda r: (r.study, r.problem_key, r.generations, r.perturb_m, r.perturb_deg,
                                       r.mutation_prob, r.ik_check, _arms(r)), lambda r: r.population)
     if not series:
         return None
-    plt = pyplot()
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    for i, (k, by_x) in enumerate(list(series.items())[:MAX_CURVES]):
-        xs = sorted(by_x)
-        groups = [by_x[x] for x in xs]
-        label = f"{_task_names(sum(groups, []))}, perturbation {k[3]:g} m / {k[4]:g} deg"
-        _band(ax, xs, groups, label, f"C{i}")
+    fig, ax = _score_bands(series, lambda x: x, lambda k, groups: f"{_task_names(sum(groups, []))}, perturbation "
+                                                                  f"{k[3]:g} m / {k[4]:g} deg")
     ax.set_xscale("log")
     label_axes(ax, xlabel="population", ylabel="best score (Algorithm 5)",
                title="score against population: median, 10-90 % of seeds, each seed", legend=dict(fontsize=7))
@@ -91,19 +98,19 @@ def _perturbation(rows):
                                       r.ik_check, _arms(r)), lambda r: (r.perturb_m, r.perturb_deg))
     if not series:
         return None
-    plt = pyplot()
-    fig, ax = plt.subplots(figsize=(7, 4.5))
     ticks = sorted({x for by_x in series.values() for x in by_x})
-    for i, (k, by_x) in enumerate(list(series.items())[:MAX_CURVES]):
-        xs = sorted(by_x)
-        groups = [by_x[x] for x in xs]
-        _band(ax, [ticks.index(x) for x in xs], groups, f"{_task_names(sum(groups, []))}, population {k[2]}",
-              f"C{i}")
+    fig, ax = _score_bands(series, ticks.index, lambda k, groups: f"{_task_names(sum(groups, []))}, population {k[2]}")
     ax.set_xticks(range(len(ticks)), [f"{m:g} m / {d:g} deg" for m, d in ticks])
     label_axes(ax, xlabel="perturbation sizes of the best design's copy (position / angle)",
                ylabel="best score (Algorithm 5)",
                title="score against perturbation size: median, 10-90 % of seeds, each seed", legend=dict(fontsize=7))
     return fig
+
+
+def _settings(rows):
+    """The rows' settings (as the report lists them) and the overrides they all share."""
+    settings = study_report(rows).settings
+    return settings, common_overrides(settings)
 
 
 def _convergence(rows):
@@ -113,8 +120,7 @@ def _convergence(rows):
             by_setting.setdefault((r.study, r.setting_key), []).append(r)
     if not by_setting:
         return None
-    settings = study_report(rows).settings
-    common = common_overrides(settings)
+    settings, common = _settings(rows)
     labels = {(s.study, s.setting_key): s.label_without(common) for s in settings}
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(10, 4.5))
@@ -140,8 +146,7 @@ def _verified(rows):
     rows = [r for r in rows if r.verify_pos_err_m is not None]
     if not rows:
         return None
-    settings = study_report(rows).settings
-    common = common_overrides(settings)
+    settings, common = _settings(rows)
     plt = pyplot()
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
     for i, s in enumerate(settings):
