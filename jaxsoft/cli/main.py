@@ -7,6 +7,8 @@ import argparse
 import importlib
 import sys
 
+from jaxsoft.cli.options import add_actions
+
 # Subcommands are the modules of this package that define ``register``; these come first
 # in ``--help``, any others follow alphabetically.
 ORDER = ["place", "verify", "tables", "calibrate", "servo", "robots", "check"]
@@ -41,8 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="JAX-accelerated coordinated multi-arm manipulation with soft robot arms.",
     )
     parser.add_argument("--version", action="version", version=f"jaxsoft {_version()}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    sub.required = True
+    sub = add_actions(parser, "command", "COMMAND")
     for name in _subcommand_modules():
         module = importlib.import_module(f"jaxsoft.cli.{name}")
         if hasattr(module, "register"):

@@ -8,6 +8,13 @@ CACHE_DIR_HELP = "table cache directory (default: $JAXSOFT_CACHE or ~/.cache/jax
 VERBOSE_HELP = "list every missed pose range (default: counts and the first ranges)"
 
 
+def add_actions(p: argparse.ArgumentParser, dest: str, metavar: str):
+    """The subparsers of a command whose first word (stored in ``dest``) picks what it does: one is required."""
+    actions = p.add_subparsers(dest=dest, metavar=metavar)
+    actions.required = True
+    return actions
+
+
 def add_cache_dir(p: argparse.ArgumentParser, help: str = CACHE_DIR_HELP) -> None:
     """``--cache-dir``: where the workspace tables are read and written."""
     p.add_argument("--cache-dir", help=help)

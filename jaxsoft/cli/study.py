@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import sys
 
-from jaxsoft.cli.options import add_cache_dir, add_output_flags
+from jaxsoft.cli.options import add_actions, add_cache_dir, add_output_flags
 from jaxsoft.validate import COUNT
 
 
@@ -16,8 +16,7 @@ def register(sub):
         "study", help="batch placement studies: sweeps of tasks, settings and seeds, resumable, in SQLite",
         description="Run a study file's sweeps (tasks x overrides x seeds) on this machine or on Ray, into a SQLite "
                     "database that a rerun resumes; show its status; report statistics per setting and plots.")
-    s = p.add_subparsers(dest="study_command", metavar="SUBCOMMAND")
-    s.required = True
+    s = add_actions(p, "study_command", "SUBCOMMAND")
 
     r = s.add_parser("run", help="run the runs of a study file that are not in the database yet",
                      description="Run every run of STUDY that is not in the database yet (a killed or interrupted "

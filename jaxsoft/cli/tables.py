@@ -6,7 +6,7 @@ import json
 import math
 import time
 
-from jaxsoft.cli.options import add_cache_dir
+from jaxsoft.cli.options import add_actions, add_cache_dir
 from jaxsoft.validate import COUNT, FINITE, POSITIVE, SEED, float_arg
 
 
@@ -14,8 +14,7 @@ def register(sub):
     p = sub.add_parser("tables", help="build or inspect workspace tables (Algorithm 4)",
                        description="Build an arm's workspace table (FK, manipulability and payload binned "
                                    "over a joint grid), or show what a saved table holds.")
-    tsub = p.add_subparsers(dest="tables_command", metavar="ACTION")
-    tsub.required = True
+    tsub = add_actions(p, "tables_command", "ACTION")
     b = tsub.add_parser("build", help="build a table into the cache (or --out FILE)",
                         description="Build a workspace table. Spec options default to the robot's default "
                                     "spec (Table 4.1 for kaa and baxter_*).")
