@@ -398,6 +398,10 @@ def run_trajectory(robot, plant, true, n_arms, delta, duration, key, laws=("ik_o
         pe, re = out["pos_err"][sl] * 1e3, np.degrees(out["rot_err"][sl])
         med, p90 = np.median(pe, 0), np.percentile(pe, 90, 0)
         res["modes"][law] = {"max_median_pos_err_mm": float(med[moving].max()),
+                             # when the maximum falls (a start transient, or a noise peak) and the
+                             # median's mean over the motion (less sensitive to one peak of few arms)
+                             "t_of_max_median_s": float(t[moving][np.argmax(med[moving])]),
+                             "mean_median_pos_err_mm": float(med[moving].mean()),
                              "max_p90_pos_err_mm": float(p90[moving].max()),
                              "max_median_rot_err_deg": float(np.median(re, 0)[moving].max()),
                              "median_pos_err_at_start_mm": float(med[int(HOLD_S * 20) - 1]),
