@@ -19,6 +19,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from jaxsoft.files import cache_folder
+
 ENV = "JAXSOFT_COMPILE_CACHE"  # a directory, or "off"
 
 
@@ -28,10 +30,7 @@ def compilation_cache_dir() -> Path | None:
     env = os.environ.get(ENV, "")
     if env.lower() in ("off", "0", "no", "false"):
         return None
-    if env:
-        return Path(env)
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "jaxsoft" / "xla"
+    return cache_folder("xla", env)
 
 
 def enable_compilation_cache(path=None, min_compile_time_s: float = 0.0) -> Path | None:

@@ -185,6 +185,14 @@ def write_json_atomic(data, path, *, indent: int | None = 1, default=None) -> Pa
     return Path(path)
 
 
+def cache_folder(name: str, env: str = "") -> Path:
+    """A cache's folder: ``env`` (an environment variable's value) when set, else
+    $XDG_CACHE_HOME/jaxsoft/NAME (default ~/.cache/jaxsoft/NAME)."""
+    if env:
+        return Path(env)
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "jaxsoft" / name
+
+
 # ------------------------------------------------------------------ checks before the work
 
 

@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxsoft.errors import TableFileError
-from jaxsoft.files import atomic_open
+from jaxsoft.files import atomic_open, cache_folder
 from jaxsoft.progress import ProgressFn, report
 from jaxsoft.tables.spec import TableSpec, default_spec
 from jaxsoft.tables.table import Table, host_zeros
@@ -293,11 +293,7 @@ def cache_dir(cache_dir=None) -> Path:
     $XDG_CACHE_HOME/jaxsoft/tables (default ~/.cache/jaxsoft/tables)."""
     if cache_dir is not None:
         return Path(cache_dir)
-    env = os.environ.get("JAXSOFT_CACHE")
-    if env:
-        return Path(env)
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "jaxsoft" / "tables"
+    return cache_folder("tables", os.environ.get("JAXSOFT_CACHE", ""))
 
 
 def cache_path(robot, spec: TableSpec, cache_dir_=None) -> Path:
