@@ -12,6 +12,7 @@ session by itself: commands sent meanwhile are counted as ``unsent``. Standard l
 
 from __future__ import annotations
 
+import contextlib
 import os
 import selectors
 import socket
@@ -46,7 +47,7 @@ class ClientStats:
         return self.sent - self.acked - sum(self.refused.values())
 
 
-class AgentClient:
+class AgentClient(contextlib.AbstractContextManager):
     """Connect to the agent at ``address`` (host, port) with the shared ``key``.
 
     ``record_latency``: keep, per acknowledged command, the one-way latency (the agent's
@@ -172,10 +173,7 @@ class AgentClient:
             self._sel.close()
             self.sock.close()
 
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
+    def __exit__(self, *exc):  # __enter__ (AbstractContextManager) returns the client
         self.close()
 
     # --- requests -----------------------------------------------------------------

@@ -15,6 +15,7 @@ a row: an ``ok`` row is never replaced; a ``failed`` one only by a retry of the 
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import json
 import sqlite3
@@ -52,7 +53,7 @@ CREATE INDEX IF NOT EXISTS runs_setting ON runs (study, setting_key);
 """
 
 
-class StudyStore:
+class StudyStore(contextlib.AbstractContextManager):
     """A study database at ``path`` (created with its folder if missing).
 
     ``timeout_s``: how long a write waits for another writer before giving up.
@@ -153,10 +154,7 @@ class StudyStore:
     def close(self) -> None:
         self._db.close()
 
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
+    def __exit__(self, *exc):  # __enter__ (AbstractContextManager) returns the store
         self.close()
 
 
