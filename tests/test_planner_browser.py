@@ -179,12 +179,13 @@ def fill(page, label, value, index=0):
 
 
 # Headless Chromium draws WebGL in software: its GPU process keeps 1.8 of the 2 cores busy
-# (about 3 frames per second), and the page can stall in a GL call for seconds. With the other
-# test worker and the planner's compiles on the machine, one slider move took 4-27 s in the
-# browser before the planner saw it (the planner itself answered in 0.03-0.1 s; in the last
-# CI run the GUI seemed blocked for the whole optimisation). So the 3D view's container stays
-# out of the layout while the tests drive the panel (WebGL then draws nothing: 0.15 cores),
-# and is shown for the screenshots.
+# (about 3 frames per second), and the page stalls in GL calls. With the other test worker and
+# the planner's compiles on the machine, one slider move took 4-27 s in the browser before the
+# planner saw it (the planner itself answered in 0.03-0.1 s; in one CI run the GUI seemed
+# blocked for the whole optimisation). So the 3D view's container is out of the layout while
+# the tests drive the panel (three.js then draws at size 0: 0.15 cores), and is shown for the
+# screenshots. (Holding three.js's animation frames as well also stops the panel's edits from
+# reaching the planner.)
 HIDE_SCENE = "div:has(> canvas) { display: none !important; }"
 
 
@@ -206,7 +207,7 @@ def shot(page, name, settle_s=0.0):
     path = ARTIFACTS / name
     with scene_shown(page):
         time.sleep(settle_s)
-        page.screenshot(path=str(path))
+        page.screenshot(path=str(path), timeout=120_000)  # the first frame compiles its shaders
     return path
 
 
