@@ -12,7 +12,8 @@ geometry), for King Louie (position only) and Kaa (full pose):
 3. trajectories: Ch. 5's trajectory 1 (0.4 m in x, 0.1 m up) and 2 (0.4 m in x and in y)
    over 10 s and 30 s, the tip kept at its start orientation, from a start pose the arm
    holds; DLS and J^T run the thesis's scheme (the planner's joint path on the nominal
-   model as feed-forward plus the servo's correction), MPC tracks the reference window;
+   model as feed-forward plus the servo's correction), MPC tracks the reference window
+   with the same joint path as the feed-forward of its plan (``with_joint_path``);
    the median over arms of the tip error at each tick and its maximum over the motion;
 4. robustness: steps and trajectory 1 (10 s) with twice the model error, and with twice
    the tracker and joint-sensor noise;
