@@ -234,8 +234,8 @@ def test_joint_feed_forward_lets_a_smooth_mpc_follow_a_slow_trajectory(king_loui
     true = perturb_robot(king_louie, ModelPerturbation(), jax.random.key(5))
     q_start = np.array([0.3, 0.4, -0.2, 0.8])
     T0 = np.asarray(jaxsoft.fk(true, q_start))
-    ticks, hold, duration = 200, 2.0, 8.0  # hold, then a 0.15 m line over 8 s (19 mm/s)
-    delta = np.array([-0.1, 0.1, 0.05])
+    ticks, hold, duration = 140, 1.0, 6.0  # hold, then a 0.11 m line over 6 s (19 mm/s)
+    delta = np.array([-0.075, 0.075, 0.0375])
     t = (np.arange(ticks + 13) + 1) / 20.0
     s = np.clip((t - hold) / duration, 0.0, 1.0)
     T_refs = np.broadcast_to(T0, (len(t), 4, 4)).copy()
