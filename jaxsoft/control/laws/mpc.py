@@ -11,8 +11,9 @@ command in force. The hybrid servo around it keeps its duties (the safety limit 
 tick's step, which is also the plan's rate limit, joint limits, tolerances, bad
 feedback); the robot file's ``[servo.mpc]`` table sets ``joint_wait_s = 0``, since the
 MPC models the joints' response instead of waiting for it, and ``settle_samples = 20``
-(1 s in tolerance: its plan drives the joints past the target while their controller
-removes the sag, so a few ticks in tolerance can end it mid-way).
+(1 s in tolerance; King Louie 40, which lowered its final step error: its plan drives the
+joints past the target while their controller removes the sag, so a few ticks in
+tolerance can end it mid-way).
 
 Joint feed-forward: along a planned trajectory the caller may give the law, each tick,
 the planner's joint path for the next ticks (the ``q_ff`` the hybrid servo adds its
