@@ -104,9 +104,6 @@ def seed(value, field: str = "seed", source: str = "") -> int:
     return integer(value, field, source, lo=0, hi=SEED_MAX)
 
 
-# ------------------------------------------------------------------ command-line flags
-
-
 def table_fields(d, allowed, source: str, prefix: str = "") -> None:
     """A config table whose every key is ``allowed``: else :class:`ConfigError` naming the
     table (``prefix`` without its dot, ``<top>`` for the file) or the unknown field and the
@@ -124,6 +121,9 @@ def unique_names(names, source: str, field, what: str) -> None:
     for i, n in enumerate(names):
         if n in names[:i]:
             raise ConfigError(source, field(i), f"duplicate {what} name {n!r}")
+
+
+# ------------------------------------------------------------------ command-line flags
 
 
 def _named(fn, name):

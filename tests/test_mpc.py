@@ -20,7 +20,7 @@ from jaxsoft.control.mpc.prediction import HorizonProblem, linearize, residuals
 from jaxsoft.control.mpc.solver import gauss_newton
 from jaxsoft.control.response_model import ResponseModel, continuous_matrices, discretize
 from jaxsoft.control.servo import servo_init, servo_step
-from jaxsoft.errors import ConfigError
+from jaxsoft.errors import ConfigError, InputDataError
 from jaxsoft.geometry import make_transform, orientation_error, so3_exp
 from jaxsoft.sim.error_model import ModelPerturbation, perturb_robot
 
@@ -254,6 +254,16 @@ def test_joint_feed_forward_lets_a_smooth_mpc_follow_a_slow_trajectory(king_loui
     mean = {k: float(v[moving].mean()) for k, v in errs.items()}
     assert mean["path"] < 0.5 * mean["held"], mean
     assert errs["path"][moving].max() < 1.5e-3, mean
+
+
+def test_joint_path_of_the_wrong_shape_is_refused(kaa):
+    state = mpc_init(mpc_config(kaa), np.zeros(6, np.float32))
+    N1 = state.path.shape[0]
+    np.testing.assert_array_equal(with_joint_path(state, np.ones((2, 6))).path[-1], np.ones(6))  # padded with its last
+    assert with_joint_path(state, np.ones((N1 + 5, 6))).path.shape == (N1, 6)  # cut to the horizon
+    for bad in (np.zeros((N1, 5)), np.zeros(6), np.zeros((0, 6))):
+        with pytest.raises(InputDataError, match=r"q_path must have shape \(L, 6\)"):
+            with_joint_path(state, bad)
 
 
 def test_mpc_gains_in_the_robot_files_and_their_errors(kaa, king_louie):

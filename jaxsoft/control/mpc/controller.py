@@ -41,6 +41,7 @@ import jax.numpy as jnp
 from jaxsoft.control.mpc.model import PredictionModel, prediction_model
 from jaxsoft.control.mpc.prediction import (HorizonProblem, approach_goal, predicted_tip, tip_offset)
 from jaxsoft.control.mpc.solver import gauss_newton
+from jaxsoft.errors import InputDataError
 from jaxsoft.geometry import so3_exp
 from jaxsoft.kinematics import jacobian
 
@@ -91,8 +92,10 @@ def with_joint_path(state: MPCState, q_path) -> MPCState:
     the command in force (row 0) and at each following tick, cut to the horizon's N + 1
     rows or padded with its last. Call it before each tick that has one (the tick uses it
     and returns the state with it held); the hybrid servo's ``q_ff(t)`` at the same ticks."""
-    N1 = state.path.shape[0]
+    N1, n = state.path.shape
     q_path = jnp.asarray(q_path, state.path.dtype)
+    if q_path.ndim != 2 or q_path.shape[0] < 1 or q_path.shape[1] != n:
+        raise InputDataError(f"with_joint_path: q_path must have shape (L, {n}) with L >= 1, got {q_path.shape}")
     L = q_path.shape[0]
     if L >= N1:
         q_path = q_path[:N1]
