@@ -58,12 +58,22 @@ def test_fit_recovers_known_parameters():
     np.testing.assert_allclose(fit.rms_rad, np.deg2rad(0.2), rtol=0.1)  # the noise: nothing left to fit
 
 
+def poles(model, j=0):
+    """The joint's three poles, sorted [1/s]: the lag's -1/tau and the second-order pair."""
+    pair = np.roots([1.0, 2.0 * model.zeta[j] * model.omega_rad_s[j], model.omega_rad_s[j] ** 2])
+    return np.sort_complex(np.concatenate([[-1.0 / model.tau_s[j]], pair]))
+
+
 def test_fit_of_a_slower_joint_is_not_the_start_guess():
+    # Over-damped (zeta > 1): three real poles (-0.95, -5, -6.5 /s), and any of them can be
+    # the lag, so (tau, omega, zeta) is not unique: (1.047 s, 5.72 rad/s, 1.009) has the same
+    # poles and the same response, and which one the fit reaches depends on float rounding
+    # (it differed between two CPUs). The transfer function is what is identifiable.
     slow = ResponseModel(tau_s=[0.2], omega_rad_s=[2.5], zeta=[1.5])
     t, u = staircase(1, hold=300, steps=8)
     fit = fit_response(ResponseLog(t, u, simulate(slow, t, u, np.zeros(1), noise=1e-4)))
-    np.testing.assert_allclose([fit.model.tau_s[0], fit.model.omega_rad_s[0], fit.model.zeta[0]],
-                               [0.2, 2.5, 1.5], rtol=0.05)
+    np.testing.assert_allclose(poles(fit.model), poles(slow), rtol=0.05)
+    np.testing.assert_allclose(fit.rms_rad, 1e-4, rtol=0.2)  # the noise: the response is matched
 
 
 def test_model_validation_names_the_field():
