@@ -97,6 +97,30 @@ def test_ik_check_moves_an_arm_off_the_other_arms_path(kaa):
     assert back.clearance == ok.clearance and back.summary() == ok.summary()
 
 
+def test_clearance_of_candidates_batched_matches_one_at_a_time(kaa):
+    """The IK check asks for the clearance of C candidate bases in one call (padded to a
+    bucket of 16, 32, ...): each row equals the same base's clearance asked alone (an
+    unbatched path (K, n) from one base)."""
+    task, _ = _pair_task(kaa)
+    shelf = Obstacle("box", "shelf", tuple(map(tuple, np.eye(4).tolist())), (0.3, 0.3, 0.3))
+    col = CollisionSettings((shelf, Obstacle("floor", "floor", z_m=-0.5)), tuple(map(tuple, np.eye(4).tolist())),
+                            (0.1, 0.1, 0.1), margin_m=0.01)
+    chk = ClearanceCheck.of_arms(task.arms, task.object_poses, col)
+    rng = np.random.default_rng(1)
+    crits = chk.criteria(1, {0: (np.eye(4), rng.uniform(-1, 1, (K, 6)))})
+    for C in (3, 20):  # within one bucket, and across two
+        T = np.repeat(np.eye(4)[None], C, 0)
+        T[:, :2, 3] = rng.uniform(-0.6, 0.6, (C, 2))
+        q = rng.uniform(-1, 1, (C, K, 6))
+        for c in crits:
+            both = c.clearance(kaa, q, T)
+            assert both.shape == (C, K)
+            alone = np.stack([c.clearance(kaa, q[i], T[i]) for i in range(C)])
+            # float32 of another program where the bucket differs (C = 20 against 1): an ulp
+            np.testing.assert_allclose(both, alone, rtol=0, atol=1e-6)
+            assert np.isfinite(both).all()
+
+
 def test_clearance_criteria_match_the_summary_and_restrict_to_poses(kaa):
     """Each criterion's clearance per pose equals the summary's minimum; on_poses picks poses."""
     task, _ = _pair_task(kaa)

@@ -83,3 +83,31 @@ def test_ik_check_moves_only_an_arm_that_cannot_follow(kaa):
     assert np.abs(np.diff(r.q, axis=0)).max() < math.radians(20.0)
     sim = load_arm_robot("kaa", "sim")  # the task's joint-limit set
     assert np.all(r.q >= np.asarray(sim.q_min) - 1e-6) and np.all(r.q <= np.asarray(sim.q_max) + 1e-6)
+
+
+def test_designs_scored_and_placed_in_buckets_match_one_at_a_time(kaa):
+    """The IK check scores candidate designs and places their bases in padded buckets of
+    rows (one program per bucket): each row equals the design's own, asked alone, and the
+    objective's own functions."""
+    import jax.numpy as jnp
+
+    from jaxsoft.placement.ik_check import _arm_scores, arm_problem, design_arm_bases
+    from jaxsoft.placement.objective import arm_scores, design_bases
+
+    q = np.linspace([0.1, 0.5, -0.2, -0.6, 0.2, 0.3], [0.4, 0.7, 0.1, -0.3, -0.1, 0.5], K).astype(np.float32)
+    task = _task(kaa, np.asarray(fk(kaa, q), np.float64))
+    obj = uniform_objective(task)
+    prob = arm_problem(task, obj, 0, np.array([-1.5, -1.5]), np.array([1.5, 1.5]), np.array([0.2, 0.2]), {})
+    X = np.random.default_rng(0).uniform(-1.5, 1.5, (19, 2))  # more than one bucket of 16
+    T = design_arm_bases(prob, X)
+    assert T.shape == (19, 4, 4)
+    for i in range(len(X)):
+        np.testing.assert_array_equal(design_arm_bases(prob, X[i:i + 1])[0], T[i])
+    np.testing.assert_array_equal(T, np.asarray(design_bases(obj, jnp.asarray(X, jnp.float32)), np.float64)[:, 0])
+    sc, pen = _arm_scores(obj, X, 0)
+    ref_sc, ref_pen = (np.asarray(v) for v in arm_scores(obj, jnp.asarray(X, jnp.float32), 0))
+    np.testing.assert_array_equal(sc, ref_sc)
+    np.testing.assert_array_equal(pen, ref_pen)
+    for i in (0, 18):
+        one = _arm_scores(obj, X[i:i + 1], 0)
+        assert (one[0][0], one[1][0]) == (sc[i], pen[i])

@@ -32,6 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsoft.collision.shapes import Capsules
+from jaxsoft.compile_cache import cached_jit
 from jaxsoft.robot.model import Robot
 
 log = logging.getLogger(__name__)
@@ -318,3 +319,8 @@ def posed_capsules(model: ArmCapsules, robot: Robot, T_w_a, q) -> Capsules:
     T = jnp.asarray(T_w_a, frames.dtype)[..., None, :, :] @ T
     local = Capsules(jnp.asarray(model.a, frames.dtype), jnp.asarray(model.b, frames.dtype), model.radius)
     return local.transformed(T)
+
+
+# posed_capsules as one program per robot and shape, traced once per machine
+# (compile_cache.cached_jit): eager, each call compiled a dozen small programs
+posed_capsules_jit = cached_jit(posed_capsules)

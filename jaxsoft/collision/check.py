@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsoft.collision.arm_model import BASE_FRAME, ArmCapsules, arm_capsules, posed_capsules
+from jaxsoft.collision.arm_model import BASE_FRAME, ArmCapsules, arm_capsules, posed_capsules, posed_capsules_jit
 from jaxsoft.collision.distance import capsule_box, capsule_capsule, capsule_halfspace
 from jaxsoft.collision.scene import CollisionSettings
 from jaxsoft.collision.shapes import Boxes, Capsules, HalfSpaces
@@ -213,7 +213,8 @@ def _finite_or_none(x: float):
 def clearance_summary(bodies: list[ArmBody], names, T_w_a, qs, T_w_o, collision: CollisionSettings) -> ClearanceSummary:
     """The :class:`ClearanceSummary` of one design: T_w_a (A, 4, 4), qs per arm (K, n_i)."""
     T_w_a = np.asarray(T_w_a, np.float32)
-    caps = [jax.tree_util.tree_map(np.asarray, posed_capsules(b.capsules, b.robot, T_w_a[i], np.asarray(q, np.float32)))
+    caps = [jax.tree_util.tree_map(np.asarray, posed_capsules_jit(b.capsules, b.robot, jnp.asarray(T_w_a[i]),
+                                                                  jnp.asarray(np.asarray(q, np.float32))))
             for i, (b, q) in enumerate(zip(bodies, qs))]  # a, b (K, C_i, 3)
     A = len(bodies)
     pairs, objs, scenes = [], [], []

@@ -32,11 +32,17 @@ import numpy as np
 from jaxsoft.collision import (ArmBody, Boxes, Capsules, ClearanceSummary, CollisionSettings, HalfSpaces,
                                arm_capsules, capsule_box, capsule_capsule, capsule_halfspace, clearance_summary,
                                posed_capsules)
-from jaxsoft.collision.arm_model import BASE_FRAME
+from jaxsoft.collision.arm_model import BASE_FRAME, posed_capsules_jit
+from jaxsoft.compile_cache import cached_jit
+from jaxsoft.ik import batch_bucket
 from jaxsoft.placement.criteria import PoseCriterion
 
 
-@functools.partial(jax.jit, static_argnames=("kind", "keep"))
+ROW_BUCKET = 16  # bases per call of _clearance are padded to at least this many (as the IK check's designs)
+
+
+# traced once per machine (compile_cache.cached_jit): it was traced in every process, 0.1-0.3 s each
+@cached_jit(static_argnames=("kind", "keep"))
 def _clearance(model, robot, T_w_a, q, target, *, kind: str, keep: tuple):
     """(..., K) smallest signed distance [m] of the arm's capsules (those with ``keep``)
     posed at bases T_w_a (..., 4, 4) and configurations q (..., K, n) to ``target``: another
@@ -76,9 +82,16 @@ class Clearance(PoseCriterion):
 
     def clearance(self, robot, q, T_w_a) -> np.ndarray:
         """(..., K) signed clearance [m] of configurations q (..., K, n) from bases T_w_a (..., 4, 4)."""
-        q = jnp.asarray(np.asarray(q), jnp.float32)
-        T = jnp.asarray(np.broadcast_to(np.asarray(T_w_a, np.float32), q.shape[:-2] + (4, 4)))
-        return np.asarray(_clearance(self.body.capsules, robot, T, q, self.target, kind=self.kind, keep=self.keep))
+        q = np.asarray(q, np.float32)
+        batch, (K, n) = q.shape[:-2], q.shape[-2:]
+        T = np.broadcast_to(np.asarray(T_w_a, np.float32), batch + (4, 4)).reshape(-1, 4, 4)
+        q = q.reshape(-1, K, n)
+        C = len(q)  # the bases padded to a bucket (copies of the last): one program per bucket and K
+        pad = max(ROW_BUCKET, batch_bucket(C)) - C
+        T, q = (np.concatenate([a, np.repeat(a[-1:], pad, 0)]) for a in (T, q))
+        d = _clearance(self.body.capsules, robot, jnp.asarray(T), jnp.asarray(q), self.target, kind=self.kind,
+                       keep=self.keep)
+        return np.asarray(d)[:C].reshape(batch + (K,))
 
     def passes(self, robot, tracking, T_w_a):
         return self.clearance(robot, tracking.q, T_w_a) >= self.margin
@@ -121,8 +134,8 @@ class ClearanceCheck:
 
     def posed(self, i: int, T_w_a, q) -> Capsules:
         """Arm i's capsules along its path: a, b (K, C, 3), radius (C,), numpy."""
-        c = posed_capsules(self.bodies[i].capsules, self.bodies[i].robot, jnp.asarray(np.asarray(T_w_a, np.float32)),
-                           jnp.asarray(np.asarray(q, np.float32)))
+        c = posed_capsules_jit(self.bodies[i].capsules, self.bodies[i].robot,
+                               jnp.asarray(np.asarray(T_w_a, np.float32)), jnp.asarray(np.asarray(q, np.float32)))
         return Capsules(np.asarray(c.a), np.asarray(c.b), np.asarray(c.radius))
 
     def criteria(self, i: int, others: dict) -> tuple[Clearance, ...]:

@@ -50,6 +50,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxsoft.compile_cache import cached_jit
 from jaxsoft.geometry_np import rotation_angle
 from jaxsoft.placement.clearance import ClearanceCheck
 from jaxsoft.placement.criteria import PoseCriterion, task_criteria, with_criteria
@@ -62,7 +63,34 @@ from jaxsoft.tracking import PathCheck, check_paths, reach_poses, track_paths
 
 log = logging.getLogger(__name__)
 
-_arm_scores = jax.jit(arm_scores, static_argnames=("arm",))
+# Compiled once per machine (the traces persist, compile_cache.cached_jit), the arm a traced
+# index (one program for every arm), the designs in buckets of rows (one program per bucket):
+# eager operations here compiled one small program each, 124 of them, seconds with an empty
+# compilation cache and 1-2 s even from a warm one.
+_arm_scores_jit = cached_jit(arm_scores)
+_design_bases = cached_jit(design_bases)
+ROW_BUCKET = 16  # designs per call of the small programs below are padded to a multiple of this
+
+
+def _rows(n: int) -> int:
+    """The padded row count of ``n`` designs: at least :data:`ROW_BUCKET`, else :func:`jaxsoft.ik.batch_bucket`."""
+    from jaxsoft.ik import batch_bucket
+
+    return max(ROW_BUCKET, batch_bucket(n))
+
+
+def _pad_rows(X, dtype) -> tuple[jax.Array, int]:
+    """Designs X (C, D) padded with copies of the last to :func:`_rows` (C) rows, as ``dtype``."""
+    X = np.asarray(X)
+    C = len(X)
+    return jnp.asarray(np.concatenate([X, np.repeat(X[-1:], _rows(C) - C, 0)]), dtype), C
+
+
+def _arm_scores(obj: PlacementObjective, X, arm: int):
+    """:func:`~jaxsoft.placement.objective.arm_scores` of designs X (C, D): (scores (C,), penalised poses (C,))."""
+    Xp, C = _pad_rows(X, obj.p_w_e.dtype)
+    sc, pen = _arm_scores_jit(obj, Xp, jnp.int32(arm))
+    return np.asarray(sc)[:C], np.asarray(pen)[:C]
 
 
 @dataclass(frozen=True)
@@ -215,7 +243,7 @@ def check_arm(prob: ArmProblem, x: np.ndarray, *, key, search: SearchSettings = 
     before, before_q = before[0], before_q[0]
     # Scored in the candidates' batch shape (search.n_sampled rows): one compiled program.
     X0 = np.repeat(x[None], search.n_sampled, 0)
-    sc0, pen0 = (np.asarray(v) for v in _arm_scores(prob.obj, jnp.asarray(X0, prob.obj.p_w_e.dtype), prob.arm))
+    sc0, pen0 = _arm_scores(prob.obj, X0, prob.arm)
     score0, pen0 = float(sc0[0]), int(pen0[0])
     found, rounds = SearchOutcome(x, before, before_q, score0, 0), ()
     if not before.follows and prob.idx.size:
@@ -316,7 +344,7 @@ def candidate_designs(prob: ArmProblem, center: np.ndarray, pen0: int, *, key, r
         X[:, idx] = lo + 0.5 * (u + 1.0) * (hi - lo)
     else:
         X[:, idx] = np.clip(center[idx] + u * prob.perturb[idx] * scale, lo, hi)
-    sc, pen = (np.asarray(v) for v in _arm_scores(prob.obj, jnp.asarray(X, prob.obj.p_w_e.dtype), prob.arm))
+    sc, pen = _arm_scores(prob.obj, X, prob.arm)
     admissible = np.nonzero(pen <= max(pen0, int(pen.min())))[0]
     # Half the best by score, half drawn from the rest: the bins' ranking says little
     # about which bases keep the joints clear of their limits.
@@ -354,7 +382,8 @@ def grid_corners(grid: PoseGrid) -> tuple[int, ...]:
 
 def design_arm_bases(prob: ArmProblem, X) -> np.ndarray:
     """The arm's base T_w_a (C, 4, 4) in designs X (C, D), float64."""
-    return np.asarray(design_bases(prob.obj, jnp.asarray(X, prob.obj.p_w_e.dtype)), np.float64)[:, prob.arm]
+    Xp, C = _pad_rows(X, prob.obj.p_w_e.dtype)
+    return np.asarray(_design_bases(prob.obj, Xp), np.float64)[:C, prob.arm]
 
 
 def design_arm_grasps(prob: ArmProblem, X) -> np.ndarray:
