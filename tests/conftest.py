@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
+import tempfile
 
 # Tests run on CPU; two host devices let the sharding tests run without a GPU. XLA's CPU
 # backend without LLVM optimisation: the suite's time is mostly compiling small programs,
@@ -13,8 +16,15 @@ import os
 # inherit it.
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=2 --xla_backend_optimization_level=0")
-# CLI tests must not fill the user's compilation cache (jaxsoft.compile_cache).
-os.environ.setdefault("JAXSOFT_COMPILE_CACHE", "off")
+# The tests must not fill the user's compilation cache (jaxsoft.compile_cache), but they
+# share one of their own: the process that loads this first (xdist's controller, before it
+# starts the workers) makes a temporary folder that the workers and the command-line tests'
+# subprocesses inherit, and removes it at exit. Programs compiled by one test file are then
+# loaded by the others (the calibration, IK and path planner programs recur across files):
+# a whole-suite run took 8 min 11 s of CPU against 8 min 41 s with the cache off.
+if "JAXSOFT_COMPILE_CACHE" not in os.environ:
+    os.environ["JAXSOFT_COMPILE_CACHE"] = tempfile.mkdtemp(prefix="jaxsoft-test-xla-")
+    atexit.register(shutil.rmtree, os.environ["JAXSOFT_COMPILE_CACHE"], ignore_errors=True)
 
 import numpy as np
 import pytest
