@@ -267,6 +267,11 @@ def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = 
     """
     s = task.settings
     estimate = check_fits(ga_estimate(task, s.population, s.generations), GA_KNOB)  # before any table is loaded
+    primer = None
+    if ik_check:  # the IK check's programs compile beside the tables, the fold and the GA
+        from jaxsoft.placement.ik_check import Primer
+
+        primer = Primer(task)
     prep = prepare_objective(task, cache_dir=cache_dir, progress=progress, tables=tables, folds=folds, chunk=chunk,
                              cache_folds=cache_folds)
     obj, lower, upper, perturb = prep.obj, prep.lower, prep.upper, prep.perturb
@@ -286,6 +291,7 @@ def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = 
     t4 = time.perf_counter()
     return checked_result(task, prep, np.asarray(res.best_x, np.float64), float(res.best_score),
                           ik_check=ik_check, criteria=criteria, progress=progress, cancel=cancel,
+                          ik_kwargs={"primer": primer} if primer is not None else None,
                           max_history=np.asarray(res.max_history, np.float64),
                           mean_history=np.asarray(res.mean_history, np.float64),
                           ever_reached=np.asarray(res.flags) > 0, n_evaluated=int(population * (s.generations + 1)),
