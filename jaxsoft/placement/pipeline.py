@@ -284,6 +284,9 @@ def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = 
                            message=f"compiling the GA (population {population}, {s.generations} generations, "
                                    f"{task.n_poses} poses x {task.n_arms} arms; {estimate.text()})")
     t3 = time.perf_counter()
+    if primer is not None:  # the GA's run uses both cores: beside the primer's compiles it ran 2-10x slower
+        primer.wait()
+    t3, waited = time.perf_counter(), time.perf_counter() - t3
     report(progress, "optimize", 0, s.generations, "optimising ...")
     res = run_ga(score_population, obj, *args[:3], key=jax.random.key(s.seed), population=population,
                  generations=s.generations, mutation_prob=args[3], program=prog, progress=progress, cancel=cancel)
@@ -296,7 +299,8 @@ def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = 
                           mean_history=np.asarray(res.mean_history, np.float64),
                           ever_reached=np.asarray(res.flags) > 0, n_evaluated=int(population * (s.generations + 1)),
                           population=population,
-                          timings=prep.timings | {"compile_s": t3 - t2, "optimize_s": t4 - t3})
+                          timings=prep.timings | {"compile_s": t3 - waited - t2, "optimize_s": t4 - t3}
+                          | ({"ik_primer_wait_s": waited} if primer is not None else {}))
 
 
 @dataclasses.dataclass(frozen=True)
