@@ -227,13 +227,14 @@ def servo_step(robot: Robot, config: ServoConfig, state: ServoState, T_des, T_me
     if not config.position_only:
         in_tol &= jnp.linalg.norm(dx[3:]) <= config.tol_rot_rad
     # Lines 10-14: the law's step, limited; move only while the error exceeds the tolerance.
+    # (A law that does not hold in tolerance, the MPC, moves every servo tick: see ServoLaw.)
     T_ref = T_des[None] if T_ref is None else T_ref
-    dq, law_state = get_law(config.law).step(robot, config, state.law,
-                                             LawInput(q_est, state.q_cmd, dx, dx_dot, T_des, T_meas, T_ref))
+    law = get_law(config.law)
+    dq, law_state = law.step(robot, config, state.law, LawInput(q_est, state.q_cmd, dx, dx_dot, T_des, T_meas, T_ref))
     keep = servoing & finite
     guard = _guard(robot, config, state, dx, keep)
     dq = jnp.clip(dq * guard.step_scale, -config.dq_max_rad, config.dq_max_rad)
-    move = keep & ~in_tol & ~guard.regress
+    move = keep & ~guard.regress & (~in_tol if law.holds_in_tolerance else True)
     q_from = jnp.where(guard.regress, guard.q_best, state.q_cmd)  # back to the best command
     q_cmd = jnp.where(move, clamp_to_limits(robot, q_from + dq), q_from)
 

@@ -113,13 +113,18 @@ class ServoLaw(NamedTuple):
     state at the start; ``step(robot, config, law_state, LawInput)`` returns (dq (n,),
     new law state): the servo limits the step, adds it to the command and clamps it to
     the joint limits, and keeps the new state only on ticks that servo with finite
-    feedback."""
+    feedback. ``holds_in_tolerance``: the servo holds the command while the measured error
+    is within tolerance (Algorithm 3, line 10; the J^T and DLS laws, whose step is a
+    correction on top of a feed-forward path); False for a law that sends an absolute
+    command planned along a moving reference and filters the noise itself (the MPC):
+    holding it there stops the arm while the reference moves on."""
 
     name: str
     summary: str
     gains: type
     init: Callable[[Any, jax.Array], Any]
     step: Callable[[Any, Any, Any, LawInput], tuple[jax.Array, Any]]
+    holds_in_tolerance: bool = True
 
 
 def stateless_init(config, q_cmd):

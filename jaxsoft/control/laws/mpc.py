@@ -15,6 +15,14 @@ MPC models the joints' response instead of waiting for it, and ``settle_samples 
 joints past the target while their controller removes the sag, so a few ticks in
 tolerance can end it mid-way).
 
+The servo does not hold the MPC's command while the measured error is within tolerance
+(``holds_in_tolerance = False``): the J^T and DLS laws' hold keeps their correction while
+the feed-forward path moves on, but the MPC's command is absolute, so holding it stopped
+the arm on a moving reference whenever the noisy error dipped under ``tol_pos_m`` (King
+Louie, 1 mm: a third of the ticks), which was the MPC's start-of-motion error; it filters
+the tracker's noise itself. The tolerance still counts the ticks that end a step
+(``settle_samples``).
+
 Joint feed-forward: along a planned trajectory the caller may give the law, each tick,
 the planner's joint path for the next ticks (the ``q_ff`` the hybrid servo adds its
 correction to) with :func:`jaxsoft.control.mpc.with_joint_path` on the law's state
@@ -88,4 +96,4 @@ def _step(robot, config, state, x: LawInput):
 
 
 MPC = ServoLaw(name="mpc", summary="task-space model predictive control (joint-response model, fixed-cost solver)",
-               gains=MPCGains, init=mpc_init, step=_step)
+               gains=MPCGains, init=mpc_init, step=_step, holds_in_tolerance=False)
