@@ -436,11 +436,58 @@ def _solve_bucket(robot: Robot, T_des, q_start, params, counts, key, *, n_slots:
     (pos_weight, rot_weight or NaN for the default, tol_pos_m, tol_rot_rad,
     restart_spread_rad), counts (4,) int32 = (targets, n_restarts, max_iters, round_iters);
     ``n_slots`` (static) is the bucket of n_restarts (``key`` draws the seeds of all slots)."""
-    dtype = T_des.dtype
-    rw = jnp.where(jnp.isnan(params[1]), default_rot_weight(robot).astype(dtype), params[1])
-    w = ik_weights(robot, dtype, params[0], rw, position_only)
+    w = _problem(robot, params, T_des.dtype, position_only).w
     return _solve(robot, T_des, q_start, w, params[2], params[3], params[4], key, counts[0], counts[1], counts[2],
                   counts[3], n_slots=n_slots, position_only=position_only)
+
+
+# One target (the servo's and the planner's case) runs in two programs, with the result of
+# _solve_bucket: the attempt from the start configuration alone, and only when it fails
+# the restarts' machinery (seeds, slot scheduling, choosing among attempts), which was half
+# of such a call (Baxter, 32 restarts, a target at the start: 0.28 against 0.12 ms with 1
+# restart). A lax.cond between the two inside one program cost 0.06 ms by itself on CPU.
+
+def _problem(robot: Robot, params, dtype, position_only: bool) -> _Problem:
+    rw = jnp.where(jnp.isnan(params[1]), default_rot_weight(robot).astype(dtype), params[1])
+    return _Problem(robot, ik_weights(robot, dtype, params[0], rw, position_only), params[2], params[3])
+
+
+@cached_jit(static_argnames=("position_only",))
+def _first_attempt(robot: Robot, T_des, q_start, params, counts, *, position_only: bool):
+    """Attempt 0 of one target (B = 1) on one lane, in rounds, exactly as
+    :func:`_run_rounds` runs it while the restarts wait: (its slot (1, 1), the result if it
+    converged)."""
+    prob = _problem(robot, params, T_des.dtype, position_only)
+    lo, hi = jnp.asarray(robot.q_min, q_start.dtype), jnp.asarray(robot.q_max, q_start.dtype)
+    seed0 = jnp.clip(q_start, lo, hi)[:, None]  # slot 0 of _restart_seeds
+    first = _initial_slots(robot, seed0, counts[0], jnp.minimum(counts[1], 1))
+    first = jax.lax.while_loop(lambda s: jnp.any(_needs_work(s.status)),
+                               partial(_round, prob, T_des, n_lanes=1, max_iters=counts[2], round_iters=counts[3],
+                                       position_only=position_only), first)
+    return first, _best_attempts(prob, T_des, seed0, first, position_only)
+
+
+@cached_jit(static_argnames=("n_slots", "position_only"))
+def _after_first_attempt(robot: Robot, T_des, q_start, params, counts, key, first: _Slots, *, n_slots: int,
+                         position_only: bool) -> IKResult:
+    """The rounds of :func:`_solve_bucket` from the point where attempt 0 (``first``,
+    from :func:`_first_attempt`) failed."""
+    prob = _problem(robot, params, T_des.dtype, position_only)
+    seeds = _restart_seeds(robot, q_start, key, params[4], n_slots)
+    slots = _initial_slots(robot, seeds, counts[0], counts[1])
+    slots = _Slots(*(x.at[:, :1].set(f) for x, f in zip(slots, first)))
+    slots = _run_rounds(prob, T_des, slots, max_iters=counts[2], round_iters=counts[3], position_only=position_only)
+    return _best_attempts(prob, T_des, seeds, slots, position_only)
+
+
+def _solve_one(robot: Robot, T_des, q_start, params, counts, key, *, n_slots: int, position_only: bool) -> IKResult:
+    """:func:`_solve_bucket` for one target, in :func:`_first_attempt` and, when that
+    fails, :func:`_after_first_attempt`."""
+    first, res = _first_attempt(robot, T_des, q_start, params, counts, position_only=position_only)
+    if n_slots == 1 or int(np.asarray(first.status)[0, 0]) == _CONVERGED:
+        return res
+    return _after_first_attempt(robot, T_des, q_start, params, counts, key, first, n_slots=n_slots,
+                                position_only=position_only)
 
 
 def _reach(robot: Robot):
@@ -494,7 +541,9 @@ def solve_ik(robot: Robot, T_target, *, key, q_init=None, n_restarts: int = 16, 
         :class:`IKResult` of NumPy arrays with batch shape (...). The call compiles one
         program per bucket of sizes (:func:`batch_bucket` of the number of targets and of
         ``n_restarts``: 1, 2, 4, ... 4096, then multiples of 4096) and per ``position_only``;
-        other counts, tolerances, weights and iteration limits reuse it. Under ``jit``
+        other counts, tolerances, weights and iteration limits reuse it. A single target
+        runs its first attempt in a program of its own and the restarts only if that fails
+        (the same result, in less than half the time when the start is near a solution). Under ``jit``
         (traced robot, targets or key) it is the same solver on the traced arrays, returning
         JAX arrays, with the counts and ``position_only`` static.
     """
@@ -532,8 +581,9 @@ def solve_ik(robot: Robot, T_target, *, key, q_init=None, n_restarts: int = 16, 
     params = np.array([pos_weight, np.nan if rot_weight is None else rot_weight, tol_pos_m, tol_rot_rad,
                        restart_spread_rad], dtype)
     counts = np.array([B, n_restarts, max_iters, round_iters], np.int32)
-    res = _solve_bucket(robot, T_pad, q_pad, params, counts, key, n_slots=batch_bucket(int(n_restarts)),
-                        position_only=bool(position_only))
+    solve = _solve_one if Bp == 1 else _solve_bucket
+    res = solve(robot, T_pad, q_pad, params, counts, key, n_slots=batch_bucket(int(n_restarts)),
+                position_only=bool(position_only))
     return IKResult(*(np.asarray(x)[:B].reshape(batch + x.shape[1:]) for x in res))
 
 

@@ -171,3 +171,32 @@ def test_counts_within_a_bucket_do_not_recompile(kaa):
         assert int(res.attempts[0]) == restarts and not res.success[0]
         assert bool(np.all(res.success[1:])) and np.all(res.pos_err[1:] <= 2e-4)
     assert _solve_bucket._cache_size() == compiled
+
+
+@pytest.mark.parametrize("name", ["kaa", "baxter_left"])
+def test_one_target_in_two_programs_matches_the_one_program(name):
+    """A single target runs its first attempt alone and the restarts only when it fails
+    (ik._solve_one): the result is bit for bit that of the one-program solver
+    (ik._solve_bucket) for targets met from the start, met only after restarts, and never
+    met; and a target met from the start costs one attempt."""
+    from jaxsoft.ik import _solve_bucket, _solve_one
+
+    robot = jaxsoft.load_robot(name)
+    T = np.array(kin.fk(robot, random_q(robot, 6, seed=21).astype(np.float32)))
+    T[5, :3, 3] *= 3.0  # out of reach: every restart runs
+    q_mid = np.float32(0.5) * (np.asarray(robot.q_min, np.float32) + np.asarray(robot.q_max, np.float32))
+    params = np.array([1.0, np.nan, 1e-4, 1e-3, 0.0], np.float32)
+    counts = np.array([1, 16, 100, 10], np.int32)
+    key = jax.random.PRNGKey(4)
+    attempts = []
+    for i in range(len(T)):
+        args = (robot, T[i:i + 1], q_mid[None], params, counts, key)
+        one = _solve_one(*args, n_slots=16, position_only=False)
+        ref = _solve_bucket(*args, n_slots=16, position_only=False)
+        for field in one._fields:
+            np.testing.assert_array_equal(np.asarray(getattr(one, field)), np.asarray(getattr(ref, field)), err_msg=field)
+        attempts.append(int(one.attempts[0]))
+    assert attempts[5] == 16 and min(attempts) == 1 and 1 < max(attempts[:5]) < 16  # all three kinds
+    T_start = np.asarray(kin.fk(robot, q_mid[None]))
+    res = solve_ik(robot, T_start, key=key)
+    assert int(res.attempts[0]) == 1 and bool(res.success[0])
