@@ -111,27 +111,3 @@ def test_designs_scored_and_placed_in_buckets_match_one_at_a_time(kaa):
     for i in (0, 18):
         one = _arm_scores(obj, X[i:i + 1], 0)
         assert (one[0][0], one[1][0]) == (sc[i], pen[i])
-
-
-def test_primer_compiles_the_programs_the_check_runs(kaa):
-    """A Primer started before the GA compiles the planner the IK check then calls (its
-    shapes and static settings): the check itself compiles no planner, and its result is
-    the one without a primer."""
-    from jaxsoft.joint_paths import _plan
-    from jaxsoft.placement.ik_check import Primer
-
-    q = np.linspace([0.1, 0.5, -0.2, -0.6, 0.2, 0.3], [0.4, 0.7, 0.1, -0.3, -0.1, 0.5], K).astype(np.float32)
-    task = _task(kaa, np.asarray(fk(kaa, q), np.float64))
-    obj = uniform_objective(task)
-    box = dict(lower=np.array([-1.5, -1.5]), upper=np.array([1.5, 1.5]), perturb=np.array([0.2, 0.2]))
-    kw = dict(n_starts=8, n_restarts=8)  # a program of its own (the other tests' planners restart 16 times)
-    n0 = _plan._cache_size()
-    primer = Primer(task, **kw)
-    primer.wait()
-    n1 = _plan._cache_size()
-    assert n1 > n0
-    primed = check_ik(task, obj, np.zeros(2), key=jax.random.key(0), primer=primer, **box, **kw)
-    assert _plan._cache_size() == n1
-    plain = check_ik(task, obj, np.zeros(2), key=jax.random.key(0), **box, **kw)
-    assert primed.follows and plain.follows
-    np.testing.assert_array_equal(primed.arms[0].q, plain.arms[0].q)

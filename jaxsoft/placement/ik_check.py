@@ -43,7 +43,6 @@ Arms are checked in task order, each from the design the previous ones left.
 from __future__ import annotations
 
 import logging
-import threading
 import time
 from dataclasses import dataclass
 
@@ -166,57 +165,10 @@ class SearchOutcome:
     checked: int
 
 
-class Primer:
-    """The IK check's largest programs, compiled (or loaded from the caches) in background
-    threads while the tables load and the GA compiles and runs: per robot of the task (a
-    thread each), the path planner of its path length (for a set: the IK solver of
-    :func:`reach_poses`) and the FK of the measurement, each called once on a dummy path
-    (the mid-range tip pose at every pose) with the settings :func:`check_ik` will use, so
-    the check's own calls find them compiled. With an empty compilation cache the planner
-    is most of a placement's compile time (seconds per robot on a 2-core machine), and the
-    GA's compile leaves a core idle. :meth:`wait` joins the threads (:func:`check_ik`
-    does, with ``primer=``); a failure only costs the time (logged, never raised)."""
-
-    def __init__(self, task: PlacementTask, *, jump_margin: float = 0.75, **check_kwargs):
-        own = ("search", "criteria", "collisions", "progress", "cancel")
-        plan_kwargs = _with_jump_margin({k: v for k, v in check_kwargs.items() if k not in own}, jump_margin)
-        specs = {}
-        for spec in task.arms:  # one per robot (and limits, chain, joint limits): the programs' identity
-            specs.setdefault((spec.robot, spec.limits, spec.base_link, spec.tip_link, spec.joint_limits), spec)
-        # not daemons: an interpreter exiting mid-compile waits for them rather than tear XLA down under them
-        self._threads = [threading.Thread(target=self._run, args=(task, spec, plan_kwargs), name="jaxsoft-ik-primer")
-                         for spec in specs.values()]
-        for t in self._threads:
-            t.start()
-
-    @staticmethod
-    def _run(task: PlacementTask, spec, plan_kwargs: dict) -> None:
-        from jaxsoft.tracking import _fk_manipulability
-
-        try:
-            robot = spec.load_robot()
-            lo, hi = robot.sampling_limits()
-            q_mid = (0.5 * (np.asarray(lo, float) + np.asarray(hi, float))).astype(np.float32)
-            T_w_o = np.repeat(_fk_manipulability(robot, q_mid[None])[0][0][None], task.n_poses, 0)
-            key = jax.random.key(0)
-            if task.is_set:
-                reach_poses(robot, np.eye(4)[None], T_w_o[:1], np.eye(4), key=key, retries=0, **plan_kwargs)
-            else:
-                track_paths(robot, np.eye(4)[None], T_w_o, np.eye(4), key=key, **plan_kwargs)
-        except Exception as exc:  # noqa: BLE001 - only a head start: the check compiles what is missing
-            log.info("IK check programs of %r not primed (%s: %s)", spec.robot, type(exc).__name__, exc)
-
-    def wait(self) -> None:
-        """Until the programs are ready (or priming gave up)."""
-        for t in self._threads:
-            t.join()
-
-
 def check_ik(task: PlacementTask, obj: PlacementObjective, x, lower, upper, perturb, *, key,
              search: SearchSettings = SearchSettings(), jump_margin: float = 0.75,
              criteria: tuple[PoseCriterion, ...] = (), collisions: bool = True,
-             progress: ProgressFn | None = None, cancel: CancelFlag | None = None, primer: Primer | None = None,
-             **plan_kwargs) -> IKCheck:
+             progress: ProgressFn | None = None, cancel: CancelFlag | None = None, **plan_kwargs) -> IKCheck:
     """Check that every arm meets the object poses from design ``x`` (a path: follows it;
     a set: reaches every pose) and move the bases of the arms that do not (module docstring).
 
@@ -233,8 +185,6 @@ def check_ik(task: PlacementTask, obj: PlacementObjective, x, lower, upper, pert
             them) and report the clearances (``IKCheck.clearance``).
         progress: "ik_check" events, one per arm and one per search round; cancel:
             checked between arms and rounds.
-        primer: a :class:`Primer` started earlier for this task and these settings: waited
-            for before the check starts.
         plan_kwargs: passed to :func:`jaxsoft.joint_paths.plan_joint_path` (tolerances,
             max_jump_rad, n_restarts, ...) and, for a set, to :func:`jaxsoft.ik.solve_ik`.
 
@@ -242,8 +192,6 @@ def check_ik(task: PlacementTask, obj: PlacementObjective, x, lower, upper, pert
         :class:`~jaxsoft.placement.result.IKCheck`: the design and what happened to each arm.
     """
     t0 = time.perf_counter()
-    if primer is not None:
-        primer.wait()
     plan_kwargs = _with_jump_margin(plan_kwargs, jump_margin)
     criteria = task_criteria(task) + tuple(criteria)
     coupled = ClearanceCheck.of_task(task) if collisions else None
@@ -493,6 +441,6 @@ def quick_check(prob: ArmProblem, X, poses, key, search: SearchSettings) -> np.n
     return ok.mean(-1)
 
 
-__all__ = ["ArmProblem", "Primer", "SearchOutcome", "SearchSettings", "check_ik", "check_arm", "search_base",
+__all__ = ["ArmProblem", "SearchOutcome", "SearchSettings", "check_ik", "check_arm", "search_base",
            "candidate_designs", "design_arm_grasps", "full_check", "quick_check", "stages", "subsample",
            "tracked_poses"]

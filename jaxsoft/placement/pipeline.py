@@ -267,11 +267,6 @@ def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = 
     """
     s = task.settings
     estimate = check_fits(ga_estimate(task, s.population, s.generations), GA_KNOB)  # before any table is loaded
-    primer = None
-    if ik_check:  # the IK check's programs compile beside the tables, the fold and the GA
-        from jaxsoft.placement.ik_check import Primer
-
-        primer = Primer(task)
     prep = prepare_objective(task, cache_dir=cache_dir, progress=progress, tables=tables, folds=folds, chunk=chunk,
                              cache_folds=cache_folds)
     obj, lower, upper, perturb = prep.obj, prep.lower, prep.upper, prep.perturb
@@ -284,9 +279,6 @@ def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = 
                            message=f"compiling the GA (population {population}, {s.generations} generations, "
                                    f"{task.n_poses} poses x {task.n_arms} arms; {estimate.text()})")
     t3 = time.perf_counter()
-    if primer is not None:  # the GA's run uses both cores: beside the primer's compiles it ran 2-10x slower
-        primer.wait()
-    t3, waited = time.perf_counter(), time.perf_counter() - t3
     report(progress, "optimize", 0, s.generations, "optimising ...")
     res = run_ga(score_population, obj, *args[:3], key=jax.random.key(s.seed), population=population,
                  generations=s.generations, mutation_prob=args[3], program=prog, progress=progress, cancel=cancel)
@@ -294,13 +286,11 @@ def place(task: PlacementTask, *, cache_dir=None, progress: ProgressFn | None = 
     t4 = time.perf_counter()
     return checked_result(task, prep, np.asarray(res.best_x, np.float64), float(res.best_score),
                           ik_check=ik_check, criteria=criteria, progress=progress, cancel=cancel,
-                          ik_kwargs={"primer": primer} if primer is not None else None,
                           max_history=np.asarray(res.max_history, np.float64),
                           mean_history=np.asarray(res.mean_history, np.float64),
                           ever_reached=np.asarray(res.flags) > 0, n_evaluated=int(population * (s.generations + 1)),
                           population=population,
-                          timings=prep.timings | {"compile_s": t3 - waited - t2, "optimize_s": t4 - t3}
-                          | ({"ik_primer_wait_s": waited} if primer is not None else {}))
+                          timings=prep.timings | {"compile_s": t3 - t2, "optimize_s": t4 - t3})
 
 
 @dataclasses.dataclass(frozen=True)

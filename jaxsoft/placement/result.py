@@ -9,7 +9,7 @@ One convention for every result type here: ``to_dict()`` (plain JSON data),
     T_o_e (the optimised grasp), free}], object_poses (K 4x4 T_w_o), object_mass_kg, weight_per_arm_n,
     poses [{index, arms [{arm, status, manipulability, score}]}], never_reached
     [{index, arm}], fractions {arm: {direct, neighbour, penalty}}, history {max, mean},
-    settings, seed, timings {tables_s, fold_s, compile_s, optimize_s[, ik_primer_wait_s, ik_check_s]},
+    settings, seed, timings {tables_s, fold_s, compile_s, optimize_s[, ik_check_s]},
     n_evaluated, w_scale, warnings, ik_check (null, or :meth:`IKCheck.to_dict`), task (the
     task config, :func:`jaxsoft.placement.config.task_to_dict`, plus its source)[, pareto
     (:meth:`jaxsoft.placement.pareto.ParetoFront.to_dict`: the front this design was picked from)]
@@ -406,8 +406,6 @@ class PlacementResult:
         tm = self.timings
         lines.append(f"time: tables {tm['tables_s']:.1f} s, fold {tm['fold_s']:.1f} s, compile "
                      f"{tm['compile_s']:.1f} s, optimize {tm['optimize_s']:.1f} s")
-        if "ik_primer_wait_s" in tm:  # the IK check's programs compiling beside the GA's (ik_check.Primer)
-            lines[-1] += f", wait for the IK check's programs {tm['ik_primer_wait_s']:.1f} s"
         if "ik_check_s" in tm:
             lines[-1] += f", IK check {tm['ik_check_s']:.1f} s"
         if self.ik_check is not None:
