@@ -480,14 +480,27 @@ def _after_first_attempt(robot: Robot, T_des, q_start, params, counts, key, firs
     return _best_attempts(prob, T_des, seeds, slots, position_only)
 
 
+_RESTARTS_COMPILED: set = set()  # signatures of _solve_one whose restart program has run once
+
+
 def _solve_one(robot: Robot, T_des, q_start, params, counts, key, *, n_slots: int, position_only: bool) -> IKResult:
     """:func:`_solve_bucket` for one target, in :func:`_first_attempt` and, when that
-    fails, :func:`_after_first_attempt`."""
+    fails, :func:`_after_first_attempt`. The first call of a signature runs both, so
+    that both compile then, when a compile is expected, and not at the first target
+    that needs a restart (in the middle of a servo loop, say)."""
     first, res = _first_attempt(robot, T_des, q_start, params, counts, position_only=position_only)
-    if n_slots == 1 or int(np.asarray(first.status)[0, 0]) == _CONVERGED:
+    if n_slots == 1:
         return res
-    return _after_first_attempt(robot, T_des, q_start, params, counts, key, first, n_slots=n_slots,
-                                position_only=position_only)
+    signature = (jax.tree_util.tree_structure(robot), T_des.dtype, n_slots, position_only)
+    after = None
+    if signature not in _RESTARTS_COMPILED:
+        after = _after_first_attempt(robot, T_des, q_start, params, counts, key, first, n_slots=n_slots,
+                                     position_only=position_only)
+        _RESTARTS_COMPILED.add(signature)
+    if int(np.asarray(first.status)[0, 0]) == _CONVERGED:
+        return res
+    return after if after is not None else _after_first_attempt(robot, T_des, q_start, params, counts, key, first,
+                                                                n_slots=n_slots, position_only=position_only)
 
 
 def _reach(robot: Robot):

@@ -200,3 +200,23 @@ def test_one_target_in_two_programs_matches_the_one_program(name):
     T_start = np.asarray(kin.fk(robot, q_mid[None]))
     res = solve_ik(robot, T_start, key=key)
     assert int(res.attempts[0]) == 1 and bool(res.success[0])
+
+
+def test_first_single_call_compiles_the_restarts_too(kaa, monkeypatch):
+    """The restarts' program runs with the first call of a signature (a compile expected
+    there), not first at the first target that needs a restart, mid servo loop."""
+    import jaxsoft.ik as ik
+
+    calls = []
+    real = ik._after_first_attempt
+    monkeypatch.setattr(ik, "_RESTARTS_COMPILED", set())
+    monkeypatch.setattr(ik, "_after_first_attempt", lambda *a, **k: calls.append(1) or real(*a, **k))
+    q_mid = 0.5 * (np.asarray(kaa.q_min) + np.asarray(kaa.q_max))
+    T_start = np.asarray(kin.fk(kaa, q_mid[None].astype(np.float32)))
+    for _ in range(3):
+        assert int(solve_ik(kaa, T_start, key=jax.random.PRNGKey(0)).attempts[0]) == 1
+    assert len(calls) == 1
+    T_far = T_start.copy()
+    T_far[0, :3, 3] = 3.0 + kaa.reach
+    assert int(solve_ik(kaa, T_far, key=jax.random.PRNGKey(0), n_restarts=16).attempts[0]) == 16
+    assert len(calls) == 2
