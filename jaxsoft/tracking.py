@@ -27,7 +27,6 @@ from typing import TYPE_CHECKING
 import jax
 import numpy as np
 
-from jaxsoft.compile_cache import cached_jit
 from jaxsoft.geometry_np import orientation_error, se3_inverse
 from jaxsoft.robot.model import Robot
 
@@ -343,27 +342,41 @@ def measure(robot: Robot, T_w_a, T_w_o, T_o_e, q, reached, smooth, jump) -> ArmT
 
 
 def _fk_manipulability(robot: Robot, q) -> tuple[np.ndarray, np.ndarray]:
-    """FK (..., 4, 4) float64 and manipulability (...) of q (..., n), in calls of
-    :data:`SET_CHUNK` configurations (the last padded): one compiled program per robot."""
+    """FK (..., 4, 4) and manipulability (...) of q (..., n) (taken as float32, as the
+    solvers return them), in float64 NumPy: the chain of :mod:`jaxsoft.kinematics` (each
+    joint's ``T_prev_joint`` then its motion, then ``T_last_tip``), the geometric Jacobian
+    from its frames and :func:`jaxsoft.metrics.manipulability`'s formula. A compiled
+    program per robot took 1.5-2 s to compile with an empty compilation cache (and a load
+    from a warm one) for the few hundred configurations of an IK check; here a few ms."""
+    from jaxsoft.geometry_np import so3_exp
+
+    q = np.asarray(np.asarray(q, np.float32), np.float64)
     batch, n = q.shape[:-1], q.shape[-1]
-    flat = np.asarray(q, np.float32).reshape(-1, n)
-    M = flat.shape[0]
-    T, w = np.empty((M, 4, 4)), np.empty(M)
-    for start in range(0, M, SET_CHUNK):
-        m = min(SET_CHUNK, M - start)
-        qp = np.zeros((SET_CHUNK, n), np.float32)
-        qp[:m] = flat[start:start + m]
-        Tc, wc = _fk_w(robot, qp)
-        T[start:start + m], w[start:start + m] = np.asarray(Tc)[:m], np.asarray(wc)[:m]
-    return T.reshape(batch + (4, 4)), w.reshape(batch)
-
-
-def _fk_w_impl(robot: Robot, q):
-    from jaxsoft.kinematics import fk_jacobian_gravity
-    from jaxsoft.metrics import manipulability
-
-    T, J, _ = fk_jacobian_gravity(robot, q)
-    return T, manipulability(J)
-
-
-_fk_w = cached_jit(_fk_w_impl)
+    T = np.broadcast_to(np.eye(4), batch + (4, 4))
+    frames, axes = [], []
+    for i in range(n):
+        axis = np.asarray(robot.axis[i], np.float64)
+        motion = np.broadcast_to(np.eye(4), batch + (4, 4)).copy()
+        if robot.prismatic[i]:
+            motion[..., :3, 3] = axis * q[..., i, None]
+        else:
+            motion[..., :3, :3] = so3_exp(axis * q[..., i, None])
+        T = T @ np.asarray(robot.T_prev_joint[i], np.float64) @ motion
+        frames.append(T)
+        axes.append(axis)
+    tip = T @ np.asarray(robot.T_last_tip, np.float64)
+    J = np.zeros(batch + (6, n))
+    for i, (F, axis) in enumerate(zip(frames, axes)):
+        z = F[..., :3, :3] @ axis
+        if robot.prismatic[i]:
+            J[..., :3, i] = z
+        else:
+            J[..., :3, i] = np.cross(z, tip[..., :3, 3] - F[..., :3, 3])
+            J[..., 3:, i] = z
+    if n < 6:  # as jaxsoft.metrics.manipulability: position rows only
+        J = J[..., :3, :]
+    if J.shape[-2] == n:
+        w = np.abs(np.linalg.det(J))
+    else:
+        w = np.sqrt(np.maximum(np.linalg.det(J @ np.swapaxes(J, -1, -2)), 0.0))
+    return tip, w
