@@ -116,3 +116,25 @@ def test_check_wants_one_path_or_a_batch_of_paths():
                                        "p_des", "p_act"))))
     with pytest.raises(ValueError, match=r"\(C, K\)"):
         check_paths(t)
+
+
+@pytest.mark.parametrize("name", ["kaa", "baxter_left", "king_louie"])  # 6, 7 and 4 joints: det, JJ^T, position rows
+def test_measured_fk_and_manipulability_match_pinocchio(name):
+    """The measurement's FK and manipulability (float64 NumPy, tracking._fk_manipulability)
+    against Pinocchio's FK and Jacobian in float64, batched over leading dimensions."""
+    from jaxsoft.tracking import _fk_manipulability
+
+    robot = load_arm_robot(name, None)
+    lo, hi = robot.sampling_limits()
+    q = np.random.default_rng(3).uniform(lo, hi, (2, 5, robot.n_joints)).astype(np.float32)
+    T, w = _fk_manipulability(robot, q)
+    assert T.shape == (2, 5, 4, 4) and w.shape == (2, 5)
+    ref = PinChain(pin_model_from_urdf(name, xml=robot_urdf(name)), robot.base_link, robot.tip_link)
+    for idx in np.ndindex(2, 5):
+        qi = np.asarray(q[idx], float)
+        np.testing.assert_allclose(T[idx], ref.fk(qi), atol=1e-12)
+        J = ref.jacobian(qi)
+        if robot.n_joints < 6:
+            J = J[:3]
+        expect = abs(np.linalg.det(J)) if J.shape[0] == J.shape[1] else math.sqrt(max(np.linalg.det(J @ J.T), 0.0))
+        assert w[idx] == pytest.approx(expect, rel=1e-9, abs=1e-12)
