@@ -280,3 +280,38 @@ def test_mpc_gains_in_the_robot_files_and_their_errors(kaa, king_louie):
     table["mpc"]["zeta"] = [0.7] * 3
     with pytest.raises(ConfigError, match=r"field 'zeta': expected 4 finite numbers > 0"):
         config_from_table(king_louie, "mpc", table, "gains.toml", "king_louie")
+
+
+def test_mpc_keeps_moving_within_tolerance_on_a_moving_reference(king_louie):
+    """The servo holds a J^T or DLS correction while the error is within tolerance; the
+    MPC's command is absolute, so holding it would stop the arm on a moving reference
+    until the error grew past ``tol_pos_m`` again. It moves every tick instead: on the
+    nominal arm (its own model) a slow line stays well inside the tolerance."""
+    q_start = np.array([0.3, 0.4, -0.2, 0.8])
+    T0 = np.asarray(jaxsoft.fk(king_louie, q_start))
+    ticks = 100  # 1 s hold, then 5 mm/s (a quarter of tol_pos_m per tick)
+    t = (np.arange(ticks + 13) + 1) / 20.0
+    T_refs = np.broadcast_to(T0, (len(t), 4, 4)).copy()
+    T_refs[:, :3, 3] += np.clip(t - 1.0, 0.0, None)[:, None] * np.array([0.005, 0.0, 0.0])
+    base = mpc_config(king_louie)
+    config = base.replace(settle_samples=10**6, timeout_s=1e6, joint_wait_s=0.0)
+    assert config.tol_pos_m == pytest.approx(1e-3)
+    pos, _ = kinematic_run(king_louie, king_louie, config, q_start, T_refs, ticks, config.gains)
+    assert pos[30:].max() < 0.5 * config.tol_pos_m, pos.max()
+
+
+def test_approach_of_small_and_large_errors(king_louie):
+    """The goal keeps exp(-t_k / tau) of the tip's error at tick k: tau is the tracking's
+    approach_time_constant_s for an error well below approach_error_m, the step's
+    approach_large_time_constant_s well beyond it, and the blend |e|^2 / (|e|^2 + e0^2)
+    between."""
+    from jaxsoft.control.mpc.model import approach_weights
+
+    config = mpc_config(king_louie, approach_time_constant_s=0.15, approach_large_time_constant_s=0.05,
+                        approach_error_m=0.01)
+    model = prediction_model(config.gains, config.dt)
+    t = config.dt * np.arange(1, config.gains.horizon + 1)
+    small, large = np.exp(-t / 0.15), np.exp(-t / 0.05)
+    for e, w in ((1e-6, 0.0), (0.01, 0.5), (0.03, 0.9), (10.0, 1.0)):
+        got = np.asarray(approach_weights(model, jnp.array([e, 0.0, 0.0], jnp.float32)))
+        np.testing.assert_allclose(got, (1 - w) * small + w * large, atol=1e-5)

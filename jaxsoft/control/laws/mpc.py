@@ -69,6 +69,12 @@ class MPCGains:
     damping: object = gain("scalar", "1", "Levenberg damping, relative to the Gauss-Newton diagonal", default=1e-3)
     approach_time_constant_s: object = gain("scalar", "s", "the plan closes the tip's error at this rate (0: at once)",
                                             default=0.15)
+    approach_large_time_constant_s: object = gain("scalar", "s", "... and an error well beyond approach_error_m (a "
+                                                  "step's approach) at this rate (0: at once)", default=0.15)
+    approach_error_m: object = gain("scalar", "m", "tip position errors below this are closed at "
+                                    "approach_time_constant_s (noise is not chased), beyond it at "
+                                    "approach_large_time_constant_s (weight |e|^2 / (|e|^2 + this^2))",
+                                    positive=True, default=0.003)
     offset_time_constant_s: object = gain("scalar", "s", "low-pass of the measured tip offset", positive=True,
                                           default=0.3)
     sensor_latency_s: object = gain("scalar", "s", "age of the tip measurement against the joint measurement",

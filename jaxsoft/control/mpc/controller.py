@@ -15,7 +15,8 @@ Every tick (the servo's 20 Hz):
    lags) is driven to zero (offset-free MPC by integral action; off with
    ``integral_time_constant_s = 0``).
 4. Horizon problem over the next N commands: tracking of the (shifted) reference's next N
-   poses, approached from the tip's pose now; smoothness; joint and rate limits. Warm-started
+   poses, approached from the tip's pose now (a large error, a step's, at its own rate:
+   ``approach_large_time_constant_s``); smoothness; joint and rate limits. Warm-started
    from the last plan shifted by one tick and solved by a fixed number of Gauss-Newton
    steps (:mod:`~jaxsoft.control.mpc.solver`), so the time per tick is constant.
    With a joint path for the tick (:func:`with_joint_path`: the planner's feed-forward
@@ -38,7 +39,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxsoft.control.mpc.model import PredictionModel, prediction_model
+from jaxsoft.control.mpc.model import PredictionModel, approach_weights, prediction_model
 from jaxsoft.control.mpc.prediction import (HorizonProblem, approach_goal, predicted_tip, tip_offset)
 from jaxsoft.control.mpc.solver import gauss_newton
 from jaxsoft.errors import InputDataError
@@ -174,8 +175,9 @@ def mpc_tick(robot, config, state: MPCState, T_ref, T_meas, q_est, u_prev, dx=No
         model, state.integral, dx, config.position_only, tracks_reference(robot, config, x, T_ref, dx))
     # 4. The horizon problem, warm-started.
     q_min, q_max = jnp.asarray(robot.q_min, q_est.dtype), jnp.asarray(robot.q_max, q_est.dtype)
-    T_goal = approach_goal(shift_reference(reference_window(g.horizon, T_ref), integral),
-                           predicted_tip(robot, x[:, 1], offset, config.position_only), model.approach)
+    T_win = shift_reference(reference_window(g.horizon, T_ref), integral)
+    T_now = predicted_tip(robot, x[:, 1], offset, config.position_only)
+    T_goal = approach_goal(T_win, T_now, approach_weights(model, T_now[:3, 3] - T_win[0, :3, 3]))
     path = state.path
     U = gauss_newton(HorizonProblem(robot, config, model, x, u_prev, offset, T_goal, q_min, q_max, path), state.plan)
     # 5. The first command now, the rest as the next warm start (its new last tick moved

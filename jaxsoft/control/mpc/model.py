@@ -31,7 +31,9 @@ class PredictionModel(NamedTuple):
     A (n, 4, 4), B (n, 4): one tick of the augmented joint model; F (n, N, 4), G (n, N, N):
     the joint angles after each of the next N ticks, ``q[k] = F[:, k] . x + sum_i G[:, k, i]
     U[i]`` (G lower triangular); L (n, 4): the observer's steady-state Kalman gain;
-    approach (N,): how much of the tip's error now the goal keeps at each tick; offset_gain
+    approach (N,): how much of the tip's error now the goal keeps at each tick, for a small
+    error; approach_large (N,): the same for an error well beyond approach_error (), [m]
+    (:func:`approach_weights` blends them by the error's size); offset_gain
     (): the tip-offset filter's gain per tick; integral_gain (): the tip-error
     integral's gain per tick (``dt / integral_time_constant_s``; 0: off).
     """
@@ -42,6 +44,8 @@ class PredictionModel(NamedTuple):
     G: jax.Array
     L: jax.Array
     approach: jax.Array
+    approach_large: jax.Array
+    approach_error: jax.Array
     offset_gain: jax.Array
     integral_gain: jax.Array
 
@@ -134,6 +138,8 @@ def prediction_model(gains, dt: float) -> PredictionModel:
                       jnp.asarray(gains.joint_noise_deg, f) * deg)
     return PredictionModel(A=A, B=B, F=F, G=G, L=L, approach=decay(dt, jnp.asarray(gains.approach_time_constant_s, f),
                                                                    gains.horizon),
+                           approach_large=decay(dt, jnp.asarray(gains.approach_large_time_constant_s, f), gains.horizon),
+                           approach_error=jnp.asarray(gains.approach_error_m, f),
                            offset_gain=1.0 - jnp.exp(-dt / jnp.asarray(gains.offset_time_constant_s, f)),
                            integral_gain=integral_gain(jnp.asarray(gains.integral_time_constant_s, f), dt))
 
@@ -141,3 +147,13 @@ def prediction_model(gains, dt: float) -> PredictionModel:
 def integral_gain(time_constant, dt):
     """The tip-error integral's gain per tick, ``dt / time_constant``; 0 for a time constant of 0 (off)."""
     return jnp.where(time_constant > 0, dt / jnp.where(time_constant > 0, time_constant, 1.0), 0.0)
+
+
+def approach_weights(model: PredictionModel, e_p):
+    """The approach (N,) for a tip position error ``e_p`` (3,) [m]: ``model.approach`` for an
+    error well below ``model.approach_error``, ``model.approach_large`` well beyond it,
+    blended by ``w = |e|^2 / (|e|^2 + approach_error^2)`` (a step's large error is closed at
+    its own rate; one near the noise level is not chased)."""
+    e2 = jnp.sum(e_p * e_p)
+    w = e2 / (e2 + model.approach_error**2)
+    return (1.0 - w) * model.approach + w * model.approach_large
