@@ -118,8 +118,14 @@ def plan_experiment(task, placement, duration: float, args):
     from jaxsoft.coordinated.rig import home_configuration, sim_dq_max, sim_scene
     from jaxsoft.coordinated.settings import CarrySettings
 
-    settings = CarrySettings(duration_s=duration, plan_poses=args.plan_poses, limit_margin_deg=args.margin_deg)
+    settings = CarrySettings(duration_s=duration, plan_poses=args.plan_poses, limit_margin_deg=args.margin_deg,
+                             servo_law=args.servo_law)
     real, planned = arm_robots(task, settings)
+    if args.soft_controller != "hybrid":  # e.g. the MPC's own command ("servo"), no joint path added
+        from jaxsoft.coordinated.rig import is_soft_arm
+
+        settings = settings.replace(controllers=tuple((a.name, args.soft_controller) for a in task.arms
+                                                      if is_soft_arm(a.robot)))
     scene = sim_scene(placement, robots=real, mass_kg=task.object_mass_kg)
     q_home = {a.name: home_configuration(a.robot) for a in scene.arms}
     plan = plan_carry(placement, settings, q_home, robots=planned, dq_max=sim_dq_max(scene))
@@ -396,6 +402,10 @@ def main(argv=None) -> int:
     ap.add_argument("--no-faults", action="store_true")
     ap.add_argument("--no-agents", action="store_true")
     ap.add_argument("--no-plots", action="store_true")
+    ap.add_argument("--servo-law", default="dls", help="the soft arms' servo law (default dls; mpc: the MPC)")
+    ap.add_argument("--soft-controller", default="hybrid", choices=("hybrid", "servo"),
+                    help="the soft arms' carry controller: hybrid (joint path + servo correction, default) or "
+                         "servo (the law's own command: the MPC's way)")
     ap.add_argument("--out", default=str(RESULTS / "carry.json"))
     args = ap.parse_args(argv)
     from jaxsoft.files import write_json_atomic
