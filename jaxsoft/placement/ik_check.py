@@ -83,13 +83,14 @@ def _pad_rows(X, dtype) -> tuple[jax.Array, int]:
     """Designs X (C, D) padded with copies of the last to :func:`_rows` (C) rows, as ``dtype``."""
     X = np.asarray(X)
     C = len(X)
-    return jnp.asarray(np.concatenate([X, np.repeat(X[-1:], _rows(C) - C, 0)]), dtype), C
+    # converted on the host: a device-side conversion is one more small compile
+    return jnp.asarray(np.concatenate([X, np.repeat(X[-1:], _rows(C) - C, 0)]).astype(np.dtype(dtype))), C
 
 
 def _arm_scores(obj: PlacementObjective, X, arm: int):
     """:func:`~jaxsoft.placement.objective.arm_scores` of designs X (C, D): (scores (C,), penalised poses (C,))."""
     Xp, C = _pad_rows(X, obj.p_w_e.dtype)
-    sc, pen = _arm_scores_jit(obj, Xp, jnp.int32(arm))
+    sc, pen = _arm_scores_jit(obj, Xp, np.int32(arm))
     return np.asarray(sc)[:C], np.asarray(pen)[:C]
 
 
