@@ -461,9 +461,13 @@ def _first_attempt(robot: Robot, T_des, q_start, params, counts, *, position_onl
     lo, hi = jnp.asarray(robot.q_min, q_start.dtype), jnp.asarray(robot.q_max, q_start.dtype)
     seed0 = jnp.clip(q_start, lo, hi)[:, None]  # slot 0 of _restart_seeds
     first = _initial_slots(robot, seed0, counts[0], jnp.minimum(counts[1], 1))
-    first = jax.lax.while_loop(lambda s: jnp.any(_needs_work(s.status)),
-                               partial(_round, prob, T_des, n_lanes=1, max_iters=counts[2], round_iters=counts[3],
-                                       position_only=position_only), first)
+
+    def round_(s):  # _round on its one lane: its gather and scatter are copies here
+        lanes = _run_lanes(prob, T_des, s.q[:, 0], s.lam[:, 0], s.iters[:, 0], s.status[:, 0], max_iters=counts[2],
+                           round_iters=counts[3], position_only=position_only)
+        return _Slots(*(x[:, None] for x in lanes))
+
+    first = jax.lax.while_loop(lambda s: jnp.any(_needs_work(s.status)), round_, first)
     return first, _best_attempts(prob, T_des, seed0, first, position_only)
 
 
