@@ -200,3 +200,35 @@ def test_cli_bad_input_is_one_line(argv, words, capsys):
     rc = main(["carry", str(CONFIG), "--placement", str(PLACEMENT), "--quiet", "--no-plots"] + argv)
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and words in err[0], err
+
+
+def test_the_mpc_in_the_carry_gets_the_joint_path_window():
+    """The carry's `servo` controller hands a law that plans along a joint path (the MPC)
+    the planned path at this period and the next horizon periods (path_window): a moving
+    path moves the MPC's plan, and the tick ends with the path held at its last row; the
+    hybrid controller uses the path's present point only."""
+    import jax.numpy as jnp
+
+    import jaxsoft
+    from jaxsoft.control.gains import load_servo_config
+    from jaxsoft.coordinated.control import hybrid_controller, path_window, servo_controller
+
+    assert path_window(5, 3).tolist() == [[0, 1, 2, 3], [1, 2, 3, 4], [2, 3, 4, 4], [3, 4, 4, 4], [4, 4, 4, 4]]
+    kaa = jaxsoft.load_robot("kaa")
+    mpc = servo_controller(kaa, load_servo_config(kaa, "mpc"))
+    H = mpc.horizon
+    q0 = jnp.zeros(kaa.n_joints, jnp.float32)
+    path = q0 + 0.01 * jnp.arange(1 + H, dtype=jnp.float32)[:, None]  # a ramp on every joint
+    T = jaxsoft.fk(kaa, q0)
+    state = mpc.init(mpc.params, q0)
+    new = mpc.update(mpc.params, state, T, jnp.stack([T] * H), T, q0, path)
+    held = mpc.update(mpc.params, state, T, jnp.stack([T] * H), T, q0, jnp.broadcast_to(q0, path.shape))
+    N1 = new.servo.law.path.shape[0]  # the MPC's N + 1 rows: the window cut or padded to them
+    last = np.asarray(path[min(N1, H + 1) - 1])
+    np.testing.assert_allclose(np.asarray(new.servo.law.path), np.broadcast_to(last, (N1, kaa.n_joints)))
+    assert np.abs(np.asarray(new.servo.law.plan) - np.asarray(held.servo.law.plan)).max() > 1e-3  # the path moved the plan
+    dls = hybrid_controller(kaa, load_servo_config(kaa, "dls"))
+    s = dls.init(dls.params, q0)
+    one = dls.update(dls.params, s, T, jnp.stack([T] * dls.horizon), T, q0, path[:1 + dls.horizon])
+    np.testing.assert_allclose(np.asarray(dls.command(dls.params, one, path[0])),
+                               np.asarray(one.servo.q_cmd), atol=1e-6)  # offset taken about the present point

@@ -132,7 +132,8 @@ def warm_up(controllers: dict, plan) -> None:
         T = jnp.asarray(plan.T_a_e[i][0], jnp.float32)
         q = jnp.asarray(plan.q_ff[i][0], jnp.float32)
         params = jax.tree_util.tree_map(jnp.asarray, c.params)  # as the runner passes them
-        jax.block_until_ready(_jit(c.update)(params, s, T, jnp.stack([T] * c.horizon), T, q, q))
+        jax.block_until_ready(_jit(c.update)(params, s, T, jnp.stack([T] * c.horizon), T, q,
+                                             jnp.stack([q] * (1 + c.horizon))))
         jax.block_until_ready(_jit(c.command)(params, s, q))
 
 

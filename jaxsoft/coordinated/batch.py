@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsoft.coordinated.control import target_window
+from jaxsoft.coordinated.control import path_window, target_window
 from jaxsoft.coordinated.plan import CarryPlan
 from jaxsoft.coordinated.rig import home_configuration, trial_keys
 
@@ -108,6 +108,7 @@ def make_trials_rollout(scene, plan: CarryPlan, controllers: dict):
     b_q, b_v = lay.board_qpos, lay.board_dof
     k_servo, k_attach = plan.k_servo, plan.k_attach
     windows = [jnp.asarray(target_window(K, c.horizon)) for c in ctrl]
+    paths = [jnp.asarray(path_window(K, c.horizon)) for c in ctrl]
 
     def true_poses(d):
         return jnp.stack([_site_pose(d, lay.board_site)] + [_site_pose(d, s) for s in lay.tip_site])
@@ -158,7 +159,7 @@ def make_trials_rollout(scene, plan: CarryPlan, controllers: dict):
             upd = []
             for i in range(A):
                 new = ctrl[i].update(params[i], states[i], T_a_e[i][k], T_a_e[i][windows[i][k]], T_tip[i], q_est[i],
-                                     q_ff[i][k])
+                                     q_ff[i][paths[i][k]])
                 on = (k >= k_servo) & servo_on
                 upd.append(jax.tree_util.tree_map(lambda a, b: jnp.where(on, a, b), new, states[i]))
             states = tuple(upd)

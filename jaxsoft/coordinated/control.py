@@ -17,7 +17,9 @@ its feedback into joint commands:
   which a feed-forward would add the motion twice.
 
 Every update sees the target now and the window of the next ``horizon`` targets (the
-law's ``horizon`` gain where it has one; the servo step's ``T_ref``).
+law's ``horizon`` gain where it has one; the servo step's ``T_ref``), and the joint path
+at this period and at the same next ``horizon`` periods: a predictive law that takes a
+joint path (the MPC's ``with_joint_path``) gets it; the others use its first row.
 
 A controller is three pure functions of explicit parameters and state (jit and vmap them):
 ``init``, ``update`` (each control period: the target and the feedback) and ``command``
@@ -44,8 +46,9 @@ class ArmController(NamedTuple):
     every instance with the same structure.
 
     init(params, q_ff0 (n,)) -> state;
-    update(params, state, T_des (4, 4), T_ref (H, 4, 4), T_meas (4, 4), q_est (n,), q_ff (n,)) -> state,
-        poses in the base frame, T_ref the targets of the next H control periods;
+    update(params, state, T_des (4, 4), T_ref (H, 4, 4), T_meas (4, 4), q_est (n,), q_ff (1 + H, n)) -> state,
+        poses in the base frame, T_ref the targets of the next H control periods, q_ff the
+        joint path at this period and at those H (:func:`path_window`);
     command(params, state, q_ff (n,)) -> q_cmd (n,).
     name: the registered name; horizon: H (static).
     """
@@ -108,9 +111,10 @@ def _hybrid_update(params, state, T_des, T_ref, T_meas, q_est, q_ff):
     from jaxsoft.control.servo import servo_step
 
     robot, config = params
-    s = state.servo._replace(q_cmd=_hybrid_command(params, state, q_ff))
+    q_now = q_ff[0]
+    s = state.servo._replace(q_cmd=_hybrid_command(params, state, q_now))
     new = servo_step(robot, config, s, T_des, T_meas, q_est, T_ref)
-    return HybridState(new, new.q_cmd - q_ff)
+    return HybridState(new, new.q_cmd - q_now)
 
 
 def _servo_command(params, state, q_ff):
@@ -121,7 +125,12 @@ def _servo_update(params, state, T_des, T_ref, T_meas, q_est, q_ff):
     from jaxsoft.control.servo import servo_step
 
     robot, config = params
-    return HybridState(servo_step(robot, config, state.servo, T_des, T_meas, q_est, T_ref), state.offset)
+    s = state.servo
+    if hasattr(s.law, "path"):  # a law that plans along a joint path (the MPC): its feed-forward
+        from jaxsoft.control.mpc import with_joint_path
+
+        s = s._replace(law=with_joint_path(s.law, q_ff))
+    return HybridState(servo_step(robot, config, s, T_des, T_meas, q_est, T_ref), state.offset)
 
 
 def _servoing(robot: Robot, servo, name: str):
@@ -172,6 +181,14 @@ def target_window(K: int, horizon: int):
     return np.minimum(np.arange(K)[:, None] + 1 + np.arange(horizon)[None], K - 1)
 
 
+def path_window(K: int, horizon: int):
+    """(K, 1 + horizon) period indices of each period's joint-path window: k, then
+    :func:`target_window`'s k + 1 ... k + horizon."""
+    import numpy as np
+
+    return np.concatenate([np.arange(K)[:, None], target_window(K, horizon)], 1)
+
+
 def make_controller(name: str, robot: Robot, servo=None, source: str = "carry") -> ArmController:
     """The controller called ``name`` for ``robot``; ConfigError listing the valid names."""
     if name not in _CONTROLLERS:
@@ -181,4 +198,4 @@ def make_controller(name: str, robot: Robot, servo=None, source: str = "carry") 
 
 
 __all__ = ["ArmController", "HybridState", "controller_names", "hybrid_controller", "joint_controller",
-           "make_controller", "register_controller", "servo_controller", "target_window"]
+           "make_controller", "path_window", "register_controller", "servo_controller", "target_window"]

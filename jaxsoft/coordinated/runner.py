@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsoft.coordinated import faults as fault_checks
-from jaxsoft.coordinated.control import target_window
+from jaxsoft.coordinated.control import path_window, target_window
 from jaxsoft.coordinated.plan import CarryPlan
 from jaxsoft.errors import InputDataError
 from jaxsoft.progress import check_cancelled, report
@@ -153,6 +153,7 @@ def run_carry(plan: CarryPlan, rig, controllers: dict, *, progress=None, cancel=
     obj_meas, obj_true, internal, spread = [], [], [], []
     state = [c.init(c.params, jnp.asarray(q[0], jnp.float32)) for c, q in zip(ctrl, plan.q_ff)]
     windows = [target_window(K, c.horizon) for c in ctrl]
+    paths = [path_window(K, c.horizon) for c in ctrl]
     fault = None
     attached = False
     t_run = time.perf_counter()
@@ -175,7 +176,7 @@ def run_carry(plan: CarryPlan, rig, controllers: dict, *, progress=None, cancel=
                 state[i] = update[i](state[i], jnp.asarray(plan.T_a_e[i][k], jnp.float32),
                                      jnp.asarray(plan.T_a_e[i][windows[i][k]], jnp.float32),
                                      jnp.asarray(readings[i].T_tip, jnp.float32), jnp.asarray(q_est[i], jnp.float32),
-                                     jnp.asarray(plan.q_ff[i][k], jnp.float32))
+                                     jnp.asarray(plan.q_ff[i][paths[i][k]], jnp.float32))
         f_int = None if truth is None else truth.internal_force
         if attached:
             signals = fault_checks.check(limits, names, T_w_o_des=plan.T_w_o[k], T_w_o_meas=T_w_o_m,
