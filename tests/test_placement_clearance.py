@@ -97,15 +97,21 @@ def test_ik_check_moves_an_arm_off_the_other_arms_path(kaa):
     assert back.clearance == ok.clearance and back.summary() == ok.summary()
 
 
-def test_clearance_of_candidates_batched_matches_one_at_a_time(kaa):
-    """The IK check asks for the clearance of C candidate bases in one call (padded to a
-    bucket of 16, 32, ...): each row equals the same base's clearance asked alone (an
-    unbatched path (K, n) from one base)."""
+def _shelf_check(kaa):
+    """_pair_task's task and the clearance check of its two arms beside a 0.3 m shelf box
+    and a floor."""
     task, _ = _pair_task(kaa)
     shelf = Obstacle("box", "shelf", tuple(map(tuple, np.eye(4).tolist())), (0.3, 0.3, 0.3))
     col = CollisionSettings((shelf, Obstacle("floor", "floor", z_m=-0.5)), tuple(map(tuple, np.eye(4).tolist())),
                             (0.1, 0.1, 0.1), margin_m=0.01)
-    chk = ClearanceCheck.of_arms(task.arms, task.object_poses, col)
+    return task, ClearanceCheck.of_arms(task.arms, task.object_poses, col)
+
+
+def test_clearance_of_candidates_batched_matches_one_at_a_time(kaa):
+    """The IK check asks for the clearance of C candidate bases in one call (padded to a
+    bucket of 16, 32, ...): each row equals the same base's clearance asked alone (an
+    unbatched path (K, n) from one base)."""
+    _, chk = _shelf_check(kaa)
     rng = np.random.default_rng(1)
     crits = chk.criteria(1, {0: (np.eye(4), rng.uniform(-1, 1, (K, 6)))})
     for C in (3, 20):  # within one bucket, and across two
@@ -123,11 +129,7 @@ def test_clearance_of_candidates_batched_matches_one_at_a_time(kaa):
 
 def test_clearance_criteria_match_the_summary_and_restrict_to_poses(kaa):
     """Each criterion's clearance per pose equals the summary's minimum; on_poses picks poses."""
-    task, _ = _pair_task(kaa)
-    shelf = Obstacle("box", "shelf", tuple(map(tuple, np.eye(4).tolist())), (0.3, 0.3, 0.3))
-    col = CollisionSettings((shelf, Obstacle("floor", "floor", z_m=-0.5)), tuple(map(tuple, np.eye(4).tolist())),
-                            (0.1, 0.1, 0.1), margin_m=0.01)
-    chk = ClearanceCheck.of_arms(task.arms, task.object_poses, col)
+    task, chk = _shelf_check(kaa)
     rng = np.random.default_rng(0)
     q = [rng.uniform(-1, 1, (K, 6)), rng.uniform(-1, 1, (K, 6))]
     T = np.stack([np.eye(4), np.eye(4)])
