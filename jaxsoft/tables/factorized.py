@@ -169,58 +169,70 @@ def prefix_terms(robot: Robot, k: int, q_pre):
         segs.append(np.concatenate([R_A[:, x, :], p_A[:, x:x + 1]], -1))
     # tip quaternion: q_A . (permuted, signed q_B)
     segs += [q_A] * 4
-    # gravity torques
-    for i in range(n):
-        if i < k:
-            zi, oi = z[:, i], o[:, i]
-            if robot.prismatic[i]:
-                M_i = np.sum(mass[i:])
-                segs.append(np.concatenate([np.zeros((P, 3), dtype), (g * M_i * zi[:, 2])[:, None]], -1))
-                continue
-            C_pre = np.einsum("j,njx->nx", mass[i:k], c[:, i:k])
-            M_i = np.sum(mass[i:])
-            lever = C_pre - M_i * oi
-            const = g * ((zi[:, 0] * lever[:, 1] - zi[:, 1] * lever[:, 0])
-                         + m_suf * (zi[:, 0] * p_A[:, 1] - zi[:, 1] * p_A[:, 0]))
-            lin = g * (zi[:, 0:1] * R_A[:, 1, :] - zi[:, 1:2] * R_A[:, 0, :])
-            segs.append(np.concatenate([lin, const[:, None]], -1))
-        else:
-            segs.append(g * R_A[:, 2, :])
-    # torques for 1 N upward at the tip, tau_1 = J^T e_z
-    for i in range(n):
-        if i < k:
-            zi, oi = z[:, i], o[:, i]
-            if robot.prismatic[i]:
-                segs.append(np.concatenate([np.zeros((P, 3), dtype), zi[:, 2:3]], -1))
-                continue
-            lin = zi[:, 0:1] * R_A[:, 1, :] - zi[:, 1:2] * R_A[:, 0, :]
-            const = zi[:, 0] * (p_A[:, 1] - oi[:, 1]) - zi[:, 1] * (p_A[:, 0] - oi[:, 0])
-            segs.append(np.concatenate([lin, const[:, None]], -1))
-        else:
-            segs.append(R_A[:, 2, :])
+
+    def gravity(i):  # prefix joint i's gravity torque factors
+        zi, oi = z[:, i], o[:, i]
+        M_i = np.sum(mass[i:])
+        if robot.prismatic[i]:
+            return np.concatenate([np.zeros((P, 3), dtype), (g * M_i * zi[:, 2])[:, None]], -1)
+        C_pre = np.einsum("j,njx->nx", mass[i:k], c[:, i:k])
+        lever = C_pre - M_i * oi
+        const = g * ((zi[:, 0] * lever[:, 1] - zi[:, 1] * lever[:, 0])
+                     + m_suf * (zi[:, 0] * p_A[:, 1] - zi[:, 1] * p_A[:, 0]))
+        lin = g * (zi[:, 0:1] * R_A[:, 1, :] - zi[:, 1:2] * R_A[:, 0, :])
+        return np.concatenate([lin, const[:, None]], -1)
+
+    def unit_force(i):  # prefix joint i's torque factors for 1 N upward at the tip, tau_1 = J^T e_z
+        zi, oi = z[:, i], o[:, i]
+        if robot.prismatic[i]:
+            return np.concatenate([np.zeros((P, 3), dtype), zi[:, 2:3]], -1)
+        lin = zi[:, 0:1] * R_A[:, 1, :] - zi[:, 1:2] * R_A[:, 0, :]
+        const = zi[:, 0] * (p_A[:, 1] - oi[:, 1]) - zi[:, 1] * (p_A[:, 0] - oi[:, 0])
+        return np.concatenate([lin, const[:, None]], -1)
+
+    # A suffix joint's prefix factor is A's z row (the world z in frame A), scaled by g for gravity.
+    segs += [gravity(i) if i < k else g * R_A[:, 2, :] for i in range(n)]
+    segs += [unit_force(i) if i < k else R_A[:, 2, :] for i in range(n)]
     # manipulability determinants: prefix factors of every term
     if k:
         Rt = np.swapaxes(R_A, -1, -2)
         zA = np.einsum("nab,njb->nja", Rt, z)
         oA = np.einsum("nab,njb->nja", Rt, o - p_A[:, None, :])
-        det = _minors(_jacobian_cols_pre(robot, zA, oA, range(k)))
+        det = _minors(_jacobian_cols(robot, zA, oA, range(k)))
+
+    def minor(t):
+        _, sign, rows, cols, _, _ = t
+        return sign * det(rows, cols) if rows else sign * one[:, 0]
+
+    def pos1(t):  # prefix column c of a position-only Jacobian: [z, -(z x o)]
+        _, c, _ = t
+        zc, oc = zA[:, c], oA[:, c]
+        if robot.prismatic[c]:
+            zero = np.zeros_like(zc[:, 0])
+            return [zero, zero, zero, zc[:, 0], zc[:, 1], zc[:, 2]]
+        zo = _cross(zc, oc)
+        return [zc[:, 0], zc[:, 1], zc[:, 2], -zo[:, 0], -zo[:, 1], -zo[:, 2]]
+
+    segs += _det_segments(n, k, minor, pos1)
+    return np.ascontiguousarray(np.concatenate(segs, -1), np.float32)
+
+
+def _det_segments(n: int, k: int, minor, pos1) -> list:
+    """One side's factors of the determinant terms (:func:`det_terms`), one (N, width)
+    block per determinant: ``minor(term)`` gives a "minor" term's (N,) factor,
+    ``pos1(term)`` a "pos1" term's six (N,) factors. The prefix and the suffix side share
+    this walk so that their features stay in the same order (the bilinear product pairs
+    them by position)."""
+    segs = []
     for terms in det_terms(n, k):
         vals = []
         for t in terms:
             if t[0] == "minor":
-                _, sign, rows, cols, _, _ = t
-                vals.append(sign * det(rows, cols) if rows else sign * one[:, 0])
-            else:  # "pos1": prefix column c of a position-only Jacobian: [z, -(z x o)]
-                _, c, _ = t
-                zc, oc = zA[:, c], oA[:, c]
-                if robot.prismatic[c]:
-                    zero = np.zeros_like(zc[:, 0])
-                    vals += [zero, zero, zero, zc[:, 0], zc[:, 1], zc[:, 2]]
-                else:
-                    zo = _cross(zc, oc)
-                    vals += [zc[:, 0], zc[:, 1], zc[:, 2], -zo[:, 0], -zo[:, 1], -zo[:, 2]]
+                vals.append(minor(t))
+            else:
+                vals += pos1(t)
         segs.append(np.stack(vals, -1))
-    return np.ascontiguousarray(np.concatenate(segs, -1), np.float32)
+    return segs
 
 
 def det_terms(n: int, k: int) -> list:
@@ -265,8 +277,9 @@ def feature_layout(n: int, k: int) -> Layout:
     return Layout(tuple(names), tuple(widths))
 
 
-def _jacobian_cols_pre(robot, zA, oA, cp):
-    """Prefix Jacobian columns (frame A, about A's origin) as cols[c][r] arrays."""
+def _jacobian_cols(robot, zA, oA, cp):
+    """Jacobian columns ``cp`` of ``robot`` (axes zA, origins oA (N, J, 3), both in frame A;
+    about A's origin) as cols[c][r] (N,) arrays: the prefix's, or a sub-robot's suffix."""
     out = []
     for j in cp:
         zj, oj = zA[:, j], oA[:, j]
@@ -298,45 +311,40 @@ def suffix_terms(robot: Robot, k: int, q_suf):
              np.stack([b2, -b3, b0, b1], -1), np.stack([b3, b2, -b1, b0], -1)]
     cbar = np.einsum("j,njx->nx", mass, c)
     cbar1 = np.concatenate([cbar, one], -1)
-    for i in range(n):
-        if i < k:
-            segs.append(cbar1)
-        else:
-            li = i - k
-            M_i = np.sum(mass[li:])
-            if sub.prismatic[li]:
-                segs.append(M_i * z[:, li])
-            else:
-                C_i = np.einsum("j,njx->nx", mass[li:], c[:, li:])
-                segs.append(_cross(z[:, li], C_i - M_i * o[:, li]))
-    for i in range(n):
-        if i < k:
-            segs.append(pB1)
-        else:
-            li = i - k
-            segs.append(z[:, li] if sub.prismatic[li] else _cross(z[:, li], p_B - o[:, li]))
+
+    def gravity(li):  # suffix joint li's torque factor from the masses after it
+        M_i = np.sum(mass[li:])
+        if sub.prismatic[li]:
+            return M_i * z[:, li]
+        C_i = np.einsum("j,njx->nx", mass[li:], c[:, li:])
+        return _cross(z[:, li], C_i - M_i * o[:, li])
+
+    def unit_force(li):  # suffix joint li's torque factor from 1 N at the tip
+        return z[:, li] if sub.prismatic[li] else _cross(z[:, li], p_B - o[:, li])
+
+    # A prefix joint's suffix factor is the suffix's mass centre (gravity) or tip (unit force).
+    segs += [cbar1 if i < k else gravity(i - k) for i in range(n)]
+    segs += [pB1 if i < k else unit_force(i - k) for i in range(n)]
     # Jacobian columns of the suffix: about A's origin (6 rows) or the tip (position only)
-    six = n >= 6
-    cols = []
-    for li in range(n - k):
-        zj, oj = z[:, li], o[:, li]
-        if six:
-            v, w = (zj, np.zeros_like(zj)) if sub.prismatic[li] else (_cross(oj, zj), zj)
-            cols.append([v[:, 0], v[:, 1], v[:, 2], w[:, 0], w[:, 1], w[:, 2]])
-        else:
+    if n >= 6:
+        cols = _jacobian_cols(sub, z, o, range(n - k))
+    else:
+        cols = []
+        for li in range(n - k):
+            zj, oj = z[:, li], o[:, li]
             v = zj if sub.prismatic[li] else _cross(zj, p_B - oj)
             cols.append([v[:, 0], v[:, 1], v[:, 2]])
     det = _minors(cols)
-    for terms in det_terms(n, k):
-        vals = []
-        for t in terms:
-            if t[0] == "minor":
-                _, _, _, _, rows, cs = t
-                vals.append(det(rows, cs) if rows else one[:, 0])
-            else:
-                _, _, (s1, s2) = t
-                X = _cross(np.stack(cols[s1], -1), np.stack(cols[s2], -1))
-                pX = _cross(p_B, X)
-                vals += [pX[:, 0], pX[:, 1], pX[:, 2], X[:, 0], X[:, 1], X[:, 2]]
-        segs.append(np.stack(vals, -1))
+
+    def minor(t):
+        _, _, _, _, rows, cs = t
+        return det(rows, cs) if rows else one[:, 0]
+
+    def pos1(t):
+        _, _, (s1, s2) = t
+        X = _cross(np.stack(cols[s1], -1), np.stack(cols[s2], -1))
+        pX = _cross(p_B, X)
+        return [pX[:, 0], pX[:, 1], pX[:, 2], X[:, 0], X[:, 1], X[:, 2]]
+
+    segs += _det_segments(n, k, minor, pos1)
     return np.ascontiguousarray(np.concatenate(segs, -1), np.float32)
