@@ -261,13 +261,21 @@ class StateReply(NamedTuple):
     controlled: bool
 
 
+def _unpack_tail(payload: bytes, head: struct.Struct, count: int, code: str, what: str) -> tuple:
+    """The ``count`` 8-byte values (struct ``code``: d or Q) that follow ``head`` and end the
+    payload; a payload of any other length is refused (``what`` names the message)."""
+    if len(payload) != head.size + 8 * count:
+        raise PayloadError(f"{what} length mismatch")
+    return struct.unpack_from(f"!{count}{code}", payload, head.size)
+
+
 def unpack_state(payload: bytes) -> StateReply:
     try:
         ref_seq, flags, _, n, t = _STATE.unpack_from(payload)
         count = 2 * n + (n if flags & STATE_DQ else 0) + 12 * (bool(flags & STATE_TIP) + bool(flags & STATE_TRUE))
-        if n > MAX_JOINTS or len(payload) != _STATE.size + 8 * count:
+        if n > MAX_JOINTS:
             raise PayloadError("state length mismatch")
-        v = struct.unpack_from(f"!{count}d", payload, _STATE.size)
+        v = _unpack_tail(payload, _STATE, count, "d", "state")
     except struct.error as exc:
         raise PayloadError(f"state: {exc}") from None
     q, q_cmd, off = v[:n], v[n:2 * n], 2 * n
@@ -305,9 +313,7 @@ def pack_status(ref_seq: int, counters, holding: bool, controlled: bool, uptime_
 def unpack_status(payload: bytes) -> Status:
     try:
         ref_seq, flags, _, count, uptime, watchdog_s, delay = _STATUS.unpack_from(payload)
-        if len(payload) != _STATUS.size + 8 * count:
-            raise PayloadError("status length mismatch")
-        values = struct.unpack_from(f"!{count}Q", payload, _STATUS.size)
+        values = _unpack_tail(payload, _STATUS, count, "Q", "status")
     except struct.error as exc:
         raise PayloadError(f"status: {exc}") from None
     # An agent may send more counters than this client knows: keep them by position.
