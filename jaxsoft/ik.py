@@ -574,8 +574,7 @@ def solve_ik(robot: Robot, T_target, *, key, q_init=None, n_restarts: int = 16, 
     # One target at a time is the servo's and the planner's case: host-side NumPy here (no
     # eager JAX operations, each a dispatch of tens of microseconds), one compiled call.
     T_target = np.asarray(T_target)
-    if T_target.ndim < 2 or T_target.shape[-2:] != (4, 4):
-        raise InputDataError(f"solve_ik: T_target must have shape (..., 4, 4), got {T_target.shape}")
+    _check_target_shape(T_target)
     dtype = jax.dtypes.canonicalize_dtype(T_target.dtype if np.issubdtype(T_target.dtype, np.floating)
                                           else np.float32)
     batch = T_target.shape[:-2]
@@ -589,8 +588,7 @@ def solve_ik(robot: Robot, T_target, *, key, q_init=None, n_restarts: int = 16, 
         q_pad[:] = _mid_range(robot)
     else:
         q0 = np.asarray(q_init, dtype)
-        if q0.shape[-1:] != (n,):
-            raise InputDataError(f"solve_ik: q_init must have shape (..., {n}) for {robot.name}, got {q0.shape}")
+        _check_q_init_shape(q0, robot)
         q_pad[:B] = np.broadcast_to(q0, batch + (n,)).reshape(B, n)
         q_pad[B:] = q_pad[0] if B else 0.0
     if position_only is None:
@@ -608,6 +606,19 @@ def _traced(*xs) -> bool:
     return any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(xs))
 
 
+def _check_target_shape(T_target) -> None:
+    """Raise unless ``T_target`` (NumPy or JAX) has shape (..., 4, 4)."""
+    if T_target.ndim < 2 or T_target.shape[-2:] != (4, 4):
+        raise InputDataError(f"solve_ik: T_target must have shape (..., 4, 4), got {T_target.shape}")
+
+
+def _check_q_init_shape(q0, robot: Robot) -> None:
+    """Raise unless ``q0`` (NumPy or JAX) has shape (..., n), one value per joint of ``robot``."""
+    n = robot.n_joints
+    if q0.shape[-1:] != (n,):
+        raise InputDataError(f"solve_ik: q_init must have shape (..., {n}) for {robot.name}, got {q0.shape}")
+
+
 def _mid_range(robot: Robot) -> np.ndarray:
     """(n,) the middle of the joint range (0 for a continuous joint): the default start."""
     lo, hi = np.asarray(robot.q_min, np.float64), np.asarray(robot.q_max, np.float64)
@@ -620,8 +631,7 @@ def _solve_ik_traced(robot, T_target, key, q_init, n_restarts, max_iters, positi
                      tol_pos_m, tol_rot_rad, round_iters, restart_spread_rad) -> IKResult:
     """solve_ik inside another jitted function: the same solver on the traced arrays."""
     T_target = jnp.asarray(T_target)
-    if T_target.ndim < 2 or T_target.shape[-2:] != (4, 4):
-        raise InputDataError(f"solve_ik: T_target must have shape (..., 4, 4), got {T_target.shape}")
+    _check_target_shape(T_target)
     if not jnp.issubdtype(T_target.dtype, jnp.floating):
         T_target = T_target.astype(jnp.float32)
     n = robot.n_joints
@@ -632,8 +642,7 @@ def _solve_ik_traced(robot, T_target, key, q_init, n_restarts, max_iters, positi
         q0 = jnp.where(jnp.isfinite(q0), q0, 0.0)
     else:
         q0 = jnp.asarray(q_init, dtype)
-        if q0.shape[-1:] != (n,):
-            raise InputDataError(f"solve_ik: q_init must have shape (..., {n}) for {robot.name}, got {q0.shape}")
+        _check_q_init_shape(q0, robot)
     q0 = jnp.broadcast_to(q0, batch + (n,))
     if position_only is None:
         position_only = n < 6
