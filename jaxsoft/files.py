@@ -203,42 +203,48 @@ def _nearest_existing(path: Path) -> Path:
     return p
 
 
+def _require_writable(folder: Path, path: Path, flag: str, not_folder: str, name: str) -> None:
+    """Raise unless ``folder`` is a folder this process can write in; the messages name the
+    output ``path`` and ``flag``, ``not_folder`` says what is wrong when it is no folder and
+    ``name`` how the permission message calls it."""
+    if not folder.is_dir():
+        raise OutputFileError(f"{flag} {path}: {not_folder}")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise OutputFileError(f"{flag} {path}: cannot write in {name} (permission denied)")
+
+
 def _check_creatable(path: Path, flag: str) -> None:
     """Raise unless the folders above ``path`` exist or can be created, and are writable."""
     base = _nearest_existing(path.parent)
-    if not base.is_dir():
-        raise OutputFileError(f"{flag} {path}: {base} is a file, not a folder")
-    if not os.access(base, os.W_OK | os.X_OK):
-        raise OutputFileError(f"{flag} {path}: cannot write in {base} (permission denied)")
+    _require_writable(base, path, flag, f"{base} is a file, not a folder", str(base))
+
+
+def _output_path(path, flag: str) -> Path:
+    """``path`` as a Path; an empty one (None or "") is refused before any check."""
+    if path is None or str(path) == "":
+        raise OutputFileError(f"{flag}: empty path")
+    return Path(path)
 
 
 def check_output_dir(path, flag: str = "output folder") -> Path:
     """Raise :class:`OutputFileError` (``flag`` says which option) unless ``path`` is a
     folder that exists and is writable, or can be created. Returns it as a Path."""
-    if path is None or str(path) == "":
-        raise OutputFileError(f"{flag}: empty path")
-    path = Path(path)
+    path = _output_path(path, flag)
     if path.exists():
-        if not path.is_dir():
-            raise OutputFileError(f"{flag} {path}: exists and is not a folder")
-        if not os.access(path, os.W_OK | os.X_OK):
-            raise OutputFileError(f"{flag} {path}: cannot write in it (permission denied)")
-        return path
-    _check_creatable(path, flag)
+        _require_writable(path, path, flag, "exists and is not a folder", "it")
+    else:
+        _check_creatable(path, flag)
     return path
 
 
 def check_output_file(path, flag: str = "output file") -> Path:
     """Raise :class:`OutputFileError` unless ``path`` can be written as a file (it is not a
     folder, its folder exists or can be created and is writable). Returns it as a Path."""
-    if path is None or str(path) == "":
-        raise OutputFileError(f"{flag}: empty path")
-    path = Path(path)
+    path = _output_path(path, flag)
     if path.is_dir():
         raise OutputFileError(f"{flag} {path}: is a folder, expected a file name")
     if path.parent.is_dir():
-        if not os.access(path.parent, os.W_OK | os.X_OK):
-            raise OutputFileError(f"{flag} {path}: cannot write in {path.parent} (permission denied)")
-        return path
-    _check_creatable(path, flag)
+        _require_writable(path.parent, path, flag, f"{path.parent} is not a folder", str(path.parent))
+    else:
+        _check_creatable(path, flag)
     return path
