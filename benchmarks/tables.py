@@ -61,17 +61,18 @@ def child_build(name: str, spec_json: str | None, warm: bool, save: str | None) 
     spec = TableSpec.from_dict(json.loads(spec_json)) if spec_json else default_spec(name)
     out = {"robot": name, "sampling": spec.sampling, "configurations": spec.n_configurations(robot),
            "bins": spec.size, "loadavg_before": loadavg()}
-    t0 = time.perf_counter()
-    table = build_table(robot, spec, progress=False)
-    jax.block_until_ready(table.w_max)
-    out["cold_s"] = time.perf_counter() - t0
-    out["bins_reached"] = table.n_reached
-    if warm:
-        del table
+
+    def timed_build():
         t0 = time.perf_counter()
         table = build_table(robot, spec, progress=False)
         jax.block_until_ready(table.w_max)
-        out["warm_s"] = time.perf_counter() - t0
+        return table, time.perf_counter() - t0
+
+    table, out["cold_s"] = timed_build()
+    out["bins_reached"] = table.n_reached
+    if warm:
+        del table  # free the cold build's table: the peak RSS is of one table
+        table, out["warm_s"] = timed_build()
     if save:
         save_table(table, save)
     out["peak_rss_mb"] = peak_rss_mb()
@@ -212,6 +213,19 @@ def baxter_tip_on_last_axis() -> dict:
 # ----------------------------------------------------------------------------------- main
 
 
+def with_rates(build: dict, *runs: str) -> dict:
+    """``build`` (a child's result) with ``RUN_configs_per_s`` for each of ``runs`` (cold, warm)."""
+    for run in runs:
+        build[f"{run}_configs_per_s"] = build["configurations"] / build[f"{run}_s"]
+    return build
+
+
+def record(res: dict, key: str, value: dict, line: str) -> None:
+    """``res[key] = value``, and ``line`` printed at once (the whole run takes minutes)."""
+    res[key] = value
+    print(line, flush=True)
+
+
 def main(argv) -> int:
     if argv and argv[0] == "--child":
         kind = argv[1]
@@ -230,44 +244,41 @@ def main(argv) -> int:
     tmp = Path(tempfile.mkdtemp(prefix="jaxsoft-bench-"))
     kaa_file = str(tmp / "kaa.jxtable")
 
-    kaa = in_child("build", "kaa", "", "warm", kaa_file)
-    kaa["cold_configs_per_s"] = kaa["configurations"] / kaa["cold_s"]
-    kaa["warm_configs_per_s"] = kaa["configurations"] / kaa["warm_s"]
-    res["kaa_default"] = kaa
-    print(f"kaa default table: {kaa['configurations']:,} configurations, cold {kaa['cold_s']:.1f} s "
-          f"({kaa['cold_configs_per_s'] / 1e6:.2f} M/s), warm {kaa['warm_s']:.1f} s "
-          f"({kaa['warm_configs_per_s'] / 1e6:.2f} M/s), peak RSS {kaa['peak_rss_mb']:.0f} MB, "
-          f"{kaa['bins_reached']:,} bins reached; load {kaa['loadavg_before']} -> {kaa['loadavg_after']}", flush=True)
+    kaa = with_rates(in_child("build", "kaa", "", "warm", kaa_file), "cold", "warm")
+    record(res, "kaa_default", kaa,
+           f"kaa default table: {kaa['configurations']:,} configurations, cold {kaa['cold_s']:.1f} s "
+           f"({kaa['cold_configs_per_s'] / 1e6:.2f} M/s), warm {kaa['warm_s']:.1f} s "
+           f"({kaa['warm_configs_per_s'] / 1e6:.2f} M/s), peak RSS {kaa['peak_rss_mb']:.0f} MB, "
+           f"{kaa['bins_reached']:,} bins reached; load {kaa['loadavg_before']} -> {kaa['loadavg_after']}")
 
     loads = [in_child("load", kaa_file) for _ in range(3)]
     file_mb = os.path.getsize(kaa_file) / 1e6
     shutil.rmtree(tmp, ignore_errors=True)
-    res["kaa_load"] = {"runs_s": [x["load_s"] for x in loads], "median_s": sorted(x["load_s"] for x in loads)[1],
-                       "file_mb": file_mb, "loadavg": loads[-1]["loadavg"]}
-    print(f"load saved kaa table ({res['kaa_load']['file_mb']:.0f} MB): median {res['kaa_load']['median_s']:.2f} s "
-          f"of {['%.2f' % x for x in res['kaa_load']['runs_s']]}; load {loads[-1]['loadavg']}", flush=True)
+    kl = {"runs_s": [x["load_s"] for x in loads], "median_s": sorted(x["load_s"] for x in loads)[1],
+          "file_mb": file_mb, "loadavg": loads[-1]["loadavg"]}
+    record(res, "kaa_load", kl, f"load saved kaa table ({kl['file_mb']:.0f} MB): median {kl['median_s']:.2f} s "
+                                f"of {['%.2f' % x for x in kl['runs_s']]}; load {loads[-1]['loadavg']}")
 
     pin_n = 500 if quick else 3000
     pl = pinocchio_loop("kaa", pin_n)
     pl["ratio_table_warm_over_loop"] = kaa["warm_configs_per_s"] / pl["configs_per_s"]
     pl["ratio_table_cold_over_loop"] = kaa["cold_configs_per_s"] / pl["configs_per_s"]
-    res["pinocchio_loop"] = pl
-    print(f"Python loop over Pinocchio (kaa, {pin_n} grid configurations): {pl['configs_per_s']:,.0f} configs/s; "
-          f"table build is {pl['ratio_table_cold_over_loop']:.0f}x (cold) / {pl['ratio_table_warm_over_loop']:.0f}x "
-          f"(warm) faster; load {pl['loadavg']}", flush=True)
+    record(res, "pinocchio_loop", pl,
+           f"Python loop over Pinocchio (kaa, {pin_n} grid configurations): {pl['configs_per_s']:,.0f} configs/s; "
+           f"table build is {pl['ratio_table_cold_over_loop']:.0f}x (cold) / {pl['ratio_table_warm_over_loop']:.0f}x "
+           f"(warm) faster; load {pl['loadavg']}")
 
     dv = direct_vs_factorized(quick)
-    res["direct_vs_factorized"] = dv
-    print(f"kaa {dv['spec_dq_deg']:g} deg grid ({dv['configurations']:,}): direct JAX pipeline "
-          f"{dv['direct_configs_per_s'] / 1e6:.2f} M/s, factorized {dv['factorized_configs_per_s'] / 1e6:.2f} M/s "
-          f"({dv['ratio_factorized_over_direct']:.1f}x); load {dv['loadavg']}", flush=True)
+    record(res, "direct_vs_factorized", dv,
+           f"kaa {dv['spec_dq_deg']:g} deg grid ({dv['configurations']:,}): direct JAX pipeline "
+           f"{dv['direct_configs_per_s'] / 1e6:.2f} M/s, factorized {dv['factorized_configs_per_s'] / 1e6:.2f} M/s "
+           f"({dv['ratio_factorized_over_direct']:.1f}x); load {dv['loadavg']}")
 
-    bax = in_child("build", "baxter_left", "", "cold", "")
-    bax["cold_configs_per_s"] = bax["configurations"] / bax["cold_s"]
-    res["baxter_default"] = bax
-    print(f"baxter default table ({bax['sampling']}, {bax['configurations']:,} configurations): cold {bax['cold_s']:.1f} s "
-          f"({bax['cold_configs_per_s'] / 1e6:.2f} M/s), peak RSS {bax['peak_rss_mb']:.0f} MB, "
-          f"{bax['bins_reached']:,} bins reached; load {bax['loadavg_after']}", flush=True)
+    bax = with_rates(in_child("build", "baxter_left", "", "cold", ""), "cold")
+    record(res, "baxter_default", bax,
+           f"baxter default table ({bax['sampling']}, {bax['configurations']:,} configurations): cold "
+           f"{bax['cold_s']:.1f} s ({bax['cold_configs_per_s'] / 1e6:.2f} M/s), peak RSS {bax['peak_rss_mb']:.0f} MB, "
+           f"{bax['bins_reached']:,} bins reached; load {bax['loadavg_after']}")
     res["kaa_plus_baxter_default_build_s"] = kaa["cold_s"] + bax["cold_s"]
 
     import jaxsoft as js
@@ -275,24 +286,24 @@ def main(argv) -> int:
     baxter = js.load_robot("baxter_left")
     full = TableSpec(**{**default_spec("baxter_left").to_dict(), "sampling": "grid", "n_samples": 0})
     coarse = TableSpec(**{**full.to_dict(), "dq": math.radians(40 if quick else 20)})
-    bg = in_child("build", "baxter_left", json.dumps(coarse.to_dict()), "cold", "")
-    bg["cold_configs_per_s"] = bg["configurations"] / bg["cold_s"]
+    bg = with_rates(in_child("build", "baxter_left", json.dumps(coarse.to_dict()), "cold", ""), "cold")
     n_full = full.n_configurations(baxter)
     bg["full_10deg_configurations"] = n_full
     bg["full_10deg_estimated_s"] = n_full / bg["cold_configs_per_s"]
-    res["baxter_grid"] = bg
-    print(f"baxter {math.degrees(coarse.dq):g} deg grid ({bg['configurations']:,}): {bg['cold_s']:.1f} s "
-          f"({bg['cold_configs_per_s'] / 1e6:.2f} M/s, peak RSS {bg['peak_rss_mb']:.0f} MB); the full 10 deg grid "
-          f"({n_full:,}) would take ~{bg['full_10deg_estimated_s'] / 60:.0f} min here", flush=True)
+    record(res, "baxter_grid", bg,
+           f"baxter {math.degrees(coarse.dq):g} deg grid ({bg['configurations']:,}): {bg['cold_s']:.1f} s "
+           f"({bg['cold_configs_per_s'] / 1e6:.2f} M/s, peak RSS {bg['peak_rss_mb']:.0f} MB); the full 10 deg grid "
+           f"({n_full:,}) would take ~{bg['full_10deg_estimated_s'] / 60:.0f} min here")
 
     cov = coverage(200_000 if quick else 2_000_000)
-    res["coverage"] = cov
-    print(f"coverage, baxter, {cov['samples']:,} configurations: product design {cov['product_reached']:,} bins "
-          f"({cov['product_s']:.1f} s), i.i.d. Sobol {cov['sobol_reached']:,} bins ({cov['sobol_s']:.1f} s)", flush=True)
+    record(res, "coverage", cov,
+           f"coverage, baxter, {cov['samples']:,} configurations: product design {cov['product_reached']:,} bins "
+           f"({cov['product_s']:.1f} s), i.i.d. Sobol {cov['sobol_reached']:,} bins ({cov['sobol_s']:.1f} s)")
 
-    res["baxter_last_axis"] = baxter_tip_on_last_axis()
-    print(f"baxter tip {res['baxter_last_axis']['tip_offset_from_last_axis_m']:.1e} m from the last axis; last body's "
-          f"centre of mass {res['baxter_last_axis']['last_body_com_offset_from_axis_m'] * 1e3:.1f} mm off it", flush=True)
+    ax = baxter_tip_on_last_axis()
+    record(res, "baxter_last_axis", ax,
+           f"baxter tip {ax['tip_offset_from_last_axis_m']:.1e} m from the last axis; last body's "
+           f"centre of mass {ax['last_body_com_offset_from_axis_m'] * 1e3:.1f} mm off it")
     res["targets"] = {
         "kaa_cold_ge_3M_per_s": kaa["cold_configs_per_s"] >= 3e6,
         "ratio_vs_pinocchio_ge_75": pl["ratio_table_cold_over_loop"] >= 75,
