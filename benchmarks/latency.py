@@ -115,12 +115,22 @@ def place_args(out_dir: Path) -> list[str]:
     return ["place", CONFIG, "--out", str(out_dir), "--no-plots", "--quiet"]
 
 
+def json_details(out_dir: Path, name: str, details) -> dict:
+    """``details(d)`` of DIR/NAME's JSON ``d``, or ``{"error": ...}`` when the command left
+    none to read (or a broken one)."""
+    try:
+        d = json.loads((out_dir / name).read_text())
+    except (OSError, ValueError) as e:
+        return {"error": f"{name}: {e}"}
+    return details(d)
+
+
 def place_details(out_dir: Path) -> dict:
     """Stage timings and the IK check's verdict from DIR/result.json."""
-    try:
-        d = json.loads((out_dir / "result.json").read_text())
-    except (OSError, ValueError) as e:
-        return {"error": f"result.json: {e}"}
+    return json_details(out_dir, "result.json", _place_summary)
+
+
+def _place_summary(d: dict) -> dict:
     ik = d.get("ik_check") or {}
     arms = [{"arm": a.get("arm"), "follows": a.get("after", {}).get("follows"),
              "max_pos_err_mm": 1e3 * a["after"]["max_pos_err_m"] if "max_pos_err_m" in a.get("after", {}) else None,
@@ -131,11 +141,8 @@ def place_details(out_dir: Path) -> dict:
 
 
 def verify_details(out_dir: Path) -> dict:
-    try:
-        d = json.loads((out_dir / "verify.json").read_text())
-    except (OSError, ValueError) as e:
-        return {"error": f"verify.json: {e}"}
-    return {k: d.get(k) for k in ("timings", "follows", "all_reached", "max_pos_err_m", "max_rot_err_deg")}
+    keys = ("timings", "follows", "all_reached", "max_pos_err_m", "max_rot_err_deg")
+    return json_details(out_dir, "verify.json", lambda d: {k: d.get(k) for k in keys})
 
 
 def calibrate_data(tmp: Path):
