@@ -115,6 +115,14 @@ def table_fields(d, allowed, source: str, prefix: str = "") -> None:
             raise ConfigError(source, f"{prefix}{k}", f"unknown field: expected one of {', '.join(sorted(allowed))}")
 
 
+def required_fields(d, required, source: str, prefix: str, why: str) -> None:
+    """:class:`ConfigError` at the first key of ``required`` (in order) that the table ``d``
+    lacks, "missing (``why``)" (``why``: what needs them, e.g. "a path needs start, end and n")."""
+    for k in required:
+        if k not in d:
+            raise ConfigError(source, f"{prefix}{k}", f"missing ({why})")
+
+
 def unique_names(names, source: str, field, what: str) -> None:
     """:class:`ConfigError` at the first name that repeats an earlier one (``field(i)``
     names the i-th one's field, ``what`` says what is named)."""

@@ -31,7 +31,7 @@ import numpy as np
 
 from jaxsoft.collision.shapes import Boxes, HalfSpaces
 from jaxsoft.errors import ConfigError
-from jaxsoft.validate import number, table_fields, unique_names
+from jaxsoft.validate import number, required_fields, table_fields, unique_names
 
 OBSTACLE_KINDS = ("box", "table", "floor")
 
@@ -141,15 +141,12 @@ def _obstacle(o: dict, source: str, p: str, parse_pose, i: int) -> Obstacle:
         return Obstacle("floor", name, z_m=number(o.get("z_m", 0.0), p + "z_m", source))
     if kind == "box":
         table_fields(o, {"kind", "name", "center", "size_m"}, source, p)
-        for k in ("center", "size_m"):
-            if k not in o:
-                raise ConfigError(source, p + k, "missing (a box needs center and size_m)")
+        required_fields(o, ("center", "size_m"), source, p, "a box needs center and size_m")
         T = np.asarray(parse_pose(o["center"], source, p + "center"), float)
         return Obstacle("box", name, tuple(map(tuple, T.tolist())), _sizes(o["size_m"], 3, source, p + "size_m"))
     table_fields(o, {"kind", "name", "center_xy_m", "size_m", "top_z_m", "thickness_m"}, source, p)
-    for k in ("center_xy_m", "size_m", "top_z_m"):
-        if k not in o:
-            raise ConfigError(source, p + k, "missing (a table needs center_xy_m, size_m [x, y] and top_z_m)")
+    required_fields(o, ("center_xy_m", "size_m", "top_z_m"), source, p,
+                    "a table needs center_xy_m, size_m [x, y] and top_z_m")
     cx, cy = _vec(o["center_xy_m"], 2, source, p + "center_xy_m")
     sx, sy = _sizes(o["size_m"], 2, source, p + "size_m")
     top = number(o["top_z_m"], p + "top_z_m", source)

@@ -114,7 +114,7 @@ from jaxsoft.geometry_np import is_rigid, matrix_to_euler_xzx, pose_xyz_euler
 from jaxsoft.placement.poses import PoseGrid, PoseList, PosePath
 from jaxsoft.placement.task import (BASE_VARS, GRASP_VARS, PARETO_SCORE, POSE_ORDERS, ArmSpec, BaseVariable,
                                    CheckSettings, GASettings, NamedPath, ParetoSettings, PlacementTask, check_settings)
-from jaxsoft.validate import number, table_fields, unique_names
+from jaxsoft.validate import number, required_fields, table_fields, unique_names
 
 BASE_KEYS = ("x", "y", "z", "a_deg", "b_deg", "c_deg")  # config keys of BASE_VARS (angles in degrees)
 GRASP_KEYS = ("dx", "dy", "dz", "rx_deg", "ry_deg", "rz_deg")  # config keys of GRASP_VARS ([arms.grasp_offset])
@@ -255,9 +255,7 @@ def _parse_poses(d, source):
     kind = _get(d, "kind", str, source, "poses.kind", "")
     if kind == "path":
         table_fields(d, {"kind", "start", "end", "n", "as"}, source, "poses.")
-        for k in ("start", "end", "n"):
-            if k not in d:
-                raise ConfigError(source, f"poses.{k}", "missing (a path needs start, end and n)")
+        required_fields(d, ("start", "end", "n"), source, "poses.", "a path needs start, end and n")
         n = _get(d, "n", int, source, "poses.n")
         if n < 1:
             raise ConfigError(source, "poses.n", f"must be >= 1, got {n}")
@@ -271,9 +269,7 @@ def _parse_poses(d, source):
         return PoseList(np.stack([_parse_pose(p, source, f"poses.poses[{i}]") for i, p in enumerate(lst)]))
     if kind == "grid":
         table_fields(d, {"kind", "center", "size_m", "n", "as"}, source, "poses.")
-        for k in ("center", "size_m", "n"):
-            if k not in d:
-                raise ConfigError(source, f"poses.{k}", "missing (a grid needs center, size_m and n)")
+        required_fields(d, ("center", "size_m", "n"), source, "poses.", "a grid needs center, size_m and n")
         center = _parse_pose(d["center"], source, "poses.center")
         size = _vector(d["size_m"], 3, source, "poses.size_m")
         if np.any(size < 0):
@@ -317,9 +313,7 @@ def _parse_check(d, source) -> CheckSettings:
     for i, x in enumerate(paths):
         f = f"check.paths[{i}]"
         table_fields(x, {"name", "start", "end", "n"}, source, f + ".")
-        for k in ("start", "end", "n"):
-            if k not in x:
-                raise ConfigError(source, f"{f}.{k}", "missing (a path needs start, end and n)")
+        required_fields(x, ("start", "end", "n"), source, f + ".", "a path needs start, end and n")
         m = _get(x, "n", int, source, f"{f}.n")
         if m < 2:
             raise ConfigError(source, f"{f}.n", f"must be >= 2, got {m}")
