@@ -225,18 +225,12 @@ def run_keygen(args) -> int:
 
 def main(argv=None) -> int:
     """``python3 -m jaxsoft.cli.agent ...``: the agent without the rest of the jaxsoft CLI."""
-    from jaxsoft.errors import JaxsoftError
+    from jaxsoft.cli.options import run_command
 
     parser = argparse.ArgumentParser(prog="jaxsoft agent")
     configure(parser)
     args = parser.parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except JaxsoftError as exc:
-        print(f"jaxsoft agent: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        return 130
+    return run_command(lambda a: a.func(a), args, "jaxsoft agent", say_interrupted=False)
 
 
 if __name__ == "__main__":

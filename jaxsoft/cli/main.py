@@ -7,7 +7,7 @@ import argparse
 import importlib
 import sys
 
-from jaxsoft.cli.options import add_actions
+from jaxsoft.cli.options import add_actions, run_command
 
 # Subcommands are the modules of this package that define ``register``; these come first
 # in ``--help``, any others follow alphabetically.
@@ -66,18 +66,15 @@ def main(argv: list[str] | None = None) -> int:
     except JaxsoftError as exc:  # a refused command line (Parser.error)
         print(f"jaxsoft: error: {exc}", file=sys.stderr)
         return 2
-    try:
-        from jaxsoft.compile_cache import enable_compilation_cache
+    return run_command(_run, args, f"jaxsoft {args.command}")
 
-        enable_compilation_cache()
-        return int(args.func(args) or 0)
-    except JaxsoftError as exc:
-        # User errors: one line, no traceback, exit code 2 (like argparse's own errors).
-        print(f"jaxsoft {args.command}: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"jaxsoft {args.command}: interrupted", file=sys.stderr)
-        return 130
+
+def _run(args) -> int | None:
+    """The chosen subcommand, with the compilation cache on."""
+    from jaxsoft.compile_cache import enable_compilation_cache
+
+    enable_compilation_cache()
+    return args.func(args)
 
 
 if __name__ == "__main__":

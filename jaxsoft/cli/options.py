@@ -1,8 +1,11 @@
-"""Options that several subcommands share, defined once so their names and help agree."""
+"""Options that several subcommands share, defined once so their names and help agree, and
+the way every entry point runs a command (:func:`run_command`). Standard library only:
+``jaxsoft.cli.agent`` imports this under a Python without NumPy."""
 
 from __future__ import annotations
 
 import argparse
+import sys
 
 CACHE_DIR_HELP = "table cache directory (default: $JAXSOFT_CACHE or ~/.cache/jaxsoft/tables)"
 VERBOSE_HELP = "list every missed pose range (default: counts and the first ranges)"
@@ -31,3 +34,22 @@ def add_output_flags(p: argparse.ArgumentParser, *, json_help: str, plots_help: 
         p.add_argument("--quiet", action="store_true", help="no progress output on stderr")
     if verbose:
         p.add_argument("--verbose", action="store_true", help=VERBOSE_HELP)
+
+
+def run_command(body, args: argparse.Namespace, prog: str, *, say_interrupted: bool = True) -> int:
+    """``body(args)``'s exit code (None: 0), as the command ``prog`` runs it: a user error
+    (:class:`jaxsoft.errors.JaxsoftError`) becomes one line "PROG: error: ..." on stderr and
+    exit code 2, like argparse's own errors; Ctrl+C exit code 130, with a line on stderr
+    unless ``say_interrupted`` is false."""
+    from jaxsoft.errors import JaxsoftError
+
+    try:
+        return int(body(args) or 0)
+    except JaxsoftError as exc:
+        # User errors: one line, no traceback.
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        if say_interrupted:
+            print(f"{prog}: interrupted", file=sys.stderr)
+        return 130
