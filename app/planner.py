@@ -27,6 +27,7 @@ from app.scene import SceneView, gizmo_pose
 from app.session import PlannerSession, shipped_configs
 from app.visuals import arm_geometry
 from jaxsoft.errors import JaxsoftError
+from jaxsoft.files import plain_data, write_json_atomic
 
 log = logging.getLogger(__name__)
 
@@ -649,7 +650,7 @@ class Planner:
             out = copy.deepcopy(self._state)
         out |= {"url": self.url, "port": self.port}
         if s.task is not None:
-            out |= {"task": s.task.name, "config": _plain(s.config), "n_poses": s.task.n_poses,
+            out |= {"task": s.task.name, "config": plain_data(s.config), "n_poses": s.task.n_poses,
                     "design": s.design.tolist(), "has_paths": bool(s.tracks),
                     "has_result": s.result is not None}
         return out
@@ -657,8 +658,6 @@ class Planner:
     def _write_state(self):
         if self.state_file is None:
             return
-        from jaxsoft.files import write_json_atomic
-
         try:
             write_json_atomic(self.state(), self.state_file)
         except OSError as exc:
@@ -685,17 +684,6 @@ def _int(v, what) -> int:
     return int(v)
 
 
-def _plain(x):
-    """JSON-safe copy of config data (numpy scalars and arrays become Python ones)."""
-    if isinstance(x, dict):
-        return {k: _plain(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_plain(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, np.generic):
-        return x.item()
-    return x
 
 
 def serve(config=None, *, host: str = "127.0.0.1", port: int = 8080, state_file=None, cache_dir=None,

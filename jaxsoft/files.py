@@ -172,6 +172,18 @@ def non_finite_field(data, where: str = "") -> str | None:
     return None if math.isfinite(f) else (where or "<top>")
 
 
+def plain_data(x):
+    """JSON-safe copy of nested dicts/lists: keys become strings, NumPy arrays lists and
+    NumPy scalars Python numbers (duck-typed on ``tolist``: this module imports no NumPy)."""
+    if isinstance(x, dict):
+        return {str(k): plain_data(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [plain_data(v) for v in x]
+    if hasattr(x, "tolist"):  # np.ndarray and np.generic (whose tolist() is item())
+        return x.tolist()
+    return x
+
+
 def write_json_atomic(data, path, *, indent: int | None = 1, default=None) -> Path:
     """Write ``data`` as JSON to ``path`` atomically. Returns the path.
 

@@ -6,7 +6,9 @@ import json
 
 import pytest
 
-from jaxsoft.files import atomic_open, atomic_path, write_json_atomic
+import numpy as np
+
+from jaxsoft.files import atomic_open, atomic_path, plain_data, write_json_atomic
 
 
 def test_write_json_atomic_replaces_whole_file(tmp_path):
@@ -31,3 +33,11 @@ def test_failure_keeps_the_old_file_and_leaves_no_temporary(tmp_path):
         with atomic_path(tmp_path / "new.bin"):
             raise RuntimeError("crash")
     assert [p.name for p in tmp_path.iterdir()] == ["r.json"]
+
+
+def test_plain_data_is_json_safe():
+    data = {"a": (np.float32(1.5), np.arange(2)), 3: [np.int64(4), {"b": np.array([[True]])}], "c": "s"}
+    plain = plain_data(data)
+    assert plain == {"a": [1.5, [0, 1]], "3": [4, {"b": [[True]]}], "c": "s"}
+    assert type(plain["a"][0]) is float and type(plain["3"][0]) is int
+    assert json.loads(json.dumps(plain)) == plain

@@ -24,9 +24,8 @@ import os
 import socket
 import time
 
-import numpy as np
-
 from jaxsoft.errors import Cancelled, ConfigError, JaxsoftError
+from jaxsoft.files import plain_data
 from jaxsoft.studies.record import FAILED, OK, RunRecord
 from jaxsoft.studies.spec import Overrides, RunSpec
 
@@ -245,18 +244,7 @@ def _verify(result, seed: int, n_perturb: int) -> dict:
         out["perturb"] = {k: v for k, v in p.items() if k != "bases"}
         fields["perturbed_pos_err_m"] = float(p["all_arms"]["perturbed_max_pos_err_m"]["median"])
         fields["perturbed_rot_err_deg"] = float(p["all_arms"]["perturbed_max_rot_err_deg"]["median"])
-    return fields | {"verify": _plain(out)}
-
-
-def _plain(x):
-    """JSON-safe copy (NumPy scalars to Python numbers)."""
-    if isinstance(x, dict):
-        return {str(k): _plain(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_plain(v) for v in x]
-    if isinstance(x, np.generic):
-        return x.item()
-    return x
+    return fields | {"verify": plain_data(out)}
 
 
 def _one_line(exc: BaseException) -> str:
