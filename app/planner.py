@@ -397,10 +397,7 @@ class Planner:
         self._state["live"] = []
         self._reset_result_views()
         self._state["optimize"] = {"started": time.time(), "ik_check": ik}
-        if not self.jobs.start("optimize", lambda cancel: self._optimize_job(cancel, ik)):
-            raise JaxsoftError(f"busy ({self.jobs.busy}): wait or cancel first")
-        self.btn_opt.disabled, self.btn_cancel.disabled = True, False
-        self._set_busy("optimize")
+        self._start_job("optimize", lambda cancel: self._optimize_job(cancel, ik))
 
     def _optimize_job(self, cancel, ik_check):
         t0 = time.perf_counter()
@@ -470,6 +467,13 @@ class Planner:
         self.view.set_perturbed(None)
         self.plot.data = _EMPTY_PLOT
 
+    def _start_job(self, name: str, job) -> None:
+        """Run ``job(cancel)`` in the background as ``name`` (the buttons show it busy), or
+        refuse while another job runs."""
+        if not self.jobs.start(name, job):
+            raise JaxsoftError(f"busy ({self.jobs.busy}): wait or cancel first")
+        self._set_busy(name)
+
     def _set_busy(self, name):
         self._state["busy"] = name
         self.btn_opt.disabled = name is not None
@@ -497,9 +501,7 @@ class Planner:
     def start_plan(self):
         if self.session.task is None:
             raise JaxsoftError("load a task first")
-        if not self.jobs.start("plan", lambda cancel: self.session.plan_paths(progress=self._progress)):
-            raise JaxsoftError(f"busy ({self.jobs.busy}): wait or cancel first")
-        self._set_busy("plan")
+        self._start_job("plan", lambda cancel: self.session.plan_paths(progress=self._progress))
         self._progress_text("planning joint paths ...")
 
     def start_perturbation(self):
@@ -515,9 +517,7 @@ class Planner:
                 self._show_perturbation(study)
             return study
 
-        if not self.jobs.start("perturbation study", job):
-            raise JaxsoftError(f"busy ({self.jobs.busy}): wait or cancel first")
-        self._set_busy("perturbation study")
+        self._start_job("perturbation study", job)
         self._progress_text(f"planning from {n} perturbed designs ...")
 
     def _show_perturbation(self, rep):
@@ -605,9 +605,7 @@ class Planner:
                     self._update_table()
                 return c
 
-            if not self.jobs.start("workspace table", job):
-                raise JaxsoftError(f"busy ({self.jobs.busy}): wait or cancel first")
-            self._set_busy("workspace table")
+            self._start_job("workspace table", job)
             self.md_table.content = "loading the table ..."
             return
         from app.workspace import GRAVITY, viridis
@@ -624,21 +622,23 @@ class Planner:
     # ================================================================= saving
 
     def save_config(self, path) -> Path:
-        path = str(path).strip()
-        if not path:
-            raise JaxsoftError("give a file to save the config to")
-        out = self.session.save_config(path)
-        self._state["saved"]["config"] = str(out)
+        out = self._save("config", path, "give a file to save the config to", self.session.save_config)
         self._message(f"saved the task to {out} (jaxsoft place {out})", "info")
         return out
 
     def save_result(self, out_dir) -> Path:
-        out_dir = str(out_dir).strip()
-        if not out_dir:
-            raise JaxsoftError("give a folder to save the result in")
-        out = self.session.save_result(out_dir)
-        self._state["saved"]["result"] = str(out)
+        out = self._save("result", out_dir, "give a folder to save the result in", self.session.save_result)
         self._message(f"saved {out} (jaxsoft verify {Path(out).parent})", "info")
+        return out
+
+    def _save(self, what: str, where, missing: str, save) -> Path:
+        """``save(where)`` (the text field's value, stripped; ``missing`` says what to give when
+        it is empty), recorded in the state as saved ``what``."""
+        where = str(where).strip()
+        if not where:
+            raise JaxsoftError(missing)
+        out = save(where)
+        self._state["saved"][what] = str(out)
         return out
 
     # ================================================================== state
