@@ -149,16 +149,12 @@ def collision_task() -> dict:
     from jaxsoft.placement.ik_check import SearchSettings, check_ik
     from jaxsoft.placement.objective import design_term_columns, pose_values, score_population
     from jaxsoft.robot.registry import load_robot
-    from test_placement_clearance import (D, _bump_objective, _first_links_clearance, _pair_task,
+    from test_placement_clearance import (D, _bump_config, _bump_objective, _first_links_clearance, _pair_task,
                                           sampled_arm_clearance)
 
     kaa = load_robot("kaa")
     out = {}
-    arms = [{"name": n, "robot": "kaa", "limits": "sim", "grasp": {"xyz": [0.0, 0.0, 0.0]},
-             "base": {"x": [-1.0, 1.0], "y": [-1.0, 1.0], "z": 0.0}} for n in ("a", "b")]
-    poses = [{"xyz": [0.1 * k, 0.05 * k, 0.0]} for k in range(3)]
-    task = task_from_dict({"name": "bump", "object_mass_kg": 0.0, "poses": {"kind": "list", "poses": poses},
-                           "arms": arms, "terms": [{"kind": "clearance", "weight": 1000.0}]})
+    task = task_from_dict(_bump_config())
     term_obj = _bump_objective(task, *task.terms)
     bump = {}
     for label, terms in (("unconstrained", ()), ("constrained", task.terms)):

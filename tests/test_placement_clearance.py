@@ -195,6 +195,17 @@ def test_verify_reports_contact_and_clearances(tmp_path, kaa):
 # ------------------------------------------------------------ the GA's clearance term
 
 
+def _bump_config() -> dict:
+    """Two Kaas with free x, y bases and the same grasp, three object poses, and the
+    clearance term (weight 1000), in config form: the task of :func:`_bump_objective`
+    (also benchmarks/placement_beyond.py's)."""
+    arms = [{"name": n, "robot": "kaa", "limits": "sim", "grasp": {"xyz": [0.0, 0.0, 0.0]},
+             "base": {"x": [-1.0, 1.0], "y": [-1.0, 1.0], "z": 0.0}} for n in ("a", "b")]
+    poses = [{"xyz": [0.1 * k, 0.05 * k, 0.0]} for k in range(3)]
+    return {"name": "bump", "object_mass_kg": 0.0, "poses": {"kind": "list", "poses": poses},
+            "arms": arms, "terms": [{"kind": "clearance", "weight": 1000.0}]}
+
+
 def _bump_objective(task, *terms):
     """Both arms' tables one bump, best with the tip at (0.3, -0.2) of the base, the same
     grasp: alone, both bases want the same spot (tests/test_placement_terms.py's task)."""
@@ -230,11 +241,7 @@ def test_clearance_term_keeps_overlapping_bases_apart(kaa):
     from jaxsoft.placement.objective import design_term_columns, pose_values, score_population
     from jaxsoft.placement.terms import Clearance, term_class
 
-    arms = [{"name": n, "robot": "kaa", "limits": "sim", "grasp": {"xyz": [0.0, 0.0, 0.0]},
-             "base": {"x": [-1.0, 1.0], "y": [-1.0, 1.0], "z": 0.0}} for n in ("a", "b")]
-    poses = [{"xyz": [0.1 * k, 0.05 * k, 0.0]} for k in range(3)]
-    task = task_from_dict({"name": "bump", "object_mass_kg": 0.0, "poses": {"kind": "list", "poses": poses},
-                           "arms": arms, "terms": [{"kind": "clearance", "weight": 1000.0}]})
+    task = task_from_dict(_bump_config())
     assert task.terms == (Clearance(weight=1000.0),) and term_class("clearance") is Clearance
     lo, hi = np.full(4, -1.0), np.full(4, 1.0)
     best = {}
@@ -260,6 +267,5 @@ def test_clearance_term_keeps_overlapping_bases_apart(kaa):
     assert Clearance(weight=1000.0).for_task(task).to_config() == {"kind": "clearance", "weight": 1000.0, "max_poses": 6,
                                                                     "margin_m": 0.0}
     with pytest.raises(ConfigError) as e:
-        task_from_dict({"name": "bump", "object_mass_kg": 0.0, "poses": {"kind": "list", "poses": poses},
-                        "arms": arms, "terms": [{"kind": "clearance", "bodies": []}]}, "t.toml")
+        task_from_dict(_bump_config() | {"terms": [{"kind": "clearance", "bodies": []}]}, "t.toml")
     assert e.value.field == "terms[0].bodies"
