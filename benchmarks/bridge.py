@@ -490,6 +490,24 @@ def servo_runs(key_file: Path, key: bytes, duration_s: float, noise_draws: int) 
     return out
 
 
+def fuzz_summary(f: dict) -> tuple[dict, str]:
+    """The fuzz part's targets (name -> met) and its line in the log."""
+    targets = {"fuzz_nothing_wrongly_accepted": f["accepted_wrongly"] == 0 and not f["mismatched"],
+               "fuzz_agent_alive": f["alive"]}
+    return targets, (f"fuzz: {f['datagrams']} datagrams at {f['per_second']:.0f}/s, wrongly accepted "
+                     f"{f['accepted_wrongly']}, valid missed {f['valid_missed']} of {f['valid_sent']}, counter "
+                     f"mismatches {f['mismatched'] or 'none'}, alive {f['alive']}")
+
+
+def servo_summary(v: dict) -> tuple[dict, str]:
+    """The servo part's target (name -> met) and its line in the log."""
+    return {"servo_within_noise": v["within_noise"]}, (
+        f"servo final error: in-process {v['in_process']['pos_err_mm']:.2f} mm / "
+        f"{v['in_process']['rot_err_deg']:.3f} deg; agent lockstep {v['agent_lockstep']['pos_err_mm']:.2f} / "
+        f"{v['agent_lockstep']['rot_err_deg']:.3f}; agent real time {v['agent_realtime']['pos_err_mm']:.2f} / "
+        f"{v['agent_realtime']['rot_err_deg']:.3f}; noise std {v['in_process_other_noise']['pos_err_mm_std']:.2f} mm")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=60.0, help="streaming seconds (default 60)")
@@ -556,20 +574,11 @@ def main(argv=None) -> int:
                 f"{a['one_way_ms']['p50']:.3f} p99 {a['one_way_ms']['p99']:.3f} max {a['one_way_ms']['max']:.3f} ms; "
                 f"agent CPU {a['agent_cpu_share'] * 100:.1f} % (network thread "
                 f"{a['agent_network_thread_cpu_share'] * 100:.1f} %); load {s['loadavg_before'][0]:.1f}")
-    if "fuzz" in results:
-        f = results["fuzz"]
-        met.update(fuzz_nothing_wrongly_accepted=f["accepted_wrongly"] == 0 and not f["mismatched"],
-                   fuzz_agent_alive=f["alive"])
-        log(f"fuzz: {f['datagrams']} datagrams at {f['per_second']:.0f}/s, wrongly accepted {f['accepted_wrongly']}, "
-            f"valid missed {f['valid_missed']} of {f['valid_sent']}, counter mismatches {f['mismatched'] or 'none'}, "
-            f"alive {f['alive']}")
-    if "servo" in results:
-        v = results["servo"]
-        met["servo_within_noise"] = v["within_noise"]
-        log(f"servo final error: in-process {v['in_process']['pos_err_mm']:.2f} mm / "
-            f"{v['in_process']['rot_err_deg']:.3f} deg; agent lockstep {v['agent_lockstep']['pos_err_mm']:.2f} / "
-            f"{v['agent_lockstep']['rot_err_deg']:.3f}; agent real time {v['agent_realtime']['pos_err_mm']:.2f} / "
-            f"{v['agent_realtime']['rot_err_deg']:.3f}; noise std {v['in_process_other_noise']['pos_err_mm_std']:.2f} mm")
+    for part, summary in (("fuzz", fuzz_summary), ("servo", servo_summary)):
+        if part in results:
+            targets, line = summary(results[part])
+            met.update(targets)
+            log(line)
     results["targets_met"] = met
     write_json_atomic(results, out)
     log(f"targets met: {met}")
