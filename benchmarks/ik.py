@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsoft.geometry_np import orientation_error  # atan2 form: accurate near 0, unlike arccos of the trace
+from machine import write_results
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "tests"))
@@ -471,10 +472,7 @@ def main(argv=None) -> int:
                 if k in r:
                     print(f"  {k}: {r[k]}", flush=True)
     out["loadavg_end"] = list(os.getloadavg())
-    from jaxsoft.files import write_json_atomic
-
-    path = write_json_atomic(out, HERE / "results" / "ik.json")
-    print(f"wrote {path}")
+    write_results(out, HERE / "results" / "ik.json")
     return 0
 
 

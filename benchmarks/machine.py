@@ -1,5 +1,5 @@
 """The machine a benchmark ran on, recorded in every results file (these VMs are shared
-and noisy: the load average belongs beside every time)."""
+and noisy: the load average belongs beside every time), and writing the results file."""
 
 from __future__ import annotations
 
@@ -29,3 +29,13 @@ def machine_info() -> dict:
     return {"platform": platform.platform(), "python": platform.python_version(), "cpu": cpu_model(),
             "cpu_count": os.cpu_count(), "jax": jax.__version__, "devices": [str(d) for d in jax.devices()],
             "xla_flags": os.environ.get("XLA_FLAGS", ""), "niceness": os.nice(0), "loadavg": loadavg()}
+
+
+def write_results(results: dict, path, **json_kwargs) -> Path:
+    """Write ``results`` to the JSON file ``path`` atomically (``json_kwargs``: indent,
+    default, as :func:`jaxsoft.files.write_json_atomic`) and print where."""
+    from jaxsoft.files import write_json_atomic
+
+    path = write_json_atomic(results, path, **json_kwargs)
+    print(f"wrote {path}", flush=True)
+    return path

@@ -24,7 +24,7 @@ import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
-from machine import machine_info
+from machine import machine_info, write_results
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
@@ -229,10 +229,7 @@ def main(argv) -> int:
     del tables
     out["memory"] = memory([100_000] if quick else [100_000, 1_000_000, 3_000_000], generations=3)
     out["loadavg_end"] = list(os.getloadavg())
-    from jaxsoft.files import write_json_atomic
-
-    write_json_atomic(out, RESULTS)
-    print(f"wrote {RESULTS}")
+    write_results(out, RESULTS)
     _ = jax
     return 0
 

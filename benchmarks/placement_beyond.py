@@ -187,7 +187,7 @@ def collision_task() -> dict:
 def main(argv=None) -> int:
     from jaxsoft.compile_cache import enable_compilation_cache
     from jaxsoft.files import write_json_atomic
-    from machine import machine_info
+    from machine import machine_info, write_results
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true")
@@ -226,8 +226,7 @@ def main(argv=None) -> int:
         rerun = {k: out[k] for k in ("ga_time", "collision_task", "clearances", "refinement") if k in out}
         out = old | rerun | {f"machine_{args.only}": out["machine_start"], f"total_{args.only}": out["total"],
                              "rerun": sorted(set(old.get("rerun", [])) | {args.only})}
-    write_json_atomic(out, RESULTS, default=float)  # NumPy / JAX scalars as floats
-    print(f"wrote {RESULTS}")
+    write_results(out, RESULTS, default=float)  # NumPy / JAX scalars as floats
     return 0
 
 

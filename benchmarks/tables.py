@@ -30,7 +30,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from machine import machine_info, loadavg
+from machine import machine_info, loadavg, write_results
 
 HERE = Path(__file__).resolve().parent
 OUT = HERE / "results" / "tables.json"
@@ -312,10 +312,7 @@ def main(argv) -> int:
     }
     res["machine"]["loadavg_end"] = loadavg()
     print(f"targets: {res['targets']}")
-    from jaxsoft.files import write_json_atomic
-
-    write_json_atomic(res, OUT, indent=2)
-    print(f"wrote {OUT}")
+    write_results(res, OUT, indent=2)
     return 0
 
 
