@@ -33,7 +33,7 @@ import numpy as np
 
 from jaxsoft.collision.shapes import Capsules
 from jaxsoft.compile_cache import cached_jit
-from jaxsoft.robot.model import Robot
+from jaxsoft.robot.model import Robot, register_dataclass
 
 log = logging.getLogger(__name__)
 
@@ -91,8 +91,7 @@ class ArmCapsules:
         return float(r), float(lo), float(hi)
 
 
-jax.tree_util.register_dataclass(ArmCapsules, data_fields=["a", "b", "radius"],
-                                 meta_fields=["frame", "names", "holds", "source"])
+register_dataclass(ArmCapsules)
 
 
 def make_arm_capsules(a, b, radius, frame, names, n_joints: int, source: str) -> ArmCapsules:

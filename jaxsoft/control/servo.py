@@ -38,7 +38,7 @@ from jaxsoft.control.laws.base import gain_problem, task_weights
 from jaxsoft.errors import ConfigError, InputDataError
 from jaxsoft.geometry import rotation_error_vector
 from jaxsoft.kinematics import clamp_to_limits
-from jaxsoft.robot.model import Robot
+from jaxsoft.robot.model import Robot, register_dataclass
 
 # Phases of Algorithm 3, and OUT_OF_REACH: a target the IK could not reach, at whose
 # nearest reachable pose the servo has settled (it holds the best command).
@@ -133,9 +133,7 @@ class ServoConfig:
         return self
 
 
-jax.tree_util.register_dataclass(
-    ServoConfig, data_fields=["gains"],
-    meta_fields=[f.name for f in dataclasses.fields(ServoConfig) if f.metadata.get("static")])
+register_dataclass(ServoConfig)  # its one leaf: the gains
 
 
 class ServoState(NamedTuple):

@@ -27,6 +27,7 @@ from jaxsoft.geometry import euler_xzx_to_matrix
 from jaxsoft.kinematics import GRAVITY
 from jaxsoft.placement.terms.algorithm5 import Algorithm5
 from jaxsoft.placement.terms.base import BinInputs, BinTerm, Design, DesignTerm
+from jaxsoft.robot.model import register_dataclass
 from jaxsoft.tables.query import bin_index, flat_index, pose_rotvec
 from jaxsoft.tables.spec import TableSpec
 
@@ -143,12 +144,7 @@ class PlacementObjective:
         return dataclasses.replace(self, **changes)
 
 
-jax.tree_util.register_dataclass(
-    PlacementObjective,
-    data_fields=["scores", "R_w_e", "p_w_e", "rot_of_pose", "fixed", "src", "penalty", "grasp_fixed", "grasp_src",
-                 "p_w_o", "R_w_o", "T_o_e", "channels"],
-    meta_fields=["specs", "table_of_arm", "free", "chunk", "design_terms", "grasp_free", "channel_fill"],
-)
+register_dataclass(PlacementObjective)
 
 # Grasp variables in design-vector order: offsets along the object's x, y, z axes [m],
 # then rotations about them [rad] (at the grasp point; R = Rz(rz) Ry(ry) Rx(rx) R_o_e).

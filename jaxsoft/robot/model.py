@@ -126,10 +126,16 @@ class Robot:
         return h.hexdigest()[:16]
 
 
-_ARRAY_FIELDS = tuple(f.name for f in dataclasses.fields(Robot) if not f.metadata.get("static"))
+def register_dataclass(cls):
+    """Register the frozen dataclass ``cls`` as a JAX pytree, the package's one convention
+    (here, beside its first user): a field declared ``field(metadata=dict(static=True))``
+    is static (part of the tree's structure: hashed and compared, never traced), every
+    other field a leaf, in field order. Returns ``cls``."""
+    fields = dataclasses.fields(cls)
+    jax.tree_util.register_dataclass(cls, data_fields=[f.name for f in fields if not f.metadata.get("static")],
+                                     meta_fields=[f.name for f in fields if f.metadata.get("static")])
+    return cls
 
-jax.tree_util.register_dataclass(
-    Robot,
-    data_fields=list(_ARRAY_FIELDS),
-    meta_fields=[f.name for f in dataclasses.fields(Robot) if f.metadata.get("static")],
-)
+
+_ARRAY_FIELDS = tuple(f.name for f in dataclasses.fields(Robot) if not f.metadata.get("static"))
+register_dataclass(Robot)  # its leaves: _ARRAY_FIELDS

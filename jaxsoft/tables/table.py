@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxsoft.robot.model import register_dataclass
 from jaxsoft.tables.spec import TableSpec
 
 # The payload (Eq. 4.5) is computed for gravity along -z of the arm's base frame; a table
@@ -90,11 +91,7 @@ class Table:
         }
 
 
-jax.tree_util.register_dataclass(
-    Table,
-    data_fields=list(VALUE_FIELDS),
-    meta_fields=[f.name for f in dataclasses.fields(Table) if f.metadata.get("static")],
-)
+register_dataclass(Table)  # its leaves: VALUE_FIELDS
 
 
 def host_zeros(n: int, dtype) -> np.ndarray:
