@@ -21,12 +21,9 @@ def progress_text(ev) -> str:
 def result_text(r) -> str:
     """A :class:`jaxsoft.PlacementResult`: score, bases, how each arm reaches the poses,
     what the IK check did, warnings and timings."""
-    fr = r.fractions()
     lines = [f"### Score {r.score:.3f}",
              f"max possible {r.task.n_poses * r.task.n_arms}; {r.n_evaluated} designs evaluated"]
-    for a, v in zip(r.task.arms, r.base_vars):
-        f = fr[a.name]
-        deg = [math.degrees(x) for x in v[3:]]
+    for a, v, deg, f in r.arm_rows():
         lines.append(f"- **{a.name}**: x {v[0]:.3f}, y {v[1]:.3f}, z {v[2]:.3f} m, a/b/c {deg[0]:.1f} / "
                      f"{deg[1]:.1f} / {deg[2]:.1f} deg; direct {100 * f['direct']:.0f} %, neighbours "
                      f"{100 * f['neighbour']:.0f} %, penalised {100 * f['penalty']:.0f} %")

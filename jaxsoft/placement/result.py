@@ -306,6 +306,12 @@ class PlacementResult:
                            "penalty": float(np.sum(is_penalised(st)) / K)}
         return out
 
+    def arm_rows(self) -> list:
+        """Per arm (task order): (its :class:`~jaxsoft.placement.task.ArmSpec`, base variables (6,): x, y, z [m] then
+        a, b, c [rad], [a, b, c] in degrees, its :meth:`fractions`), what a summary shows."""
+        fr = self.fractions()
+        return [(a, v, [math.degrees(x) for x in v[3:]], fr[a.name]) for a, v in zip(self.task.arms, self.base_vars)]
+
     def to_dict(self) -> dict:
         t, s = self.task, self.task.settings
         manip = np.where(self.values >= 0, self.values, 0.0)
@@ -387,10 +393,7 @@ class PlacementResult:
                  f"mass {t.object_mass_kg:g} kg ({self.weight_per_arm_n:.2f} N per arm)"]
         lines.append(f"{'arm':<12}{'robot':<14}{'x m':>8}{'y m':>8}{'z m':>8}{'a deg':>8}{'b deg':>8}{'c deg':>8}"
                      f"{'direct':>8}{'neigh.':>8}{'penal.':>8}")
-        fr = self.fractions()
-        for a, v in zip(t.arms, self.base_vars):
-            f = fr[a.name]
-            deg = [math.degrees(x) for x in v[3:]]
+        for a, v, deg, f in self.arm_rows():
             lines.append(f"{a.name:<12}{a.robot_label[:13]:<14}{v[0]:>8.3f}{v[1]:>8.3f}{v[2]:>8.3f}"
                          f"{deg[0]:>8.1f}{deg[1]:>8.1f}{deg[2]:>8.1f}"
                          f"{100 * f['direct']:>7.0f}%{100 * f['neighbour']:>7.0f}%{100 * f['penalty']:>7.0f}%")
