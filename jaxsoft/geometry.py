@@ -184,20 +184,39 @@ def euler_xzx_to_matrix(e):
     return _rx(e[..., 0]) @ _rz(e[..., 1]) @ _rx(e[..., 2])
 
 
-def matrix_to_euler_xzx(R, eps=1e-9):
-    """Inverse of :func:`euler_xzx_to_matrix`, b in [0, pi]; at b = 0 or pi we set c = 0."""
+def matrix_to_euler_xzx(R, eps=1e-12):
+    """Inverse of :func:`euler_xzx_to_matrix`, b in [0, pi]; at b = 0 or pi we set c = 0.
+
+    a comes from the first column; c from a and the sum a + c (b < pi/2) or the difference
+    a - c (b >= pi/2) of the lower-right 2x2 block, which is Rot(a) diag(cos b, 1) Rot(c):
+    its trace-like sums give atan2((1 + cos b) sin(a + c), (1 + cos b) cos(a + c)) and the
+    like for a - c with (1 - cos b). Near the gimbal (b -> 0 or pi) a alone is ill-defined,
+    but the block fixes a + c or a - c to full precision, so the round trip stays exact
+    (c from atan2 of the first row, as before, lost ~1e-16 / sin b there).
+    """
     r00 = jnp.clip(R[..., 0, 0], -1.0, 1.0)
     sb = _safe_norm(jnp.stack([R[..., 1, 0], R[..., 2, 0]], -1))
     b = jnp.arctan2(sb, r00)
     gimbal = sb < eps
+    near_zero = r00 > 0
+    a_plus_c = _atan2_guarded(R[..., 2, 1] - R[..., 1, 2], R[..., 1, 1] + R[..., 2, 2])
+    a_minus_c = _atan2_guarded(-(R[..., 2, 1] + R[..., 1, 2]), R[..., 2, 2] - R[..., 1, 1])
     # Guard the unused branch so atan2(0, 0) never feeds a NaN into a gradient.
-    r10 = jnp.where(gimbal, 1.0, R[..., 1, 0])
-    r01 = jnp.where(gimbal, -1.0, R[..., 0, 1])
-    a_gimbal = jnp.where(r00 > 0, jnp.arctan2(R[..., 2, 1], R[..., 1, 1]),
-                         jnp.arctan2(-R[..., 2, 1], -R[..., 1, 1]))
-    a = jnp.where(gimbal, a_gimbal, jnp.arctan2(R[..., 2, 0], r10))
-    c = jnp.where(gimbal, 0.0, jnp.arctan2(R[..., 0, 2], -r01))
+    a = jnp.where(gimbal, jnp.where(near_zero, a_plus_c, a_minus_c),
+                  jnp.arctan2(R[..., 2, 0], jnp.where(gimbal, 1.0, R[..., 1, 0])))
+    c = jnp.where(gimbal, 0.0, _wrap_angle(jnp.where(near_zero, a_plus_c - a, a - a_minus_c)))
     return jnp.stack([a, b, c], -1)
+
+
+def _atan2_guarded(y, x):
+    """atan2 with a finite gradient where both arguments vanish (a branch not taken)."""
+    zero = (y == 0) & (x == 0)
+    return jnp.where(zero, 0.0, jnp.arctan2(y, jnp.where(zero, 1.0, x)))
+
+
+def _wrap_angle(x):
+    """x modulo a full turn, in [-pi, pi]."""
+    return x - 2 * jnp.pi * jnp.round(x / (2 * jnp.pi))
 
 
 def euler_xyz_to_matrix(e):
@@ -205,16 +224,23 @@ def euler_xyz_to_matrix(e):
     return _rx(e[..., 0]) @ _ry(e[..., 1]) @ _rz(e[..., 2])
 
 
-def matrix_to_euler_xyz(R, eps=1e-9):
-    """Inverse of :func:`euler_xyz_to_matrix`, b in [-pi/2, pi/2]; at |b| = pi/2, c = 0."""
+def matrix_to_euler_xyz(R, eps=1e-12):
+    """Inverse of :func:`euler_xyz_to_matrix`, b in [-pi/2, pi/2]; at |b| = pi/2, c = 0.
+
+    As :func:`matrix_to_euler_xzx`: a from the last column, c from a and the sum a + c
+    (b >= 0) or the difference a - c (b < 0) of rows 1-2, columns 0-1, which carry
+    (1 + sin b) and (1 - sin b) times the sine and cosine of a + c and a - c.
+    """
     r02 = jnp.clip(R[..., 0, 2], -1.0, 1.0)
     cb = _safe_norm(jnp.stack([R[..., 0, 0], R[..., 0, 1]], -1))
     b = jnp.arctan2(r02, cb)
     gimbal = cb < eps
-    r22 = jnp.where(gimbal, 1.0, R[..., 2, 2])
-    r00 = jnp.where(gimbal, 1.0, R[..., 0, 0])
-    a = jnp.where(gimbal, jnp.arctan2(R[..., 2, 1], R[..., 1, 1]), jnp.arctan2(-R[..., 1, 2], r22))
-    c = jnp.where(gimbal, 0.0, jnp.arctan2(-R[..., 0, 1], r00))
+    upper = r02 >= 0
+    a_plus_c = _atan2_guarded(R[..., 2, 1] + R[..., 1, 0], R[..., 1, 1] - R[..., 2, 0])
+    a_minus_c = _atan2_guarded(R[..., 2, 1] - R[..., 1, 0], R[..., 1, 1] + R[..., 2, 0])
+    a = jnp.where(gimbal, jnp.where(upper, a_plus_c, a_minus_c),
+                  jnp.arctan2(-R[..., 1, 2], jnp.where(gimbal, 1.0, R[..., 2, 2])))
+    c = jnp.where(gimbal, 0.0, _wrap_angle(jnp.where(upper, a_plus_c - a, a - a_minus_c)))
     return jnp.stack([a, b, c], -1)
 
 

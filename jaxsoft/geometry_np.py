@@ -185,17 +185,28 @@ def euler_xzx_to_matrix(e) -> np.ndarray:
     return rot_x(e[..., 0]) @ rot_z(e[..., 1]) @ rot_x(e[..., 2])
 
 
-def matrix_to_euler_xzx(R, eps: float = 1e-9) -> np.ndarray:
-    """Inverse of :func:`euler_xzx_to_matrix`, b in [0, pi]; at b = 0 or pi, c = 0. (..., 3, 3) -> (..., 3)."""
+def matrix_to_euler_xzx(R, eps: float = 1e-12) -> np.ndarray:
+    """Inverse of :func:`euler_xzx_to_matrix`, b in [0, pi]; at b = 0 or pi, c = 0. (..., 3, 3) -> (..., 3).
+
+    The same construction as :func:`jaxsoft.geometry.matrix_to_euler_xzx`: c from a and the
+    block's a + c or a - c, exact near the gimbal.
+    """
     R = _f64(R)
     r00 = np.clip(R[..., 0, 0], -1.0, 1.0)
     sb = np.hypot(R[..., 1, 0], R[..., 2, 0])
     b = np.arctan2(sb, r00)
     gimbal = sb < eps
-    a_gimbal = np.where(r00 > 0, np.arctan2(R[..., 2, 1], R[..., 1, 1]), np.arctan2(-R[..., 2, 1], -R[..., 1, 1]))
-    a = np.where(gimbal, a_gimbal, np.arctan2(R[..., 2, 0], R[..., 1, 0]))
-    c = np.where(gimbal, 0.0, np.arctan2(R[..., 0, 2], -R[..., 0, 1]))
+    near_zero = r00 > 0
+    a_plus_c = np.arctan2(R[..., 2, 1] - R[..., 1, 2], R[..., 1, 1] + R[..., 2, 2])
+    a_minus_c = np.arctan2(-(R[..., 2, 1] + R[..., 1, 2]), R[..., 2, 2] - R[..., 1, 1])
+    a = np.where(gimbal, np.where(near_zero, a_plus_c, a_minus_c), np.arctan2(R[..., 2, 0], R[..., 1, 0]))
+    c = np.where(gimbal, 0.0, _wrap_angle(np.where(near_zero, a_plus_c - a, a - a_minus_c)))
     return np.stack([a, b, c], -1)
+
+
+def _wrap_angle(x):
+    """x modulo a full turn, in [-pi, pi]."""
+    return x - 2 * np.pi * np.round(x / (2 * np.pi))
 
 
 def euler_xyz_to_matrix(e) -> np.ndarray:
@@ -204,14 +215,21 @@ def euler_xyz_to_matrix(e) -> np.ndarray:
     return rot_x(e[..., 0]) @ rot_y(e[..., 1]) @ rot_z(e[..., 2])
 
 
-def matrix_to_euler_xyz(R, eps: float = 1e-9) -> np.ndarray:
-    """Inverse of :func:`euler_xyz_to_matrix`, b in [-pi/2, pi/2]; at |b| = pi/2, c = 0. (..., 3, 3) -> (..., 3)."""
+def matrix_to_euler_xyz(R, eps: float = 1e-12) -> np.ndarray:
+    """Inverse of :func:`euler_xyz_to_matrix`, b in [-pi/2, pi/2]; at |b| = pi/2, c = 0. (..., 3, 3) -> (..., 3).
+
+    As :func:`jaxsoft.geometry.matrix_to_euler_xyz`: c from a and the block's a + c or a - c.
+    """
     R = _f64(R)
     cb = np.hypot(R[..., 0, 0], R[..., 0, 1])
-    b = np.arctan2(np.clip(R[..., 0, 2], -1.0, 1.0), cb)
+    r02 = np.clip(R[..., 0, 2], -1.0, 1.0)
+    b = np.arctan2(r02, cb)
     gimbal = cb < eps
-    a = np.where(gimbal, np.arctan2(R[..., 2, 1], R[..., 1, 1]), np.arctan2(-R[..., 1, 2], R[..., 2, 2]))
-    c = np.where(gimbal, 0.0, np.arctan2(-R[..., 0, 1], R[..., 0, 0]))
+    upper = r02 >= 0
+    a_plus_c = np.arctan2(R[..., 2, 1] + R[..., 1, 0], R[..., 1, 1] - R[..., 2, 0])
+    a_minus_c = np.arctan2(R[..., 2, 1] - R[..., 1, 0], R[..., 1, 1] + R[..., 2, 0])
+    a = np.where(gimbal, np.where(upper, a_plus_c, a_minus_c), np.arctan2(-R[..., 1, 2], R[..., 2, 2]))
+    c = np.where(gimbal, 0.0, _wrap_angle(np.where(upper, a_plus_c - a, a - a_minus_c)))
     return np.stack([a, b, c], -1)
 
 

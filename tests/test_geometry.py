@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from geometry_strategies import angle, euler, rotvec, unit
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
@@ -38,6 +38,7 @@ def test_quaternion_round_trip(axis, theta):
 
 @pytest.mark.parametrize("axes", ["xzx", "xyz"])
 @given(e=euler)
+@example(e=np.array([8.2298838e-10, 8.2298838e-10, 2.0]))  # b just inside the old 1e-9 gimbal band: 1.2e-9 off
 def test_euler_round_trip(axes, e):
     to_matrix, from_matrix = getattr(geo, f"euler_{axes}_to_matrix"), getattr(geo, f"matrix_to_euler_{axes}")
     with jax.enable_x64(True):
@@ -53,6 +54,21 @@ def test_euler_xzx_gimbal_and_composition(e):
         Rm = geo.rot_x(e[0]) @ geo.rot_z(e[1]) @ geo.rot_x(e[2])
         np.testing.assert_allclose(R, Rm, atol=1e-12)
         np.testing.assert_allclose(geo.euler_xzx_to_matrix(geo.matrix_to_euler_xzx(R)), R, atol=1e-9)
+
+
+@pytest.mark.parametrize("axes, gimbal", [("xzx", 0.0), ("xzx", np.pi), ("xyz", np.pi / 2), ("xyz", -np.pi / 2)])
+@pytest.mark.parametrize("offset", [0.0, 1e-13, 1e-11, 8e-10, 1e-9, 1e-7, 1e-4])
+def test_euler_round_trip_is_exact_near_the_gimbal(axes, gimbal, offset):
+    """Where b nears its gimbal value a alone is ill-defined, but a + c (or a - c) is not:
+    the round trip keeps 1e-11 (c from the first row's atan2 lost 1e-16 / sin b, and a
+    gimbal band of 1e-9 lost 1e-9)."""
+    rng = np.random.default_rng(3)
+    to_matrix, from_matrix = getattr(geo, f"euler_{axes}_to_matrix"), getattr(geo, f"matrix_to_euler_{axes}")
+    e = rng.uniform(-np.pi, np.pi, (50, 3))
+    e[:, 1] = gimbal + offset * rng.choice([1.0, -1.0], 50)  # either side: any b is a rotation
+    with jax.enable_x64(True):
+        R = to_matrix(jnp.asarray(e))
+        np.testing.assert_allclose(to_matrix(from_matrix(R)), R, atol=1e-11)
 
 
 @given(arrays(np.float64, 3, elements=st.floats(-3, 3)), arrays(np.float64, 3, elements=st.floats(-2, 2)))
