@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
-from task_toml import KAA_ARM
+from task_toml import KAA_ARM, check_toml_file_errors, path_task
 
 from jaxsoft.errors import ConfigError
 from jaxsoft.geometry_np import is_rigid, pose_xyz_euler
@@ -20,14 +20,8 @@ _CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
 # The placement configs: thesis experiments 1-6 (Table 4.2) and the Ch. 5 board trajectories.
 CONFIGS = sorted(list(_CONFIG_DIR.glob("exp[0-9]_*.toml")) + list(_CONFIG_DIR.glob("board_*.toml")))
 
-GOOD = """
-name = "t"
-object_mass_kg = 1.0
-[poses]
-kind = "path"
-n = 5
-start = { xyz = [0.0, 0.0, 0.0] }
-end = { xyz = [0.4, 0.0, 0.5], euler_xzx_deg = [0.0, -90.0, 0.0] }""" + KAA_ARM
+GOOD = path_task("t", 1.0, 5, "{ xyz = [0.0, 0.0, 0.0] }",
+                 "{ xyz = [0.4, 0.0, 0.5], euler_xzx_deg = [0.0, -90.0, 0.0] }") + KAA_ARM
 
 
 def write(tmp_path, text, name="task.toml"):
@@ -140,10 +134,7 @@ def test_tilting_base_with_payload_refused_or_flagged(tmp_path):
 
 
 def test_missing_file_and_bad_toml(tmp_path):
-    with pytest.raises(ConfigError, match="no such file"):
-        load_task(tmp_path / "nope.toml")
-    with pytest.raises(ConfigError, match="not valid TOML"):
-        load_task(write(tmp_path, "x = ["))
+    check_toml_file_errors(load_task, tmp_path / "nope.toml", write(tmp_path, "x = ["))
 
 
 from hypothesis import given, settings  # noqa: E402

@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 import pytest
-from task_toml import KAA_ARM
+from task_toml import KAA_ARM, arm, path_task
 
 import jaxsoft
 from jaxsoft.errors import ConfigError
@@ -17,31 +17,10 @@ from jaxsoft.errors import ConfigError
 
 pytestmark = pytest.mark.usefixtures("own_table_cache")  # tables and mesh caches in a temporary folder
 
-TASK = """
-name = "planner_unit"
-object_mass_kg = 0.5
-seed = 1
-
-[poses]
-kind = "path"
-n = 4
-start = { xyz = [0.0, 0.0, 0.0], euler_xzx_deg = [0.0, 0.0, 0.0] }
-end = { xyz = [0.3, 0.0, 0.2], euler_xzx_deg = [0.0, 0.0, 0.0] }
-
-[optimizer]
-population = 16
-generations = 4
-""" + KAA_ARM + """
-[[arms]]
-name = "louie"
-robot = "king_louie"
-grasp = { xyz = [0.0, 0.25, 0.0] }
-[arms.base]
-x = [0.0, 1.0]
-y = 0.8
-z = 0.0
-b_deg = -90.0
-"""
+TASK = path_task("planner_unit", 0.5, 4, "{ xyz = [0.0, 0.0, 0.0], euler_xzx_deg = [0.0, 0.0, 0.0] }",
+                 "{ xyz = [0.3, 0.0, 0.2], euler_xzx_deg = [0.0, 0.0, 0.0] }", seed=1, population=16,
+                 generations=4) + KAA_ARM + arm("louie", "king_louie", "{ xyz = [0.0, 0.25, 0.0] }",
+                                                {"x": "[0.0, 1.0]", "y": "0.8", "z": "0.0", "b_deg": "-90.0"})
 
 
 @pytest.fixture

@@ -10,45 +10,22 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from task_toml import arm, folder_with, path_task
 
 
 pytestmark = pytest.mark.usefixtures("own_table_cache")  # tables and mesh caches in a temporary folder
 
-TASK = """
-name = "planner_app"
-object_mass_kg = 0.4
-seed = 2
-
-[poses]
-kind = "path"
-n = 3
-start = { xyz = [0.5, 0.0, 0.0] }
-end = { xyz = [0.6, 0.1, 0.1] }
-
-[optimizer]
-population = 16
-generations = 4
-
-[[arms]]
-name = "louie"
-robot = "king_louie"
-grasp = { xyz = [0.0, 0.0, 0.0] }
-[arms.base]
-x = [-0.2, 0.2]
-y = [-0.2, 0.2]
-z = 0.0
-b_deg = [-45.0, 45.0]
-[arms.table]
-dq_deg = 30.0
-"""
+TASK = path_task("planner_app", 0.4, 3, "{ xyz = [0.5, 0.0, 0.0] }", "{ xyz = [0.6, 0.1, 0.1] }", seed=2,
+                 population=16, generations=4) + arm(
+    "louie", "king_louie", "{ xyz = [0.0, 0.0, 0.0] }",
+    {"x": "[-0.2, 0.2]", "y": "[-0.2, 0.2]", "z": "0.0", "b_deg": "[-45.0, 45.0]"}, table={"dq_deg": "30.0"})
 
 
 @pytest.fixture(scope="module")
 def planner(tmp_path_factory):
     from app.planner import Planner
 
-    d = tmp_path_factory.mktemp("planner_app")
-    (d / "task.toml").write_text(TASK)
+    d = folder_with(tmp_path_factory, "planner_app", "task.toml", TASK)
     p = Planner(d / "task.toml", port=0, state_file=d / "state.json", cache_dir=d / "tables")
     yield p
     p.close()

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from processes import interrupt
-from task_toml import kaa_arm
+from task_toml import arm, folder_with, kaa_arm, path_task
 
 CHROMIUM = "/usr/bin/chromium"
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -47,39 +47,14 @@ pytestmark = [
                        reason=f"no Chromium at {CHROMIUM} (apt-get install chromium)"),
 ]
 
-SMALL_TASK = """
-name = "planner_small"
-description = "Kaa + Baxter, a short path, coarse tables (the planner's browser tests)"
-object_mass_kg = 0.5
-seed = 3
-
-[poses]
-kind = "path"
-n = 5
-start = { xyz = [0.0, 0.0, -0.1], euler_xzx_deg = [0.0, 0.0, 0.0] }
-end = { xyz = [0.3, 0.0, 0.2], euler_xzx_deg = [0.0, 0.0, 0.0] }
-
-[optimizer]
-population = 64
-generations = 24
-""" + kaa_arm(limits="sim") + """[arms.table]
-d_rot_deg = 60.0
-dq_deg = 30.0
-
-[[arms]]
-name = "baxter"
-robot = "baxter_left"
-grasp = { xyz = [0.0, 0.25, 0.0], euler_xzx_deg = [180.0, 0.0, 0.0] }
-[arms.base]
-x = [-1.5, 1.5]
-y = [0.0, 1.5]
-z = 0.0
-b_deg = [-180.0, 180.0]
-[arms.table]
-d_rot_deg = 60.0
-sampling = "product"
-n_samples = 50000
-"""
+SMALL_TASK = path_task(
+    "planner_small", 0.5, 5, "{ xyz = [0.0, 0.0, -0.1], euler_xzx_deg = [0.0, 0.0, 0.0] }",
+    "{ xyz = [0.3, 0.0, 0.2], euler_xzx_deg = [0.0, 0.0, 0.0] }", seed=3, population=64, generations=24,
+    description="Kaa + Baxter, a short path, coarse tables (the planner's browser tests)",
+) + kaa_arm(limits="sim", table={"d_rot_deg": "60.0", "dq_deg": "30.0"}) + arm(
+    "baxter", "baxter_left", "{ xyz = [0.0, 0.25, 0.0], euler_xzx_deg = [180.0, 0.0, 0.0] }",
+    {"x": "[-1.5, 1.5]", "y": "[0.0, 1.5]", "z": "0.0", "b_deg": "[-180.0, 180.0]"},
+    table={"d_rot_deg": "60.0", "sampling": '"product"', "n_samples": "50000"})
 
 
 class Planner:
@@ -117,9 +92,7 @@ class Planner:
 
 @pytest.fixture(scope="module")
 def workdir(tmp_path_factory):
-    d = tmp_path_factory.mktemp("planner")
-    (d / "small.toml").write_text(SMALL_TASK)
-    return d
+    return folder_with(tmp_path_factory, "planner", "small.toml", SMALL_TASK)
 
 
 @pytest.fixture(scope="module")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+from task_toml import check_toml_file_errors
 from test_studies_support import write_study, write_task
 
 from jaxsoft.errors import ConfigError
@@ -103,10 +104,7 @@ def test_errors_name_the_file_and_the_field(folder, body, field, words):
 
 
 def test_file_level_errors(folder):
-    with pytest.raises(ConfigError, match="no such file"):
-        load_study(folder / "missing.toml")
-    with pytest.raises(ConfigError, match="not valid TOML"):
-        load_study(write_study(folder, "[[sweeps]\n"))
+    check_toml_file_errors(load_study, folder / "missing.toml", write_study(folder, "[[sweeps]\n"))
     with pytest.raises(ConfigError, match="'sweeps': missing"):
         load_study(write_study(folder, "name = 'x'\n"))
     with pytest.raises(ConfigError, match="field 'sweeps\\[1\\].name': duplicate"):
