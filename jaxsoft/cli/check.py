@@ -6,6 +6,7 @@ import time
 
 import numpy as np
 
+from jaxsoft.cli.options import add_robot
 from jaxsoft.validate import SEED, int_arg
 
 MAX_N = 1_000_000  # Pinocchio's side runs in a Python loop (~2e4 configurations/s): a minute at most
@@ -14,9 +15,7 @@ MAX_N = 1_000_000  # Pinocchio's side runs in a Python loop (~2e4 configurations
 def register(sub):
     p = sub.add_parser("check", help="check FK/Jacobian/gravity of a robot against Pinocchio",
                        description="Compare jaxsoft's JAX kinematics with Pinocchio on random configurations.")
-    p.add_argument("--robot", default="all", help="robot name or URDF path (default: every shipped robot)")
-    p.add_argument("--base-link", help="base link (URDF only)")
-    p.add_argument("--tip-link", help="tip link (URDF only)")
+    add_robot(p, default="all", help="robot name or URDF path (default: every shipped robot)")
     p.add_argument("-n", type=int_arg(1, MAX_N), default=1000, metavar="N",
                    help=f"number of random configurations (default 1000, at most {MAX_N:,})")
     p.add_argument("--seed", type=SEED, default=0)

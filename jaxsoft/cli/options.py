@@ -23,6 +23,14 @@ def add_cache_dir(p: argparse.ArgumentParser, help: str = CACHE_DIR_HELP) -> Non
     p.add_argument("--cache-dir", help=help)
 
 
+def add_robot(p: argparse.ArgumentParser, **robot_kwargs) -> None:
+    """``--robot`` (``robot_kwargs``: its default or ``required``, and help) and the links
+    that pick the chain of a URDF robot, ``--base-link`` and ``--tip-link``."""
+    p.add_argument("--robot", **robot_kwargs)
+    p.add_argument("--base-link", help="base link (URDF only)")
+    p.add_argument("--tip-link", help="tip link (URDF only)")
+
+
 def add_output_flags(p: argparse.ArgumentParser, *, json_help: str, plots_help: str | None = "skip the PNG plots",
                      quiet: bool = True, verbose: bool = False) -> None:
     """What a command prints and writes: ``--json`` (with ``json_help``), ``--no-plots``

@@ -6,7 +6,7 @@ import json
 import math
 import time
 
-from jaxsoft.cli.options import add_actions, add_cache_dir
+from jaxsoft.cli.options import add_actions, add_cache_dir, add_robot
 from jaxsoft.validate import COUNT, FINITE, POSITIVE, SEED, float_arg
 
 
@@ -18,9 +18,7 @@ def register(sub):
     b = tsub.add_parser("build", help="build a table into the cache (or --out FILE)",
                         description="Build a workspace table. Spec options default to the robot's default "
                                     "spec (Table 4.1 for kaa and baxter_*).")
-    b.add_argument("--robot", required=True, help="robot name or URDF path")
-    b.add_argument("--base-link", help="base link (URDF only)")
-    b.add_argument("--tip-link", help="tip link (URDF only)")
+    add_robot(b, required=True, help="robot name or URDF path")
     b.add_argument("--limits", help="joint-limit set (kaa: sim, measured)")
     b.add_argument("--lower", type=FINITE, nargs=3, metavar=("X", "Y", "Z"), help="lower Cartesian bounds [m]")
     b.add_argument("--upper", type=FINITE, nargs=3, metavar=("X", "Y", "Z"), help="upper Cartesian bounds [m]")
