@@ -390,8 +390,7 @@ class Planner:
     # ============================================================ optimizing
 
     def start_optimize(self):
-        if self.session.task is None:
-            raise JaxsoftError("load a task first")
+        self._require_task()
         ik = bool(self.cb_ik.value)
         self._history = ([], [], [])
         self._state["live"] = []
@@ -467,6 +466,11 @@ class Planner:
         self.view.set_perturbed(None)
         self.plot.data = _EMPTY_PLOT
 
+    def _require_task(self) -> None:
+        """Refuse an action that needs a task while none is loaded."""
+        if self.session.task is None:
+            raise JaxsoftError("load a task first")
+
     def _start_job(self, name: str, job) -> None:
         """Run ``job(cancel)`` in the background as ``name`` (the buttons show it busy), or
         refuse while another job runs."""
@@ -499,14 +503,12 @@ class Planner:
     # ============================================================ joint paths
 
     def start_plan(self):
-        if self.session.task is None:
-            raise JaxsoftError("load a task first")
+        self._require_task()
         self._start_job("plan", lambda cancel: self.session.plan_paths(progress=self._progress))
         self._progress_text("planning joint paths ...")
 
     def start_perturbation(self):
-        if self.session.task is None:
-            raise JaxsoftError("load a task first")
+        self._require_task()
         n = _int(self.num_perturb.value, "perturbed designs")
         if n < 1:
             raise JaxsoftError(f"perturbed designs: must be >= 1, got {n}")
