@@ -18,7 +18,7 @@ import jax
 import numpy as np
 import pytest
 from test_studies_support import cache  # noqa: F401 (a fixture)
-from test_studies_support import killed_rows, task_folder, write_study, write_task
+from test_studies_support import killed_rows, study_head, task_folder, write_study, write_task
 
 import jaxsoft
 import jaxsoft.placement
@@ -30,12 +30,7 @@ from jaxsoft.studies.report_plots import write_report_plots
 from jaxsoft.studies.run import apply_overrides
 from jaxsoft.studies.spec import ArmSwap, Overrides
 
-STUDY = """
-name = "local"
-seeds = 3
-[overrides]
-ik_check = false
-[[sweeps]]
+STUDY = study_head("local") + """[[sweeps]]
 name = "pop"
 tasks = ["tiny.toml"]
 grid = { population = [8, 12] }

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 from task_toml import check_toml_file_errors
-from test_studies_support import write_study, write_task
+from test_studies_support import study_head, write_study, write_task
 
 from jaxsoft.errors import ConfigError
 from jaxsoft.studies import load_study, study_runs
@@ -18,11 +18,7 @@ def folder(tmp_path):
 
 
 def test_grid_times_settings_times_seeds(folder):
-    path = write_study(folder, """
-        name = "s"
-        seeds = 3
-        [overrides]
-        ik_check = false
+    path = write_study(folder, study_head("s") + """
         [[sweeps]]
         name = "main"
         tasks = ["a.toml", "b.toml"]

@@ -56,6 +56,12 @@ def task_folder(tmp_path_factory, prefix: str) -> Path:
     return folder
 
 
+def study_head(name: str, seeds: int = 3) -> str:
+    """A study file's top: its name, ``seeds`` seeds and no IK check by default (the study
+    tests never wait for one); its sweeps follow."""
+    return f'name = "{name}"\nseeds = {seeds}\n[overrides]\nik_check = false\n'
+
+
 def write_study(folder, text: str, name="study") -> Path:
     path = Path(folder) / f"{name}.toml"
     path.write_text(textwrap.dedent(text))
