@@ -16,6 +16,7 @@ that.
 
 from __future__ import annotations
 
+import functools
 import os
 from pathlib import Path
 
@@ -26,10 +27,12 @@ ENV = "JAXSOFT_COMPILE_CACHE"  # a directory, or "off"
 
 def compilation_cache_dir() -> Path | None:
     """$JAXSOFT_COMPILE_CACHE (None when "off"), else $XDG_CACHE_HOME/jaxsoft/xla
-    (default ~/.cache/jaxsoft/xla)."""
+    (default ~/.cache/jaxsoft/xla; also for "on", which is no folder name: it made ./on)."""
     env = os.environ.get(ENV, "")
     if env.lower() in ("off", "0", "no", "false"):
         return None
+    if env.lower() in ("on", "1", "yes", "true"):
+        env = ""
     return cache_folder("xla", env)
 
 
@@ -176,8 +179,6 @@ class _CachedJit:
     around it) it is plain ``jax.jit``."""
 
     def __init__(self, fun, static_argnames=()):
-        import functools
-
         import jax
 
         self._fun = fun
@@ -195,7 +196,8 @@ class _CachedJit:
         return self._dispatch._cache_size() + self._jit._cache_size()
 
     def __call__(self, *args, **kwargs):
-        if _aot_dir() is None or not _trace_state_clean():
+        # Per call, so cheap: one config read (not _aot_dir's Path, 11 us of a 0.2 ms IK solve).
+        if not _jax().config.jax_compilation_cache_dir or not _trace_state_clean():
             return self._jit(*args, **kwargs)
         return self._dispatch(*args, **kwargs)
 
@@ -262,11 +264,25 @@ class _CachedJit:
 
 def _trace_state_clean() -> bool:
     """True outside any JAX trace (jit, vmap, grad)."""
+    return _trace_state_probe()()
+
+
+@functools.cache
+def _trace_state_probe():
+    """JAX's trace-state test, imported once (each call's import cost 1.5 us)."""
     try:
         from jax._src.core import trace_state_clean
     except ImportError:  # a JAX without it: assume a trace, i.e. plain jax.jit
-        return False
-    return trace_state_clean()
+        return lambda: False
+    return trace_state_clean
+
+
+@functools.cache
+def _jax():
+    """The jax module, imported on first use (this module is imported before JAX is needed)."""
+    import jax
+
+    return jax
 
 
 def cached_jit(fun=None, *, static_argnames=()):

@@ -602,8 +602,12 @@ def solve_ik(robot: Robot, T_target, *, key, q_init=None, n_restarts: int = 16, 
     return IKResult(*(np.asarray(x)[:B].reshape(batch + x.shape[1:]) for x in res))
 
 
-def _traced(*xs) -> bool:
-    return any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(xs))
+def _traced(robot: Robot, *xs) -> bool:
+    """Whether the robot's leaves or any of ``xs`` (arrays, numbers, None) is a JAX tracer:
+    solve_ik called inside jit or vmap. (Flattening all of them as one tree was 7 us of a
+    single-target call.)"""
+    Tracer = jax.core.Tracer
+    return any(isinstance(x, Tracer) for x in xs) or any(isinstance(x, Tracer) for x in jax.tree_util.tree_leaves(robot))
 
 
 def _check_target_shape(T_target) -> None:

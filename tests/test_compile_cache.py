@@ -15,6 +15,9 @@ def test_cache_dir_follows_the_environment(monkeypatch, tmp_path):
     monkeypatch.delenv("JAXSOFT_COMPILE_CACHE")
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     assert compilation_cache_dir() == tmp_path / "jaxsoft" / "xla"
+    for on in ("on", "ON", "1", "yes", "true"):  # the default folder, not a folder named "on"
+        monkeypatch.setenv("JAXSOFT_COMPILE_CACHE", on)
+        assert compilation_cache_dir() == tmp_path / "jaxsoft" / "xla"
 
 
 def test_enable_sets_jax_config(tmp_path):
