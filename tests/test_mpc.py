@@ -315,3 +315,56 @@ def test_approach_of_small_and_large_errors(king_louie):
     for e, w in ((1e-6, 0.0), (0.01, 0.5), (0.03, 0.9), (10.0, 1.0)):
         got = np.asarray(approach_weights(model, jnp.array([e, 0.0, 0.0], jnp.float32)))
         np.testing.assert_allclose(got, (1 - w) * small + w * large, atol=1e-5)
+
+
+def test_offset_follows_a_jump_and_filters_noise(kaa):
+    """The tip offset is low-passed against the tracker's noise; with offset_fast_error_m
+    a change far beyond it (the model error sweeping with the configuration in a step) is
+    followed at once, while a noise-sized one still moves it by the low-pass's gain."""
+    from jaxsoft.control.mpc.model import offset_step
+
+    off = jnp.zeros(6, jnp.float32)
+    plain = prediction_model(mpc_config(kaa, offset_fast_error_m=0.0).gains, 0.05)
+    fast = prediction_model(mpc_config(kaa, offset_fast_error_m=0.005).gains, 0.05)
+    g = float(plain.offset_gain)
+    assert 0.05 < g < 0.5
+    jump = jnp.array([0.1, -0.05, 0.02, 0.01, 0.0, 0.0], jnp.float32)
+    np.testing.assert_allclose(offset_step(plain, off, jump), g * jump, rtol=1e-5)
+    assert np.abs(np.asarray(offset_step(fast, off, jump) - jump)).max() < 0.01 * 0.1
+    noise = jnp.array([0.001, 0.0, 0.0, 0.0, 0.0, 0.0], jnp.float32)
+    assert float(offset_step(fast, off, noise)[0]) == pytest.approx(0.001 * (g + (1 - g) / 26.0), rel=1e-4)
+
+
+def test_observer_follows_a_joint_its_model_misses(kaa):
+    """A joint that swings faster and further than its response model (what the arm's
+    coupled dynamics do to Kaa's joints in a step): the observer with a gain made for the
+    sensor's noise lags it by degrees; with observer_fast_error_deg it follows within the
+    noise's order, and at rest a noise-sized miss still gets the slow gain."""
+    from jaxsoft.control.mpc.controller import estimate_joints, rest_state
+    from jaxsoft.control.mpc.model import observer_gain_for
+
+    config = mpc_config(kaa)
+    g = config.gains
+    dt, n = config.dt, kaa.n_joints
+    # The truth: the same response with 1.6x the natural frequency, half the damping.
+    truth = ResponseModel(np.asarray(g.tau_s), 1.6 * np.asarray(g.omega_rad_s), 0.5 * np.asarray(g.zeta))
+    A_t, B_t = discretize(truth, dt)
+    u = np.full(n, np.deg2rad(40.0))
+    rng = np.random.default_rng(0)
+    worst = {}
+    for fast in (0.0, 2.0):
+        model = prediction_model(mpc_config(kaa, observer_fast_error_deg=fast).gains, dt)
+        x_t, x = np.zeros((n, 3)), rest_state(jnp.zeros(n, jnp.float32))
+        errs = []
+        for k in range(30):
+            x_t = np.einsum("jab,jb->ja", A_t, x_t) + B_t * u[:, None]
+            q_meas = x_t[:, 1] + np.deg2rad(0.2) * rng.normal(size=n)
+            x = estimate_joints(model, x, jnp.array(k > 0), jnp.asarray(u, jnp.float32), jnp.asarray(q_meas, jnp.float32))
+            errs.append(np.abs(np.asarray(x[:, 1]) - x_t[:, 1]).max())
+        worst[fast] = np.degrees(max(errs))
+        if fast:
+            small = observer_gain_for(model, jnp.full(n, np.deg2rad(0.2), jnp.float32))
+            np.testing.assert_allclose(small, model.L, atol=0.02 * float(jnp.abs(model.L_fast).max()))
+            assert float(jnp.min(model.L_fast[:, 1] / model.L[:, 1])) > 5.0
+    assert worst[0.0] > 10.0, worst
+    assert worst[2.0] < 0.35 * worst[0.0], worst

@@ -2,12 +2,13 @@
 
 Every tick (the servo's 20 Hz):
 1. Joints: the joint model's prediction from the last tick under the command that was in
-   force, corrected by the measured angles with the steady-state Kalman gain; the state
+   force, corrected by the measured angles with the steady-state Kalman gain (a miss far
+   beyond the noise, ``observer_fast_error_deg``, with a faster one); the state
    carries a bias per joint (what gravity holds a joint off its command), held over the
    horizon.
 2. Tip offset: the measured tip pose against the nominal model at the estimated angles
-   when the tip was measured (``sensor_latency_s`` ago), low-passed: the hybrid servo's
-   correction, as a model term.
+   when the tip was measured (``sensor_latency_s`` ago), low-passed (a change beyond
+   ``offset_fast_error_m`` followed at once): the hybrid servo's correction, as a model term.
 3. Integral of the measured tip error (the target now minus the measured pose), while the
    tip is near the reference and moves with it (a steady error, not a step's approach, which would wind
    it up): the reference is shifted by it, so any constant error the
@@ -39,7 +40,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxsoft.control.mpc.model import PredictionModel, approach_weights, prediction_model
+from jaxsoft.control.mpc.model import (PredictionModel, approach_weights, observer_gain_for, offset_step,
+                                      prediction_model)
 from jaxsoft.control.mpc.prediction import (HorizonProblem, approach_goal, predicted_tip, tip_offset)
 from jaxsoft.control.mpc.solver import gauss_newton
 from jaxsoft.errors import InputDataError
@@ -123,6 +125,17 @@ def _first_state(model: PredictionModel, u, q):
     return jnp.einsum("jab,jb->ja", model.A, rest_state(q0)) + model.B * u[:, None]
 
 
+def estimate_joints(model: PredictionModel, x, started, u_prev, q_est):
+    """The joint state (n, 4) at this tick: the model's prediction from the last tick's
+    ``x`` under the command ``u_prev`` (n,) in force (before the first tick, ``started``
+    false: :func:`_first_state`), corrected by the measured angles ``q_est`` (n,) with the
+    observer's gain for how far they miss it (:func:`~.model.observer_gain_for`)."""
+    x_pred = jnp.where(started, jnp.einsum("jab,jb->ja", model.A, x) + model.B * u_prev[:, None],
+                       _first_state(model, u_prev, q_est))
+    miss = q_est - x_pred[:, 1]
+    return x_pred + observer_gain_for(model, miss) * miss[:, None]
+
+
 def shift_reference(T_ref, s):
     """The poses (N, 4, 4) moved by ``s`` (6,): positions plus ``s[:3]``, rotations turned by
     ``exp(s[3:])`` (in the base frame, as the tip offset)."""
@@ -164,12 +177,10 @@ def mpc_tick(robot, config, state: MPCState, T_ref, T_meas, q_est, u_prev, dx=No
     """
     g, model = config.gains, state.model
     # 1. Joint state: predict under the command that was in force, correct.
-    x_pred = jnp.where(state.started, jnp.einsum("jab,jb->ja", model.A, state.x) + model.B * u_prev[:, None],
-                       _first_state(model, u_prev, q_est))
-    x = x_pred + model.L * (q_est - x_pred[:, 1])[:, None]
+    x = estimate_joints(model, state.x, state.started, u_prev, q_est)
     # 2. Tip offset at the angles when the tip was measured, low-passed.
     d = tip_offset(robot, x[:, 1] - x[:, 2] * g.sensor_latency_s, T_meas, config.position_only)
-    offset = jnp.where(state.started, state.offset + model.offset_gain * (d - state.offset), d)
+    offset = jnp.where(state.started, offset_step(model, state.offset, d), d)
     # 3. The integral of the measured error.
     integral = state.integral if dx is None else integrate_error(
         model, state.integral, dx, config.position_only, tracks_reference(robot, config, x, T_ref, dx))

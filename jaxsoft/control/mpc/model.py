@@ -34,7 +34,8 @@ class PredictionModel(NamedTuple):
     approach (N,): how much of the tip's error now the goal keeps at each tick, for a small
     error; approach_large (N,): the same for an error well beyond approach_error (), [m]
     (:func:`approach_weights` blends them by the error's size); offset_gain
-    (): the tip-offset filter's gain per tick; integral_gain (): the tip-error
+    (): the tip-offset filter's gain per tick, offset_fast_error () [m]: the offset
+    change beyond which it is followed at once (0: never; :func:`offset_step`); integral_gain (): the tip-error
     integral's gain per tick (``dt / integral_time_constant_s``; 0: off).
     """
 
@@ -43,10 +44,13 @@ class PredictionModel(NamedTuple):
     F: jax.Array
     G: jax.Array
     L: jax.Array
+    L_fast: jax.Array
+    fast_error: jax.Array
     approach: jax.Array
     approach_large: jax.Array
     approach_error: jax.Array
     offset_gain: jax.Array
+    offset_fast_error: jax.Array
     integral_gain: jax.Array
 
 
@@ -136,11 +140,15 @@ def prediction_model(gains, dt: float) -> PredictionModel:
     deg = jnp.pi / 180.0
     L = observer_gain(A, B, jnp.asarray(gains.disturbance_deg, f) * deg, jnp.asarray(gains.bias_drift_deg, f) * deg,
                       jnp.asarray(gains.joint_noise_deg, f) * deg)
-    return PredictionModel(A=A, B=B, F=F, G=G, L=L, approach=decay(dt, jnp.asarray(gains.approach_time_constant_s, f),
+    fast = jnp.asarray(gains.observer_fast_error_deg, f) * deg
+    L_fast = observer_gain(A, B, jnp.where(fast > 0, fast, 1.0), jnp.asarray(gains.bias_drift_deg, f) * deg,
+                           jnp.asarray(gains.joint_noise_deg, f) * deg)
+    return PredictionModel(A=A, B=B, F=F, G=G, L=L, L_fast=L_fast, fast_error=fast, approach=decay(dt, jnp.asarray(gains.approach_time_constant_s, f),
                                                                    gains.horizon),
                            approach_large=decay(dt, jnp.asarray(gains.approach_large_time_constant_s, f), gains.horizon),
                            approach_error=jnp.asarray(gains.approach_error_m, f),
                            offset_gain=1.0 - jnp.exp(-dt / jnp.asarray(gains.offset_time_constant_s, f)),
+                           offset_fast_error=jnp.asarray(gains.offset_fast_error_m, f),
                            integral_gain=integral_gain(jnp.asarray(gains.integral_time_constant_s, f), dt))
 
 
@@ -157,3 +165,34 @@ def approach_weights(model: PredictionModel, e_p):
     e2 = jnp.sum(e_p * e_p)
     w = e2 / (e2 + model.approach_error**2)
     return (1.0 - w) * model.approach + w * model.approach_large
+
+
+def offset_step(model: PredictionModel, offset, d):
+    """The tip offset (6,) after one tick with the measured offset ``d`` (6,): low-passed at
+    ``model.offset_gain``, blended to ``d`` itself by ``w = |c|^2 / (|c|^2 + e0^2)`` of the
+    position change ``c = d[:3] - offset[:3]`` (e0 = ``model.offset_fast_error``; 0: plain
+    low-pass). The offset is the model error at the arm's configuration: along a step the
+    configuration sweeps, and so does the error (Kaa's perturbed arms: 100-200 mm over a
+    step), faster than a filter made for the tracker's noise follows; a filtered offset
+    then lags, the MPC's tip estimate is off by as much, and the plan overshoots while it
+    believes the tip short of the target and stops short when it believes it there. Noise
+    (a few mm) moves the gain little."""
+    c = d[:3] - offset[:3]
+    c2 = jnp.sum(c * c)
+    e0 = model.offset_fast_error
+    w = jnp.where(e0 > 0, c2 / (c2 + jnp.where(e0 > 0, e0, 1.0) ** 2), 0.0)
+    gain = model.offset_gain + (1.0 - model.offset_gain) * w
+    return offset + gain * (d - offset)
+
+
+def observer_gain_for(model: PredictionModel, miss):
+    """The observer's gain (n, 4) for the measured angles' miss ``miss`` (n,) [rad] of the
+    prediction: ``model.L`` for a miss near the noise, ``model.L_fast`` for one well beyond
+    ``model.fast_error``, blended per joint by ``w = r^2 / (r^2 + fast_error^2)``. The
+    joint model is independent per joint; in a step the arm's coupled dynamics swing the
+    distal joints tens of percent past what it predicts (Kaa: 5-17 deg), and a gain made
+    for the sensor's noise would let the estimate, and the plan's prediction from it, lag
+    that by as much. (``fast_error`` 0: ``model.L`` always.)"""
+    e0 = model.fast_error
+    w = jnp.where(e0 > 0, miss**2 / (miss**2 + jnp.where(e0 > 0, e0, 1.0) ** 2), 0.0)
+    return model.L + w[:, None] * (model.L_fast - model.L)
