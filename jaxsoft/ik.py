@@ -468,7 +468,25 @@ def _first_attempt(robot: Robot, T_des, q_start, params, counts, *, position_onl
         return _Slots(*(x[:, None] for x in lanes))
 
     first = jax.lax.while_loop(lambda s: jnp.any(_needs_work(s.status)), round_, first)
-    return first, _best_attempts(prob, T_des, seed0, first, position_only)
+    return first, _pack_one(_best_attempts(prob, T_des, seed0, first, position_only), first.status)
+
+
+def _pack_one(res: IKResult, status) -> jax.Array:
+    """One target's result and its first slot's status as one row (n + 6,) of q's dtype:
+    q, pos_err, rot_err, success, iterations, attempts, status. The host then converts one
+    array instead of seven (2-3 us each of a ~0.2 ms call); the counts are small integers,
+    exact in float32."""
+    d = res.q.dtype
+    tail = [res.pos_err[0], res.rot_err[0], res.success[0].astype(d), res.iterations[0].astype(d),
+            res.attempts[0].astype(d), status[0, 0].astype(d)]
+    return jnp.concatenate([res.q[0], jnp.stack(tail)])
+
+
+def _unpack_one(row: np.ndarray, n: int) -> tuple[IKResult, int]:
+    """:func:`_pack_one`'s row -> (the IKResult of batch (1,), as NumPy, the first slot's status)."""
+    return IKResult(q=row[None, :n], success=row[n + 2:n + 3] != 0, pos_err=row[n:n + 1], rot_err=row[n + 1:n + 2],
+                    iterations=row[n + 3:n + 4].astype(np.int32), attempts=row[n + 4:n + 5].astype(np.int32)), \
+        int(row[n + 5])
 
 
 @cached_jit(static_argnames=("n_slots", "position_only"))
@@ -492,7 +510,8 @@ def _solve_one(robot: Robot, T_des, q_start, params, counts, key, *, n_slots: in
     fails, :func:`_after_first_attempt`. The first call of a signature runs both, so
     that both compile then, when a compile is expected, and not at the first target
     that needs a restart (in the middle of a servo loop, say)."""
-    first, res = _first_attempt(robot, T_des, q_start, params, counts, position_only=position_only)
+    first, row = _first_attempt(robot, T_des, q_start, params, counts, position_only=position_only)
+    res, status = _unpack_one(np.asarray(row), robot.n_joints)
     if n_slots == 1:
         return res
     signature = (jax.tree_util.tree_structure(robot), T_des.dtype, n_slots, position_only)
@@ -501,7 +520,7 @@ def _solve_one(robot: Robot, T_des, q_start, params, counts, key, *, n_slots: in
         after = _after_first_attempt(robot, T_des, q_start, params, counts, key, first, n_slots=n_slots,
                                      position_only=position_only)
         _RESTARTS_COMPILED.add(signature)
-    if int(np.asarray(first.status)[0, 0]) == _CONVERGED:
+    if status == _CONVERGED:
         return res
     return after if after is not None else _after_first_attempt(robot, T_des, q_start, params, counts, key, first,
                                                                 n_slots=n_slots, position_only=position_only)
