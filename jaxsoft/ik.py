@@ -601,7 +601,8 @@ def solve_ik(robot: Robot, T_target, *, key, q_init=None, n_restarts: int = 16, 
     Bp = batch_bucket(B)
     T_pad = np.empty((Bp, 4, 4), dtype)
     T_pad[:B] = T_target.reshape(B, 4, 4)
-    T_pad[B:] = np.eye(4)
+    if Bp > B:
+        T_pad[B:] = np.eye(4)
     q_pad = np.empty((Bp, n), dtype)
     if q_init is None:
         q_pad[:] = _mid_range(robot)
@@ -642,12 +643,24 @@ def _check_q_init_shape(q0, robot: Robot) -> None:
         raise InputDataError(f"solve_ik: q_init must have shape (..., {n}) for {robot.name}, got {q0.shape}")
 
 
+_MID_RANGE: dict = {}  # id(robot) -> (robot, its mid-range): 5 us of NumPy per single-target call
+
+
 def _mid_range(robot: Robot) -> np.ndarray:
-    """(n,) the middle of the joint range (0 for a continuous joint): the default start."""
+    """(n,) the middle of the joint range (0 for a continuous joint): the default start
+    (read-only; kept per robot object, which is frozen)."""
+    hit = _MID_RANGE.get(id(robot))
+    if hit is not None and hit[0] is robot:  # the robot is held, so its id is not reused
+        return hit[1]
     lo, hi = np.asarray(robot.q_min, np.float64), np.asarray(robot.q_max, np.float64)
     with np.errstate(invalid="ignore"):
         mid = 0.5 * (lo + hi)
-    return np.where(np.isfinite(mid), mid, 0.0)
+    mid = np.where(np.isfinite(mid), mid, 0.0)
+    mid.flags.writeable = False
+    if len(_MID_RANGE) >= 16:
+        _MID_RANGE.clear()
+    _MID_RANGE[id(robot)] = (robot, mid)
+    return mid
 
 
 def _solve_ik_traced(robot, T_target, key, q_init, n_restarts, max_iters, position_only, pos_weight, rot_weight,
