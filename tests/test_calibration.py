@@ -245,3 +245,46 @@ def test_sample_counts_within_a_bucket_do_not_recompile():
         assert rot_err(r.X, d.X) < np.radians(1.0) and trans_err(r.X, d.X) < 0.03  # the protocol's noise
         assert r.sample_trans_err_mm.shape == (n,)
     assert (core._cache_size(), weighted._cache_size()) == compiled
+
+
+@pytest.mark.parametrize("name", ["axxb", "axyb", "axyb_row"])
+def test_hand_written_jacobians_against_finite_differences(name):
+    """Each closed-form Jacobian of the refinement (refine.py's docstrings give the
+    derivations) against central differences of its own residuals at the perturbed state
+    ``retract(X, xi)``, in float64, away from the optimum (large residuals)."""
+    import jax.numpy as jnp
+
+    from jaxsoft.calibration import refine as rf
+    from jaxsoft.calibration.deltas import delta_transforms, motion_pairs
+
+    with jax.enable_x64(True):
+        d = opencv_protocol(np.random.default_rng(3), n_poses=7)
+        Ta, Tb = jnp.asarray(d.T_A_a), jnp.asarray(d.T_B_b)
+        X = rf.retract(jnp.asarray(d.X), jnp.array([0.1, -0.2, 0.05, 0.3, -0.1, 0.2]))
+        Y = rf.retract(jnp.asarray(d.T_A_B), jnp.array([0.1, 0.2, -0.3, -0.2, 0.1, 0.4]))
+        i, j = motion_pairs(7, "all")
+        A, B = delta_transforms(Ta, i, j), delta_transforms(Tb, i, j)
+        if name == "axxb":
+            def rows(xi):
+                r_rot, r_t, J_rot, J_t = rf.axxb_jacobian(rf.retract(X, xi), A, B)
+                return jnp.concatenate([r_rot, r_t], -1), jnp.concatenate([J_rot, J_t], 1)
+            p = 6
+        else:
+            def rows(xi):
+                Xp, Yp = rf.retract(X, xi[:6]), rf.retract(Y, xi[6:])
+                if name == "axyb_row":
+                    return rf.axyb_row_jacobian(Xp, Yp, Ta, Tb)
+                r_rot, r_t, J_rot, J_t = rf.axyb_jacobian(Xp, Yp, Ta, Tb)
+                return jnp.concatenate([r_rot, r_t], -1), jnp.concatenate([J_rot, J_t], 1)
+            p = 12
+        r0, J = rows(jnp.zeros(p))
+        h = 1e-6
+        fd = np.stack([(np.asarray(rows(h * e)[0]) - np.asarray(rows(-h * e)[0])) / (2 * h) for e in np.eye(p)], -1)
+        assert np.abs(r0).max() > 0.05  # away from the optimum: every term of J matters
+        np.testing.assert_allclose(np.asarray(J), fd, rtol=0, atol=1e-8 * max(1.0, np.abs(fd).max()))
+        if name == "axyb_row":  # the residual itself is the one the noise model propagates
+            r_ref = jax.vmap(lambda a, b: rf.axyb_row(X, Y, a, b))(Ta, Tb)
+            np.testing.assert_allclose(np.asarray(r0), np.asarray(r_ref), rtol=0, atol=1e-14)
+        # and the same numbers as jax.jacfwd through the SE(3) exponential
+        np.testing.assert_allclose(np.asarray(J), np.asarray(jax.jacfwd(lambda xi: rows(xi)[0])(jnp.zeros(p))),
+                                   rtol=0, atol=1e-12)

@@ -135,6 +135,19 @@ def _jitted():
     return _JITTED
 
 
+_DEFAULT_KEY = None
+
+
+def _default_key():
+    """``jax.random.key(0)``, made once per process (an eager JAX operation: 0.2 ms a call)."""
+    global _DEFAULT_KEY  # a cached constant, like _JITTED
+    if _DEFAULT_KEY is None:
+        import jax
+
+        _DEFAULT_KEY = jax.random.key(0)
+    return _DEFAULT_KEY
+
+
 class Motions(NamedTuple):
     """The motions of a calibration (m of them) and which samples and motions it uses.
 
@@ -294,7 +307,7 @@ def solve(T_A_a, T_B_b, mo: Motions, *, model, n_restarts, key, robust, robust_s
             v = np.maximum(v, 0.0)
             v[0] = max(v[0], tiny) if v[:4].sum() <= tiny else v[0]
             v[4] = max(v[4], tiny)
-            Xj, Yj, _, r_k, G_k = weighted(*args, w_s, Xj, Yj, np.asarray(v, dtype), iters=int(polish_iters),
+            Xj, Yj, _, r_k, G_k = weighted(*args, w_s, Xj, Yj, np.asarray(v, dtype), G_k, iters=int(polish_iters),
                                            loss=robust, c=np.asarray(robust_scale, dtype))
     ratio = None
     if weighting == "noise model":  # does the given noise explain the residuals?
@@ -407,9 +420,7 @@ def _calibrate(T_A_a, T_B_b, noise, *, model, pairs, n_restarts, key, robust, ro
     if not mo.used.any():  # non-strict and nothing usable: fit every motion, to stay finite
         mo = mo._replace(used=np.ones_like(mo.used))
     if key is None:
-        import jax
-
-        key = jax.random.key(0)
+        key = _default_key()
     sol = solve(T_A_a, T_B_b, mo, model=model, n_restarts=n_restarts, key=key, robust=robust,
                 robust_scale=robust_scale, noise=noise, iters=iters, polish_iters=polish_iters)
     return make_result(T_A_a, T_B_b, mo, ev, sol, model=model, pairing=resolve_pairing(T_A_a.shape[0], pairs),

@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsoft.calibration.refine import axyb_row, levenberg_marquardt, retract
+from jaxsoft.calibration.refine import axyb_row, axyb_row_jacobian, levenberg_marquardt
 from jaxsoft.geometry import make_transform, se3_inverse, so3_exp
 
 NOISE_FRAMES = ("reference", "sensor")
@@ -106,21 +106,24 @@ def estimate_noise(r, G, w) -> np.ndarray:
     return v
 
 
-def polish_weighted(T_A_a, T_B_b, w, X, Y, v, *, iters: int, loss: str, c):
+def polish_weighted(T_A_a, T_B_b, w, X, Y, v, G, *, iters: int, loss: str, c):
     """LM on the AX = YB residuals whitened by their propagated covariance (generalised
-    least squares). The covariance is evaluated once, at the start estimate (it changes
+    least squares). The covariance is the one at the start estimate, ``G`` (n, 5, 6, 6)
+    from :func:`noise_components` at (X, Y), as the solve has it already (it changes
     little over a polish; the caller re-evaluates it between polishes).
     v (5,) variance components. -> X, Y, final cost, and the residuals and covariance
     components at the result (for the next estimate of v)."""
-    _, G = noise_components(X, Y, T_A_a, T_B_b)
     S = jnp.einsum("c,nckl->nkl", v, G)
     S = S + 1e-12 * jnp.trace(S, axis1=-2, axis2=-1)[:, None, None] * jnp.eye(6, dtype=S.dtype)
     L = jnp.linalg.cholesky(S)
+    # whitening by inv(L), formed once: one small product per LM iteration instead of a
+    # triangular solve of the residuals and their Jacobian
+    W = jax.scipy.linalg.solve_triangular(L, jnp.broadcast_to(jnp.eye(6, dtype=S.dtype), S.shape), lower=True)
+    W = W * jnp.sqrt(w)[:, None, None]
 
-    def fn(state, xi):
-        Xp, Yp = retract(state[0], xi[:6]), retract(state[1], xi[6:])
-        r = jax.vmap(lambda Ta, Tb: axyb_row(Xp, Yp, Ta, Tb))(T_A_a, T_B_b)
-        return jax.scipy.linalg.solve_triangular(L, r[..., None], lower=True)[..., 0] * jnp.sqrt(w)[:, None]
+    def rows(state):
+        r, J = axyb_row_jacobian(state[0], state[1], T_A_a, T_B_b)
+        return (W @ r[..., None])[..., 0], W @ J
 
-    (X, Y), cost = levenberg_marquardt(fn, (X, Y), 12, iters, loss, c)
+    (X, Y), cost = levenberg_marquardt(rows, (X, Y), 12, iters, loss, c)
     return (X, Y, cost) + noise_components(X, Y, T_A_a, T_B_b)
