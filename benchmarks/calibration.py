@@ -15,7 +15,8 @@ protocol, plus the thesis-style Vive/MOCAP case (Algorithm 2, Eqs. 3.8-3.9).
 
 3. Before and after (issue 13), side by side: the same trials through jaxsoft at
    ``--baseline`` (default f92953f, checked out into a temporary directory and run in a
-   subprocess on the same data): time per calibration, first call, accuracy; and the
+   subprocess on the same data), ``--repeats`` times with the two trees interleaved
+   (medians): time per calibration, first call with an empty cache, accuracy; and the
    process wall time of ``jaxsoft calibrate`` on 40 poses with an empty compilation cache
    (``JAXSOFT_COMPILE_CACHE`` a new directory) and warm, for both trees, plus the first
    call of a fresh process for sample counts 10 to 3000 with the cache primed.
@@ -311,8 +312,10 @@ def _cli_wall(tree, csv_a, csv_b, cache_dir):
     return time.perf_counter() - t0
 
 
-def before_after(n_trials: int, baseline: str) -> dict:
-    """Today's tree and ``baseline`` side by side: trials, first calls, CLI wall times."""
+def before_after(n_trials: int, baseline: str, repeats: int = 1) -> dict:
+    """Today's tree and ``baseline`` side by side: trials (``repeats`` times, the two trees
+    interleaved, medians of the repeats; each repeat's numbers in ``repeats``), first
+    calls, CLI wall times."""
     import tempfile
 
     from jaxsoft.calibration.csv_io import write_pose_csv
@@ -328,8 +331,15 @@ def before_after(n_trials: int, baseline: str) -> dict:
     t = np.arange(40) * 0.1
     write_pose_csv(tmp / "a.csv", t, d.T_A_a)
     write_pose_csv(tmp / "b.csv", t, d.T_B_b)
+    runs = {label: [] for label in trees}
+    for _ in range(repeats):  # interleaved: the load of a shared machine drifts
+        for label, tree in trees.items():
+            r, _ = _run_python(tree, _TRIALS_SCRIPT, n_trials, env={"JAXSOFT_COMPILE_CACHE": "off"})
+            runs[label].append(dict(r, loadavg=os.getloadavg()[0]))
     for label, tree in trees.items():
-        r, _ = _run_python(tree, _TRIALS_SCRIPT, n_trials, env={"JAXSOFT_COMPILE_CACHE": "off"})
+        r = {k: (float(np.median([x[k] for x in runs[label]])) if isinstance(v, float) else v)
+             for k, v in runs[label][0].items() if k != "loadavg"}
+        r["repeats"] = runs[label]
         cache = tmp / f"cache-{label}"
         r["cli_40_poses_cold_s"] = _cli_wall(tree, tmp / "a.csv", tmp / "b.csv", cache)
         r["cli_40_poses_warm_s"] = _cli_wall(tree, tmp / "a.csv", tmp / "b.csv", cache)
@@ -359,6 +369,8 @@ def main(argv=None) -> int:
     p.add_argument("--trials", type=int, default=100)
     p.add_argument("--baseline", default=BASELINE_COMMIT, help="commit to compare with (before/after part)")
     p.add_argument("--no-before-after", action="store_true", help="skip the before/after part")
+    p.add_argument("--repeats", type=int, default=3,
+                   help="before/after: runs of the trials per tree, interleaved (medians reported)")
     args = p.parse_args(argv)
     import cv2
     import jax
@@ -367,7 +379,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     table, noise_free, err = opencv_protocol_bench(args.trials)
     thesis = thesis_case()
-    compare = None if args.no_before_after else before_after(args.trials, args.baseline)
+    compare = None if args.no_before_after else before_after(args.trials, args.baseline, args.repeats)
     best = {k: min(table[m][k]["median"] for m in _cv2_methods()) for k in ("rot_deg", "trans_mm")}
     best95 = {k: min(table[m][k]["p95"] for m in _cv2_methods()) for k in ("rot_deg", "trans_mm")}
     ours = table["ours"]
