@@ -288,3 +288,36 @@ def test_hand_written_jacobians_against_finite_differences(name):
         # and the same numbers as jax.jacfwd through the SE(3) exponential
         np.testing.assert_allclose(np.asarray(J), np.asarray(jax.jacfwd(lambda xi: rows(xi)[0])(jnp.zeros(p))),
                                    rtol=0, atol=1e-12)
+
+
+def test_noise_jacobians_against_finite_differences():
+    """The closed-form noise Jacobians of noise_components (its docstring) against central
+    differences of the residual with each sensor's measurement perturbed (noise._perturb),
+    in float64: the covariance components G = J J^T agree."""
+    import jax.numpy as jnp
+
+    from jaxsoft.calibration import noise as nz
+    from jaxsoft.calibration import refine as rf
+
+    with jax.enable_x64(True):
+        d = opencv_protocol(np.random.default_rng(4), n_poses=6)
+        Ta, Tb = jnp.asarray(d.T_A_a), jnp.asarray(d.T_B_b)
+        X = rf.retract(jnp.asarray(d.X), jnp.array([0.1, -0.2, 0.05, 0.3, -0.1, 0.2]))
+        Y = rf.retract(jnp.asarray(d.T_A_B), jnp.array([0.1, 0.2, -0.3, -0.2, 0.1, 0.4]))
+        r, G = nz.noise_components(X, Y, Ta, Tb)
+
+        def rows(n, which):  # the residuals with noise n (6,) on one sensor in one frame
+            sensor, frame = which
+            Ta_ = jax.vmap(lambda T: nz._perturb(T, n, frame))(Ta) if sensor == "a" else Ta
+            Tb_ = jax.vmap(lambda T: nz._perturb(T, n, frame))(Tb) if sensor == "b" else Tb
+            return np.asarray(jax.vmap(lambda a, b: rf.axyb_row(X, Y, a, b))(Ta_, Tb_))
+
+        h = 1e-6
+        J = {w: np.stack([(rows(h * e, w) - rows(-h * e, w)) / (2 * h) for e in np.eye(6)], -1)
+             for w in [("a", "reference"), ("a", "sensor"), ("b", "reference"), ("b", "sensor")]}
+        rot = [J[w][..., :3] @ np.swapaxes(J[w][..., :3], -1, -2) for w in J]
+        trans = J[("a", "reference")][..., 3:] @ np.swapaxes(J[("a", "reference")][..., 3:], -1, -2)
+        G_fd = np.stack(rot + [trans], 1)
+        np.testing.assert_allclose(np.asarray(r), rows(jnp.zeros(6), ("a", "reference")), rtol=0, atol=1e-14)
+        assert np.abs(G_fd).max() > 1.0
+        np.testing.assert_allclose(np.asarray(G), G_fd, rtol=0, atol=1e-7 * np.abs(G_fd).max())

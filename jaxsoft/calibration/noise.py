@@ -11,8 +11,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsoft.calibration.refine import axyb_row, axyb_row_jacobian, levenberg_marquardt
-from jaxsoft.geometry import make_transform, se3_inverse, so3_exp
+from jaxsoft.calibration.refine import _axyb_prediction, axyb_row_jacobian, levenberg_marquardt, row_rotation
+from jaxsoft.geometry import make_transform, se3_inverse, skew, so3_exp
 
 NOISE_FRAMES = ("reference", "sensor")
 
@@ -45,28 +45,45 @@ NOISE_COMPONENTS = ("a_rot_reference", "a_rot_sensor", "b_rot_reference", "b_rot
 
 
 def noise_components(X, Y, T_A_a, T_B_b):
-    """Residuals and their covariance components, by ``jax.jacfwd`` of the residual with
-    respect to each sensor's measurement noise at the current estimate.
+    """Residuals and their covariance components: the residual :func:`refine.axyb_row` and
+    its Jacobian with respect to each sensor's measurement noise (:func:`_perturb`) at the
+    current estimate, in closed form.
 
     The per-sample covariance is ``sum_c v_c G[:, c]`` over the variance components
     :data:`NOISE_COMPONENTS` (rad^2 or m^2 per axis): rotation noise of a or b pivoting at
     the sensor ("reference" frame noise) or at the reference origin ("sensor" frame noise),
     and translation noise (a's and b's enter the residual identically, so only their sum is
     identifiable). -> r (n, 6), G (n, 5, 6, 6).
+
+    With ``P = R_Y R_b R_X^T``, ``Q = R_Y R_b``, ``p = P t_X``, ``E = R_a^T P`` and
+    ``F0 = (tr(E) I - E) / 2`` (:func:`refine.row_rotation`: ``dw = F0 z`` for
+    ``dE = [z]x E``), the residual ``(w, r_t)``, ``r_t = t_a - R_Y t_b - t_Y + P t_X``, moves
+    with a rotation noise n (each from ``R [n]x R^T = [R n]x``):
+
+    - a, reference (``R_a <- exp(n) R_a``): ``dE = -[R_a^T n]x E``: dw = -F0 R_a^T, dr_t = 0;
+    - a, sensor (``R_a <- R_a exp(-n)``, ``t_a <- R_a exp(-n) R_a^T t_a``): ``dE = [n]x E``:
+      dw = F0, dr_t = [t_a]x R_a;
+    - b, reference (``R_b <- exp(n) R_b``): ``dP = [R_Y n]x P``: dw = F0 R_a^T R_Y,
+      dr_t = -[p]x R_Y;
+    - b, sensor (``R_b <- R_b exp(-n)``, ``t_b <- R_b exp(-n) R_b^T t_b``): ``dP = -[Q n]x P``:
+      dw = -F0 R_a^T Q, dr_t = -R_Y [t_b]x R_b + [p]x Q;
+
+    and with a translation noise of a (reference), dw = 0, dr_t = I.
     """
-    z = jnp.zeros(6, T_A_a.dtype)
-
-    def row(Ta, Tb):
-        def f(na_r, na_s, nb_r, nb_s):
-            Ta_ = _perturb(_perturb(Ta, na_r, "reference"), na_s, "sensor")
-            Tb_ = _perturb(_perturb(Tb, nb_r, "reference"), nb_s, "sensor")
-            return axyb_row(X, Y, Ta_, Tb_)
-        Js = jax.jacfwd(f, argnums=(0, 1, 2, 3))(z, z, z, z)
-        rot = [J[:, :3] @ J[:, :3].T for J in Js]
-        trans = Js[0][:, 3:] @ Js[0][:, 3:].T
-        return f(z, z, z, z), jnp.stack(rot + [trans])
-
-    return jax.vmap(row)(T_A_a, T_B_b)
+    P, Q, r_t, _ = _axyb_prediction(X, Y, T_A_a, T_B_b)
+    R_a, R_b, R_Y = T_A_a[:, :3, :3], T_B_b[:, :3, :3], Y[:3, :3]
+    Rt = jnp.swapaxes(R_a, -1, -2)
+    w, F0 = row_rotation(Rt, P)
+    S_p = skew(P @ X[:3, 3])
+    F0Rt = F0 @ Rt
+    zero = jnp.zeros_like(F0)
+    eye = jnp.broadcast_to(jnp.eye(3, dtype=F0.dtype), F0.shape)
+    J = jnp.stack([jnp.concatenate([-F0Rt, zero], 1),
+                   jnp.concatenate([F0, skew(T_A_a[:, :3, 3]) @ R_a], 1),
+                   jnp.concatenate([F0Rt @ R_Y, -S_p @ R_Y], 1),
+                   jnp.concatenate([-F0Rt @ Q, S_p @ Q - R_Y @ skew(T_B_b[:, :3, 3]) @ R_b], 1),
+                   jnp.concatenate([zero, eye], 1)], 1)  # (n, 5, 6, 3)
+    return jnp.concatenate([w, r_t], -1), J @ jnp.swapaxes(J, -1, -2)
 
 
 def noise_variances(noise_a: SensorNoise, noise_b: SensorNoise):

@@ -101,7 +101,8 @@ def axxb_jacobian(X, A, B):
 
 
 def _axyb_prediction(X, Y, T_A_a, T_B_b):
-    """The shared part of :func:`axyb_jacobian` and :func:`axyb_row_jacobian`: the predicted
+    """The shared part of :func:`axyb_jacobian`, :func:`axyb_row_jacobian` and the noise
+    model's Jacobians (``noise.noise_components``): the predicted
     rotation ``P = R_Y R_B R_X^T``, ``Q = R_Y R_B``, and the translation residual
     ``r_t = t_A_a - t_pred`` (n, 3) with its Jacobian (n, 3, 12) (derivation there)."""
     R_X, t_X = X[:3, :3], X[:3, 3]
@@ -160,6 +161,16 @@ def axyb_row(X, Y, T_a, T_b):
     return jnp.concatenate([w, T_a[:3, 3] - t_pred])
 
 
+def row_rotation(Rt, P):
+    """The rotation rows of :func:`axyb_row` of every sample, ``w = vee(E - E^T) / 2`` with
+    ``E = R_A_a^T P`` (Rt = R_A_a^T), and ``F0 = (tr(E) I - E) / 2``, their derivative with
+    respect to a left perturbation of E: ``dw = F0 z`` for ``dE = [z]x E``
+    (``vee([z]x E + E^T [z]x) = (tr(E) I - E) z``). (n, 3, 3) x2 -> (n, 3), (n, 3, 3)."""
+    E = Rt @ P
+    w = 0.5 * jnp.stack([E[:, 2, 1] - E[:, 1, 2], E[:, 0, 2] - E[:, 2, 0], E[:, 1, 0] - E[:, 0, 1]], -1)
+    return w, 0.5 * (jnp.trace(E, axis1=-2, axis2=-1)[:, None, None] * jnp.eye(3, dtype=E.dtype) - E)
+
+
 def axyb_row_jacobian(X, Y, T_A_a, T_B_b):
     """:func:`axyb_row` of every sample and its Jacobian with respect to
     ``xi = (v_X, w_X, v_Y, w_Y)`` (as :func:`axyb_jacobian`): r (n, 6), J (n, 6, 12).
@@ -172,9 +183,8 @@ def axyb_row_jacobian(X, Y, T_A_a, T_B_b):
     """
     P, Q, r_t, J_t = _axyb_prediction(X, Y, T_A_a, T_B_b)
     Rt = jnp.swapaxes(T_A_a[:, :3, :3], -1, -2)
-    E = Rt @ P
-    w = 0.5 * jnp.stack([E[:, 2, 1] - E[:, 1, 2], E[:, 0, 2] - E[:, 2, 0], E[:, 1, 0] - E[:, 0, 1]], -1)
-    F = 0.5 * (jnp.trace(E, axis1=-2, axis2=-1)[:, None, None] * jnp.eye(3, dtype=E.dtype) - E) @ Rt
+    w, F0 = row_rotation(Rt, P)
+    F = F0 @ Rt
     zero = jnp.zeros_like(F)
     J_rot = jnp.concatenate([zero, -F @ Q, zero, F @ Y[:3, :3]], -1)
     return jnp.concatenate([w, r_t], -1), jnp.concatenate([J_rot, J_t], 1)
