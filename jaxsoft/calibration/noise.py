@@ -133,14 +133,12 @@ def polish_weighted(T_A_a, T_B_b, w, X, Y, v, G, *, iters: int, loss: str, c):
     S = jnp.einsum("c,nckl->nkl", v, G)
     S = S + 1e-12 * jnp.trace(S, axis1=-2, axis2=-1)[:, None, None] * jnp.eye(6, dtype=S.dtype)
     L = jnp.linalg.cholesky(S)
-    # whitening by inv(L), formed once: one small product per LM iteration instead of a
-    # triangular solve of the residuals and their Jacobian
-    W = jax.scipy.linalg.solve_triangular(L, jnp.broadcast_to(jnp.eye(6, dtype=S.dtype), S.shape), lower=True)
-    W = W * jnp.sqrt(w)[:, None, None]
+    sw = jnp.sqrt(w)[:, None, None]
 
-    def rows(state):
+    def rows(state):  # whitened: L^-1 [r, J] in one triangular solve per iteration
         r, J = axyb_row_jacobian(state[0], state[1], T_A_a, T_B_b)
-        return (W @ r[..., None])[..., 0], W @ J
+        M = jax.scipy.linalg.solve_triangular(L, jnp.concatenate([r[..., None], J], -1), lower=True) * sw
+        return M[..., 0], M[..., 1:]
 
     (X, Y), cost = levenberg_marquardt(rows, (X, Y), 12, iters, loss, c)
     return (X, Y, cost) + noise_components(X, Y, T_A_a, T_B_b)
