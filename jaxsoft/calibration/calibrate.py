@@ -8,7 +8,7 @@ Sec. 3.1 of the thesis (Algorithms 1-2, Eqs. 3.3-3.7), in named steps:
 3. :func:`assess`: observability, warnings, and refusal of degenerate data;
 4. :func:`solve`: closed-form start (Park-Martin rotation, then translation: the thesis's
    order) and joint refinement of rotation and translation by Levenberg-Marquardt on
-   ``jax.jacfwd`` Jacobians from the closed-form start and ``n_restarts - 1`` random
+   closed-form Jacobians (:mod:`jaxsoft.calibration.refine`) from the closed-form start and ``n_restarts - 1`` random
    rotations, all in one vmapped, jitted call (the thesis ran BFGS from 50 random
    starts), then for ``"poses"`` the noise-weighted polish;
 5. :func:`make_result`: float64 residuals, the judgement of the fit
