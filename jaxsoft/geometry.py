@@ -204,7 +204,7 @@ def matrix_to_euler_xzx(R, eps=1e-12):
     # Guard the unused branch so atan2(0, 0) never feeds a NaN into a gradient.
     a = jnp.where(gimbal, jnp.where(near_zero, a_plus_c, a_minus_c),
                   jnp.arctan2(R[..., 2, 0], jnp.where(gimbal, 1.0, R[..., 1, 0])))
-    c = jnp.where(gimbal, 0.0, _wrap_angle(jnp.where(near_zero, a_plus_c - a, a - a_minus_c)))
+    c = jnp.where(gimbal, 0.0, wrap_angle(jnp.where(near_zero, a_plus_c - a, a - a_minus_c)))
     return jnp.stack([a, b, c], -1)
 
 
@@ -212,11 +212,6 @@ def _atan2_guarded(y, x):
     """atan2 with a finite gradient where both arguments vanish (a branch not taken)."""
     zero = (y == 0) & (x == 0)
     return jnp.where(zero, 0.0, jnp.arctan2(y, jnp.where(zero, 1.0, x)))
-
-
-def _wrap_angle(x):
-    """x modulo a full turn, in [-pi, pi]."""
-    return x - 2 * jnp.pi * jnp.round(x / (2 * jnp.pi))
 
 
 def euler_xyz_to_matrix(e):
@@ -240,7 +235,7 @@ def matrix_to_euler_xyz(R, eps=1e-12):
     a_minus_c = _atan2_guarded(R[..., 2, 1] - R[..., 1, 0], R[..., 1, 1] + R[..., 2, 0])
     a = jnp.where(gimbal, jnp.where(upper, a_plus_c, a_minus_c),
                   jnp.arctan2(-R[..., 1, 2], jnp.where(gimbal, 1.0, R[..., 2, 2])))
-    c = jnp.where(gimbal, 0.0, _wrap_angle(jnp.where(upper, a_plus_c - a, a - a_minus_c)))
+    c = jnp.where(gimbal, 0.0, wrap_angle(jnp.where(upper, a_plus_c - a, a - a_minus_c)))
     return jnp.stack([a, b, c], -1)
 
 

@@ -200,13 +200,13 @@ def matrix_to_euler_xzx(R, eps: float = 1e-12) -> np.ndarray:
     a_plus_c = np.arctan2(R[..., 2, 1] - R[..., 1, 2], R[..., 1, 1] + R[..., 2, 2])
     a_minus_c = np.arctan2(-(R[..., 2, 1] + R[..., 1, 2]), R[..., 2, 2] - R[..., 1, 1])
     a = np.where(gimbal, np.where(near_zero, a_plus_c, a_minus_c), np.arctan2(R[..., 2, 0], R[..., 1, 0]))
-    c = np.where(gimbal, 0.0, _wrap_angle(np.where(near_zero, a_plus_c - a, a - a_minus_c)))
+    c = np.where(gimbal, 0.0, wrap_angle(np.where(near_zero, a_plus_c - a, a - a_minus_c)))
     return np.stack([a, b, c], -1)
 
 
-def _wrap_angle(x):
-    """x modulo a full turn, in [-pi, pi]."""
-    return x - 2 * np.pi * np.round(x / (2 * np.pi))
+def wrap_angle(x):
+    """Wrap angles to [-pi, pi) (as :func:`jaxsoft.geometry.wrap_angle`)."""
+    return np.mod(x + np.pi, 2.0 * np.pi) - np.pi
 
 
 def euler_xyz_to_matrix(e) -> np.ndarray:
@@ -229,7 +229,7 @@ def matrix_to_euler_xyz(R, eps: float = 1e-12) -> np.ndarray:
     a_plus_c = np.arctan2(R[..., 2, 1] + R[..., 1, 0], R[..., 1, 1] - R[..., 2, 0])
     a_minus_c = np.arctan2(R[..., 2, 1] - R[..., 1, 0], R[..., 1, 1] + R[..., 2, 0])
     a = np.where(gimbal, np.where(upper, a_plus_c, a_minus_c), np.arctan2(-R[..., 1, 2], R[..., 2, 2]))
-    c = np.where(gimbal, 0.0, _wrap_angle(np.where(upper, a_plus_c - a, a - a_minus_c)))
+    c = np.where(gimbal, 0.0, wrap_angle(np.where(upper, a_plus_c - a, a - a_minus_c)))
     return np.stack([a, b, c], -1)
 
 
