@@ -197,7 +197,8 @@ def matrix_to_euler_xzx(R, eps=1e-12):
     r00 = jnp.clip(R[..., 0, 0], -1.0, 1.0)
     sb = _safe_norm(jnp.stack([R[..., 1, 0], R[..., 2, 0]], -1))
     b = jnp.arctan2(sb, r00)
-    gimbal = sb < eps
+    # on the inputs themselves, so NumPy and JAX (hypot vs sum of squares) decide alike at the edge
+    gimbal = (jnp.abs(R[..., 1, 0]) < eps) & (jnp.abs(R[..., 2, 0]) < eps)
     near_zero = r00 > 0
     a_plus_c = _atan2_guarded(R[..., 2, 1] - R[..., 1, 2], R[..., 1, 1] + R[..., 2, 2])
     a_minus_c = _atan2_guarded(-(R[..., 2, 1] + R[..., 1, 2]), R[..., 2, 2] - R[..., 1, 1])
@@ -229,7 +230,7 @@ def matrix_to_euler_xyz(R, eps=1e-12):
     r02 = jnp.clip(R[..., 0, 2], -1.0, 1.0)
     cb = _safe_norm(jnp.stack([R[..., 0, 0], R[..., 0, 1]], -1))
     b = jnp.arctan2(r02, cb)
-    gimbal = cb < eps
+    gimbal = (jnp.abs(R[..., 0, 0]) < eps) & (jnp.abs(R[..., 0, 1]) < eps)  # as in matrix_to_euler_xzx
     upper = r02 >= 0
     a_plus_c = _atan2_guarded(R[..., 2, 1] + R[..., 1, 0], R[..., 1, 1] - R[..., 2, 0])
     a_minus_c = _atan2_guarded(R[..., 2, 1] - R[..., 1, 0], R[..., 1, 1] + R[..., 2, 0])

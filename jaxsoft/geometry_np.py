@@ -195,7 +195,8 @@ def matrix_to_euler_xzx(R, eps: float = 1e-12) -> np.ndarray:
     r00 = np.clip(R[..., 0, 0], -1.0, 1.0)
     sb = np.hypot(R[..., 1, 0], R[..., 2, 0])
     b = np.arctan2(sb, r00)
-    gimbal = sb < eps
+    # on the inputs themselves, so NumPy and JAX (hypot vs sum of squares) decide alike at the edge
+    gimbal = (np.abs(R[..., 1, 0]) < eps) & (np.abs(R[..., 2, 0]) < eps)
     near_zero = r00 > 0
     a_plus_c = np.arctan2(R[..., 2, 1] - R[..., 1, 2], R[..., 1, 1] + R[..., 2, 2])
     a_minus_c = np.arctan2(-(R[..., 2, 1] + R[..., 1, 2]), R[..., 2, 2] - R[..., 1, 1])
@@ -224,7 +225,7 @@ def matrix_to_euler_xyz(R, eps: float = 1e-12) -> np.ndarray:
     cb = np.hypot(R[..., 0, 0], R[..., 0, 1])
     r02 = np.clip(R[..., 0, 2], -1.0, 1.0)
     b = np.arctan2(r02, cb)
-    gimbal = cb < eps
+    gimbal = (np.abs(R[..., 0, 0]) < eps) & (np.abs(R[..., 0, 1]) < eps)  # as in matrix_to_euler_xzx
     upper = r02 >= 0
     a_plus_c = np.arctan2(R[..., 2, 1] + R[..., 1, 0], R[..., 1, 1] - R[..., 2, 0])
     a_minus_c = np.arctan2(R[..., 2, 1] - R[..., 1, 0], R[..., 1, 1] + R[..., 2, 0])

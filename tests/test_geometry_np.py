@@ -91,6 +91,7 @@ def test_quat_mul_composes_rotations(s):
 @pytest.mark.parametrize("axes, middle", [("xzx", (0.0, np.pi)), ("xyz", (-np.pi / 2, np.pi / 2))])
 @given(e=euler)
 @example(e=np.array([8.2298838e-10, 8.2298838e-10, 2.0]))  # b inside the old 1e-9 gimbal band
+@example(e=np.array([2.75, 1e-12, 2.75]))  # b at the gimbal band's edge: NumPy and JAX must take the same branch
 @example(e=np.array([-2.2250738585072014e-308, 2.0, 2.0]))  # atan2(-0.0, x < 0): -pi in NumPy, +pi in JAX
 def test_euler_matches_scipy_and_jax(axes, middle, e):
     to_matrix, from_matrix = getattr(gnp, f"euler_{axes}_to_matrix"), getattr(gnp, f"matrix_to_euler_{axes}")
