@@ -604,8 +604,9 @@ def solve_ik(robot: Robot, T_target, *, key, q_init=None, n_restarts: int = 16, 
     if Bp > B:
         T_pad[B:] = np.eye(4)
     q_pad = np.empty((Bp, n), dtype)
+    mid, robot = _per_robot(robot)
     if q_init is None:
-        q_pad[:] = _mid_range(robot)
+        q_pad[:] = mid
     else:
         q0 = np.asarray(q_init, dtype)
         _check_q_init_shape(q0, robot)
@@ -643,24 +644,26 @@ def _check_q_init_shape(q0, robot: Robot) -> None:
         raise InputDataError(f"solve_ik: q_init must have shape (..., {n}) for {robot.name}, got {q0.shape}")
 
 
-_MID_RANGE: dict = {}  # id(robot) -> (robot, its mid-range): 5 us of NumPy per single-target call
+_PER_ROBOT: dict = {}  # id(robot) -> (robot, its mid-range, its arrays on the device)
 
 
-def _mid_range(robot: Robot) -> np.ndarray:
-    """(n,) the middle of the joint range (0 for a continuous joint): the default start
-    (read-only; kept per robot object, which is frozen)."""
-    hit = _MID_RANGE.get(id(robot))
+def _per_robot(robot: Robot) -> tuple[np.ndarray, Robot]:
+    """The robot's default start (n,) (the middle of the joint range, 0 for a continuous
+    joint; read-only) and the robot with its leaves on the device, kept per robot object
+    (it is frozen): a single-target call otherwise spends 5 us on the NumPy and 10-15 us
+    copying the robot's NumPy leaves to the device on every call."""
+    hit = _PER_ROBOT.get(id(robot))
     if hit is not None and hit[0] is robot:  # the robot is held, so its id is not reused
-        return hit[1]
+        return hit[1], hit[2]
     lo, hi = np.asarray(robot.q_min, np.float64), np.asarray(robot.q_max, np.float64)
     with np.errstate(invalid="ignore"):
         mid = 0.5 * (lo + hi)
     mid = np.where(np.isfinite(mid), mid, 0.0)
     mid.flags.writeable = False
-    if len(_MID_RANGE) >= 16:
-        _MID_RANGE.clear()
-    _MID_RANGE[id(robot)] = (robot, mid)
-    return mid
+    if len(_PER_ROBOT) >= 16:
+        _PER_ROBOT.clear()
+    _PER_ROBOT[id(robot)] = (robot, mid, jax.device_put(robot))
+    return mid, _PER_ROBOT[id(robot)][2]
 
 
 def _solve_ik_traced(robot, T_target, key, q_init, n_restarts, max_iters, position_only, pos_weight, rot_weight,
