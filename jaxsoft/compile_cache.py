@@ -79,24 +79,28 @@ def enable_on_first_use() -> None:
         logging.getLogger(__name__).warning("compilation cache not enabled: %s", exc)
 
 
-# --- Programs exported once, loaded without tracing --------------------------------------
+# --- Programs compiled once, loaded without tracing or lowering --------------------------
 #
 # The persistent cache above saves XLA's compile, but every process still traces and
-# lowers each jitted function before it can look the program up: for the IK solver, the
-# path planner or the servo step that is 0.3-3 s each on a 2-core machine, most of a warm
-# command's fixed cost. :func:`cached_jit` stores the lowered program (``jax.export``,
-# StableHLO, pickled) beside the compile cache, keyed by the function, the jaxsoft sources, the JAX
-# version, the static arguments and the argument shapes; a later process deserialises it
-# and compiles it (a compile-cache hit) without tracing. The same program, so the same
-# numbers. Anything it cannot handle (an output pytree other than tuples, lists, dicts,
-# None and named tuples; an export error) falls back to ``jax.jit`` for that signature.
+# lowers each jitted function before it can look the program up (and hashes the lowered
+# module to find it): for the IK solver, the path planner or the servo step that is
+# 0.05-0.5 s each on a 2-core machine, most of a warm command's fixed cost. :func:`cached_jit`
+# stores the *compiled* executable itself (``jax.experimental.serialize_executable``,
+# pickled beside the compile cache), keyed by the function, the jaxsoft sources, the JAX
+# and jaxlib versions, the backend, the host CPU's features, the static arguments and the
+# argument shapes; a later process deserialises it and calls it: no trace, no lowering, no
+# cache-key hash (and no LAPACK set-up, which imports SciPy, for programs without LAPACK
+# calls). It is the program ``jax.jit`` compiles, so the same numbers. Anything it cannot
+# store (an output pytree other than tuples, lists, dicts, None and named tuples; a
+# serialisation error) is compiled in-process as ``jax.jit`` would, and a stored file that
+# does not load is compiled again.
 
 AOT_SUBDIR = "aot"
 _source_digest: str | None = None
 
 
 def _sources_digest() -> str:
-    """Digest of every jaxsoft source file (a changed line anywhere invalidates the exports)."""
+    """Digest of every jaxsoft source file (a changed line anywhere invalidates the stored programs)."""
     global _source_digest
     if _source_digest is None:
         import hashlib
@@ -108,6 +112,28 @@ def _sources_digest() -> str:
             h.update(p.read_bytes())
         _source_digest = h.hexdigest()
     return _source_digest
+
+
+@functools.cache
+def _host_digest() -> str:
+    """The backend and the CPU the executables were compiled for (machine code: a cache
+    folder shared with another CPU must not hand it this one's programs)."""
+    import hashlib
+
+    import jax
+
+    backend = jax.devices()[0].client
+    flags = ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = next((line for line in f if line.startswith(("flags", "Features"))), "")
+    except OSError:
+        pass
+    import platform
+
+    text = repr((jax.__version__, jax.lib.__version__, backend.platform, backend.platform_version,
+                 jax.devices()[0].device_kind, platform.machine(), flags))
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def _aot_dir() -> Path | None:
@@ -135,7 +161,7 @@ def _describe(treedef):
             return ["tuple" if isinstance(x, tuple) else "list", [walk(v) for v in x]]
         if isinstance(x, dict) and all(isinstance(k, str) for k in x):
             return ["dict", [[k, walk(x[k])] for k in sorted(x)]]
-        raise TypeError(f"cannot describe {type(x).__name__} in an exported output")
+        raise TypeError(f"cannot describe {type(x).__name__} in a stored program's output")
 
     spec = walk(dummy)
     if _rebuild(spec) != treedef:
@@ -171,95 +197,195 @@ def _rebuild(spec):
 
 
 class _CachedJit:
-    """``jax.jit(fun, static_argnames=...)`` whose lowered programs persist (see above).
+    """``jax.jit(fun, static_argnames=...)`` whose compiled programs persist (see above).
 
-    Calls go through a ``jax.jit`` of :meth:`_call_exported` (JAX's own dispatch: no
-    overhead per call); only when that traces, for a new signature, is the exported
-    program looked up, loaded or made, and embedded. Inside another trace (a vmap, a jit
-    around it) it is plain ``jax.jit``."""
+    Per call: the program of the last call with the same static arguments runs if it takes
+    the arguments (a compiled program checks their structure, shapes and dtypes, as
+    ``jax.jit`` does; like it, it takes a Python scalar for a float32 scalar); otherwise the
+    signature (pytree structure, static arguments, each leaf's shape and dtype) picks this
+    process's compiled program, and a new signature loads the stored one or lowers and
+    compiles it and stores it. Inside another trace (a vmap, a jit around it) or with the cache off it is
+    plain ``jax.jit``. Static arguments may be given by keyword or by position."""
 
     def __init__(self, fun, static_argnames=()):
+        import inspect
+
         import jax
 
         self._fun = fun
         self._static = tuple(static_argnames)
+        self._static_set = frozenset(self._static)
         self._jit = jax.jit(fun, static_argnames=self._static)
-        self._dispatch = jax.jit(self._call_exported, static_argnames=self._static)
         self._name = f"{fun.__module__}.{fun.__qualname__}"
+        self._compiled: dict = {}  # signature -> compiled program
+        self._last: dict = {}  # static arguments -> the program of the last call with them
+        self._jit_ran = False  # whether self._jit ran (its cache also holds the programs lowered here)
+        positional = (inspect.Parameter.POSITIONAL_ONLY, inspect.Parameter.POSITIONAL_OR_KEYWORD)
+        params = list(inspect.signature(fun).parameters.values())
+        self._static_pos = tuple((i, p.name) for i, p in enumerate(params)
+                                 if p.name in self._static and p.kind in positional)
         functools.update_wrapper(self, fun)
 
     def lower(self, *args, **kwargs):
         return self._jit.lower(*args, **kwargs)
 
     def _cache_size(self) -> int:
-        """Programs compiled in this process (as ``jax.jit``'s)."""
-        return self._dispatch._cache_size() + self._jit._cache_size()
+        """Programs compiled or loaded in this process (stored ones, and jax.jit's where it ran)."""
+        return len(self._compiled) + (self._jit._cache_size() if self._jit_ran else 0)
 
     def __call__(self, *args, **kwargs):
         # Per call, so cheap: one config read (not _aot_dir's Path, 11 us of a 0.2 ms IK solve).
-        if not _jax().config.jax_compilation_cache_dir or not _trace_state_clean():
+        config = _jax().config
+        if not config.jax_compilation_cache_dir or not _trace_state_clean():
+            self._jit_ran = True
             return self._jit(*args, **kwargs)
-        return self._dispatch(*args, **kwargs)
+        dyn_args, dyn_kwargs, static = self._split_static(args, kwargs) if self._static else (args, kwargs, ())
+        last = self._last.get(static)
+        if last is not None:  # the program of the last call with these static arguments, most often the one
+            try:
+                return last(*dyn_args, **dyn_kwargs)
+            except TypeError:  # another structure, shape or dtype (the program checks its arguments)
+                pass
+        leaves, treedef = _flatten((dyn_args, dyn_kwargs))
+        sig = (treedef, static, config.jax_enable_x64, tuple(map(_leaf_signature, leaves)))
+        compiled = self._compiled.get(sig)
+        if compiled is None:
+            compiled = self._compiled[sig] = self._load_or_compile(args, kwargs, static, leaves, treedef)
+        self._last[static] = compiled
+        return compiled(*dyn_args, **dyn_kwargs)
 
-    def _call_exported(self, *args, **kwargs):
-        """Traced by ``self._dispatch`` once per signature: the exported program of it."""
-        import jax
+    def _split_static(self, args, kwargs):
+        """(args, kwargs) without the static arguments, and those as sorted (name, value) pairs."""
+        names = self._static_set
+        static = sorted((k, v) for k, v in kwargs.items() if k in names) if kwargs else []
+        if static:
+            kwargs = {k: v for k, v in kwargs.items() if k not in names}
+        if self._static_pos and len(args) > self._static_pos[0][0]:  # given by position
+            drop = {i: name for i, name in self._static_pos if i < len(args)}
+            static = sorted(static + [(name, args[i]) for i, name in drop.items()])
+            args = tuple(a for i, a in enumerate(args) if i not in drop)
+        return args, kwargs, tuple(static)
 
-        static = {k: kwargs.pop(k) for k in self._static if k in kwargs}
-        leaves, treedef = jax.tree_util.tree_flatten((args, kwargs))
-        avals = tuple((tuple(x.aval.shape), x.aval.dtype, bool(getattr(x.aval, "weak_type", False))) for x in leaves)
-        loaded = self._load_or_export(_aot_dir(), treedef, static, avals)
-        if loaded is None:
-            return self._fun(*args, **kwargs, **static)
-        exported, out_tree = loaded
-        return jax.tree_util.tree_unflatten(out_tree, exported.call(*leaves))
-
-    def _load_or_export(self, directory: Path, treedef, static: dict, avals):
-        import dataclasses
+    def _load_or_compile(self, args, kwargs, static, leaves, treedef):
+        """The compiled program of the call ``(args, kwargs)`` (static arguments included),
+        whose dynamic leaves are ``leaves`` in ``treedef``: loaded from the stored files,
+        else lowered and then loaded (the same program stored under other sources) or
+        compiled, and stored."""
         import hashlib
         import json
         import logging
-        import pickle
 
         import jax
 
-        key_text = repr((self._name, _sources_digest(), jax.__version__, jax.lib.__version__,
-                         bool(jax.config.jax_enable_x64), str(treedef), repr(sorted(static.items())), avals))
-        stem = f"{self._fun.__qualname__}-{hashlib.sha256(key_text.encode()).hexdigest()[:32]}"
-        blob_path, meta_path = directory / f"{stem}.bin", directory / f"{stem}.json"
+        log = logging.getLogger(__name__)
+        avals = tuple(str(_jax_core().shaped_abstractify(x)) for x in leaves)
+        key_text = repr((self._name, _sources_digest(), _host_digest(), bool(jax.config.jax_enable_x64),
+                         str(treedef), repr(static), avals))
+        directory = _aot_dir()
+        pointer = directory / f"{self._fun.__qualname__}-{hashlib.sha256(key_text.encode()).hexdigest()[:32]}.json"
         try:
-            if blob_path.exists() and meta_path.exists():
-                meta = json.loads(meta_path.read_text())
-                return pickle.loads(blob_path.read_bytes()), _rebuild(meta["out"])
-            exported, out_tree = self._export(treedef, static, avals)
-            spec = _describe(out_tree)
-            from jaxsoft.files import atomic_open, write_json_atomic
+            if pointer.exists():
+                meta = json.loads(pointer.read_text())
+                return _load_program(directory, meta, treedef)
+        except Exception as exc:  # noqa: BLE001 - a stale or broken file: lower again
+            log.info("%s: stored program %s not loaded (%s: %s)", self._name, pointer.name, type(exc).__name__, exc)
+        lowered = self._jit.lower(*args, **kwargs)
+        try:
+            meta = {"function": self._name, "out": _describe(lowered.out_tree),
+                    "program": hashlib.sha256((_host_digest() + lowered.as_text()).encode()).hexdigest()[:40]}
+        except Exception as exc:  # noqa: BLE001 - an output it cannot describe: jax.jit's compile
+            log.info("%s: program not stored (%s: %s)", self._name, type(exc).__name__, exc)
+            return lowered.compile()
+        try:
+            compiled = _load_program(directory, meta, treedef)  # lowered the same under other sources
+        except Exception:  # noqa: BLE001 - not stored yet
+            compiled = _compile_and_store(lowered, directory, meta, treedef, log)
+        from jaxsoft.files import write_json_atomic
 
-            with atomic_open(blob_path, "wb") as f:
-                # pickled: jax.export's own serialisation needs the flatbuffers package;
-                # the file is this user's own cache, like the compiled programs beside it
-                pickle.dump(dataclasses.replace(exported, _get_vjp=None), f)
-            write_json_atomic({"function": self._name, "out": spec}, meta_path)  # last: marks it complete
-            return exported, out_tree
-        except Exception as exc:  # noqa: BLE001 - never worse than jax.jit
-            logging.getLogger(__name__).info("%s: not exported (%s: %s); using jax.jit", self._name,
-                                             type(exc).__name__, exc)
-            return None
+        try:
+            write_json_atomic(meta, pointer)
+        except OSError as exc:
+            log.info("%s: %s not written (%s)", self._name, pointer, exc)
+        return compiled
 
-    def _export(self, treedef, static, avals):
-        import jax
 
-        holder = []
+def _program_path(directory: Path, meta: dict) -> Path:
+    return directory / "programs" / f"{meta['program']}.exe"
 
-        def flat_fun(*flat):
-            args, kwargs = jax.tree_util.tree_unflatten(treedef, flat)
-            out_leaves, out_tree = jax.tree_util.tree_flatten(self._fun(*args, **kwargs, **static))
-            holder.append(out_tree)
-            return out_leaves
 
-        specs = [jax.ShapeDtypeStruct(shape, dtype, weak_type=weak) for shape, dtype, weak in avals]
-        exported = jax.export.export(jax.jit(flat_fun))(*specs)
-        return exported, holder[-1]
+def _load_program(directory: Path, meta: dict, in_tree):
+    """The stored executable of ``meta`` (a pointer file's content) as a ``jax.stages.Compiled``."""
+    import pickle
+
+    import jax
+    from jax.experimental import serialize_executable
+
+    stored = pickle.loads(_program_path(directory, meta).read_bytes())
+    by_id = {d.id: d for d in jax.devices()}
+    return serialize_executable.deserialize_and_load(stored["exe"], in_tree, _rebuild(meta["out"]),
+                                                     execution_devices=[by_id[i] for i in stored["devices"]])
+
+
+def _compile_and_store(lowered, directory: Path, meta: dict, in_tree, log):
+    """``lowered`` compiled, and stored under ``meta["program"]``. Compiled afresh, past JAX's
+    persistent cache: an executable that cache hands back serialises without parts of its
+    code (a later process's call failed with "Function ... not found")."""
+    import pickle
+
+    from jax._src import compilation_cache
+    from jax._src.config import enable_compilation_cache as jax_cache_on
+    from jax.experimental import serialize_executable
+
+    compilation_cache.reset_cache()  # JAX decides once whether the cache is used: decide again
+    try:
+        with jax_cache_on(False):
+            compiled = lowered.compile()
+    finally:
+        compilation_cache.reset_cache()
+    try:
+        exe, tree, _ = serialize_executable.serialize(compiled)
+        if tree != in_tree:
+            raise TypeError(f"input structure {tree} is not the call's {in_tree}")
+        from jaxsoft.files import atomic_open
+
+        path = _program_path(directory, meta)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_open(path, "wb") as f:
+            # pickled: the file is this user's own cache, like the compiled programs beside it
+            pickle.dump({"exe": exe, "devices": [d.id for d in compiled.runtime_executable().local_devices()]}, f)
+    except Exception as exc:  # noqa: BLE001 - never worse than jax.jit
+        log.info("%s: compiled program not stored (%s: %s)", meta["function"], type(exc).__name__, exc)
+    return compiled
+
+
+def _leaf_signature(x):
+    """What of an argument leaf selects the compiled program: shape and dtype (and weak
+    type). A NumPy array's own dtype (jit narrows 64-bit ones unless x64: the call's
+    signature holds that flag)."""
+    if type(x) is _np().ndarray:
+        return x.shape, x.dtype
+    aval = getattr(x, "aval", None)  # a jax.Array
+    if aval is not None:
+        return aval.shape, aval.dtype, aval.weak_type
+    return _jax_core().shaped_abstractify(x)  # Python and NumPy scalars
+
+
+@functools.cache
+def _np():
+    import numpy
+
+    return numpy
+
+
+def _flatten(tree):
+    return _jax().tree_util.tree_flatten(tree)
+
+
+@functools.cache
+def _jax_core():
+    from jax._src import core
+
+    return core
 
 
 def _trace_state_clean() -> bool:
@@ -286,8 +412,8 @@ def _jax():
 
 
 def cached_jit(fun=None, *, static_argnames=()):
-    """``jax.jit`` whose traced and lowered programs persist across processes (module
-    section above); use as ``@cached_jit`` or ``@cached_jit(static_argnames=(...))``."""
+    """``jax.jit`` whose compiled programs persist across processes (module section
+    above); use as ``@cached_jit`` or ``@cached_jit(static_argnames=(...))``."""
     if fun is None:
         return lambda f: _CachedJit(f, static_argnames)
     return _CachedJit(fun, static_argnames)

@@ -51,8 +51,8 @@ def test_library_turns_the_cache_on_at_first_use(tmp_path):
 
 
 def test_cached_jit_exports_once_and_loads_without_tracing(tmp_path):
-    """cached_jit: the first process traces and exports the program, a second one loads it
-    without tracing the function; the results equal jax.jit's bit for bit (a typed key,
+    """cached_jit: the first process traces and compiles the program and stores it, a
+    second one loads it without tracing the function; the results equal jax.jit's bit for bit (a typed key,
     a static argument, a named tuple, a dict and None in the output); inside vmap, and with
     the cache off, it is plain jax.jit."""
     import os
@@ -91,7 +91,8 @@ print(json.dumps({"traced": n_traced, "same": same, "type": type(out).__name__,
 
     first = run(str(tmp_path / "xla"))
     assert first == {"traced": 1, "same": True, "type": "Out", "vmap": True}
-    assert len(list((tmp_path / "xla" / "aot").glob("f-*.bin"))) == 1
+    assert len(list((tmp_path / "xla" / "aot").glob("f-*.json"))) == 1
+    assert len(list((tmp_path / "xla" / "aot" / "programs").glob("*.exe"))) == 1
     assert run(str(tmp_path / "xla")) == {"traced": 0, "same": True, "type": "Out", "vmap": True}
 
 
@@ -114,3 +115,55 @@ def test_cached_jit_without_a_cache_is_jax_jit():
         assert len(traced) == 1 and g._cache_size() == 1
     finally:
         jax.config.update("jax_compilation_cache_dir", before)
+
+
+def test_cached_jit_stores_a_complete_program_when_jax_cache_has_it(tmp_path):
+    """A program already in JAX's persistent cache (compiled there by plain jax.jit) is
+    compiled afresh for cached_jit's store: JAX hands its cached executables back in a form
+    whose serialisation misses parts of the code (a later process's call failed with
+    "Function ... not found"). The later process loads it, does not trace, and gets
+    jax.jit's numbers; arguments of another shape, dtype or structure, and static
+    arguments given by position or keyword, each get their own program."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    code = """
+import json, sys, jax, jax.numpy as jnp, numpy as np
+from jaxsoft.compile_cache import cached_jit, enable_compilation_cache
+enable_compilation_cache()
+traced = []
+def f(x, n, y):
+    traced.append(1)
+    return jnp.where(x > 0.5, jnp.cos(x * n), jnp.sin(x) + y), (jnp.argmax(x) + n).astype(jnp.float32)
+ref = jax.jit(f, static_argnames=("n",))
+if sys.argv[1] == "jit":
+    ref(np.linspace(0, 1, 7, dtype=np.float32), 3, np.float32(2.0))
+    print(json.dumps({}))
+    sys.exit()
+g = cached_jit(f, static_argnames=("n",))
+calls = [((np.linspace(0, 1, 7, dtype=np.float32), 3, np.float32(2.0)), {}),
+         ((np.linspace(0, 1, 9, dtype=np.float32),), {"n": 3, "y": np.float32(2.0)}),
+         ((np.linspace(0, 1, 7, dtype=np.float32),), {"n": 4, "y": np.float32(2.0)}),
+         ((np.arange(7, dtype=np.int32), 3, np.float32(2.0)), {}),
+         ((np.linspace(0, 1, 7, dtype=np.float32), 3, np.float32(2.0)), {})]
+same = []
+for a, k in calls:
+    out, want = g(*a, **k), ref(*a, **k)
+    same.append(all(o.dtype == w.dtype and np.array_equal(o, w) for o, w in zip(out, want)))
+print(json.dumps({"traced": len(traced), "same": same, "programs": g._cache_size()}))
+"""
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    env["JAXSOFT_COMPILE_CACHE"] = str(tmp_path / "xla")
+
+    def run(mode):
+        out = subprocess.run([sys.executable, "-c", code, mode], env=env, capture_output=True, text=True)
+        assert out.returncode == 0, out.stderr[-2000:]
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    run("jit")  # JAX's cache holds the first call's program
+    first = run("cached")
+    assert first["same"] == [True] * 5 and first["programs"] == 4
+    later = run("cached")
+    assert later == {"traced": 4, "same": [True] * 5, "programs": 4}  # only ref traced, never g
