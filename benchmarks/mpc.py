@@ -617,8 +617,9 @@ def checks(r: dict) -> dict:
         out[f"{key}_step_beats_dls"] = (m["mpc"]["final_pos_err_mm"]["median"] <= m["dls"]["final_pos_err_mm"]["median"]
                                        and m["mpc"]["settling_95_s_slowest_axis"]["median"]
                                        < m["dls"]["settling_95_s_slowest_axis"]["median"])
-        t = rb["traj1_10s"]["modes"]
-        out[f"{key}_traj1_10s_beats_dls"] = t["mpc"]["max_median_pos_err_mm"] < t["dls"]["max_median_pos_err_mm"]
+        if "traj1_10s" in rb:
+            t = rb["traj1_10s"]["modes"]
+            out[f"{key}_traj1_10s_beats_dls"] = t["mpc"]["max_median_pos_err_mm"] < t["dls"]["max_median_pos_err_mm"]
     if "unreachable" in r:
         m = r["unreachable"]["modes"]["mpc"]
         # Settled (tip spread under 1 mm RMS) with a flat error (under 0.1 mm/s on every arm).
@@ -680,17 +681,22 @@ def run_robot(name, args, key) -> tuple[dict, dict]:
                                     joint_noise_deg=2 * plant.joint_noise_deg)
         worse = ModelPerturbation(2 * error.link_length_sigma_m, 2 * error.joint_offset_sigma_deg,
                                   2 * error.axis_tilt_sigma_deg)
-        for label, (arms, pl) in {"model_error_x2": (perturb_robots(robot, worse, k_arms, n_rb), plant),
-                                  "noise_x2": (jax.tree_util.tree_map(lambda x: x[:n_rb], true), noisy)}.items():
-            st = run_steps(robot, pl, arms, n_rb, args.duration, jax.random.fold_in(k_rob, 0), laws=("dls", "mpc"),
-                           label=label)
-            tr = run_trajectory(robot, pl, jax.tree_util.tree_map(lambda x: x[:min(n_rb, args.traj_arms)], arms),
-                                min(n_rb, args.traj_arms), TRAJECTORIES["traj1"], 10.0, jax.random.fold_in(k_rob, 1),
-                                laws=("dls", "mpc"), label=f"{label} traj1")
-            r["robustness"][label] = {"steps": _strip(st), "traj1_10s": _strip(tr)}
+        cases = {"model_error_x2": lambda: (perturb_robots(robot, worse, k_arms, n_rb), plant),
+                 "noise_x2": lambda: (jax.tree_util.tree_map(lambda x: x[:n_rb], true), noisy)}
+        laws = ("dls", "mpc") + tuple(VARIANTS)  # the MPC's variants (experiments) beside the robot file's
+        for label in args.robust_cases:
+            arms, pl = cases[label]()
+            st = run_steps(robot, pl, arms, n_rb, args.duration, jax.random.fold_in(k_rob, 0), laws=laws, label=label)
+            r["robustness"][label] = {"steps": _strip(st)}
             finals = ", ".join(f"{k} {v['final_pos_err_mm']['median']:.2f} mm" for k, v in st["modes"].items())
-            maxima = ", ".join(f"{k} {v['max_median_pos_err_mm']:.1f} mm" for k, v in tr["modes"].items())
-            log(f"{name} {label}: step final median {finals}; traj1 10 s max median {maxima}")
+            log(f"{name} {label}: step final median {finals}")
+            if args.robust_traj:
+                tr = run_trajectory(robot, pl, jax.tree_util.tree_map(lambda x: x[:min(n_rb, args.traj_arms)], arms),
+                                    min(n_rb, args.traj_arms), TRAJECTORIES["traj1"], 10.0,
+                                    jax.random.fold_in(k_rob, 1), laws=laws, label=f"{label} traj1")
+                r["robustness"][label]["traj1_10s"] = _strip(tr)
+                maxima = ", ".join(f"{k} {v['max_median_pos_err_mm']:.1f} mm" for k, v in tr["modes"].items())
+                log(f"{name} {label}: traj1 10 s max median {maxima}")
     unreach = None
     if "unreach" in parts:
         unreach = run_unreachable(robot, plant, jax.tree_util.tree_map(lambda x: x[:args.unreach_arms], true),
@@ -708,6 +714,10 @@ def main(argv=None) -> int:
     ap.add_argument("--traj-arms", type=int, default=30, help="arms per trajectory run (default 30)")
     ap.add_argument("--robust-arms", type=int, default=30, help="arms per robustness run (default 30)")
     ap.add_argument("--unreach-arms", type=int, default=20, help="arms with an unreachable target (default 20)")
+    ap.add_argument("--robust-cases", default="model_error_x2,noise_x2",
+                    help="the robust part's cases run (default both)")
+    ap.add_argument("--no-robust-traj", dest="robust_traj", action="store_false",
+                    help="the robust part without its trajectory-1 runs (steps only)")
     ap.add_argument("--duration", type=float, default=20.0, help="simulated seconds of a step run (default 20)")
     ap.add_argument("--robots", default="king_louie,kaa")
     ap.add_argument("--parts", default="fit,cost,steps,traj,robust,unreach")
@@ -734,6 +744,9 @@ def main(argv=None) -> int:
     args.laws = tuple(args.laws.split(",")) + tuple(VARIANTS)
     known = [f"{t}_{d}s" for t in TRAJECTORIES for d in (10, 30)]
     args.trajectories = tuple(args.trajectories.split(","))
+    args.robust_cases = tuple(args.robust_cases.split(","))
+    if set(args.robust_cases) - {"model_error_x2", "noise_x2"}:
+        ap.error(f"--robust-cases: unknown {sorted(set(args.robust_cases) - {'model_error_x2', 'noise_x2'})}")
     if set(args.trajectories) - set(known):
         ap.error(f"--trajectories: unknown {sorted(set(args.trajectories) - set(known))}; expected some of "
                  f"{','.join(known)}")

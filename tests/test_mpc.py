@@ -319,27 +319,42 @@ def test_approach_of_small_and_large_errors(king_louie):
 
 def test_offset_follows_a_jump_and_filters_noise(kaa):
     """The tip offset is low-passed against the tracker's noise; with offset_fast_error_m
-    a change far beyond it (the model error sweeping with the configuration in a step) is
-    followed at once, while a noise-sized one still moves it by the low-pass's gain."""
-    from jaxsoft.control.mpc.model import offset_step
+    a change far beyond the noise gate (the model error sweeping with the configuration in
+    a step) is followed at once, while the noise, of the size the gate's spread learned or
+    twice that, never opens the gate: the offset moves by the low-pass's gain exactly."""
+    from jaxsoft.control.mpc.model import offset_spread0, offset_step
 
     off = jnp.zeros(6, jnp.float32)
     plain = prediction_model(mpc_config(kaa, offset_fast_error_m=0.0).gains, 0.05)
     fast = prediction_model(mpc_config(kaa, offset_fast_error_m=0.005).gains, 0.05)
     g = float(plain.offset_gain)
     assert 0.05 < g < 0.5
+    s0 = offset_spread0(fast)
     jump = jnp.array([0.1, -0.05, 0.02, 0.01, 0.0, 0.0], jnp.float32)
-    np.testing.assert_allclose(offset_step(plain, off, jump), g * jump, rtol=1e-5)
-    assert np.abs(np.asarray(offset_step(fast, off, jump) - jump)).max() < 0.01 * 0.1
-    noise = jnp.array([0.001, 0.0, 0.0, 0.0, 0.0, 0.0], jnp.float32)
-    assert float(offset_step(fast, off, noise)[0]) == pytest.approx(0.001 * (g + (1 - g) / 26.0), rel=1e-4)
+    np.testing.assert_allclose(offset_step(plain, off, jump, s0)[0], g * jump, rtol=1e-5)
+    assert np.abs(np.asarray(offset_step(fast, off, jump, s0)[0] - jump)).max() < 0.01 * 0.1
+    # The tracker's noise (1 mm RMS, then doubled) on a constant offset, for 20 s each.
+    rng = np.random.default_rng(0)
+    step = jax.jit(offset_step)
+    spread, offset, opened = s0, off, []
+    for rms in (0.001, 0.002):
+        for _ in range(400):
+            d = jnp.asarray(np.concatenate([rms / np.sqrt(3) * rng.normal(size=3), np.zeros(3)]), jnp.float32)
+            new, spread = step(fast, offset, d, spread)
+            opened.append(not np.allclose(np.asarray(new), np.asarray(offset + g * (d - offset)), rtol=0, atol=1e-9))
+            offset = new
+        assert 1.2 * (rms / np.sqrt(3)) ** 2 < float(spread) < 5 * (rms / np.sqrt(3)) ** 2, (rms, float(spread))
+    assert np.mean(opened[40:]) < 0.01, np.mean(opened[40:])  # after the first 2 s learning the noise
+    # A step's jump shifts the spread by a few percent per tick only.
+    assert float(step(fast, off, jump, spread)[1]) < 1.05 * float(spread)
 
 
 def test_observer_follows_a_joint_its_model_misses(kaa):
     """A joint that swings faster and further than its response model (what the arm's
     coupled dynamics do to Kaa's joints in a step): the observer with a gain made for the
     sensor's noise lags it by degrees; with observer_fast_error_deg it follows within the
-    noise's order, and at rest a noise-sized miss still gets the slow gain."""
+    noise's order, and a miss of a few sigma of the noise is inside the noise gate: the
+    slow gain exactly."""
     from jaxsoft.control.mpc.controller import estimate_joints, rest_state
     from jaxsoft.control.mpc.model import observer_gain_for
 
@@ -363,8 +378,10 @@ def test_observer_follows_a_joint_its_model_misses(kaa):
             errs.append(np.abs(np.asarray(x[:, 1]) - x_t[:, 1]).max())
         worst[fast] = np.degrees(max(errs))
         if fast:
-            small = observer_gain_for(model, jnp.full(n, np.deg2rad(0.2), jnp.float32))
-            np.testing.assert_allclose(small, model.L, atol=0.02 * float(jnp.abs(model.L_fast).max()))
+            # A miss of 3 sigma of the noise (the declared joint_noise_deg) is inside the gate: the slow gain exactly.
+            sigma = jnp.sqrt(model.innovation_var)
+            np.testing.assert_array_equal(observer_gain_for(model, 3.0 * sigma), model.L)
+            assert 0.9 * np.deg2rad(g.joint_noise_deg) < float(sigma.min()) < 2.0 * np.deg2rad(g.joint_noise_deg)
             assert float(jnp.min(model.L_fast[:, 1] / model.L[:, 1])) > 5.0
     assert worst[0.0] > 10.0, worst
     assert worst[2.0] < 0.35 * worst[0.0], worst

@@ -7,8 +7,10 @@ Every tick (the servo's 20 Hz):
    carries a bias per joint (what gravity holds a joint off its command), held over the
    horizon.
 2. Tip offset: the measured tip pose against the nominal model at the estimated angles
-   when the tip was measured (``sensor_latency_s`` ago), low-passed (a change beyond
-   ``offset_fast_error_m`` followed at once): the hybrid servo's correction, as a model term.
+   when the tip was measured (``sensor_latency_s`` ago), low-passed (a change beyond the
+   noise gate, a chi-square test against the change's spread under the tracker's noise,
+   followed at once on the scale of ``offset_fast_error_m``): the hybrid servo's
+   correction, as a model term.
 3. Integral of the measured tip error (the target now minus the measured pose), while the
    tip is near the reference and moves with it (a steady error, not a step's approach, which would wind
    it up): the reference is shifted by it, so any constant error the
@@ -40,8 +42,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxsoft.control.mpc.model import (PredictionModel, approach_weights, observer_gain_for, offset_step,
-                                      prediction_model)
+from jaxsoft.control.mpc.model import (PredictionModel, approach_weights, observer_gain_for, offset_spread0,
+                                      offset_step, prediction_model)
 from jaxsoft.control.mpc.prediction import (HorizonProblem, approach_goal, predicted_tip, tip_offset)
 from jaxsoft.control.mpc.solver import gauss_newton
 from jaxsoft.errors import InputDataError
@@ -58,7 +60,9 @@ class MPCState(NamedTuple):
     (position [m], rotation vector [rad]); integral: (6,) the integrated tip error that
     shifts the reference (same units); started: () bool, false until the first tick;
     path: (N + 1, n) the joint path [rad] at the command in force and at the plan's N
-    ticks, for this tick (:func:`with_joint_path`; held, i.e. constant: no feed-forward).
+    ticks, for this tick (:func:`with_joint_path`; held, i.e. constant: no feed-forward);
+    spread: () [m^2] the tip offset's noise spread, its fast follower's gate
+    (:func:`~.model.offset_step`).
     """
 
     model: PredictionModel
@@ -68,6 +72,7 @@ class MPCState(NamedTuple):
     integral: jax.Array
     started: jax.Array
     path: jax.Array
+    spread: jax.Array
 
 
 def rest_state(q):
@@ -86,7 +91,8 @@ def mpc_init(config, q_cmd) -> MPCState:
     N = config.gains.horizon
     return MPCState(model=model, plan=jnp.broadcast_to(q_cmd, (N,) + q_cmd.shape),
                     x=rest_state(q_cmd), offset=jnp.zeros(6, q_cmd.dtype), integral=jnp.zeros(6, q_cmd.dtype),
-                    started=jnp.array(False), path=jnp.broadcast_to(q_cmd, (N + 1,) + q_cmd.shape))
+                    started=jnp.array(False), path=jnp.broadcast_to(q_cmd, (N + 1,) + q_cmd.shape),
+                    spread=offset_spread0(model).astype(q_cmd.dtype))
 
 
 def with_joint_path(state: MPCState, q_path) -> MPCState:
@@ -180,7 +186,8 @@ def mpc_tick(robot, config, state: MPCState, T_ref, T_meas, q_est, u_prev, dx=No
     x = estimate_joints(model, state.x, state.started, u_prev, q_est)
     # 2. Tip offset at the angles when the tip was measured, low-passed.
     d = tip_offset(robot, x[:, 1] - x[:, 2] * g.sensor_latency_s, T_meas, config.position_only)
-    offset = jnp.where(state.started, offset_step(model, state.offset, d), d)
+    offset, spread = offset_step(model, state.offset, d, state.spread)
+    offset, spread = jnp.where(state.started, offset, d), jnp.where(state.started, spread, state.spread)
     # 3. The integral of the measured error.
     integral = state.integral if dx is None else integrate_error(
         model, state.integral, dx, config.position_only, tracks_reference(robot, config, x, T_ref, dx))
@@ -195,4 +202,4 @@ def mpc_tick(robot, config, state: MPCState, T_ref, T_meas, q_est, u_prev, dx=No
     # on as the path's last tick moves); the path held until the next one is given.
     tail = U[-1] + g.path_weight * (path[-1] - path[-2])
     return U[0], MPCState(model, jnp.concatenate([U[1:], tail[None]]), x, offset, integral, jnp.array(True),
-                          jnp.broadcast_to(path[-1], path.shape))
+                          jnp.broadcast_to(path[-1], path.shape), spread)
