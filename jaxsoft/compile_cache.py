@@ -91,15 +91,14 @@ def enable_on_first_use() -> None:
 # argument shapes; a later process deserialises it and calls it: no trace, no lowering, no
 # cache-key hash (and no LAPACK set-up, which imports SciPy, for programs without LAPACK
 # calls). It is the program ``jax.jit`` compiles, so the same numbers. Anything it cannot
-# store (an output pytree other than tuples, lists, dicts, None and named tuples; a
-# serialisation error) is compiled in-process as ``jax.jit`` would, and a stored file that
-# does not load is compiled again.
+# store (a serialisation error) is compiled in-process as ``jax.jit`` would, and a stored
+# file that does not load is compiled again.
 
 AOT_SUBDIR = "aot"
 _source_digest: str | None = None
 
 
-def _sources_digest() -> str:
+def sources_digest() -> str:
     """Digest of every jaxsoft source file (a changed line anywhere invalidates the stored programs)."""
     global _source_digest
     if _source_digest is None:
@@ -143,59 +142,6 @@ def _aot_dir() -> Path | None:
     return Path(d) / AOT_SUBDIR if d else None
 
 
-def _describe(treedef):
-    """A JSON-able description of an output pytree structure (None where not describable)."""
-    import jax
-
-    dummy = jax.tree_util.tree_unflatten(treedef, [0] * treedef.num_leaves)
-
-    def walk(x):
-        if isinstance(x, int) and not isinstance(x, bool) and x == 0:
-            return "*"
-        if x is None:
-            return ["none"]
-        if isinstance(x, tuple) and hasattr(type(x), "_fields"):
-            t = type(x)
-            return ["nt", t.__module__, t.__qualname__, [walk(v) for v in x]]
-        if isinstance(x, (tuple, list)):
-            return ["tuple" if isinstance(x, tuple) else "list", [walk(v) for v in x]]
-        if isinstance(x, dict) and all(isinstance(k, str) for k in x):
-            return ["dict", [[k, walk(x[k])] for k in sorted(x)]]
-        raise TypeError(f"cannot describe {type(x).__name__} in a stored program's output")
-
-    spec = walk(dummy)
-    if _rebuild(spec) != treedef:
-        raise TypeError("output structure does not round-trip")
-    return spec
-
-
-def _rebuild(spec):
-    """The treedef of a :func:`_describe` description."""
-    import importlib
-
-    import jax
-
-    def build(s):
-        if s == "*":
-            return 0
-        kind = s[0]
-        if kind == "none":
-            return None
-        if kind == "nt":
-            cls = importlib.import_module(s[1])
-            for part in s[2].split("."):
-                cls = getattr(cls, part)
-            return cls(*[build(v) for v in s[3]])
-        if kind in ("tuple", "list"):
-            items = [build(v) for v in s[1]]
-            return tuple(items) if kind == "tuple" else items
-        if kind == "dict":
-            return {k: build(v) for k, v in s[1]}
-        raise TypeError(f"unknown structure {kind!r}")
-
-    return jax.tree_util.tree_structure(build(spec))
-
-
 class _CachedJit:
     """``jax.jit(fun, static_argnames=...)`` whose compiled programs persist (see above).
 
@@ -236,7 +182,7 @@ class _CachedJit:
     def __call__(self, *args, **kwargs):
         # Per call, so cheap: one config read (not _aot_dir's Path, 11 us of a 0.2 ms IK solve).
         config = _jax().config
-        if not config.jax_compilation_cache_dir or not _trace_state_clean():
+        if not config.jax_compilation_cache_dir or not outside_traces():
             self._jit_ran = True
             return self._jit(*args, **kwargs)
         dyn_args, dyn_kwargs, static = self._split_static(args, kwargs) if self._static else (args, kwargs, ())
@@ -272,40 +218,37 @@ class _CachedJit:
         else lowered and then loaded (the same program stored under other sources) or
         compiled, and stored."""
         import hashlib
-        import json
         import logging
+        import pickle
 
         import jax
 
         log = logging.getLogger(__name__)
         avals = tuple(str(_jax_core().shaped_abstractify(x)) for x in leaves)
-        key_text = repr((self._name, _sources_digest(), _host_digest(), bool(jax.config.jax_enable_x64),
+        key_text = repr((self._name, sources_digest(), _host_digest(), bool(jax.config.jax_enable_x64),
                          str(treedef), repr(static), avals))
         directory = _aot_dir()
-        pointer = directory / f"{self._fun.__qualname__}-{hashlib.sha256(key_text.encode()).hexdigest()[:32]}.json"
+        pointer = directory / f"{self._fun.__qualname__}-{hashlib.sha256(key_text.encode()).hexdigest()[:32]}.pkl"
         try:
             if pointer.exists():
-                meta = json.loads(pointer.read_text())
-                return _load_program(directory, meta, treedef)
+                return _load_program(directory, pickle.loads(pointer.read_bytes()), treedef)
         except Exception as exc:  # noqa: BLE001 - a stale or broken file: lower again
             log.info("%s: stored program %s not loaded (%s: %s)", self._name, pointer.name, type(exc).__name__, exc)
         lowered = self._jit.lower(*args, **kwargs)
-        try:
-            meta = {"function": self._name, "out": _describe(lowered.out_tree),
-                    "program": hashlib.sha256((_host_digest() + lowered.as_text()).encode()).hexdigest()[:40]}
-        except Exception as exc:  # noqa: BLE001 - an output it cannot describe: jax.jit's compile
-            log.info("%s: program not stored (%s: %s)", self._name, type(exc).__name__, exc)
-            return lowered.compile()
+        # the output structure pickled (a PyTreeDef pickles, its node classes by reference)
+        meta = {"function": self._name, "out": lowered.out_tree,
+                "program": hashlib.sha256((_host_digest() + lowered.as_text()).encode()).hexdigest()[:40]}
         try:
             compiled = _load_program(directory, meta, treedef)  # lowered the same under other sources
         except Exception:  # noqa: BLE001 - not stored yet
             compiled = _compile_and_store(lowered, directory, meta, treedef, log)
-        from jaxsoft.files import write_json_atomic
+        from jaxsoft.files import atomic_open
 
         try:
-            write_json_atomic(meta, pointer)
-        except OSError as exc:
-            log.info("%s: %s not written (%s)", self._name, pointer, exc)
+            with atomic_open(pointer, "wb") as f:
+                pickle.dump(meta, f)
+        except Exception as exc:  # noqa: BLE001 - an unpicklable output structure, a full disk
+            log.info("%s: %s not written (%s: %s)", self._name, pointer.name, type(exc).__name__, exc)
         return compiled
 
 
@@ -322,7 +265,7 @@ def _load_program(directory: Path, meta: dict, in_tree):
 
     stored = pickle.loads(_program_path(directory, meta).read_bytes())
     by_id = {d.id: d for d in jax.devices()}
-    return serialize_executable.deserialize_and_load(stored["exe"], in_tree, _rebuild(meta["out"]),
+    return serialize_executable.deserialize_and_load(stored["exe"], in_tree, meta["out"],
                                                      execution_devices=[by_id[i] for i in stored["devices"]])
 
 
@@ -388,7 +331,7 @@ def _jax_core():
     return core
 
 
-def _trace_state_clean() -> bool:
+def outside_traces() -> bool:
     """True outside any JAX trace (jit, vmap, grad)."""
     return _trace_state_probe()()
 

@@ -91,7 +91,7 @@ print(json.dumps({"traced": n_traced, "same": same, "type": type(out).__name__,
 
     first = run(str(tmp_path / "xla"))
     assert first == {"traced": 1, "same": True, "type": "Out", "vmap": True}
-    assert len(list((tmp_path / "xla" / "aot").glob("f-*.json"))) == 1
+    assert len(list((tmp_path / "xla" / "aot").glob("f-*.pkl"))) == 1
     assert len(list((tmp_path / "xla" / "aot" / "programs").glob("*.exe"))) == 1
     assert run(str(tmp_path / "xla")) == {"traced": 0, "same": True, "type": "Out", "vmap": True}
 
