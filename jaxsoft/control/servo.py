@@ -337,7 +337,7 @@ class HybridServo:
         if q_cmd is None:
             from jaxsoft.ik import solve_ik
 
-            self.ik = solve_ik(self.robot, jnp.asarray(T_des, jnp.float32), key=key, q_init=q_est,
+            self.ik = solve_ik(self.robot, np.asarray(T_des, np.float32), key=key, q_init=q_est,
                                position_only=self.config.position_only)
             q_cmd = np.asarray(self.ik.q)
         self.T_des = T_des

@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxsoft.compile_cache import cached_jit, outside_traces
 from jaxsoft.errors import ConfigError
 from jaxsoft.geometry import make_transform, so3_exp
 from jaxsoft.robot.model import Robot
@@ -80,13 +81,24 @@ def _stretch(p, d):
     return jnp.where(length > 1e-9, p * (1.0 + d / jnp.maximum(length, 1e-9)), p)
 
 
-@functools.partial(jax.jit, static_argnums=1)
 def perturb_robot(robot: Robot, error: ModelPerturbation, key) -> Robot:
     """A true arm drawn around ``robot`` (same topology, limits and mass model).
 
     One robot per key; ``jax.vmap(perturb_robot, (None, None, 0))`` over a (B, 2) stack of
     keys gives a batch (a Robot whose leaves carry a leading axis of B).
+
+    Called outside a trace, one compiled program (stored across processes,
+    :func:`jaxsoft.compile_cache.cached_jit`) and NumPy leaves: the simulator reads them
+    on the host, where JAX arrays cost a dispatch per element read.
     """
+    true = _perturb_jit(robot, error, key)
+    if outside_traces():
+        return jax.tree_util.tree_map(np.asarray, true)
+    return true
+
+
+def _perturb(robot: Robot, error: ModelPerturbation, key) -> Robot:
+    """:func:`perturb_robot`'s program."""
     n = robot.n_joints
     dtype = jnp.asarray(robot.T_prev_joint).dtype
     T_prev = jnp.asarray(robot.T_prev_joint, dtype)
@@ -105,6 +117,9 @@ def perturb_robot(robot: Robot, error: ModelPerturbation, key) -> Robot:
     true_axis = jax.vmap(_tilt)(axis, d_tilt, dirs)
     T_tip_true = make_transform(T_tip[:3, :3], _stretch(T_tip[:3, 3], d_len[n]))
     return robot.replace(T_prev_joint=make_transform(R_prev, p_prev), axis=true_axis, T_last_tip=T_tip_true)
+
+
+_perturb_jit = cached_jit(_perturb, static_argnames=("error",))
 
 
 @functools.partial(jax.jit, static_argnums=(1, 3))

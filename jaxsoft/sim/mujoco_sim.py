@@ -10,19 +10,18 @@ calls would draw, come from one jitted call per :data:`DRAW_BLOCK` ticks.
 
 from __future__ import annotations
 
-from functools import partial
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxsoft.compile_cache import cached_jit
 from jaxsoft.robot.model import Robot
 from jaxsoft.sim.plant import SoftArmPlant, joint_tick, plant_init, pose_noise
 
 DRAW_BLOCK = 300  # ticks of random draws made at once (1 s at 300 Hz)
 
 
-@partial(jax.jit, static_argnames=("pos_noise_m", "rot_noise_deg", "n_joints", "block"))
+@cached_jit(static_argnames=("pos_noise_m", "rot_noise_deg", "n_joints", "block"))  # stored across processes
 def tick_draws(key, n0, *, pos_noise_m: float, rot_noise_deg: float, n_joints: int, block: int = DRAW_BLOCK):
     """The random draws of ticks ``n0 .. n0 + block - 1``: tick ``n`` splits
     ``fold_in(key, n)`` into a tip-sensor key (:func:`~jaxsoft.sim.plant.pose_noise` with
@@ -58,7 +57,7 @@ class SoftArmSim:
         self.data.qpos[:] = q0
         self.data.ctrl[:] = q0
         mujoco.mj_forward(self.model, self.data)
-        state = plant_init(np.asarray(q0, np.float32), np.asarray(self.T_true, np.float32))
+        state = plant_init(np.asarray(q0, np.float32), np.asarray(self.T_true, np.float32), xp=np)
         self.state = type(state)(*(np.asarray(v, float) for v in state))  # host arrays (see tick)
         self.key = key
         self.n_ticks = 0

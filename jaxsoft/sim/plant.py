@@ -132,10 +132,11 @@ class PlantState(NamedTuple):
     q_est: jax.Array
 
 
-def plant_init(q0, T0) -> PlantState:
-    """Arm at rest at ``q0`` (n,) with its tip at ``T0`` (4, 4), no integral."""
-    q0 = jnp.asarray(q0)
-    return PlantState(jnp.zeros_like(q0), q0, jnp.asarray(T0, q0.dtype), q0)
+def plant_init(q0, T0, xp=jnp) -> PlantState:
+    """Arm at rest at ``q0`` (n,) with its tip at ``T0`` (4, 4), no integral. ``xp``: the
+    array module (see :func:`joint_control`)."""
+    q0 = xp.asarray(q0)
+    return PlantState(xp.zeros_like(q0), q0, xp.asarray(T0, q0.dtype), q0)
 
 
 def joint_control(plant: SoftArmPlant, integral, theta_p, q_cmd, q_est, xp=jnp):
