@@ -1,8 +1,10 @@
 """What a user waits for (issue 13): each command timed as a whole process, from start to
 exit, compiles included, against the code of the day the issue was filed, in the same run.
 
-Commands (one repetition each: on a loaded 2-core machine the whole benchmark takes about
-15 minutes, so a repeat is not affordable; the CPU seconds are the robust figure):
+Commands (one repetition each by default: on a loaded 2-core machine the whole benchmark
+takes about 15 minutes; the CPU seconds are the robust figure. ``--repeats N`` runs each
+warm phase of startup, calibrate and servo N times, old and new alternating, and reports
+the medians):
 
 - ``jaxsoft --help``: start-up alone (Python, the CLI's imports), the floor under the rest.
 - ``jaxsoft place configs/exp1_kaa_baxter.toml --out DIR --no-plots --quiet`` (IK check on,
@@ -186,6 +188,8 @@ def main(argv=None) -> int:
     p.add_argument("--new", default="HEAD", help="revision to measure (default HEAD)")
     p.add_argument("--only", default=",".join(COMMANDS), help="comma-separated subset of " + ", ".join(COMMANDS))
     p.add_argument("--timeout", type=float, default=420.0, help="seconds per command at most")
+    p.add_argument("--repeats", type=int, default=1,
+                   help="runs of each warm phase, old and new alternating (medians reported; cold runs once)")
     p.add_argument("--out", default=str(RESULTS), help="results JSON ('-' for none)")
     args = p.parse_args(argv)
     only = [c for c in COMMANDS if c in args.only.split(",")]
@@ -200,9 +204,11 @@ def main(argv=None) -> int:
     for v, rev in (("old", args.old), ("new", args.new)):
         trees[v], commits[v] = export_tree(rev, tmp / v / "tree")
     log(f"trees: old {commits['old'][:9]}, new {commits['new'][:9]} in {tmp}")
-    result = {"machine": machine(), "commits": commits, "repetitions": 1, "targets": TARGETS,
+    result = {"machine": machine(), "commits": commits, "repetitions": args.repeats, "targets": TARGETS,
               "notes": [
-                  "one repetition of each command (the whole run is ~15 min on the loaded 2-core VM)",
+                  f"{args.repeats} repetition(s) of each warm phase, old and new alternating, medians of wall and "
+                  "CPU seconds (each run in 'samples'); cold phases once (the whole run is ~15 min on the loaded "
+                  "2-core VM with one repetition)",
                   "both trees exported by git archive and run as python -m jaxsoft.cli.main from their own folder "
                   "(their own configs and robots); the same flags for both: every flag used exists at the baseline",
                   "cold: JAXSOFT_COMPILE_CACHE a new empty directory; warm: that directory again; workspace "
@@ -221,15 +227,28 @@ def main(argv=None) -> int:
         return d
 
     def one(cmd, v, phase, cli_args, cache_dir):
+        """Run and record; a phase run again keeps every run in ``samples`` and reports the
+        medians of wall and CPU seconds."""
         rec = run_cli(trees[v], cli_args, cache_dir, args.timeout)
         log(f"  {cmd:9s} {v} {phase:5s}: wall {rec['wall_s']:6.1f} s, cpu {rec['cpu_s']:6.1f} s, rc {rec['rc']}, "
             f"load {rec['loadavg_before'][0]:.1f} -> {rec['loadavg_after'][0]:.1f}")
+        prev = runs.get(cmd, {}).get(v, {}).get(phase)
+        samples = (prev["samples"] if prev else []) + [short(rec)]
+        if len(samples) > 1:
+            rec = dict(rec, samples=samples, wall_s=float(np.median([r["wall_s"] for r in samples])),
+                       cpu_s=float(np.median([r["cpu_s"] for r in samples])))
+        else:
+            rec["samples"] = samples
         runs.setdefault(cmd, {}).setdefault(v, {})[phase] = rec
         return rec
 
+    def repeats(phase):
+        return range(1 if phase in ("cold", "once") else max(1, args.repeats))
+
     if "startup" in only:  # the floor under every command: Python, JAX and the CLI's imports
-        for v in versions:
-            one("startup", v, "warm", ["--help"], "off")
+        for _ in repeats("warm"):
+            for v in versions:
+                one("startup", v, "warm", ["--help"], "off")
 
     # workspace tables (and, where the code caches it, their fold) into the user cache,
     # through the place command itself: short GA, no IK check, no persistent compile cache
@@ -259,18 +278,20 @@ def main(argv=None) -> int:
         X_true = calibrate_data(tmp)
         caches = {v: cache(v, "calibrate") for v in versions}
         for phase in ("cold", "warm"):
-            for v in versions:
-                rec = one("calibrate", v, phase, ["calibrate", str(tmp / "a.csv"), str(tmp / "b.csv"), "--json"],
-                          caches[v])
-                rec["result"] = calibrate_details(rec["_stdout"], X_true)
+            for _ in repeats(phase):
+                for v in versions:
+                    rec = one("calibrate", v, phase, ["calibrate", str(tmp / "a.csv"), str(tmp / "b.csv"), "--json"],
+                              caches[v])
+                    rec["result"] = calibrate_details(rec["_stdout"], X_true)
 
     if "servo" in only:
         caches = {v: cache(v, "servo") for v in versions}
         base = ["servo", "--robot", "kaa", "--target", SERVO_TARGET]
         for phase, dur in (("cold", SERVO_S), ("warm", SERVO_S), ("warm_2s", SERVO_SHORT_S)):
-            for v in versions:
-                rec = one("servo", v, phase, base + ["--duration", f"{dur:g}"], caches[v])
-                rec["result"] = servo_details(rec["_stdout"])
+            for _ in repeats(phase):
+                for v in versions:
+                    rec = one("servo", v, phase, base + ["--duration", f"{dur:g}"], caches[v])
+                    rec["result"] = servo_details(rec["_stdout"])
         for v in versions:
             r = runs["servo"][v]
             for phase in ("cold", "warm"):
