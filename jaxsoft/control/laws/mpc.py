@@ -79,7 +79,8 @@ class MPCGains:
                                           default=0.3)
     offset_fast_error_m: object = gain("scalar", "m", "a tip offset that jumps by more than this (the model error "
                                        "changing along a step's motion) is followed at once: the low-pass's gain "
-                                       "blends to 1 by |d|^2 / (|d|^2 + this^2) of its change d (0: off)", default=0.0)
+                                       "blends to 1 by |d|^2 / (|d|^2 + this^2) of the part of its change d beyond the noise "
+                                       "gate (jaxsoft.control.mpc.model.gated_weight; 0: off)", default=0.0)
     sensor_latency_s: object = gain("scalar", "s", "age of the tip measurement against the joint measurement",
                                     default=0.01)
     joint_noise_deg: object = gain("scalar", "deg", "observer: sigma of a joint-angle measurement", positive=True,
@@ -89,7 +90,8 @@ class MPCGains:
     observer_fast_error_deg: object = gain("scalar", "deg", "observer: a joint's measurement this far off its "
                                            "prediction (a swing its model misses: the arm's coupled dynamics in a "
                                            "step) is followed with the gain for a model error of this size per tick, "
-                                           "blended by r^2 / (r^2 + this^2) of the miss r (0: off)", default=0.0)
+                                           "blended by r^2 / (r^2 + this^2) of the part of the miss r beyond the "
+                                           "noise gate (jaxsoft.control.mpc.model.gated_weight; 0: off)", default=0.0)
     bias_drift_deg: object = gain("scalar", "deg", "observer: sigma of a joint's bias random walk per tick",
                                   positive=True, default=0.02)
     bias_time_constant_s: object = gain("scalar", "s", "a joint's bias (sag) decays at this rate (the joint "
