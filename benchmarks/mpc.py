@@ -528,12 +528,23 @@ def write_plots(name, steps, trajs, unreach) -> list[str]:
 
     plt = pyplot()
     paths = []
+    colors = {"ik_only": "grey", "transpose": "tab:purple", "dls": "tab:blue", "mpc": "tab:red"}
+    if steps is not None:
+        paths += _step_plots(plt, save_figure, plot_error_distributions, name, steps, colors)
+    if trajs:
+        paths.append(_trajectory_plot(plt, save_figure, name, trajs, colors))
+    if unreach is not None:
+        paths.append(_unreachable_plot(plt, save_figure, name, unreach, colors))
+    return paths
+
+
+def _step_plots(plt, save_figure, plot_error_distributions, name, steps, colors) -> list[str]:
+    paths = []
     s = steps["series"]
     laws = s["laws"]
     n_arms = s["pos_err"].shape[0] // len(laws)
     i = int(np.argsort(s["pos_err"][laws.index("dls") * n_arms:(laws.index("dls") + 1) * n_arms, -1])[n_arms // 2])
     fig, (ax, ax_e) = plt.subplots(2, 1, figsize=(7, 6.5), sharex=True, gridspec_kw={"height_ratios": [2, 1]})
-    colors = {"ik_only": "grey", "transpose": "tab:purple", "dls": "tab:blue", "mpc": "tab:red"}
     for li, law in enumerate(laws):
         w = li * n_arms + i
         for a, ls in zip(range(3), ("-", "--", ":")):
@@ -557,6 +568,10 @@ def write_plots(name, steps, trajs, unreach) -> list[str]:
                                  for li, law in enumerate(laws)},
                              title=f"{name}: final position error over {n_arms} perturbed arms")
     paths.append(p.name)
+    return paths
+
+
+def _trajectory_plot(plt, save_figure, name, trajs, colors) -> str:
     fig, axes = plt.subplots(len(trajs), 1, figsize=(7, 2.2 * len(trajs)), sharex=False)
     for ax, (key, tr) in zip(np.atleast_1d(axes), trajs.items()):
         for law, med in tr["series"]["median_pos_err_mm"].items():
@@ -570,23 +585,24 @@ def write_plots(name, steps, trajs, unreach) -> list[str]:
     np.atleast_1d(axes)[-1].set_xlabel("time [s]")
     p = RESULTS / f"mpc_{name}_trajectories.png"
     save_figure(fig, p, bbox_inches="tight")
-    paths.append(p.name)
-    if unreach is not None:
-        fig, ax = plt.subplots(figsize=(7, 3.5))
-        u = unreach["series"]
-        na = len(u["near"])
-        for li, law in enumerate(unreach["modes"]):
-            pe = unreach["series"]["pos_err_all"][li * na:(li + 1) * na]
-            ax.plot(u["t"], np.median((pe - u["near"][:, None]) * 1e3, 0), color=colors[law], label=law)
-        ax.set_xlabel("time [s]")
-        ax.set_ylabel("median error - nearest reachable [mm]")
-        ax.set_title(f"{name}: target 30 % beyond reach ({na} arms)")
-        ax.legend(fontsize=8)
-        ax.grid(alpha=0.3)
-        p = RESULTS / f"mpc_{name}_unreachable.png"
-        save_figure(fig, p, bbox_inches="tight")
-        paths.append(p.name)
-    return paths
+    return p.name
+
+
+def _unreachable_plot(plt, save_figure, name, unreach, colors) -> str:
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    u = unreach["series"]
+    na = len(u["near"])
+    for li, law in enumerate(unreach["modes"]):
+        pe = unreach["series"]["pos_err_all"][li * na:(li + 1) * na]
+        ax.plot(u["t"], np.median((pe - u["near"][:, None]) * 1e3, 0), color=colors[law], label=law)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("median error - nearest reachable [mm]")
+    ax.set_title(f"{name}: target 30 % beyond reach ({na} arms)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    p = RESULTS / f"mpc_{name}_unreachable.png"
+    save_figure(fig, p, bbox_inches="tight")
+    return p.name
 
 
 # --- the run ---------------------------------------------------------------------------------------
@@ -702,8 +718,8 @@ def run_robot(name, args, key) -> tuple[dict, dict]:
         unreach = run_unreachable(robot, plant, jax.tree_util.tree_map(lambda x: x[:args.unreach_arms], true),
                                   min(args.unreach_arms, args.arms), args.duration, k_un)
         r["unreachable"] = unreach
-    if args.plots and "steps" in r and trajs:
-        r["plots"] = write_plots(name, r["steps"], trajs, unreach)
+    if args.plots and ("steps" in r or trajs or unreach is not None):  # the plots of the parts run
+        r["plots"] = write_plots(name, r.get("steps"), trajs, unreach)
     r["targets_met"] = checks(r)
     return _strip(r), raw
 
