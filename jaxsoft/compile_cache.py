@@ -192,13 +192,18 @@ class _CachedJit:
                 return last(*dyn_args, **dyn_kwargs)
             except TypeError:  # another structure, shape or dtype (the program checks its arguments)
                 pass
-        leaves, treedef = _flatten((dyn_args, dyn_kwargs))
-        sig = (treedef, static, config.jax_enable_x64, tuple(map(_leaf_signature, leaves)))
+        leaves, treedef, sig = self._signature(dyn_args, dyn_kwargs, static)
         compiled = self._compiled.get(sig)
         if compiled is None:
             compiled = self._compiled[sig] = self._load_or_compile(args, kwargs, static, leaves, treedef)
         self._last[static] = compiled
         return compiled(*dyn_args, **dyn_kwargs)
+
+    @staticmethod
+    def _signature(dyn_args, dyn_kwargs, static):
+        """(leaves, treedef, the signature that picks the compiled program) of a call's dynamic arguments."""
+        leaves, treedef = _flatten((dyn_args, dyn_kwargs))
+        return leaves, treedef, (treedef, static, _jax().config.jax_enable_x64, tuple(map(_leaf_signature, leaves)))
 
     def _split_static(self, args, kwargs):
         """(args, kwargs) without the static arguments, and those as sorted (name, value) pairs."""
@@ -212,6 +217,34 @@ class _CachedJit:
             args = tuple(a for i, a in enumerate(args) if i not in drop)
         return args, kwargs, tuple(static)
 
+    def is_stored(self, *args, **kwargs) -> bool:
+        """Whether the program of this call is in this process or stored (a caller that
+        compiles a program ahead of its first use, so that no compile comes in the middle
+        of a loop, can skip running it then: a later process loads it in milliseconds)."""
+        if not _jax().config.jax_compilation_cache_dir or not outside_traces():
+            return False
+        dyn_args, dyn_kwargs, static = self._split_static(args, kwargs) if self._static else (args, kwargs, ())
+        leaves, treedef, sig = self._signature(dyn_args, dyn_kwargs, static)
+        if sig in self._compiled:
+            return True
+        try:
+            import pickle
+
+            return _program_path(_aot_dir(), pickle.loads(self._pointer(static, leaves, treedef).read_bytes())).exists()
+        except Exception:  # noqa: BLE001 - no pointer, or a broken one
+            return False
+
+    def _pointer(self, static, leaves, treedef) -> Path:
+        """The file naming the stored program of a signature."""
+        import hashlib
+
+        import jax
+
+        avals = tuple(str(_jax_core().shaped_abstractify(x)) for x in leaves)
+        key_text = repr((self._name, sources_digest(), _host_digest(), bool(jax.config.jax_enable_x64),
+                         str(treedef), repr(static), avals))
+        return _aot_dir() / f"{self._fun.__qualname__}-{hashlib.sha256(key_text.encode()).hexdigest()[:32]}.pkl"
+
     def _load_or_compile(self, args, kwargs, static, leaves, treedef):
         """The compiled program of the call ``(args, kwargs)`` (static arguments included),
         whose dynamic leaves are ``leaves`` in ``treedef``: loaded from the stored files,
@@ -221,14 +254,9 @@ class _CachedJit:
         import logging
         import pickle
 
-        import jax
-
         log = logging.getLogger(__name__)
-        avals = tuple(str(_jax_core().shaped_abstractify(x)) for x in leaves)
-        key_text = repr((self._name, sources_digest(), _host_digest(), bool(jax.config.jax_enable_x64),
-                         str(treedef), repr(static), avals))
         directory = _aot_dir()
-        pointer = directory / f"{self._fun.__qualname__}-{hashlib.sha256(key_text.encode()).hexdigest()[:32]}.pkl"
+        pointer = self._pointer(static, leaves, treedef)
         try:
             if pointer.exists():
                 return _load_program(directory, pickle.loads(pointer.read_bytes()), treedef)

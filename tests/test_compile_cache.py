@@ -123,7 +123,8 @@ def test_cached_jit_stores_a_complete_program_when_jax_cache_has_it(tmp_path):
     whose serialisation misses parts of the code (a later process's call failed with
     "Function ... not found"). The later process loads it, does not trace, and gets
     jax.jit's numbers; arguments of another shape, dtype or structure, and static
-    arguments given by position or keyword, each get their own program."""
+    arguments given by position or keyword, each get their own program; is_stored tells
+    whether a call's program is stored, without loading it."""
     import json
     import os
     import subprocess
@@ -143,6 +144,8 @@ if sys.argv[1] == "jit":
     print(json.dumps({}))
     sys.exit()
 g = cached_jit(f, static_argnames=("n",))
+stored = g.is_stored(np.linspace(0, 1, 7, dtype=np.float32), 3, np.float32(2.0))
+untouched = g._cache_size() == 0  # is_stored loads nothing
 calls = [((np.linspace(0, 1, 7, dtype=np.float32), 3, np.float32(2.0)), {}),
          ((np.linspace(0, 1, 9, dtype=np.float32),), {"n": 3, "y": np.float32(2.0)}),
          ((np.linspace(0, 1, 7, dtype=np.float32),), {"n": 4, "y": np.float32(2.0)}),
@@ -152,7 +155,8 @@ same = []
 for a, k in calls:
     out, want = g(*a, **k), ref(*a, **k)
     same.append(all(o.dtype == w.dtype and np.array_equal(o, w) for o, w in zip(out, want)))
-print(json.dumps({"traced": len(traced), "same": same, "programs": g._cache_size()}))
+print(json.dumps({"traced": len(traced), "same": same, "programs": g._cache_size(), "stored": stored,
+                  "untouched": untouched, "stored_now": g.is_stored(np.arange(9, dtype=np.float32), n=3, y=2.0)}))
 """
     env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
     env["JAXSOFT_COMPILE_CACHE"] = str(tmp_path / "xla")
@@ -164,6 +168,8 @@ print(json.dumps({"traced": len(traced), "same": same, "programs": g._cache_size
 
     run("jit")  # JAX's cache holds the first call's program
     first = run("cached")
-    assert first["same"] == [True] * 5 and first["programs"] == 4
+    assert first["same"] == [True] * 5 and first["programs"] == 4 and not first["stored"] and first["untouched"]
+    assert not first["stored_now"]  # y a Python float: another signature
     later = run("cached")
-    assert later == {"traced": 4, "same": [True] * 5, "programs": 4}  # only ref traced, never g
+    assert later == {"traced": 4, "same": [True] * 5, "programs": 4, "stored": True, "untouched": True,
+                     "stored_now": False}  # only ref traced, never g
