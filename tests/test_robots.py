@@ -253,3 +253,35 @@ def test_joint_limit_override():
     assert robot.limit_set == "config" and np.allclose(robot.q_max, np.radians(10))
     with pytest.raises(InputDataError, match=r"6 pairs \[lo, hi\]"):
         jaxsoft.load_robot("kaa", joint_limits=lim[:5])
+
+
+def test_shipped_robots_are_kept_across_processes(tmp_path):
+    """A shipped robot is parsed once per machine: the next process (the same cache
+    folder) loads it without importing Pinocchio, equal to a parse field by field; with
+    the compilation cache off it is parsed every time."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    code = """
+import json, sys, numpy as np
+from jaxsoft.robot.registry import load_robot
+robots = [load_robot(n) for n in ("kaa", "baxter_left")] + [load_robot("kaa", limits="measured", tip_link="link4")]
+print(json.dumps({"pinocchio": "pinocchio" in sys.modules,
+                  "robots": [{k: (np.asarray(v).tolist() if hasattr(v, "shape") else v) for k, v in r.__dict__.items()}
+                             for r in robots]}))
+"""
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+
+    def run(cache):
+        out = subprocess.run([sys.executable, "-c", code], env=env | {"JAXSOFT_COMPILE_CACHE": cache},
+                             capture_output=True, text=True, check=True)
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    first = run(str(tmp_path / "xla"))
+    assert first["pinocchio"] and len(list((tmp_path / "xla" / "robots").glob("*.pkl"))) == 3
+    later = run(str(tmp_path / "xla"))
+    assert not later["pinocchio"] and later["robots"] == first["robots"]
+    off = run("off")
+    assert off["pinocchio"] and off["robots"] == first["robots"]

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import functools
 import importlib.metadata
+import logging
 import tomllib
 from pathlib import Path
 
@@ -163,7 +164,68 @@ def limit_sets(name: str) -> dict[str, np.ndarray]:
 
 @functools.cache
 def _load_shipped(name: str, limits: str | None, base_link: str | None, tip_link: str | None) -> Robot:
+    """A shipped robot, parsed once per machine: kept in the compilation cache's folder
+    (``robots/``, keyed by the robot file, the URDF it names, the jaxsoft sources and
+    Pinocchio's version) so that a later process skips Pinocchio's import and parse
+    (0.15-0.3 s); not kept when the parse logged a warning (a later process would not
+    repeat it) or with the compilation cache off."""
+    import hashlib
+    import pickle
+
+    from jaxsoft.compile_cache import compilation_cache_dir, sources_digest
+
     path, variant, params = _shipped_file(name)
+    folder = compilation_cache_dir()
+    stored = None
+    if folder is not None:
+        urdf = package_data_path(params["urdf_package"], params["urdf_path"]) if params.get("kind") == "urdf" else None
+        key = repr((name, limits, base_link, tip_link, str(path), path.read_bytes(), urdf.read_bytes() if urdf else b"",
+                    sources_digest(), _pinocchio_version()))
+        stored = folder / "robots" / f"{name}-{hashlib.sha256(key.encode()).hexdigest()[:32]}.pkl"
+        try:
+            robot = pickle.loads(stored.read_bytes())
+            if isinstance(robot, Robot):
+                return robot
+        except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ImportError):
+            pass  # not stored yet (or a broken file): parse
+    warnings = _Collect()
+    logger = logging.getLogger("jaxsoft.robot")
+    logger.addHandler(warnings)
+    try:
+        robot = _parse_shipped(name, limits, base_link, tip_link, path, variant, params)
+    finally:
+        logger.removeHandler(warnings)
+    if stored is not None and not warnings.records:
+        from jaxsoft.files import atomic_open
+
+        try:
+            stored.parent.mkdir(parents=True, exist_ok=True)
+            with atomic_open(stored, "wb") as f:
+                pickle.dump(robot, f)  # the user's own cache, like the compiled programs beside it
+        except OSError as exc:
+            logging.getLogger(__name__).info("robot %s not kept in %s: %s", name, stored.parent, exc)
+    return robot
+
+
+class _Collect(logging.Handler):
+    """The warnings logged while a robot is parsed."""
+
+    def __init__(self):
+        super().__init__(level=logging.WARNING)
+        self.records = []
+
+    def emit(self, record):
+        self.records.append(record)
+
+
+def _pinocchio_version() -> str:
+    try:
+        return importlib.metadata.version("pin")
+    except importlib.metadata.PackageNotFoundError:
+        return "?"
+
+
+def _parse_shipped(name: str, limits, base_link, tip_link, path: Path, variant, params) -> Robot:
     kind = params.get("kind")
     if kind == "soft_arm":
         robot = load_urdf(path, base_link or "base", tip_link or "tip", name=name,
