@@ -382,6 +382,22 @@ def _jax():
     return jax
 
 
+def device_arrays(tree):
+    """``tree`` with its NumPy leaves placed on the device once, in the dtype jit would
+    convert them to (float64 -> float32 unless x64), so that a program called many times
+    with the same arguments (a robot, gains) does not convert and copy them every call
+    (Kaa's servo step: 0.58-0.71 -> 0.42-0.50 ms at load 14). The same values as jit's own
+    conversion, so the same results."""
+    jax = _jax()
+
+    def put(x):
+        if type(x) is _np().ndarray:
+            return jax.device_put(x.astype(jax.dtypes.canonicalize_dtype(x.dtype), copy=False))
+        return x
+
+    return jax.tree_util.tree_map(put, tree)
+
+
 def cached_jit(fun=None, *, static_argnames=()):
     """``jax.jit`` whose compiled programs persist across processes (module section
     above); use as ``@cached_jit`` or ``@cached_jit(static_argnames=(...))``."""

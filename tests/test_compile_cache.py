@@ -50,15 +50,25 @@ def test_library_turns_the_cache_on_at_first_use(tmp_path):
         tmp_path / "mine")
 
 
-def test_cached_jit_exports_once_and_loads_without_tracing(tmp_path):
-    """cached_jit: the first process traces and compiles the program and stores it, a
-    second one loads it without tracing the function; the results equal jax.jit's bit for bit (a typed key,
-    a static argument, a named tuple, a dict and None in the output); inside vmap, and with
-    the cache off, it is plain jax.jit."""
+def run_json(code: str, cache: str, *args: str) -> dict:
+    """``python -c code args`` with ``JAXSOFT_COMPILE_CACHE=cache`` (and no JAX cache folder
+    of the caller's): the JSON of its last printed line; its stderr in the failure."""
+    import json
     import os
     import subprocess
     import sys
 
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"} | {"JAXSOFT_COMPILE_CACHE": cache}
+    out = subprocess.run([sys.executable, "-c", code, *args], env=env, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-2000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_cached_jit_exports_once_and_loads_without_tracing(tmp_path):
+    """cached_jit: the first process traces and compiles the program and stores it, a
+    second one loads it without tracing the function; the results equal jax.jit's bit for
+    bit (a typed key, a static argument, a named tuple, a dict and None in the output);
+    inside vmap, and with the cache off, it is plain jax.jit."""
     code = """
 import json, typing, jax, jax.numpy as jnp, numpy as np
 from jaxsoft.compile_cache import cached_jit, enable_compilation_cache
@@ -80,14 +90,8 @@ batched = jax.vmap(lambda v: g(v, key, n=2).y)(np.stack([x, x]))
 print(json.dumps({"traced": n_traced, "same": same, "type": type(out).__name__,
                   "vmap": bool(np.array_equal(batched[1], ref.y))}))
 """
-    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
-
     def run(cache):
-        out = subprocess.run([sys.executable, "-c", code], env=env | {"JAXSOFT_COMPILE_CACHE": cache},
-                             capture_output=True, text=True, check=True)
-        return json.loads(out.stdout.strip().splitlines()[-1])
-
-    import json
+        return run_json(code, cache)
 
     first = run(str(tmp_path / "xla"))
     assert first == {"traced": 1, "same": True, "type": "Out", "vmap": True}
@@ -125,11 +129,6 @@ def test_cached_jit_stores_a_complete_program_when_jax_cache_has_it(tmp_path):
     jax.jit's numbers; arguments of another shape, dtype or structure, and static
     arguments given by position or keyword, each get their own program; is_stored tells
     whether a call's program is stored, without loading it."""
-    import json
-    import os
-    import subprocess
-    import sys
-
     code = """
 import json, sys, jax, jax.numpy as jnp, numpy as np
 from jaxsoft.compile_cache import cached_jit, enable_compilation_cache
@@ -158,13 +157,8 @@ for a, k in calls:
 print(json.dumps({"traced": len(traced), "same": same, "programs": g._cache_size(), "stored": stored,
                   "untouched": untouched, "stored_now": g.is_stored(np.arange(9, dtype=np.float32), n=3, y=2.0)}))
 """
-    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
-    env["JAXSOFT_COMPILE_CACHE"] = str(tmp_path / "xla")
-
     def run(mode):
-        out = subprocess.run([sys.executable, "-c", code, mode], env=env, capture_output=True, text=True)
-        assert out.returncode == 0, out.stderr[-2000:]
-        return json.loads(out.stdout.strip().splitlines()[-1])
+        return run_json(code, str(tmp_path / "xla"), mode)
 
     run("jit")  # JAX's cache holds the first call's program
     first = run("cached")

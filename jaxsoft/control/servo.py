@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsoft.compile_cache import cached_jit
+from jaxsoft.compile_cache import cached_jit, device_arrays
 from jaxsoft.control.laws import LawInput, gain_specs, get_law
 from jaxsoft.control.laws.base import gain_problem, task_weights
 from jaxsoft.errors import ConfigError, InputDataError
@@ -323,6 +323,7 @@ class HybridServo:
     def __init__(self, robot: Robot, config: ServoConfig):
         self.robot = robot
         self.config = config.validate(robot)
+        self._robot_in, self._config_in = device_arrays((robot, self.config))  # the step's inputs, converted once
         self.state: ServoState | None = None
         self.T_des: np.ndarray | None = None
         self.ik = None
@@ -341,8 +342,8 @@ class HybridServo:
                                position_only=self.config.position_only)
             q_cmd = np.asarray(self.ik.q)
         self.T_des = T_des
-        self._T_des32 = np.asarray(T_des, np.float32)
-        self.state = _servo_init_jit(self.config, np.asarray(q_cmd, np.float32),
+        self._T_des32 = jax.device_put(np.asarray(T_des, np.float32))
+        self.state = _servo_init_jit(self._config_in, np.asarray(q_cmd, np.float32),
                                      self.ik is None or bool(self.ik.success))
         return np.asarray(self.state.q_cmd)
 
@@ -355,8 +356,8 @@ class HybridServo:
             raise InputDataError(f"servo feedback: tip pose must be a finite (4, 4) matrix, got {T_meas.tolist()}")
         q_est = self._check_joints(q_est)
         # NumPy float32 in (the same rounding as an eager convert, without its dispatch)
-        self.state = _servo_step_jit(self.robot, self.config, self.state, self._T_des32, T_meas.astype(np.float32),
-                                     q_est.astype(np.float32))
+        self.state = _servo_step_jit(self._robot_in, self._config_in, self.state, self._T_des32,
+                                     T_meas.astype(np.float32), q_est.astype(np.float32))
         return np.asarray(self.state.q_cmd)
 
     def _check_joints(self, q_est) -> np.ndarray:
