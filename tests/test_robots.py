@@ -259,11 +259,6 @@ def test_shipped_robots_are_kept_across_processes(tmp_path):
     """A shipped robot is parsed once per machine: the next process (the same cache
     folder) loads it without importing Pinocchio, equal to a parse field by field; with
     the compilation cache off it is parsed every time."""
-    import json
-    import os
-    import subprocess
-    import sys
-
     code = """
 import json, sys, numpy as np
 from jaxsoft.robot.registry import load_robot
@@ -272,12 +267,10 @@ print(json.dumps({"pinocchio": "pinocchio" in sys.modules,
                   "robots": [{k: (np.asarray(v).tolist() if hasattr(v, "shape") else v) for k, v in r.__dict__.items()}
                              for r in robots]}))
 """
-    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    from test_compile_cache import run_json
 
     def run(cache):
-        out = subprocess.run([sys.executable, "-c", code], env=env | {"JAXSOFT_COMPILE_CACHE": cache},
-                             capture_output=True, text=True, check=True)
-        return json.loads(out.stdout.strip().splitlines()[-1])
+        return run_json(code, cache)
 
     first = run(str(tmp_path / "xla"))
     assert first["pinocchio"] and len(list((tmp_path / "xla" / "robots").glob("*.pkl"))) == 3
