@@ -507,8 +507,9 @@ _RESTARTS_COMPILED: set = set()  # signatures of _solve_one whose restart progra
 
 def _solve_one(robot: Robot, T_des, q_start, params, counts, key, *, n_slots: int, position_only: bool) -> IKResult:
     """:func:`_solve_bucket` for one target, in :func:`_first_attempt` and, when that
-    fails, :func:`_after_first_attempt`. The first call of a signature runs both, so
-    that both compile then, when a compile is expected, and not at the first target
+    fails, :func:`_after_first_attempt`. The first call of a signature runs both unless
+    the restarts' program is stored (:meth:`~jaxsoft.compile_cache.cached_jit` ``is_stored``),
+    so that both compile then, when a compile is expected, and not at the first target
     that needs a restart (in the middle of a servo loop, say)."""
     first, row = _first_attempt(robot, T_des, q_start, params, counts, position_only=position_only)
     res, status = _unpack_one(np.asarray(row), robot.n_joints)
@@ -517,8 +518,12 @@ def _solve_one(robot: Robot, T_des, q_start, params, counts, key, *, n_slots: in
     signature = (jax.tree_util.tree_structure(robot), T_des.dtype, n_slots, position_only)
     after = None
     if signature not in _RESTARTS_COMPILED:
-        after = _after_first_attempt(robot, T_des, q_start, params, counts, key, first, n_slots=n_slots,
-                                     position_only=position_only)
+        # A stored program loads in milliseconds at the first real restart: run it ahead
+        # only when it would compile.
+        if not _after_first_attempt.is_stored(robot, T_des, q_start, params, counts, key, first, n_slots=n_slots,
+                                              position_only=position_only):
+            after = _after_first_attempt(robot, T_des, q_start, params, counts, key, first, n_slots=n_slots,
+                                         position_only=position_only)
         _RESTARTS_COMPILED.add(signature)
     if status == _CONVERGED:
         return res

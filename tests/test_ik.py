@@ -202,21 +202,33 @@ def test_one_target_in_two_programs_matches_the_one_program(name):
     assert int(res.attempts[0]) == 1 and bool(res.success[0])
 
 
-def test_first_single_call_compiles_the_restarts_too(kaa, monkeypatch):
+@pytest.mark.parametrize("stored", [False, True])
+def test_first_single_call_compiles_the_restarts_too(kaa, monkeypatch, stored):
     """The restarts' program runs with the first call of a signature (a compile expected
-    there), not first at the first target that needs a restart, mid servo loop."""
+    there), not first at the first target that needs a restart, mid servo loop; unless it
+    is stored (compile_cache: it then loads in milliseconds when a restart needs it)."""
     import jaxsoft.ik as ik
 
     calls = []
     real = ik._after_first_attempt
+
+    class Counted:  # the restarts' program, counting its runs, stored or not
+        def is_stored(self, *a, **k):
+            return stored
+
+        def __call__(self, *a, **k):
+            calls.append(1)
+            return real(*a, **k)
+
     monkeypatch.setattr(ik, "_RESTARTS_COMPILED", set())
-    monkeypatch.setattr(ik, "_after_first_attempt", lambda *a, **k: calls.append(1) or real(*a, **k))
+    monkeypatch.setattr(ik, "_after_first_attempt", Counted())
     q_mid = 0.5 * (np.asarray(kaa.q_min) + np.asarray(kaa.q_max))
     T_start = np.asarray(kin.fk(kaa, q_mid[None].astype(np.float32)))
     for _ in range(3):
         assert int(solve_ik(kaa, T_start, key=jax.random.PRNGKey(0)).attempts[0]) == 1
-    assert len(calls) == 1
+    ahead = 0 if stored else 1
+    assert len(calls) == ahead
     T_far = T_start.copy()
     T_far[0, :3, 3] = 3.0 + kaa.reach
     assert int(solve_ik(kaa, T_far, key=jax.random.PRNGKey(0), n_restarts=16).attempts[0]) == 16
-    assert len(calls) == 2
+    assert len(calls) == ahead + 1
