@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxsoft.errors import InputDataError
 from jaxsoft.compile_cache import cached_jit
@@ -33,14 +34,20 @@ def _joint_motion(axis, q, prismatic: bool):
 
 def check_q(robot: Robot, q, what: str):
     """``q`` as a float array of shape (..., n) for ``robot``; InputDataError naming the
-    expected shape otherwise. Works on tracers (shapes are static)."""
-    q = jnp.asarray(q)
+    expected shape otherwise. Works on tracers (shapes are static). NumPy in, NumPy out:
+    the jitted consumer converts inside its own program (``jnp.asarray`` here was a small
+    compiled program of its own, lowered in every process)."""
+    if isinstance(q, jax.Array):  # tracers too
+        floating = jnp.issubdtype(q.dtype, jnp.floating)
+    else:
+        q = np.asarray(q)
+        floating = np.issubdtype(q.dtype, np.floating)
     n = robot.n_joints
     if q.ndim < 1 or q.shape[-1] != n:
         raise InputDataError(f"{what}: q must have shape (..., {n}) for {robot.name} ({n} joints: "
                              f"{', '.join(robot.joint_names)}), got shape {tuple(q.shape)}")
-    if not jnp.issubdtype(q.dtype, jnp.floating):
-        q = q.astype(jnp.float32)
+    if not floating:
+        q = q.astype(np.float32)
     return q
 
 
@@ -150,5 +157,5 @@ def fk_jacobian_gravity(robot: Robot, q):
 def clamp_to_limits(robot: Robot, q):
     """q clipped to the joint limits (continuous joints, with infinite limits, are left as
     they are). (..., n) -> (..., n)."""
-    q = check_q(robot, q, "clamp_to_limits")
+    q = jnp.asarray(check_q(robot, q, "clamp_to_limits"))
     return jnp.clip(q, jnp.asarray(robot.q_min, q.dtype), jnp.asarray(robot.q_max, q.dtype))
