@@ -324,3 +324,15 @@ def test_agent_restart_and_reconnect(agent, client, key):
     time.sleep(0.1)
     assert client.status().counters["drop_unknown_session"] == st.counters["drop_unknown_session"] + 1
     sock.close()
+
+
+@pytest.mark.parametrize("seed", [0, 7, -3, 2**31 - 1, 2**31 + 5])
+def test_sim_keys_are_eager_jaxs_split_of_the_seed(seed):
+    """sim_keys runs one stored program for int32 seeds and eager JAX beyond: the keys are
+    jax.random.split(jax.random.key(seed), 3) either way (the seeded runs do not change)."""
+    import jax
+
+    from jaxsoft.bridge.sim_arm import sim_keys
+
+    want = [jax.random.key_data(k).tolist() for k in jax.random.split(jax.random.key(seed), 3)]
+    assert [jax.random.key_data(k).tolist() for k in sim_keys(seed)] == want

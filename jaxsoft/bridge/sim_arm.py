@@ -18,16 +18,26 @@ import time
 import numpy as np
 
 from jaxsoft.bridge.arm import ArmInfo, JointState, checked_command, pose_rows
+from jaxsoft.compile_cache import cached_jit
 
 DEFAULT_DQ_MAX_DEG_S = 90.0  # ASSUMED velocity limit of a soft arm's joint commands
+
+
+def _split3(seed):
+    import jax
+
+    return tuple(jax.random.split(jax.random.key(seed), 3))
+
+
+_split3_stored = cached_jit(_split3)  # one stored program, not three eager ones lowered in every process
 
 
 def sim_keys(seed: int):
     """``(k_arm, k_sim, k_ik)``: the keys of the true arm, of the simulator's noise and of
     the IK start, from one seed (the same split wherever a seeded servo run is built)."""
-    import jax
-
-    return tuple(jax.random.split(jax.random.key(seed), 3))
+    if -2**31 <= seed < 2**31:  # a traced seed is int32; larger ones take eager JAX's 64-bit path
+        return _split3_stored(seed)
+    return _split3(seed)
 
 
 class SimArm:
