@@ -163,6 +163,8 @@ class _CachedJit:
         self._static_set = frozenset(self._static)
         self._jit = jax.jit(fun, static_argnames=self._static)
         self._name = f"{fun.__module__}.{fun.__qualname__}"
+        code = getattr(fun, "__code__", None)  # two lambdas of a module share a name, not a line
+        self._where = f"{code.co_filename}:{code.co_firstlineno}" if code is not None else ""
         self._compiled: dict = {}  # signature -> compiled program
         self._last: dict = {}  # static arguments -> the program of the last call with them
         self._jit_ran = False  # whether self._jit ran (its cache also holds the programs lowered here)
@@ -241,7 +243,7 @@ class _CachedJit:
         import jax
 
         avals = tuple(str(_jax_core().shaped_abstractify(x)) for x in leaves)
-        key_text = repr((self._name, sources_digest(), _host_digest(), bool(jax.config.jax_enable_x64),
+        key_text = repr((self._name, self._where, sources_digest(), _host_digest(), bool(jax.config.jax_enable_x64),
                          str(treedef), repr(static), avals))
         return _aot_dir() / f"{self._fun.__qualname__}-{hashlib.sha256(key_text.encode()).hexdigest()[:32]}.pkl"
 
@@ -263,9 +265,12 @@ class _CachedJit:
         except Exception as exc:  # noqa: BLE001 - a stale or broken file: lower again
             log.info("%s: stored program %s not loaded (%s: %s)", self._name, pointer.name, type(exc).__name__, exc)
         lowered = self._jit.lower(*args, **kwargs)
-        # the output structure pickled (a PyTreeDef pickles, its node classes by reference)
-        meta = {"function": self._name, "out": lowered.out_tree,
-                "program": hashlib.sha256((_host_digest() + lowered.as_text()).encode()).hexdigest()[:40]}
+        text = lowered.as_text()
+        # the output structure pickled (a PyTreeDef pickles, its node classes by reference);
+        # "lapack": the program calls LAPACK, whose entry points a process sets up when it
+        # lowers a LAPACK call (the loaded program is not lowered: _load_program does it)
+        meta = {"function": self._name, "out": lowered.out_tree, "lapack": "lapack" in text,
+                "program": hashlib.sha256((_host_digest() + text).encode()).hexdigest()[:40]}
         try:
             compiled = _load_program(directory, meta, treedef)  # lowered the same under other sources
         except Exception:  # noqa: BLE001 - not stored yet
@@ -292,6 +297,10 @@ def _load_program(directory: Path, meta: dict, in_tree):
     from jax.experimental import serialize_executable
 
     stored = pickle.loads(_program_path(directory, meta).read_bytes())
+    if meta.get("lapack", True):  # without it the program's LAPACK calls jump to null (a segfault)
+        from jax._src.lax.linalg import initialize_lapack
+
+        initialize_lapack()
     by_id = {d.id: d for d in jax.devices()}
     return serialize_executable.deserialize_and_load(stored["exe"], in_tree, meta["out"],
                                                      execution_devices=[by_id[i] for i in stored["devices"]])

@@ -167,3 +167,23 @@ print(json.dumps({"traced": len(traced), "same": same, "programs": g._cache_size
     later = run("cached")
     assert later == {"traced": 4, "same": [True] * 5, "programs": 4, "stored": True, "untouched": True,
                      "stored_now": False}  # only ref traced, never g
+
+
+def test_cached_jit_program_with_lapack_loads_in_a_new_process(tmp_path):
+    """A stored program that calls LAPACK (an SVD here, as the calibration's) runs in a
+    process that never lowered a LAPACK call (its entry points are set up on load: they
+    were null, and the call segfaulted); one without LAPACK does not import SciPy."""
+    code = """
+import json, sys, jax, jax.numpy as jnp, numpy as np
+from jaxsoft.compile_cache import cached_jit, enable_compilation_cache
+enable_compilation_cache()
+g = cached_jit(lambda a: jnp.linalg.svd(a)[1])
+h = cached_jit(lambda a: jnp.sin(a) * 2)
+x = np.diag(np.float32([3, 2, 1]))
+y = h(x).tolist()
+print(json.dumps({"scipy_after_h": "scipy.linalg" in sys.modules, "sv": g(x).tolist(), "h": y}))
+"""
+    first = run_json(code, str(tmp_path / "xla"))
+    assert first["sv"] == [3.0, 2.0, 1.0]
+    later = run_json(code, str(tmp_path / "xla"))
+    assert later == first | {"scipy_after_h": False}
