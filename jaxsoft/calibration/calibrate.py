@@ -7,17 +7,19 @@ Sec. 3.1 of the thesis (Algorithms 1-2, Eqs. 3.3-3.7), in named steps:
    carry information and, optionally, outliers by the screw-angle check;
 3. :func:`assess`: observability, warnings, and refusal of degenerate data;
 4. :func:`solve`: closed-form start (Park-Martin rotation, then translation: the thesis's
-   order) and joint refinement of rotation and translation by Levenberg-Marquardt on
-   closed-form Jacobians (:mod:`jaxsoft.calibration.refine`) from the closed-form start and ``n_restarts - 1`` random
-   rotations, all in one vmapped, jitted call (the thesis ran BFGS from 50 random
+   order; :mod:`jaxsoft.calibration.closed_form`, on the host) and the starts of
+   ``n_restarts - 1`` random rotations, then joint refinement of rotation and translation
+   by Levenberg-Marquardt on closed-form Jacobians (:mod:`jaxsoft.calibration.refine`)
+   from all of them in one vmapped, jitted call (the thesis ran BFGS from 50 random
    starts), then for ``"poses"`` the noise-weighted polish;
 5. :func:`make_result`: float64 residuals, the judgement of the fit
    (:mod:`jaxsoft.calibration.consistency`: residuals far beyond sensor noise or a result
    that does not predict held-out motions give status ``"inconsistent"`` with the likely
    causes) and the :class:`CalibrationResult`.
 
-Steps 1-3 and 5 are NumPy float64 on small arrays; step 4 is jitted functions of static
-shape: the samples and motions are padded (weight 0) to a few bucket sizes
+Steps 1-3 and 5 and the starts of step 4 are NumPy float64 on small arrays (exact, and
+nothing to compile); the refinement of step 4 is jitted functions of static shape: the
+samples and motions are padded (weight 0) to a few bucket sizes
 (:func:`sample_bucket`), so a new sample count reuses a compiled program, which the
 persistent compilation cache keeps across runs.
 """
@@ -29,6 +31,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from jaxsoft.calibration import closed_form as cf
 from jaxsoft.calibration import consistency
 from jaxsoft.calibration.deltas import delta_transforms, motion_pairs, resolve_pairing, screw_angle_gap
 from jaxsoft.calibration.diagnostics import Observability, check_pair, format_rows, observability
@@ -36,7 +39,7 @@ from jaxsoft.calibration.noise import NOISE_COMPONENTS, NOISE_FRAMES, SensorNois
 from jaxsoft.calibration.refine import MODELS, ROBUST_LOSSES
 from jaxsoft.calibration.result import CalibrationResult, motion_residuals, sample_residuals
 from jaxsoft.errors import DegenerateDataError, InputDataError
-from jaxsoft.geometry_np import orthonormalise, rotation_angle
+from jaxsoft.geometry_np import make_transform, orthonormalise, quat_to_matrix, rotation_angle, se3_inverse
 
 DEGENERATE_AXIS_RATIO = 0.05  # s2/s1 of the rotation axes: axes within ~5.7 deg are "parallel"
 WARN_AXIS_RATIO = 0.1  # within ~11.4 deg: still solvable but poorly conditioned
@@ -75,51 +78,32 @@ def _padded(x, size: int, fill):
 
 
 def _jit_core():
-    """The jitted closed form + restarts + refinement (built on first use: import stays light)."""
-    import jax
+    """The jitted restarts + refinement (built on first use: import stays light)."""
     import jax.numpy as jnp
 
-    from jaxsoft.calibration import closed_form as cf
     from jaxsoft.calibration import noise as nz
     from jaxsoft.calibration import refine as rf
     from jaxsoft.compile_cache import cached_jit
-    from jaxsoft.geometry import make_transform, se3_inverse
+    from jaxsoft.geometry import se3_inverse
 
     # traced once per machine, not per process (jaxsoft.compile_cache.cached_jit)
-    @cached_jit(static_argnames=("model", "n_restarts", "iters", "polish_iters", "loss"))
-    def core(T_A_a, T_B_b, i, j, w_motion, w_sample, key, c, *, model, n_restarts, iters, polish_iters, loss):
-        A = delta_transforms(T_A_a, i, j)
-        B = delta_transforms(T_B_b, i, j)
-        # Both directions of every motion: the same rotation (logs change sign together), and
-        # translation residuals that no longer depend on which sample of a pair comes first
-        # (A X = X B and inv(A) X = X inv(B) weigh noise differently), so the start, the
-        # fit and the result ignore sample order.
-        A = jnp.concatenate([A, se3_inverse(A)])
-        B = jnp.concatenate([B, se3_inverse(B)])
-        w_motion = jnp.concatenate([w_motion, w_motion])
-        X0 = cf.park_martin(A, B, w_motion)
-        Y0 = cf.frame_relation(T_A_a, T_B_b, X0, w_sample)
-        R_r = rf.random_rotations(key, n_restarts - 1, T_A_a.dtype)
-        zero = jnp.zeros(3, T_A_a.dtype)
+    @cached_jit(static_argnames=("model", "iters", "polish_iters", "loss"))
+    def core(T_A_a, T_B_b, i, j, w_motion, w_sample, X_s, Y_s, c, *, model, iters, polish_iters, loss):
         if model == "deltas":
-            t_r = jax.vmap(lambda R: cf.axxb_translation(A, B, R, w_motion))(R_r)
-            X_r = make_transform(R_r, t_r)
-            Y_r = jnp.broadcast_to(Y0, X_r.shape)
-            w_rows = w_motion
-        else:
-            def start(R):
-                R_Y = cf.frame_relation(T_A_a, T_B_b, make_transform(R, zero), w_sample)[:3, :3]
-                t_X, t_Y = cf.axyb_translations(T_A_a, T_B_b, R, R_Y, w_sample)
-                return make_transform(R, t_X), make_transform(R_Y, t_Y)
-            X_r, Y_r = jax.vmap(start)(R_r)
+            A = delta_transforms(T_A_a, i, j)
+            B = delta_transforms(T_B_b, i, j)
+            # Both directions of every motion, as in the start (_starts)
+            A = jnp.concatenate([A, se3_inverse(A)])
+            B = jnp.concatenate([B, se3_inverse(B)])
+            w_rows = jnp.concatenate([w_motion, w_motion])
+        else:  # "poses" fits the samples; its program does not depend on the motions
+            A = B = None
             w_rows = w_sample
-        X_s = jnp.concatenate([X0[None], X_r], 0)
-        Y_s = jnp.concatenate([Y0[None], Y_r], 0)
-        out = rf.refine(model, T_A_a, T_B_b, A, B, w_rows, X_s, Y_s, iters=iters,
-                        polish_iters=polish_iters, loss=loss, c=c, w_samples=w_sample)
+        out = rf.refine(model, T_A_a, T_B_b, A, B, w_rows, X_s, Y_s, iters=iters, polish_iters=polish_iters,
+                        loss=loss, c=c)
         if model == "poses" and polish_iters == 0:  # a weighted polish follows: its noise estimate
-            return out, X0, nz.noise_components(out.X, out.Y, T_A_a, T_B_b)
-        return out, X0, None
+            return out, nz.noise_components(out.X, out.Y, T_A_a, T_B_b)
+        return out, None
 
     weighted = cached_jit(nz.polish_weighted, static_argnames=("iters", "loss"))
     return core, weighted
@@ -136,6 +120,8 @@ def _jitted():
 
 
 _DEFAULT_KEY = None
+_NORMALS = None
+_DEFAULT_NORMALS: dict = {}
 
 
 def _default_key():
@@ -146,6 +132,47 @@ def _default_key():
 
         _DEFAULT_KEY = jax.random.key(0)
     return _DEFAULT_KEY
+
+
+def random_rotations(key, n: int, dtype) -> np.ndarray:
+    """n rotations uniform on SO(3), normalised Gaussian quaternions drawn by
+    ``jax.random.normal(key, (n, 4), dtype)`` (those of the default key made once per
+    process and count). -> (n, 3, 3) float64."""
+    if n == 0:
+        return np.zeros((0, 3, 3))
+    default = key is _DEFAULT_KEY
+    q = _DEFAULT_NORMALS.get((n, dtype)) if default else None
+    if q is None:
+        global _NORMALS  # the jitted draw, a cache of a compiled function like _JITTED
+        if _NORMALS is None:
+            import jax
+
+            _NORMALS = jax.jit(lambda k, n_, dt: jax.random.normal(k, (n_, 4), dt), static_argnums=(1, 2))
+        q = np.asarray(_NORMALS(key, n, dtype), np.float64)
+        if default:
+            _DEFAULT_NORMALS[(n, dtype)] = q  # a cached constant, like _DEFAULT_KEY
+    return quat_to_matrix(q)
+
+
+def _starts(T_A_a, T_B_b, mo: "Motions", model: str, R_r):
+    """The closed-form start (Park-Martin on both directions of the used motions, then
+    T_A_B by Eq. 3.3) and one start per rotation of R_r (r, 3, 3): its translation for
+    ``"deltas"``, T_A_B's rotation and both translations for ``"poses"`` (NumPy float64).
+    -> X0 (4, 4), X_s, Y_s (r + 1, 4, 4), X0 first."""
+    A = np.concatenate([mo.A, se3_inverse(mo.A)])
+    B = np.concatenate([mo.B, se3_inverse(mo.B)])
+    w_m = np.tile(mo.used.astype(np.float64), 2)
+    w_s = mo.sample_used.astype(np.float64)
+    X0 = cf.park_martin(A, B, w_m)
+    Y0 = cf.frame_relation(T_A_a, T_B_b, X0, w_s)
+    if model == "deltas":
+        X_r = make_transform(R_r, cf.axxb_translation(A, B, R_r, w_m))
+        Y_r = np.broadcast_to(Y0, X_r.shape)
+    else:
+        R_Y = cf.frame_rotation(T_A_a, T_B_b, R_r, w_s)
+        t_X, t_Y = cf.axyb_translations(T_A_a, T_B_b, R_Y, w_s)
+        X_r, Y_r = make_transform(R_r, t_X), make_transform(R_Y, t_Y)
+    return X0, np.concatenate([X0[None], X_r]), np.concatenate([Y0[None], Y_r])
 
 
 class Motions(NamedTuple):
@@ -275,10 +302,12 @@ def solve(T_A_a, T_B_b, mo: Motions, *, model, n_restarts, key, robust, robust_s
           polish_iters) -> Solution:
     """Step 4: closed form, restarts and refinement in one jitted call, then (``"poses"``
     with a noise model) the weighted polish; in JAX's default float precision."""
+    import jax
     import jax.numpy as jnp
 
     dtype = np.dtype(jnp.result_type(float))  # float32, or float64 under jax_enable_x64
     core, weighted = _jitted()
+    X0, X_s, Y_s = _starts(T_A_a, T_B_b, mo, model, random_rotations(key, int(n_restarts) - 1, dtype))
     # Padded to the buckets with identity poses and motions of weight 0 (NumPy here: no
     # eager JAX operations, each a dispatch of its own).
     nb = sample_bucket(T_A_a.shape[0])
@@ -287,10 +316,12 @@ def solve(T_A_a, T_B_b, mo: Motions, *, model, n_restarts, key, robust, robust_s
     sample_used = _padded(mo.sample_used, nb, False)
     weigh = model == "poses" and noise is not None and not (
         noise == "auto" and mo.sample_used.sum() < MIN_SAMPLES_NOISE_ESTIMATE)
-    out, X0, comps = core(
-        *args, _padded(mo.i, mb, 0), _padded(mo.j, mb, 0), _padded(mo.used.astype(dtype), mb, 0.0),
-        sample_used.astype(dtype), key, np.asarray(robust_scale, dtype), model=model, n_restarts=int(n_restarts),
-        iters=int(iters), polish_iters=0 if weigh else int(polish_iters), loss=robust)
+    motions = ((_padded(mo.i, mb, 0), _padded(mo.j, mb, 0), _padded(mo.used.astype(dtype), mb, 0.0))
+               if model == "deltas" else (None, None, None))
+    out, comps = core(
+        *args, *motions, sample_used.astype(dtype), X_s.astype(dtype), Y_s.astype(dtype),
+        np.asarray(robust_scale, dtype), model=model, iters=int(iters), polish_iters=0 if weigh else int(polish_iters),
+        loss=robust)
     Xj, Yj = out.X, out.Y
     r_k, G_k = comps if comps is not None else (None, None)
     weighting, v = "scales", None
@@ -299,7 +330,7 @@ def solve(T_A_a, T_B_b, mo: Motions, *, model, n_restarts, key, robust, robust_s
         tiny = float(10.0 * np.finfo(np.dtype(dtype)).eps) ** 2
         for _ in range(NOISE_ROUNDS if noise == "auto" else 1):
             if noise == "auto":
-                v = estimate_noise(np.asarray(r_k), np.asarray(G_k), sample_used)
+                v = estimate_noise(*jax.device_get((r_k, G_k)), sample_used)  # one transfer
                 weighting = "estimated noise"
             else:
                 v = np.asarray(noise_variances(*noise))
@@ -309,12 +340,16 @@ def solve(T_A_a, T_B_b, mo: Motions, *, model, n_restarts, key, robust, robust_s
             v[4] = max(v[4], tiny)
             Xj, Yj, _, r_k, G_k = weighted(*args, w_s, Xj, Yj, np.asarray(v, dtype), G_k, iters=int(polish_iters),
                                            loss=robust, c=np.asarray(robust_scale, dtype))
-    ratio = None
-    if weighting == "noise model":  # does the given noise explain the residuals?
-        ratio = consistency.noise_ratio(np.asarray(r_k), np.asarray(G_k), v, np.asarray(sample_used))
-    return Solution(orthonormalise(np.asarray(Xj, np.float64)), orthonormalise(np.asarray(Yj, np.float64)),
-                    np.asarray(X0, np.float64), int(out.best), np.asarray(out.restart_costs, np.float64),
-                    weighting, v, ratio)
+    # everything the host needs in one transfer (each np.asarray of a device array waits and copies)
+    given = weighting == "noise model"
+    Xj, Yj, best, costs, r_k, G_k = jax.device_get(
+        (Xj, Yj, out.best, out.restart_costs) + ((r_k, G_k) if given else (None, None)))
+    ratio = consistency.noise_ratio(r_k, G_k, v, sample_used) if given else None  # does it explain the residuals?
+    X = orthonormalise(np.asarray(Xj, np.float64))
+    # "deltas" fits X alone: T_A_B by Eq. 3.3 from it, in float64
+    Y = orthonormalise(np.asarray(Yj, np.float64)) if model == "poses" else cf.frame_relation(
+        T_A_a, T_B_b, X, mo.sample_used)
+    return Solution(X, Y, X0, int(best), np.asarray(costs, np.float64), weighting, v, ratio)
 
 
 def make_result(T_A_a, T_B_b, mo: Motions, ev: Assessment, sol: Solution, *, model, pairing, robust,
@@ -333,7 +368,7 @@ def make_result(T_A_a, T_B_b, mo: Motions, ev: Assessment, sol: Solution, *, mod
                              "solve overflows): check the position columns and their units (metres)")
     judged = None if ev.degenerate or not mo.used.any() else consistency.judge(
         T_A_a, T_B_b, mo.i, mo.j, mo.A, mo.B, mo.used, mo.sample_used, sol.X, noise_ratio_=sol.noise_ratio,
-        names=names)
+        names=names, residuals=(rot_m, trans_m))
     bad = list(judged.reasons + judged.causes) if judged is not None and judged.reasons else []
     if bad:
         logger.warning("calibration inconsistent: %s", "; ".join(bad))

@@ -36,10 +36,11 @@ from typing import NamedTuple
 
 import numpy as np
 
+from jaxsoft.calibration.closed_form import park_martin
 from jaxsoft.calibration.deltas import delta_transforms
-from jaxsoft.calibration.diagnostics import observability
+from jaxsoft.calibration.diagnostics import axis_singular_values
 from jaxsoft.calibration.result import motion_residuals
-from jaxsoft.geometry_np import make_transform, matrix_to_quat, orthonormalise, quat_to_matrix, rotation_angle, so3_log
+from jaxsoft.geometry_np import make_transform, matrix_to_quat, quat_to_matrix, rotation_angle, rotation_axis, so3_log
 
 MAX_UNEXPLAINED = 0.3  # RMS residual / RMS motion above which a fit explains nothing
 MIN_JUDGED_TRANS_M = 0.005  # translation residuals below this RMS are not judged
@@ -92,47 +93,44 @@ def motion_sizes(A, B):
     return angle, shift
 
 
-def unexplained(A, B, X) -> tuple[float, float, float, float]:
+def unexplained(A, B, X, sizes=None, residuals=None) -> tuple[float, float, float, float]:
     """RMS residual over RMS motion (rotation, translation) of the motions A, B under X,
-    with the RMS residuals (rad, m). The translation ratio is 0 below MIN_JUDGED_TRANS_M."""
-    rot, trans = motion_residuals(A, B, X)
-    angle, shift = motion_sizes(A, B)
+    with the RMS residuals (rad, m). The translation ratio is 0 below MIN_JUDGED_TRANS_M.
+    ``sizes`` (:func:`motion_sizes`) and ``residuals`` (:func:`result.motion_residuals`
+    under X) of these motions, when the caller has them already."""
+    rot, trans = motion_residuals(A, B, X) if residuals is None else residuals
+    angle, shift = motion_sizes(A, B) if sizes is None else sizes
     r_rot, r_t = _rms(rot), _rms(trans)
     u_rot = r_rot / max(_rms(angle), 1e-300)
     u_t = 0.0 if not r_t > MIN_JUDGED_TRANS_M else r_t / max(_rms(shift), 1e-300)
     return u_rot, (u_t if np.isfinite(u_t) else float("inf")), r_rot, r_t
 
 
-def closed_form_np(A, B) -> np.ndarray:
-    """Park-Martin X from motions (m, 4, 4) x2 in NumPy float64: rotation by Procrustes of
-    the rotation vectors, translation by least squares of ``(R_A - I) t = R_X t_B - t_A``
-    (the NumPy twin of :func:`closed_form.park_martin`, for the held-out check: no compile)."""
-    R_X = orthonormalise(np.einsum("mi,mj->ij", so3_log(A[:, :3, :3]), so3_log(B[:, :3, :3])))
-    C = (A[:, :3, :3] - np.eye(3)).reshape(-1, 3)
-    d = (B[:, :3, 3] @ R_X.T - A[:, :3, 3]).reshape(-1)
-    t = np.linalg.lstsq(C, d, rcond=None)[0]
-    return make_transform(R_X, t)
-
-
-def held_out(i, j, A, B, used, sample_used) -> tuple[float, float] | None:
+def held_out(i, j, A, B, used, sample_used, sizes=None) -> tuple[float, float] | None:
     """Unexplained fractions of the motions touching one half of the samples (even, odd
-    rows), predicted by the closed form on the other half; None when no half determines X."""
+    rows), predicted by the closed form on the other half; None when no half determines X.
+    ``sizes``: :func:`motion_sizes` of all the motions A, B, when the caller has them."""
     n = sample_used.size
     if int(sample_used.sum()) < MIN_HELD_OUT_SAMPLES:
         return None
+    # what both halves need of each used motion, once: rotation axes, rotation vectors, sizes
+    A, B, i, j = A[used], B[used], i[used], j[used]
+    axes = rotation_axis(A[:, :3, :3])
+    logs = so3_log(A[:, :3, :3]), so3_log(B[:, :3, :3])
+    sizes = motion_sizes(A, B) if sizes is None else (sizes[0][used], sizes[1][used])
     rot, trans, angle, shift = [], [], [], []
     for parity in (0, 1):
         train = sample_used & (np.arange(n) % 2 == parity)
-        fit = used & train[i] & train[j]
-        test = used & ~(train[i] & train[j])
-        diag = observability(A, fit, 0, 0)
-        s = diag.axis_singular_values
-        if diag.n_used < 2 or s[1] < HELD_OUT_AXIS_RATIO * s[0] or not test.any():
+        fit = train[i] & train[j]
+        test = ~fit
+        if fit.sum() < 2 or not test.any():
             continue
-        X = closed_form_np(A[fit], B[fit])
+        s = axis_singular_values(axes[fit])
+        if s[1] < HELD_OUT_AXIS_RATIO * s[0]:
+            continue
+        X = park_martin(A[fit], B[fit], logs=(logs[0][fit], logs[1][fit]))
         r, t = motion_residuals(A[test], B[test], X)
-        a, sh = motion_sizes(A[test], B[test])
-        rot.append(r), trans.append(t), angle.append(a), shift.append(sh)
+        rot.append(r), trans.append(t), angle.append(sizes[0][test]), shift.append(sizes[1][test])
     if not rot:
         return None
     r_t = _rms(np.concatenate(trans))
@@ -181,7 +179,7 @@ def likely_causes(T_A_a, T_B_b, i, j, used, rot_bad: bool, names=("T_A_a", "T_B_
             for order, how in QUAT_ORDERS:
                 D = delta_transforms(_requat(T_A_a if k == 0 else T_B_b, order), i, j)
                 AD = (D, B) if k == 0 else (A, D)
-                u = unexplained(*AD, closed_form_np(*AD))
+                u = unexplained(*AD, park_martin(*AD))
                 # rotation and translation: reading the other stream reordered, or this one
                 # in the wrong order, fits the rotations too (a fixed rotation on either
                 # side, R -> U R^T V), but not the positions, which stayed where they were
@@ -226,18 +224,21 @@ def likely_causes(T_A_a, T_B_b, i, j, used, rot_bad: bool, names=("T_A_a", "T_B_
 
 
 def judge(T_A_a, T_B_b, i, j, A, B, used, sample_used, X, *, noise_ratio_: float | None = None,
-          names=("T_A_a", "T_B_b")) -> Consistency:
+          names=("T_A_a", "T_B_b"), residuals=None) -> Consistency:
     """The three checks of this module on a fit X (4, 4) of the motions (i, j, A, B, used)
     of the samples T_A_a, T_B_b (n, 4, 4) (``sample_used`` (n,) bool); ``noise_ratio_``
-    from :func:`noise_ratio` when a noise model was given."""
+    from :func:`noise_ratio` when a noise model was given; ``residuals``:
+    :func:`result.motion_residuals` of all the motions under X, when the caller has them."""
     idx = np.nonzero(used)[0]
     if idx.size > MAX_JUDGED_MOTIONS:  # statistics: evenly spaced motions suffice (all pairs of 400: 79 800)
         idx = idx[np.round(np.linspace(0, idx.size - 1, MAX_JUDGED_MOTIONS)).astype(np.int64)]
     used = np.zeros_like(used)
     used[idx] = True
-    u_rot, u_t, r_rot, r_t = unexplained(A[used], B[used], X)
+    A_u, B_u = A[used], B[used]
+    angle, shift = motion_sizes(A_u, B_u)
+    u_rot, u_t, r_rot, r_t = unexplained(A_u, B_u, X, sizes=(angle, shift),
+                                         residuals=None if residuals is None else (residuals[0][used], residuals[1][used]))
     reasons = []
-    angle, shift = motion_sizes(A[used], B[used])
     if u_rot > MAX_UNEXPLAINED or u_t > MAX_UNEXPLAINED:
         reasons.append(
             f"residuals far beyond sensor noise: RMS {np.degrees(r_rot):.3g} deg, {1e3 * r_t:.4g} mm over motions "
@@ -246,7 +247,7 @@ def judge(T_A_a, T_B_b, i, j, A, B, used, sample_used, X, *, noise_ratio_: float
     if noise_ratio_ is not None and noise_ratio_ > MAX_NOISE_RATIO:
         reasons.append(f"residuals {noise_ratio_:.3g} x the given sensor noise (RMS whitened residual, "
                        f"at most {MAX_NOISE_RATIO:g})")
-    ho = held_out(i, j, A, B, used, sample_used)
+    ho = held_out(i[used], j[used], A_u, B_u, np.ones(idx.size, bool), sample_used, sizes=(angle, shift))
     if ho is not None and (ho[0] > MAX_UNEXPLAINED or ho[1] > MAX_UNEXPLAINED):
         reasons.append(f"X from half of the samples does not predict the motions of the other half "
                        f"({_pct(ho[0])} of their rotation and {_pct(ho[1])} of their translation unexplained)")

@@ -93,6 +93,13 @@ def check_pair(T_A_a, T_B_b) -> tuple[np.ndarray, np.ndarray]:
     return T_A_a, T_B_b
 
 
+def axis_singular_values(axes) -> np.ndarray:
+    """Singular values (3,) of unit rotation axes (m, 3), m >= 1, stacked over sqrt(m)
+    (zeros where m < 3): the rotation part of :func:`observability`."""
+    s = np.linalg.svd(axes / np.sqrt(axes.shape[0]), compute_uv=False)
+    return np.concatenate([s, np.zeros(3 - s.size)])
+
+
 def observability(A, used, n_small: int, n_outliers: int) -> Observability:
     """Observability of the motions ``A`` (m, 4, 4) that are ``used`` (m,) bool."""
     Au = A[used]
@@ -100,9 +107,7 @@ def observability(A, used, n_small: int, n_outliers: int) -> Observability:
     if m == 0:
         z = (0.0, 0.0, 0.0)
         return Observability(z, float("inf"), z, float("inf"), 0.0, A.shape[0], 0, n_small, n_outliers)
-    axes = rotation_axis(Au[:, :3, :3])
-    sa = np.linalg.svd(axes / np.sqrt(m), compute_uv=False)
-    sa = np.concatenate([sa, np.zeros(3 - sa.size)])
+    sa = axis_singular_values(rotation_axis(Au[:, :3, :3]))
     C = (Au[:, :3, :3] - np.eye(3)).reshape(-1, 3)
     st = np.linalg.svd(C / np.sqrt(m), compute_uv=False)
     st = np.concatenate([st, np.zeros(3 - st.size)])

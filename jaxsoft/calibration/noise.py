@@ -1,4 +1,4 @@
-"""The noise model of the two sensors: residual covariances propagated by ``jax.jacfwd``,
+"""The noise model of the two sensors: residual covariances propagated by closed-form Jacobians,
 variance components estimated from the residuals, and the weighted (generalised least
 squares) polish that uses them. Beyond the thesis, which weighs every residual alike.
 """
@@ -95,6 +95,9 @@ def noise_variances(noise_a: SensorNoise, noise_b: SensorNoise):
     return v
 
 
+_TRIU_6 = np.triu_indices(6)  # the 21 distinct entries of a symmetric 6x6
+
+
 def estimate_noise(r, G, w) -> np.ndarray:
     """Variance components (5,) fitted to the residuals' second moments (NumPy).
 
@@ -111,7 +114,7 @@ def estimate_noise(r, G, w) -> np.ndarray:
     d = np.where(d > 1e-30, 1.0 / np.maximum(d, 1e-30), 1.0)  # exact data: nothing to normalise
     r = r * d
     G = G * d[:, None] * d[None, :]
-    iu = np.triu_indices(6)
+    iu = _TRIU_6
     A = np.moveaxis(G[:, :, iu[0], iu[1]], 1, -1).reshape(-1, G.shape[1])
     b = (r[:, :, None] * r[:, None, :])[:, iu[0], iu[1]].reshape(-1)
     cn = np.linalg.norm(A, axis=0)

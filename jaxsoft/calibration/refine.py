@@ -40,8 +40,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxsoft.calibration.closed_form import frame_relation
-from jaxsoft.geometry import make_transform, quat_to_matrix, skew, so3_exp
+from jaxsoft.geometry import make_transform, skew, so3_exp
 from jaxsoft.linalg import spd_solve
 
 MODELS = ("poses", "deltas")
@@ -55,7 +54,7 @@ class RefineOutput(NamedTuple):
     """Refined transforms and the cost of every restart."""
 
     X: jax.Array  # (4, 4) T_a_b, best restart
-    Y: jax.Array  # (4, 4) T_A_B: refined jointly ("poses") or by Eq. 3.3 from X ("deltas")
+    Y: jax.Array | None  # (4, 4) T_A_B refined jointly ("poses"); None for "deltas" (Eq. 3.3 from X, on the host)
     cost: jax.Array  # () final robust cost of the best restart (in scaled units)
     restart_costs: jax.Array  # (r,) final cost of every restart (after the screening, if screened out)
     restart_X: jax.Array  # (r, 4, 4) final X of every restart (likewise)
@@ -254,11 +253,6 @@ def levenberg_marquardt(rows_fn, state, n_params: int, iters: int, loss: str, c)
     return st, cost
 
 
-def random_rotations(key, n: int, dtype):
-    """n rotations uniform on SO(3) (normalised Gaussian quaternions). -> (n, 3, 3)."""
-    return quat_to_matrix(jax.random.normal(key, (n, 4), dtype))
-
-
 def _scaled(r_rot, r_t, J_rot, J_t, s_rot, s_t, w):
     """Rows (m, 12) of residuals in units of their scales, times sqrt of the row weights,
     and their Jacobian (m, 12, p) likewise."""
@@ -268,11 +262,11 @@ def _scaled(r_rot, r_t, J_rot, J_t, s_rot, s_t, w):
 
 
 def refine(model: str, T_A_a, T_B_b, A, B, w, X_starts, Y_starts, *, iters: int, polish_iters: int,
-           loss: str, c, w_samples=None):
+           loss: str, c):
     """Refine every start in one vmapped LM, keep the best, re-estimate the scales, polish.
 
-    ``w`` (m,) weights the rows (motions for "deltas", samples for "poses"; 0 drops a row);
-    ``w_samples`` (n,) the samples for "deltas"' T_A_B by Eq. 3.3 (default all).
+    ``w`` (m,) weights the rows (motions A, B for "deltas", samples T_A_a, T_B_b for
+    "poses"; 0 drops a row).
     X_starts, Y_starts (r, 4, 4); restart 0 is the closed-form start, whose residuals set
     the scales. Returns a :class:`RefineOutput`.
     """
@@ -325,5 +319,5 @@ def refine(model: str, T_A_a, T_B_b, A, B, w, X_starts, Y_starts, *, iters: int,
         st, cost = solve(st, s_rot, s_t, polish_iters)
     else:
         cost = costs[best]
-    Y = st[1] if model == "poses" else frame_relation(T_A_a, T_B_b, st[0], w_samples)
+    Y = st[1] if model == "poses" else None
     return RefineOutput(st[0], Y, cost, costs, finals[0], best, s_rot, s_t)
