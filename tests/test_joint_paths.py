@@ -128,3 +128,30 @@ def test_multi_start_plans_are_no_worse_than_one(kaa):
     many = plan_joint_path(kaa, T, key=jax.random.PRNGKey(3), n_starts=8)
     failing = lambda p: int(np.sum(~np.asarray(p.reached) | ~np.asarray(p.smooth)))  # noqa: E731
     assert failing(many) <= failing(one) and failing(many) == 0
+
+
+def test_max_unreached_stops_a_path_that_cannot_do_better(kaa):
+    # Poses 5 and 6 out of reach: with max_unreached=0 planning stops once every start has
+    # missed pose 5 (those that have wait for the others); the poses not planned by then
+    # count as unreached.
+    T = _line(kaa, [0.2, 0.5, -0.4, 0.6, 0.3, -0.2], [0.0, 0.2, 0.15])
+    T[5:7, :3, 3] = [6.0, 0.0, 0.0]
+    full = plan_joint_path(kaa, T, key=jax.random.PRNGKey(1))
+    cut = plan_joint_path(kaa, T, key=jax.random.PRNGKey(1), max_unreached=0)
+    assert np.asarray(full.reached)[7:].all() and np.asarray(cut.reached)[:5].all()
+    assert not np.asarray(cut.reached)[5:7].any() and not np.asarray(cut.reached)[-1]
+    assert int(cut.iterations[-1]) == 0 and int(np.sum(cut.iterations)) < int(np.sum(full.iterations))
+    # A bound the path meets changes nothing it reports.
+    two = plan_joint_path(kaa, T, key=jax.random.PRNGKey(1), max_unreached=2)
+    np.testing.assert_array_equal(np.asarray(two.reached), np.asarray(full.reached))
+
+
+def test_padding_paths_are_not_planned_and_starts_share_one_program(kaa):
+    T = _line(kaa, [0.2, 0.5, -0.4, 0.6, 0.3, -0.2], [0.0, 0.2, 0.15])
+    Tb = np.repeat(T[None], 2, 0)
+    both = plan_joint_path(kaa, Tb, key=jax.random.PRNGKey(5), n_starts=8)
+    first = plan_joint_path(kaa, Tb, key=jax.random.PRNGKey(5), n_starts=8, paths=1)
+    assert bool(np.all(first.reached[0])) and not np.any(first.reached[1])  # path 1: padding
+    assert int(np.sum(first.iterations[1])) == 0 and int(np.sum(both.iterations[1])) > 0
+    one = plan_joint_path(kaa, Tb, key=jax.random.PRNGKey(5), n_starts=1, start_slots=8)
+    assert bool(np.all(one.reached)) and bool(np.all(one.smooth))

@@ -295,14 +295,14 @@ def search_base(prob: ArmProblem, start: SearchOutcome, pen0: int, *, key, searc
             frac = quick_check(prob, np.concatenate([best.x[None], X]), poses, jax.random.fold_in(kr, 2), search)
             inc, frac = frac[0], frac[1:]
             pick = np.lexsort((-sc, -frac))[:search.n_full]
-        else:  # a path is short: plan them all (the planner alone: one compiled program per robot)
+        else:  # a path is short: plan them (the planner alone: one compiled program per robot)
             poses, inc, frac = None, float(best.check.coverage or 0.0), None
             pick = np.arange(len(X))
-        checks, qs = full_check(prob, X[pick], jax.random.fold_in(kr, 3))
+        if prob.is_set:
+            best, checks = _take_better(prob, best, X, sc, pick, jax.random.fold_in(kr, 3), checked)
+        else:
+            best, checks, pick = _plan_candidates(prob, best, X, sc, jax.random.fold_in(kr, 3), checked)
         checked += len(pick)
-        for j, c, q in zip(pick, checks, qs):
-            if _rank(c, sc[j]) < _rank(best.check, best.score):
-                best = SearchOutcome(X[j], c, q, float(sc[j]), checked)
         best = SearchOutcome(best.x, best.check, best.q, best.score, checked)
         if frac is None:  # a path: the fraction of its poses each planned path reaches
             frac = np.array([1.0 - len(c.unreached_poses) / prob.task.n_poses for c in checks])
@@ -315,6 +315,41 @@ def search_base(prob: ArmProblem, start: SearchOutcome, pen0: int, *, key, searc
         if best.check.follows:
             break
     return best, tuple(rounds)
+
+
+def _take_better(prob: ArmProblem, best: SearchOutcome, X, sc, pick, key, checked: int,
+                 **plan_kwargs) -> tuple[SearchOutcome, list[PathCheck]]:
+    """Fully check candidates X[pick] and keep the best of them and ``best`` (:func:`_rank`):
+    (the best, the candidates' checks)."""
+    checks, qs = full_check(prob, X[pick], key, **plan_kwargs)
+    for j, c, q in zip(pick, checks, qs):
+        if _rank(c, sc[j]) < _rank(best.check, best.score):
+            best = SearchOutcome(X[j], c, q, float(sc[j]), checked + len(pick))
+    return best, checks
+
+
+def _plan_candidates(prob: ArmProblem, best: SearchOutcome, X, sc, key,
+                     checked: int) -> tuple[SearchOutcome, list[PathCheck], np.ndarray]:
+    """A path's round: plan candidates X (C, D) with scores sc (C,), in planner calls of
+    :data:`~jaxsoft.tracking.PATH_CHUNK`, and keep the best (:func:`_rank`). Exact savings:
+    a path is planned only until each of its plans misses more poses than the best so far
+    (then it cannot rank above it), and once the best follows, the candidates left whose
+    score is not above its own are not planned (a follower ranks by score). Returns (the
+    best, the checks of the candidates planned, their indices)."""
+    from jaxsoft.tracking import PATH_CHUNK
+
+    checks, planned = [], []
+    for c, start in enumerate(range(0, len(X), PATH_CHUNK)):
+        part = np.arange(start, min(start + PATH_CHUNK, len(X)))
+        if best.check.follows:
+            part = part[sc[part] > best.score]
+        if not part.size:
+            continue
+        best, got = _take_better(prob, best, X, sc, part, jax.random.fold_in(key, c), checked + len(planned),
+                                 max_unreached=len(best.check.missed_poses))
+        checks += got
+        planned += list(part)
+    return best, checks, np.asarray(planned, int)
 
 
 # How a failing arm's base is searched, by SearchSettings.refine: name -> a function with
@@ -411,17 +446,18 @@ def tracked_poses(prob: ArmProblem, X, poses=None) -> tuple[np.ndarray, np.ndarr
     return np.asarray(T_w_o, float)[None] @ T_o_e[:, None], np.eye(4)
 
 
-def full_check(prob: ArmProblem, X, key) -> tuple[list[PathCheck], np.ndarray]:
+def full_check(prob: ArmProblem, X, key, **plan_kwargs) -> tuple[list[PathCheck], np.ndarray]:
     """The check of the arm from its base in each design X (C, D): a path's joint paths or
     a set's poses one by one, with the per-pose criteria: (a PathCheck per design,
-    configurations q (C, K, n))."""
+    configurations q (C, K, n)). ``plan_kwargs``: more arguments of the path planner
+    (``max_unreached``)."""
     T_w_a = design_arm_bases(prob, X)
     T_w_o, T_o_e = tracked_poses(prob, X)
     if prob.is_set:
         t = reach_poses(prob.robot, T_w_a, T_w_o, T_o_e, key=key, **prob.plan_kwargs)
         checks = check_paths(t, "set")
     else:
-        t = track_paths(prob.robot, T_w_a, T_w_o, T_o_e, key=key, **prob.plan_kwargs)
+        t = track_paths(prob.robot, T_w_a, T_w_o, T_o_e, key=key, **(prob.plan_kwargs | plan_kwargs))
         checks = check_paths(t)
     return with_criteria(checks, prob.criteria, prob.robot, t, T_w_a), np.asarray(t.q, np.float64)
 
