@@ -321,3 +321,58 @@ def test_noise_jacobians_against_finite_differences():
         np.testing.assert_allclose(np.asarray(r), rows(jnp.zeros(6), ("a", "reference")), rtol=0, atol=1e-14)
         assert np.abs(G_fd).max() > 1.0
         np.testing.assert_allclose(np.asarray(G), G_fd, rtol=0, atol=1e-7 * np.abs(G_fd).max())
+
+
+def test_starts_are_float64_and_the_poses_program_ignores_the_pairing(noisy):
+    """The closed-form start is solved on the host in float64 whatever JAX's precision
+    (here float32): the Park-Martin start of all pairs equals its float64 solution to
+    rounding; and the "poses" refinement, which fits the samples, compiles one program
+    for every pairing of the motions (they only feed the start and the diagnostics)."""
+    from jaxsoft.calibration.calibrate import _jitted
+    from jaxsoft.calibration.closed_form import park_martin
+    from jaxsoft.calibration.deltas import delta_transforms, motion_pairs
+
+    d = noisy[0]
+    r = calibrate_sensors(d.T_A_a, d.T_B_b, pairs="all")
+    i, j = motion_pairs(d.T_A_a.shape[0], "all")
+    A, B = delta_transforms(d.T_A_a, i, j), delta_transforms(d.T_B_b, i, j)
+    X64 = park_martin(np.concatenate([A, se3_inverse(A)]), np.concatenate([B, se3_inverse(B)]))
+    assert rot_err(r.X_closed_form, X64) < 1e-12 and trans_err(r.X_closed_form, X64) < 1e-12
+    core, _ = _jitted()
+    compiled = core._cache_size()
+    r2 = calibrate_sensors(d.T_A_a, d.T_B_b, pairs="consecutive")
+    assert core._cache_size() == compiled
+    assert rot_err(r2.X, r.X) < np.radians(0.05)  # the same fit from another start
+
+
+def test_batched_start_translations_match_one_solve_each():
+    """closed_form's translations of many starting rotations at once (sums over the data
+    formed once) against a least-squares solve of the stacked rows per rotation."""
+    from jaxsoft.calibration.closed_form import axxb_translation, axyb_translations, frame_rotation
+    from jaxsoft.calibration.deltas import delta_transforms, motion_pairs
+    from jaxsoft.geometry_np import random_rotation
+
+    rng = np.random.default_rng(3)
+    d = opencv_protocol(rng, n_poses=12)
+    w = rng.uniform(0.5, 2.0, 12)
+    R = random_rotation(rng, 5)
+    R_Y = frame_rotation(d.T_A_a, d.T_B_b, R, w)
+    t_X, t_Y = axyb_translations(d.T_A_a, d.T_B_b, R_Y, w)
+    i, j = motion_pairs(12, "all")
+    A, B = delta_transforms(d.T_A_a, i, j), delta_transforms(d.T_B_b, i, j)
+    w_m = rng.uniform(0.5, 2.0, i.size)
+    t_m = axxb_translation(A, B, R, w_m)
+    for k in range(5):
+        M = np.einsum("n,nij,nlj->il", w, d.T_A_a[:, :3, :3] @ R[k], d.T_B_b[:, :3, :3])
+        U, _, Vt = np.linalg.svd(M)
+        np.testing.assert_allclose(R_Y[k], U @ np.diag([1, 1, np.linalg.det(U @ Vt)]) @ Vt, atol=1e-12)
+        sw = np.sqrt(w)[:, None, None]
+        C = np.concatenate([d.T_A_a[:, :3, :3], -np.broadcast_to(np.eye(3), (12, 3, 3))], -1) * sw
+        rhs = (d.T_B_b[:, :3, 3] @ R_Y[k].T - d.T_A_a[:, :3, 3]) * sw[..., 0]
+        u = np.linalg.lstsq(C.reshape(-1, 6), rhs.reshape(-1), rcond=None)[0]
+        np.testing.assert_allclose(np.r_[t_X[k], t_Y[k]], u, atol=1e-10)
+        sm = np.sqrt(w_m)[:, None, None]
+        C = (A[:, :3, :3] - np.eye(3)) * sm
+        rhs = (B[:, :3, 3] @ R[k].T - A[:, :3, 3]) * sm[..., 0]
+        np.testing.assert_allclose(t_m[k], np.linalg.lstsq(C.reshape(-1, 3), rhs.reshape(-1), rcond=None)[0],
+                                   atol=1e-10)
