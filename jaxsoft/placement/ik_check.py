@@ -27,7 +27,9 @@ An arm that fails gets its own base variables searched (and its grasp variables,
 score (:func:`arm_scores`, admissible: no more table-penalised poses than before) and takes
 ``n_checked`` of them (half the best-scoring, half drawn from the rest: the bins' ranking
 says little about joint limits). A path's candidates are planned (the best-scoring
-``path_checked``); a set's are first ranked by a quick IK check (how much of a subsample
+``path_checked``; each only until every plan of it misses more poses than the best so
+far, and none once a follower scores above the rest: exact savings, the same best; a
+round's mean coverage then counts the poses not planned as missed); a set's are first ranked by a quick IK check (how much of a subsample
 of the poses they reach, the poses the best base so far misses over-represented) and the
 best few get the full check. A path is searched
 locally (a box around the best base so far, doubling every round); a set may need its base
