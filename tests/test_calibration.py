@@ -376,3 +376,16 @@ def test_batched_start_translations_match_one_solve_each():
         rhs = (B[:, :3, 3] @ R[k].T - A[:, :3, 3]) * sm[..., 0]
         np.testing.assert_allclose(t_m[k], np.linalg.lstsq(C.reshape(-1, 3), rhs.reshape(-1), rcond=None)[0],
                                    atol=1e-10)
+
+
+def test_an_int_seed_draws_the_restarts_of_its_key(noisy):
+    """key may be an int seed: the restarts are those of jax.random.key(seed), the same
+    result (the CLI passes --seed so; the default 0's draw is a stored program)."""
+    d = noisy[1]
+    for seed in (0, 5):
+        a = calibrate_sensors(d.T_A_a, d.T_B_b, key=seed, n_restarts=8)
+        b = calibrate_sensors(d.T_A_a, d.T_B_b, key=jax.random.key(seed), n_restarts=8)
+        np.testing.assert_array_equal(a.restart_costs, b.restart_costs)
+        np.testing.assert_array_equal(a.X, b.X)
+    c = calibrate_sensors(d.T_A_a, d.T_B_b, n_restarts=8)
+    np.testing.assert_array_equal(c.restart_costs, calibrate_sensors(d.T_A_a, d.T_B_b, key=0, n_restarts=8).restart_costs)

@@ -119,38 +119,50 @@ def _jitted():
     return _JITTED
 
 
-_DEFAULT_KEY = None
-_NORMALS = None
 _DEFAULT_NORMALS: dict = {}
+_DRAWS = None
 
 
-def _default_key():
-    """``jax.random.key(0)``, made once per process (an eager JAX operation: 0.2 ms a call)."""
-    global _DEFAULT_KEY  # a cached constant, like _JITTED
-    if _DEFAULT_KEY is None:
+def _draws():
+    """The jitted draws of the restarts' Gaussian quaternions: from a key, and from the
+    default key's seed 0 (a stored program, :func:`jaxsoft.compile_cache.cached_jit`:
+    no eager key and no tracing in a later process). Built on first use."""
+    global _DRAWS  # a cache of compiled functions, like _JITTED
+    if _DRAWS is None:
         import jax
 
-        _DEFAULT_KEY = jax.random.key(0)
-    return _DEFAULT_KEY
+        from jaxsoft.compile_cache import cached_jit
+
+        def from_key(key, *, n, dtype):
+            return jax.random.normal(key, (n, 4), dtype)
+
+        def from_seed(seed, *, n, dtype):
+            return jax.random.normal(jax.random.key(seed), (n, 4), dtype)
+
+        _DRAWS = (jax.jit(from_key, static_argnames=("n", "dtype")),
+                  cached_jit(from_seed, static_argnames=("n", "dtype")))
+    return _DRAWS
 
 
 def random_rotations(key, n: int, dtype) -> np.ndarray:
     """n rotations uniform on SO(3), normalised Gaussian quaternions drawn by
-    ``jax.random.normal(key, (n, 4), dtype)`` (those of the default key made once per
-    process and count). -> (n, 3, 3) float64."""
+    ``jax.random.normal(key, (n, 4), dtype)``; ``key`` a JAX key or an int seed (that of
+    ``jax.random.key(seed)``; None: 0, whose draw is made once per process and count).
+    -> (n, 3, 3) float64."""
     if n == 0:
         return np.zeros((0, 3, 3))
-    default = key is _DEFAULT_KEY
-    q = _DEFAULT_NORMALS.get((n, dtype)) if default else None
-    if q is None:
-        global _NORMALS  # the jitted draw, a cache of a compiled function like _JITTED
-        if _NORMALS is None:
-            import jax
+    key = 0 if key is None else key
+    if isinstance(key, (int, np.integer)) and not -2**31 <= key < 2**31:
+        import jax
 
-            _NORMALS = jax.jit(lambda k, n_, dt: jax.random.normal(k, (n_, 4), dt), static_argnums=(1, 2))
-        q = np.asarray(_NORMALS(key, n, dtype), np.float64)
-        if default:
-            _DEFAULT_NORMALS[(n, dtype)] = q  # a cached constant, like _DEFAULT_KEY
+        key = jax.random.key(int(key))  # beyond int32: eager JAX's 64-bit path
+    if not isinstance(key, (int, np.integer)):
+        return quat_to_matrix(np.asarray(_draws()[0](key, n=n, dtype=dtype), np.float64))
+    q = _DEFAULT_NORMALS.get((n, dtype)) if key == 0 else None
+    if q is None:
+        q = np.asarray(_draws()[1](np.int32(key), n=n, dtype=dtype), np.float64)
+        if key == 0:
+            _DEFAULT_NORMALS[(n, dtype)] = q  # a cached constant, like _JITTED
     return quat_to_matrix(q)
 
 
@@ -414,7 +426,8 @@ def calibrate_sensors(
         ``"auto"`` (default): all pairs up to 400 samples, else all pairs of 400 evenly
         spaced samples (``"all-subsampled"``); the ``"poses"`` fit always uses every sample.
     n_restarts: starts of the refinement (the closed form plus n_restarts - 1 random
-        rotations), solved in one vmapped call; key: ``jax.random`` key (default key(0)).
+        rotations), solved in one vmapped call; key: ``jax.random`` key or an int seed
+        (``jax.random.key(seed)``'s draw; default 0).
     robust: ``"none"``, ``"huber"`` or ``"cauchy"`` loss on each row's scaled residual,
         ``robust_scale`` its threshold in units of the estimated residual scale.
     screw_tol_deg: if set, motions with ``|angle(A_i) - angle(B_i)|`` above it are
@@ -454,8 +467,6 @@ def _calibrate(T_A_a, T_B_b, noise, *, model, pairs, n_restarts, key, robust, ro
         raise DegenerateDataError("; ".join(ev.degenerate))
     if not mo.used.any():  # non-strict and nothing usable: fit every motion, to stay finite
         mo = mo._replace(used=np.ones_like(mo.used))
-    if key is None:
-        key = _default_key()
     sol = solve(T_A_a, T_B_b, mo, model=model, n_restarts=n_restarts, key=key, robust=robust,
                 robust_scale=robust_scale, noise=noise, iters=iters, polish_iters=polish_iters)
     return make_result(T_A_a, T_B_b, mo, ev, sol, model=model, pairing=resolve_pairing(T_A_a.shape[0], pairs),

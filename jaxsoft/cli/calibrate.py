@@ -48,8 +48,6 @@ def register(sub):
 
 
 def run(args) -> int:
-    import jax
-
     from jaxsoft.calibration import calibrate_sensors, pair_by_time, read_pose_csv
     from jaxsoft.errors import InputDataError
 
@@ -67,7 +65,7 @@ def run(args) -> int:
               "once: later runs read the compile cache) ...", file=sys.stderr, flush=True)
     res = calibrate_sensors(
         paired.T_A_a, paired.T_B_b, model=args.model, pairs=pairs, n_restarts=args.restarts,
-        key=jax.random.key(args.seed), robust=args.robust, screw_tol_deg=args.screw_tol_deg,
+        key=args.seed, robust=args.robust, screw_tol_deg=args.screw_tol_deg,
         min_motion_deg=args.min_motion_deg, strict=not args.allow_degenerate, names=(args.a_csv, args.b_csv))
     if res.status == "inconsistent":  # with the timestamps: is one clock offset?
         from jaxsoft.calibration.consistency import time_offset
