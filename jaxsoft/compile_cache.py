@@ -115,8 +115,9 @@ def sources_digest() -> str:
 
 @functools.cache
 def _host_digest() -> str:
-    """The backend and the CPU the executables were compiled for (machine code: a cache
-    folder shared with another CPU must not hand it this one's programs)."""
+    """The backend, the CPU and the XLA flags the executables were compiled for (machine
+    code: a cache folder shared with another CPU or other compiler options must not hand
+    it this one's programs)."""
     import hashlib
 
     import jax
@@ -130,8 +131,9 @@ def _host_digest() -> str:
         pass
     import platform
 
+    # XLA_FLAGS: compiler options (the tests compile with --xla_backend_optimization_level=0)
     text = repr((jax.__version__, jax.lib.__version__, backend.platform, backend.platform_version,
-                 jax.devices()[0].device_kind, platform.machine(), flags))
+                 jax.devices()[0].device_kind, platform.machine(), flags, os.environ.get("XLA_FLAGS", "")))
     return hashlib.sha256(text.encode()).hexdigest()
 
 
