@@ -213,8 +213,8 @@ def _finite_or_none(x: float):
 def clearance_summary(bodies: list[ArmBody], names, T_w_a, qs, T_w_o, collision: CollisionSettings) -> ClearanceSummary:
     """The :class:`ClearanceSummary` of one design: T_w_a (A, 4, 4), qs per arm (K, n_i)."""
     T_w_a = np.asarray(T_w_a, np.float32)
-    caps = [jax.tree_util.tree_map(np.asarray, posed_capsules_jit(b.capsules, b.robot, jnp.asarray(T_w_a[i]),
-                                                                  jnp.asarray(np.asarray(q, np.float32))))
+    caps = [jax.tree_util.tree_map(np.asarray, posed_capsules_jit(b.capsules, b.robot, jax.device_put(T_w_a[i]),
+                                                                  jax.device_put(np.asarray(q, np.float32))))
             for i, (b, q) in enumerate(zip(bodies, qs))]  # a, b (K, C_i, 3)
     A = len(bodies)
     pairs, objs, scenes = [], [], []

@@ -89,7 +89,7 @@ class Clearance(PoseCriterion):
         C = len(q)  # the bases padded to a bucket (copies of the last): one program per bucket and K
         pad = max(ROW_BUCKET, batch_bucket(C)) - C
         T, q = (np.concatenate([a, np.repeat(a[-1:], pad, 0)]) for a in (T, q))
-        d = _clearance(self.body.capsules, robot, jnp.asarray(T), jnp.asarray(q), self.target, kind=self.kind,
+        d = _clearance(self.body.capsules, robot, jax.device_put(T), jax.device_put(q), self.target, kind=self.kind,
                        keep=self.keep)
         return np.asarray(d)[:C].reshape(batch + (K,))
 
@@ -135,7 +135,7 @@ class ClearanceCheck:
     def posed(self, i: int, T_w_a, q) -> Capsules:
         """Arm i's capsules along its path: a, b (K, C, 3), radius (C,), numpy."""
         c = posed_capsules_jit(self.bodies[i].capsules, self.bodies[i].robot,
-                               jnp.asarray(np.asarray(T_w_a, np.float32)), jnp.asarray(np.asarray(q, np.float32)))
+                               jax.device_put(np.asarray(T_w_a, np.float32)), jax.device_put(np.asarray(q, np.float32)))
         return Capsules(np.asarray(c.a), np.asarray(c.b), np.asarray(c.radius))
 
     def criteria(self, i: int, others: dict) -> tuple[Clearance, ...]:

@@ -35,6 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxsoft.compile_cache import device_arrays, outside_traces
 from jaxsoft.progress import CancelFlag, ProgressFn, check_cancelled, report
 
 
@@ -101,7 +102,10 @@ def blank_population(score_fn, params, population: int, lower):
     population (P, D) of float32 and each output of ``score_fn`` for it."""
     pop = jax.ShapeDtypeStruct((population, int(np.shape(lower)[0])), jnp.float32)
     scored = jax.eval_shape(score_fn, params, pop)
-    return jnp.zeros(pop.shape, pop.dtype), tuple(jnp.zeros(s.shape, s.dtype) for s in scored)
+    if not outside_traces():  # inside a jit (ga_function): zeros the program makes, not constants in it
+        return jnp.zeros(pop.shape, pop.dtype), tuple(jnp.zeros(s.shape, s.dtype) for s in scored)
+    # NumPy zeros placed on the device: jnp.zeros is a small program each, lowered in every process
+    return device_arrays((np.zeros(pop.shape, pop.dtype), tuple(np.zeros(s.shape, s.dtype) for s in scored)))
 
 
 def draw_first(score_fn, params, state, lower, upper):
@@ -214,7 +218,7 @@ def ga_program(score_fn, population: int, generations: int, chunk: int | None = 
 def program_args(lower, upper, perturb, mutation_prob) -> tuple:
     """The box [lower, upper] (D,), the perturbation bounds (D,) and the mutation
     probability as the float32 arrays that a program's ``advance`` takes."""
-    return tuple(jnp.asarray(a, jnp.float32) for a in (lower, upper, perturb, mutation_prob))
+    return device_arrays(tuple(np.asarray(a, np.float32) for a in (lower, upper, perturb, mutation_prob)))
 
 
 def compile_program(prog: GenerationsProgram, params, lower, upper, perturb, mutation_prob, *,
@@ -305,4 +309,5 @@ def run_ga(score_fn, params, lower, upper, perturb, *, key, population: int, gen
 def _report_chunk(progress, prog: GAProgram, mx, mean, done: int) -> None:
     """An "optimize" event for a finished chunk (histories (C,)) that ends at generation ``done``."""
     i = (done - 1) % prog.chunk
+    mx, mean = jax.device_get((mx, mean))  # on the host: indexing the device arrays is a program per index
     report(progress, "optimize", done, prog.generations, best=float(mx[i]), mean=float(mean[i]))

@@ -49,7 +49,6 @@ import time
 from dataclasses import dataclass
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from jaxsoft.compile_cache import cached_jit
@@ -86,7 +85,7 @@ def _pad_rows(X, dtype) -> tuple[jax.Array, int]:
     X = np.asarray(X)
     C = len(X)
     # converted on the host: a device-side conversion is one more small compile
-    return jnp.asarray(np.concatenate([X, np.repeat(X[-1:], _rows(C) - C, 0)]).astype(np.dtype(dtype))), C
+    return jax.device_put(np.concatenate([X, np.repeat(X[-1:], _rows(C) - C, 0)]).astype(np.dtype(dtype))), C
 
 
 def _arm_scores(obj: PlacementObjective, X, arm: int):

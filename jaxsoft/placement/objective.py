@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxsoft.compile_cache import device_arrays
 from jaxsoft.geometry import euler_xzx_to_matrix
 from jaxsoft.kinematics import GRAVITY
 from jaxsoft.placement.terms.algorithm5 import Algorithm5
@@ -196,16 +197,20 @@ def make_objective(folded: list[FoldedTable], table_of_arm, T_w_o, T_o_e, fixed,
         # ~256k pose evaluations per step of the chunked loop: big enough to amortise the
         # loop, small enough to stay in cache-sized working sets.
         chunk = int(max(8, min(4096, (1 << 18) // max(1, K * A))))
+    dt = np.dtype(dtype)
+    # NumPy placed on the device in one go: each jnp.asarray was a small program of its
+    # own, lowered and looked up in every process (~30 ms each warm on a 2-core CPU)
+    arrays = device_arrays(dict(
+        scores=tuple(f.score for f in folded),
+        R_w_e=R_w_e.astype(dt), p_w_e=p_w_e.astype(dt), rot_of_pose=np.asarray(rot_of_pose),
+        fixed=np.asarray(fixed, np.float64).reshape(-1).astype(dt), src=src, penalty=np.asarray(penalty, np.float32),
+        grasp_fixed=g_fixed.reshape(-1).astype(dt), grasp_src=g_src, p_w_o=T_w_o[:, :3, 3].astype(dt),
+        R_w_o=np.asarray(R_u).astype(dt), T_o_e=T_o_e.astype(dt)))
     return PlacementObjective(
-        scores=tuple(jnp.asarray(f.score) for f in folded),
-        R_w_e=jnp.asarray(R_w_e, dtype), p_w_e=jnp.asarray(p_w_e, dtype),
-        rot_of_pose=jnp.asarray(rot_of_pose), fixed=jnp.asarray(np.asarray(fixed, np.float64).reshape(-1), dtype),
-        src=jnp.asarray(src), penalty=jnp.asarray(penalty, jnp.float32),
+        **arrays,
         specs=tuple(f.spec for f in (folded[t] for t in table_of_arm)),
         table_of_arm=tuple(int(t) for t in table_of_arm), free=tuple(bool(b) for b in free), chunk=chunk,
         design_terms=tuple(design_terms),
-        grasp_fixed=jnp.asarray(g_fixed.reshape(-1), dtype), grasp_src=jnp.asarray(g_src),
-        p_w_o=jnp.asarray(T_w_o[:, :3, 3], dtype), R_w_o=jnp.asarray(R_u, dtype), T_o_e=jnp.asarray(T_o_e, dtype),
         grasp_free=tuple(bool(b) for b in g_free) if g_free.any() else ())
 
 

@@ -212,7 +212,7 @@ def _bins_and_values(obj, x):
 def design_report(obj, folded: list[FoldedTable], x):
     """Per pose and arm of one design x (D,): (status (K, A) int8 :class:`PoseStatus`
     values, value (K, A) float)."""
-    flat, inside, vals = _bins_and_values(obj, jnp.asarray(x, obj.p_w_e.dtype)[None])
+    flat, inside, vals = _bins_and_values(obj, jax.device_put(np.asarray(x, obj.p_w_e.dtype)[None]))
     vals = np.asarray(vals)[0]
     flat, inside = np.asarray(flat)[0], np.asarray(inside)[0]
     status = np.empty(flat.shape, np.int8)
