@@ -226,7 +226,9 @@ def track_path(robot: Robot, T_w_a, T_w_o, T_o_e, *, key, **plan_kwargs) -> ArmT
     T_w_a = np.asarray(T_w_a, float)
     T_w_o, T_o_e = np.asarray(T_w_o, float), np.asarray(T_o_e, float)
     T_a_e = tip_targets(T_w_a, T_w_o, T_o_e)
-    path = plan_first_one_start(robot, T_a_e.astype(np.float32), key=key, **plan_kwargs)
+    from jaxsoft.joint_paths import plan_joint_path
+
+    path = plan_joint_path(robot, T_a_e.astype(np.float32), key=key, **plan_kwargs)
     return measure(robot, T_w_a, T_w_o, T_o_e, np.asarray(path.q), np.asarray(path.reached),
                    np.asarray(path.smooth), np.asarray(path.jump, float))
 
@@ -238,7 +240,12 @@ def plan_first_one_start(robot: Robot, T_a_e, *, key, paths: int | None = None, 
     fewest failing poses, then least joint travel). A path that follows from the first
     start is what the many starts are for; most do, and one start is 10-40x less work.
     Both run in the one compiled program of ``n_starts``. With ``q_start`` (a single start
-    anyway) or ``n_starts`` 1 it is plan_joint_path. ``paths``: as plan_joint_path's."""
+    anyway) or ``n_starts`` 1 it is plan_joint_path. ``paths``: as plan_joint_path's.
+
+    Not what :func:`track_path` uses: a path that follows from the mid-range start is kept
+    even where the many starts hold one with less joint travel, on another branch (two Kaa
+    arms 36 cm apart touched on the first and not on the second in
+    ``tests/test_placement_clearance.py``). For callers that accept that for the speed."""
     from jaxsoft.joint_paths import JointPath, plan_joint_path
 
     S = int(plan_kwargs.pop("n_starts", 32))
