@@ -223,53 +223,14 @@ def track_path(robot: Robot, T_w_a, T_w_o, T_o_e, *, key, **plan_kwargs) -> ArmT
     Returns:
         :class:`ArmTracking` with batch shape (..., K).
     """
+    from jaxsoft.joint_paths import plan_joint_path
+
     T_w_a = np.asarray(T_w_a, float)
     T_w_o, T_o_e = np.asarray(T_w_o, float), np.asarray(T_o_e, float)
     T_a_e = tip_targets(T_w_a, T_w_o, T_o_e)
-    from jaxsoft.joint_paths import plan_joint_path
-
     path = plan_joint_path(robot, T_a_e.astype(np.float32), key=key, **plan_kwargs)
     return measure(robot, T_w_a, T_w_o, T_o_e, np.asarray(path.q), np.asarray(path.reached),
                    np.asarray(path.smooth), np.asarray(path.jump, float))
-
-
-def plan_first_one_start(robot: Robot, T_a_e, *, key, paths: int | None = None, **plan_kwargs) -> JointPath:
-    """:func:`jaxsoft.joint_paths.plan_joint_path` of paths T_a_e (..., K, 4, 4), first from
-    one start each (the middle of the joint range), then, for the paths that plan misses
-    a pose of or enters by a jump, from all ``n_starts`` (the better plan of the two kept:
-    fewest failing poses, then least joint travel). A path that follows from the first
-    start is what the many starts are for; most do, and one start is 10-40x less work.
-    Both run in the one compiled program of ``n_starts``. With ``q_start`` (a single start
-    anyway) or ``n_starts`` 1 it is plan_joint_path. ``paths``: as plan_joint_path's.
-
-    Not what :func:`track_path` uses: a path that follows from the mid-range start is kept
-    even where the many starts hold one with less joint travel, on another branch (two Kaa
-    arms 36 cm apart touched on the first and not on the second in
-    ``tests/test_placement_clearance.py``). For callers that accept that for the speed."""
-    from jaxsoft.joint_paths import JointPath, plan_joint_path
-
-    S = int(plan_kwargs.pop("n_starts", 32))
-    if plan_kwargs.get("q_start") is not None or S <= 1:
-        return plan_joint_path(robot, T_a_e, key=key, n_starts=S, paths=paths, **plan_kwargs)
-    T_a_e = np.asarray(T_a_e)
-    batch = T_a_e.shape[:-3]
-    flat = T_a_e.reshape((-1,) + T_a_e.shape[-3:])
-    m = len(flat) if paths is None else paths
-    first = plan_joint_path(robot, flat, key=key, n_starts=1, start_slots=S, paths=m, **plan_kwargs)
-    first = JointPath(*(np.array(x) for x in first))  # writeable copies
-    failing = np.sum(~first.reached | ~first.smooth, axis=-1)
-    redo = np.nonzero(failing[:m] > 0)[0]
-    if redo.size:
-        rows = np.concatenate([redo, np.repeat(redo[-1:], len(flat) - redo.size)])  # the same batch size
-        again = plan_joint_path(robot, flat[rows], key=jax.random.fold_in(key, 1), n_starts=S, paths=redo.size,
-                                **plan_kwargs)
-        again = JointPath(*(np.asarray(x)[:redo.size] for x in again))
-        f_again = np.sum(~again.reached | ~again.smooth, axis=-1)
-        keep = (f_again < failing[redo]) | ((f_again == failing[redo])
-                                            & (np.sum(again.jump, -1) <= np.sum(first.jump[redo], -1)))
-        for name in JointPath._fields:
-            getattr(first, name)[redo[keep]] = getattr(again, name)[keep]
-    return JointPath(*(x.reshape(batch + x.shape[1:]) for x in first))
 
 
 PATH_CHUNK = 8  # paths per planner call of track_paths (padded, the padding not planned): one compiled planner per robot and K

@@ -138,30 +138,3 @@ def test_measured_fk_and_manipulability_match_pinocchio(name):
             J = J[:3]
         expect = abs(np.linalg.det(J)) if J.shape[0] == J.shape[1] else math.sqrt(max(np.linalg.det(J @ J.T), 0.0))
         assert w[idx] == pytest.approx(expect, rel=1e-9, abs=1e-12)
-
-
-def test_plans_from_one_start_first_and_all_starts_only_where_it_fails(kaa, monkeypatch):
-    import jaxsoft.joint_paths as jp
-    from jaxsoft.tracking import plan_first_one_start
-
-    calls = []
-    plan = jp.plan_joint_path
-
-    def counted(*a, **kw):
-        calls.append((kw.get("n_starts"), kw.get("paths")))
-        return plan(*a, **kw)
-
-    monkeypatch.setattr(jp, "plan_joint_path", counted)
-    T_w_a = _base([0.1, -0.2, 0.0], 20.0)
-    T_o_e = np.eye(4)
-    T_a_e = tip_targets(T_w_a, _object_path(kaa, T_w_a, T_o_e), T_o_e).astype(np.float32)
-    Tb = np.stack([T_a_e, T_a_e])
-    Tb[1, 4, :3, 3] = [6.0, 0.0, 0.0]  # path 1 cannot reach pose 4
-    path = plan_first_one_start(kaa, Tb, key=jax.random.PRNGKey(0), n_starts=8)
-    # Path 0 follows from one start; only path 1 is planned again, from all 8.
-    assert calls == [(1, 2), (8, 1)]
-    assert bool(np.all(path.reached[0])) and bool(np.all(path.smooth[0]))
-    assert not path.reached[1, 4] and path.reached[1, 5:].all()
-    calls.clear()
-    plan_first_one_start(kaa, Tb[:1], key=jax.random.PRNGKey(0), n_starts=8)
-    assert calls == [(1, 1)]
